@@ -1,0 +1,366 @@
+"""STL syntax tree for the paper's fragment (Section 2.1, eqs. (non-temporal formula), (temporal formula)).
+
+    psi ::= mu | not mu | psi_1 and psi_2
+    phi ::= G[a,b] psi | F[a,b] psi | F[a,b] G[c,d] psi
+
+A predicate ``mu`` is ``P(x) >= 0`` for a continuously differentiable ``P`` of the states of one or more
+agents. Predicates carry their *form* (ball, relative ball, linear, general): the form decides the robustness
+tightening of Assumption 4 / Example 1 and the closed-form optimum rho^opt, and its numbers are the data that
+lets agents of one structure share one generated kernel.
+
+The tree is plain immutable data. Semantics live elsewhere: exact robust semantics on sampled trajectories in
+:mod:`stlgen.semantics`, the symbolic (CasADi) robustness in :mod:`stlgen.laws`, the sympy one in
+:mod:`stlgen.reference`.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Callable, Mapping, Sequence, Union
+
+import casadi as ca
+
+from .errors import SpecError
+
+#: guard added under the square root of non-squared norms, sqrt(v.v + NORM_GUARD**2): the gradient of
+#: ||v|| does not exist at v = 0 (DESIGN.md, "Norm predicates"). The guarded value is never larger than the
+#: exact norm plus NORM_GUARD, so the robustness is conservative by at most 1e-9.
+NORM_GUARD = 1e-9
+
+
+def _vec(values: Sequence[float], what: str) -> tuple[float, ...]:
+    out = tuple(float(v) for v in values)
+    for v in out:
+        if not math.isfinite(v):
+            raise SpecError(f"{what}: non-finite number {v!r}")
+    return out
+
+
+# ----------------------------------------------------------------------------------------------------------
+# Predicate forms
+# ----------------------------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class Ball:
+    """``||x_agent - center||^q <= bound`` (q = 2 if ``squared`` else 1): containment in a disc.
+
+    Robustness ``P = bound - ||x - c||^q``; rho^opt = bound (at x = c). The radius is ``bound`` (q = 1) or
+    ``sqrt(bound)`` (q = 2).
+    """
+
+    agent: str
+    center: tuple[float, ...]
+    bound: float
+    squared: bool
+
+    @property
+    def agents(self) -> tuple[str, ...]:
+        return (self.agent,)
+
+    @property
+    def radius(self) -> float:
+        return math.sqrt(self.bound) if self.squared else self.bound
+
+    def describe(self) -> str:
+        c = ", ".join(f"{v:g}" for v in self.center)
+        return f"norm(x[{self.agent}] - [{c}]){'^2' if self.squared else ''} <= {self.bound:g}"
+
+
+@dataclass(frozen=True)
+class Relative:
+    """``||x_agent - x_other - offset||^q <= bound``: formation / proximity of two agents (Example 1).
+
+    Robustness ``P = bound - ||x_agent - x_other - offset||^q``; rho^opt = bound.
+    """
+
+    agent: str
+    other: str
+    offset: tuple[float, ...]
+    bound: float
+    squared: bool
+
+    @property
+    def agents(self) -> tuple[str, ...]:
+        return (self.agent, self.other)
+
+    @property
+    def radius(self) -> float:
+        return math.sqrt(self.bound) if self.squared else self.bound
+
+    def describe(self) -> str:
+        off = ""
+        if any(v != 0.0 for v in self.offset):
+            off = " - [" + ", ".join(f"{v:g}" for v in self.offset) + "]"
+        return f"norm(x[{self.agent}] - x[{self.other}]{off}){'^2' if self.squared else ''} <= {self.bound:g}"
+
+
+@dataclass(frozen=True)
+class Linear:
+    """``sum_j a_j . x_j <= b``: half-space. Robustness ``P = b - sum_j a_j . x_j``; rho^opt = +inf."""
+
+    coefficients: tuple[tuple[str, tuple[float, ...]], ...]
+    offset: float
+
+    @property
+    def agents(self) -> tuple[str, ...]:
+        return tuple(a for a, _ in self.coefficients)
+
+    def describe(self) -> str:
+        terms = " + ".join(
+            "[" + ", ".join(f"{v:g}" for v in coef) + f"] . x[{a}]" for a, coef in self.coefficients
+        )
+        return f"{terms} <= {self.offset:g}"
+
+
+@dataclass(frozen=True, eq=False)
+class General:
+    """Any other continuously differentiable ``P(x) >= 0``.
+
+    ``function`` is a CasADi function of the involved agents' states (in the order of ``agents``) returning P.
+    ``lipschitz`` bounds ||dP/dx_j|| over the well-posed set, for every agent j; it is the tightening
+    rho^t = lipschitz * sum_j delta_j when estimated states enter (Assumption 4). ``optimum`` is rho^opt if known.
+    """
+
+    agents: tuple[str, ...]
+    function: ca.Function
+    text: str
+    lipschitz: float | None = None
+    optimum: float | None = None
+
+    def describe(self) -> str:
+        return self.text
+
+
+PredicateForm = Union[Ball, Relative, Linear, General]
+
+
+@dataclass(frozen=True)
+class Predicate:
+    """An STL predicate ``mu := P(x) >= 0`` (Section 2.1)."""
+
+    form: PredicateForm
+
+    @property
+    def agents(self) -> tuple[str, ...]:
+        return self.form.agents
+
+    @property
+    def text(self) -> str:
+        return self.form.describe()
+
+    def expression(self, states: Mapping[str, ca.SX], numbers: "Mapping[str, ca.SX] | None" = None) -> ca.SX:
+        """The CasADi expression of P, over the given symbolic states (agent id -> column).
+
+        ``numbers`` optionally replaces the form's numbers by symbols (keys ``center``, ``offset``, ``bound``,
+        ``coefficients``, ``b``): that is how one kernel serves agents of the same structure.
+        """
+        return predicate_expression(self.form, states, numbers)
+
+
+@dataclass(frozen=True)
+class Negation:
+    """``not mu``: robustness ``-P``. Only predicates may be negated (the paper's fragment)."""
+
+    predicate: Predicate
+
+    @property
+    def agents(self) -> tuple[str, ...]:
+        return self.predicate.agents
+
+    @property
+    def text(self) -> str:
+        return f"!({self.predicate.text})"
+
+
+Literal = Union[Predicate, Negation]
+
+
+@dataclass(frozen=True)
+class Conjunction:
+    """``psi = psi_1 and ... and psi_p``; each conjunct a (possibly negated) predicate."""
+
+    literals: tuple[Literal, ...]
+
+    def __post_init__(self) -> None:
+        if not self.literals:
+            raise SpecError("a conjunction needs at least one predicate")
+        for lit in self.literals:
+            if not isinstance(lit, (Predicate, Negation)):
+                raise SpecError(f"conjunct {lit!r} is not a predicate or a negated predicate")
+
+    @property
+    def agents(self) -> tuple[str, ...]:
+        seen: list[str] = []
+        for lit in self.literals:
+            for a in lit.agents:
+                if a not in seen:
+                    seen.append(a)
+        return tuple(seen)
+
+    @property
+    def text(self) -> str:
+        return " & ".join(f"({lit.text})" for lit in self.literals)
+
+
+def _check_interval(a: float, b: float, what: str) -> None:
+    if not (math.isfinite(a) and math.isfinite(b)):
+        raise SpecError(f"{what}: interval [{a}, {b}] is not finite")
+    if a < 0:
+        raise SpecError(f"{what}: interval [{a:g}, {b:g}] starts before 0")
+    if a > b:
+        raise SpecError(f"{what}: interval [{a:g}, {b:g}] has a > b")
+
+
+@dataclass(frozen=True)
+class Always:
+    """``G[a,b] psi``."""
+
+    a: float
+    b: float
+    body: Conjunction
+
+    def __post_init__(self) -> None:
+        _check_interval(self.a, self.b, "G")
+
+    @property
+    def text(self) -> str:
+        return f"G[{self.a:g},{self.b:g}]({self.body.text})"
+
+
+@dataclass(frozen=True)
+class Eventually:
+    """``F[a,b] psi``."""
+
+    a: float
+    b: float
+    body: Conjunction
+
+    def __post_init__(self) -> None:
+        _check_interval(self.a, self.b, "F")
+
+    @property
+    def text(self) -> str:
+        return f"F[{self.a:g},{self.b:g}]({self.body.text})"
+
+
+@dataclass(frozen=True)
+class EventuallyAlways:
+    """``F[a,b] G[c,d] psi``."""
+
+    a: float
+    b: float
+    c: float
+    d: float
+    body: Conjunction
+
+    def __post_init__(self) -> None:
+        _check_interval(self.a, self.b, "F")
+        _check_interval(self.c, self.d, "G")
+
+    @property
+    def text(self) -> str:
+        return f"F[{self.a:g},{self.b:g}]G[{self.c:g},{self.d:g}]({self.body.text})"
+
+
+Formula = Union[Always, Eventually, EventuallyAlways]
+
+
+def window(formula: Formula) -> tuple[float, float]:
+    """The time window T_wdw whose robustness the formula's value at t = 0 depends on (Assumption 7)."""
+    if isinstance(formula, EventuallyAlways):
+        return (formula.a + formula.c, formula.b + formula.d)
+    return (formula.a, formula.b)
+
+
+# ----------------------------------------------------------------------------------------------------------
+# Symbolic robustness (CasADi)
+# ----------------------------------------------------------------------------------------------------------
+def guarded_norm(v: ca.SX) -> ca.SX:
+    """sqrt(v.v + NORM_GUARD^2): a norm with a gradient everywhere (DESIGN.md, "Norm predicates")."""
+    return ca.sqrt(ca.dot(v, v) + NORM_GUARD**2)
+
+
+def predicate_expression(
+    form: PredicateForm, states: Mapping[str, ca.SX], numbers: "Mapping[str, ca.SX] | None" = None
+) -> ca.SX:
+    """P(x) for one predicate form, as a CasADi expression (robust semantics rho^mu = P, Section 2.1)."""
+    nums = dict(numbers or {})
+    if isinstance(form, Ball):
+        c = nums.get("center", ca.DM(form.center))
+        bound = nums.get("bound", form.bound)
+        v = states[form.agent] - c
+        return bound - (ca.dot(v, v) if form.squared else guarded_norm(v))
+    if isinstance(form, Relative):
+        d = nums.get("offset", ca.DM(form.offset))
+        bound = nums.get("bound", form.bound)
+        v = states[form.agent] - states[form.other] - d
+        return bound - (ca.dot(v, v) if form.squared else guarded_norm(v))
+    if isinstance(form, Linear):
+        b = nums.get("b", form.offset)
+        total = 0
+        coefs = nums.get("coefficients")
+        for idx, (agent, coef) in enumerate(form.coefficients):
+            a = coefs[idx] if coefs is not None else ca.DM(coef)
+            total = total + ca.dot(a, states[agent])
+        return b - total
+    if isinstance(form, General):
+        return form.function(*[states[a] for a in form.agents])
+    raise TypeError(f"unknown predicate form {form!r}")
+
+
+def literal_expression(
+    literal: Literal, states: Mapping[str, ca.SX], numbers: "Mapping[str, ca.SX] | None" = None
+) -> ca.SX:
+    """rho of a literal: P for a predicate, -P for its negation (Section 2.1)."""
+    if isinstance(literal, Negation):
+        return -predicate_expression(literal.predicate.form, states, numbers)
+    return predicate_expression(literal.form, states, numbers)
+
+
+def form_of(literal: Literal) -> PredicateForm:
+    return literal.predicate.form if isinstance(literal, Negation) else literal.form
+
+
+# ----------------------------------------------------------------------------------------------------------
+# Helpers that read like the paper
+# ----------------------------------------------------------------------------------------------------------
+def ball(agent: str, center: Sequence[float], bound: float, squared: bool = False) -> Predicate:
+    """``norm(x_agent - center) <= bound`` (``squared``: ``norm(...)**2 <= bound``)."""
+    return Predicate(Ball(str(agent), _vec(center, f"center of ball around agent {agent}"), float(bound), squared))
+
+
+def near(agent: str, other: str, bound: float, squared: bool = True, offset: Sequence[float] | None = None,
+         dimension: int | None = None) -> Predicate:
+    """``norm(x_agent - x_other - offset)**2 <= bound`` (formation / proximity)."""
+    if offset is None:
+        if dimension is None:
+            raise SpecError(f"near({agent}, {other}): give an offset or the state dimension")
+        offset = [0.0] * dimension
+    if str(agent) == str(other):
+        raise SpecError(f"near({agent}, {other}): an agent cannot be near itself")
+    return Predicate(Relative(str(agent), str(other), _vec(offset, "offset"), float(bound), squared))
+
+
+def linear(coefficients: Mapping[str, Sequence[float]], offset: float) -> Predicate:
+    """``sum_j a_j . x_j <= offset``."""
+    coefs = tuple((str(a), _vec(c, f"coefficients of agent {a}")) for a, c in coefficients.items())
+    if not coefs:
+        raise SpecError("linear predicate without any agent")
+    return Predicate(Linear(coefs, float(offset)))
+
+
+def always(a: float, b: float, *literals: Literal) -> Always:
+    return Always(float(a), float(b), Conjunction(tuple(literals)))
+
+
+def eventually(a: float, b: float, *literals: Literal) -> Eventually:
+    return Eventually(float(a), float(b), Conjunction(tuple(literals)))
+
+
+def eventually_always(a: float, b: float, c: float, d: float, *literals: Literal) -> EventuallyAlways:
+    return EventuallyAlways(float(a), float(b), float(c), float(d), Conjunction(tuple(literals)))
+
+
+def negate(predicate: Predicate) -> Negation:
+    if not isinstance(predicate, Predicate):
+        raise SpecError("only a predicate can be negated (the paper's fragment, eq. (non-temporal formula))")
+    return Negation(predicate)
