@@ -1,0 +1,274 @@
+"""Graph analysis (Sections 2.2-2.5): task graph, clusters, cluster-induced graph, k, k-hop sets, observer coupling.
+
+``analyse(problem) -> Analysis`` computes everything the later stages need from the graphs, and the report of
+Assumptions 1-3. It never raises on a failed assumption; :func:`require_assumptions` does, with an error that
+names the agents or edges at fault.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Mapping
+
+import networkx as nx
+import numpy as np
+
+from .errors import AssumptionError, TaskGraphCycleError
+from .model import Problem
+
+
+@dataclass(frozen=True)
+class AssumptionCheck:
+    """One line of the assumption report: the assumption's number, whether it holds, and the deciding detail."""
+
+    number: int
+    title: str
+    holds: bool | None  # None: assumed, not checkable
+    detail: str
+    margin: float | None = None
+    time: float | None = None
+
+    def as_dict(self) -> dict:
+        return {
+            "number": self.number,
+            "title": self.title,
+            "holds": self.holds,
+            "detail": self.detail,
+            "margin": self.margin,
+            "time": self.time,
+        }
+
+
+@dataclass(frozen=True)
+class ObserverCoupling:
+    """The estimators of one agent r and their coupling M_r = L_r + H_r (text after eq. (observer dynamics)).
+
+    L_r is the Laplacian of G_C restricted to N_r^{k-hop}; H_r = diag(|N_i^C cap N_r^C|). The stacked consensus
+    error is xi_r = M_r x_tilde_r, so ||x_tilde_r|| <= ||xi_r|| / lambda_min(M_r).
+    """
+
+    estimated: str
+    estimators: tuple[str, ...]
+    matrix: tuple[tuple[float, ...], ...]
+    lambda_min: float
+
+
+@dataclass(frozen=True)
+class EstimatorInputs:
+    """What estimator i of r receives (eq. (observer dynamics)):
+
+    ``peers``: l in N_i^C cap N_r^{k-hop}, l != i, each sending its own estimate x_hat_r^l;
+    ``relays``: l in N_i^C cap N_r^C, each hearing r directly and relaying the true x_r.
+    """
+
+    estimator: str
+    estimated: str
+    peers: tuple[str, ...]
+    relays: tuple[str, ...]
+
+
+@dataclass(frozen=True)
+class Analysis:
+    agents: tuple[str, ...]
+    communication: nx.Graph
+    task_graph: nx.DiGraph
+    clusters: tuple[tuple[str, ...], ...]
+    cluster_of: Mapping[str, int]
+    cluster_graph: nx.DiGraph
+    hops: Mapping[tuple[str, str], int]
+    k: int
+    comm_neighbors: Mapping[str, tuple[str, ...]]
+    task_neighbors: Mapping[str, tuple[str, ...]]
+    khop_neighbors: Mapping[str, tuple[str, ...]]
+    estimated_in_task: Mapping[str, tuple[str, ...]]
+    term_targets: Mapping[str, tuple[str, ...]]
+    term_sources: Mapping[str, tuple[str, ...]]
+    observers: Mapping[str, ObserverCoupling]
+    estimator_inputs: Mapping[tuple[str, str], EstimatorInputs]
+    assumptions: tuple[AssumptionCheck, ...]
+
+    def comm_neighbours_excl(self, i: str) -> tuple[str, ...]:
+        return tuple(j for j in self.comm_neighbors[i] if j != i)
+
+    @property
+    def estimator_pairs(self) -> tuple[tuple[str, str], ...]:
+        """Every (estimator i, estimated r), r in N_i^{k-hop}, in agent order."""
+        return tuple((i, r) for i in self.agents for r in self.khop_neighbors[i])
+
+    def as_dict(self) -> dict:
+        return {
+            "agents": list(self.agents),
+            "clusters": [list(c) for c in self.clusters],
+            "cluster_graph": [[f"C{u + 1}", f"C{v + 1}"] for u, v in sorted(self.cluster_graph.edges)],
+            "k": self.k,
+            "agents_detail": {
+                i: {
+                    "cluster": f"C{self.cluster_of[i] + 1}",
+                    "communication_neighbors": list(self.comm_neighbors[i]),
+                    "task_neighbors": list(self.task_neighbors[i]),
+                    "khop_neighbors": list(self.khop_neighbors[i]),
+                    "estimated_in_task": list(self.estimated_in_task[i]),
+                }
+                for i in self.agents
+            },
+            "observers": {
+                r: {
+                    "estimators": list(c.estimators),
+                    "M": [list(row) for row in c.matrix],
+                    "lambda_min": c.lambda_min,
+                }
+                for r, c in self.observers.items()
+            },
+            "assumptions": [a.as_dict() for a in self.assumptions],
+        }
+
+
+def _ordered(ids, order: Mapping[str, int]) -> tuple[str, ...]:
+    return tuple(sorted(set(ids), key=order.__getitem__))
+
+
+def analyse(problem: Problem) -> Analysis:
+    """Analyse the graphs of ``problem`` (Sections 2.2-2.5). Pure: returns a new :class:`Analysis`."""
+    agents = problem.agent_ids
+    order = {a: n for n, a in enumerate(agents)}
+
+    comm = nx.Graph()
+    comm.add_nodes_from(agents)
+    comm.add_edges_from(problem.communication)
+
+    # Task dependency graph G_T: (i, j) iff phi_i depends on x_j (self-loops kept, Assumption 2).
+    task = nx.DiGraph()
+    task.add_nodes_from(agents)
+    for t in problem.tasks:
+        for j in t.formula.body.agents:
+            task.add_edge(t.agent, j)
+
+    comm_nb = {i: _ordered([i, *comm.neighbors(i)], order) for i in agents}
+    task_nb = {i: _ordered([i, *task.successors(i)], order) for i in agents}
+
+    # D_ij: shortest communication path lengths.
+    hops: dict[tuple[str, str], int] = {}
+    for i, lengths in nx.all_pairs_shortest_path_length(comm):
+        for j, d in lengths.items():
+            hops[(i, j)] = d
+
+    # Intersection G_T cap G_C (Definition 1) and its weakly connected components: the clusters.
+    inter = nx.DiGraph()
+    inter.add_nodes_from(agents)
+    for (i, j) in task.edges:
+        if i != j and comm.has_edge(i, j):
+            inter.add_edge(i, j)
+    clusters = sorted(
+        (_ordered(c, order) for c in nx.weakly_connected_components(inter)), key=lambda c: order[c[0]]
+    )
+    cluster_of = {a: n for n, c in enumerate(clusters) for a in c}
+
+    # Cluster-induced graph G' (Definition 2).
+    cgraph = nx.DiGraph()
+    cgraph.add_nodes_from(range(len(clusters)))
+    for (i, j) in task.edges:
+        if cluster_of[i] != cluster_of[j]:
+            cgraph.add_edge(cluster_of[i], cluster_of[j])
+
+    estimated_in_task = {i: tuple(j for j in task_nb[i] if j not in comm_nb[i]) for i in agents}
+
+    # k by eq. (selection of k); unreachable pairs are reported by Assumption 1.
+    candidates = [hops[(i, j)] for i in agents for j in estimated_in_task[i] if (i, j) in hops]
+    k = max(candidates) if candidates else 1
+
+    # N_i^{k-hop}: agents at communication distance 2..k (DESIGN.md: the shortest-distance reading).
+    khop = {i: _ordered([j for j in agents if 2 <= hops.get((i, j), 10**9) <= k], order) for i in agents}
+
+    # Observer coupling per estimated agent r.
+    observers: dict[str, ObserverCoupling] = {}
+    inputs: dict[tuple[str, str], EstimatorInputs] = {}
+    for r in agents:
+        ests = tuple(i for i in agents if r in khop[i])
+        if not ests:
+            continue
+        idx = {i: n for n, i in enumerate(ests)}
+        m = np.zeros((len(ests), len(ests)))
+        for i in ests:
+            peers = tuple(l for l in comm_nb[i] if l != i and l in idx)
+            relays = tuple(l for l in comm_nb[i] if l != i and l in comm_nb[r])
+            inputs[(i, r)] = EstimatorInputs(i, r, peers, relays)
+            for l in peers:
+                m[idx[i], idx[i]] += 1.0
+                m[idx[i], idx[l]] -= 1.0
+            m[idx[i], idx[i]] += len(relays)
+        lam = float(np.min(np.linalg.eigvalsh(m)))
+        observers[r] = ObserverCoupling(r, ests, tuple(tuple(float(v) for v in row) for row in m), lam)
+
+    # Task terms (eq. (agent's input)): i sends dRho_i/dx_j Gamma^-1 J eps to each j in N_i^T cap N_i^C.
+    has_task = {t.agent for t in problem.tasks}
+    term_targets = {i: (tuple(j for j in task_nb[i] if j in comm_nb[i]) if i in has_task else ()) for i in agents}
+    term_sources = {j: _ordered([i for i in agents if j in term_targets[i]], order) for j in agents}
+
+    checks = _assumptions_1_to_3(agents, comm, task, clusters, cluster_of, comm_nb, task_nb, observers)
+
+    return Analysis(
+        agents=agents,
+        communication=nx.freeze(comm),
+        task_graph=nx.freeze(task),
+        clusters=tuple(clusters),
+        cluster_of=cluster_of,
+        cluster_graph=nx.freeze(cgraph),
+        hops=hops,
+        k=k,
+        comm_neighbors=comm_nb,
+        task_neighbors=task_nb,
+        khop_neighbors=khop,
+        estimated_in_task=estimated_in_task,
+        term_targets=term_targets,
+        term_sources=term_sources,
+        observers=observers,
+        estimator_inputs=inputs,
+        assumptions=checks,
+    )
+
+
+def _assumptions_1_to_3(agents, comm, task, clusters, cluster_of, comm_nb, task_nb, observers):
+    checks: list[AssumptionCheck] = []
+    # Assumption 1: G_C connected and undirected (undirected by construction).
+    components = list(nx.connected_components(comm))
+    if len(components) == 1:
+        checks.append(AssumptionCheck(1, "G_C connected, undirected", True, f"{comm.number_of_edges()} edges, connected"))
+    else:
+        parts = " | ".join("{" + ", ".join(sorted(c, key=agents.index)) + "}" for c in components)
+        checks.append(AssumptionCheck(1, "G_C connected, undirected", False,
+                                      f"the communication graph falls apart into {len(components)} components: {parts}"))
+    # Assumption 2: G_T acyclic, self-loops allowed.
+    no_loops = nx.DiGraph(task)
+    no_loops.remove_edges_from(nx.selfloop_edges(no_loops))
+    try:
+        cycle = nx.find_cycle(no_loops)
+        path = [u for (u, _v) in cycle]
+        checks.append(AssumptionCheck(2, "G_T acyclic (self-loops allowed)", False,
+                                      "tasks of agents " + " \u2192 ".join(path + [path[0]]) + " form a cycle"))
+    except nx.NetworkXNoCycle:
+        checks.append(AssumptionCheck(2, "G_T acyclic (self-loops allowed)", True, "no directed cycle"))
+    # Assumption 3: task neighbours within a cluster communicate.
+    bad = []
+    for i in agents:
+        for j in task_nb[i]:
+            if j != i and cluster_of[j] == cluster_of[i] and j not in comm_nb[i]:
+                bad.append((i, j))
+    if bad:
+        checks.append(AssumptionCheck(3, "intra-cluster task neighbours communicate", False,
+                                      "task edges inside a cluster without a communication edge: "
+                                      + ", ".join(f"{i} \u2192 {j}" for i, j in bad)))
+    else:
+        checks.append(AssumptionCheck(3, "intra-cluster task neighbours communicate", True,
+                                      f"{len(clusters)} clusters, every intra-cluster task edge is a communication edge"))
+    return tuple(checks)
+
+
+def require_assumptions(analysis: Analysis, numbers=(1, 2, 3)) -> None:
+    """Raise an :class:`AssumptionError` for the first failed assumption among ``numbers``."""
+    for check in analysis.assumptions:
+        if check.number in numbers and check.holds is False:
+            if check.number == 2:
+                no_loops = nx.DiGraph(analysis.task_graph)
+                no_loops.remove_edges_from(list(nx.selfloop_edges(no_loops)))
+                cycle = [u for (u, _v) in nx.find_cycle(no_loops)]
+                raise TaskGraphCycleError(cycle)
+            raise AssumptionError(check.number, check.detail)

@@ -1,0 +1,580 @@
+"""Design stage: observer funnels and error bounds, robustness tightening, control-funnel tuning, and the report of
+Assumptions 4-8 (Sections 2.5, 3, 4 of the paper; tuning rules of Lindemann & Dimarogonas as cited there).
+
+``design(problem, analysis) -> Design``. Every function of time here is one of a few closed forms whose numbers the
+later stages share: the CasADi laws (:mod:`stlgen.laws`) and the sympy reference (:mod:`stlgen.reference`) each
+rebuild the same closed forms from these numbers, independently.
+
+Vector states: the observer runs per coordinate (the paper's Kronecker extension) and guarantees
+``|xi_{r,c}^i| < rho_r^i`` for every coordinate c; then ``||x_tilde_r^i||_2 < delta_r(t) = sqrt(n_r) ||rho_r(t)||_2 /
+lambda_min(M_r)`` (a bound on the Euclidean norm of the whole estimation error, the same for every estimator of r).
+All tightenings use that norm bound.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Mapping
+
+import casadi as ca
+import numpy as np
+
+from .analysis import Analysis, AssumptionCheck, require_assumptions
+from .errors import AssumptionError, SpecError
+from .model import ObserverOptions, Problem, TaskDesign
+from .stl import (Always, Ball, Eventually, EventuallyAlways, General, Linear, Negation, Relative, form_of,
+                  literal_expression)
+
+
+# ----------------------------------------------------------------------------------------------------------
+# Closed forms shared (as numbers) with the laws and the reference
+# ----------------------------------------------------------------------------------------------------------
+def exponential(t, start: float, final: float, decay: float):
+    """(start - final) exp(-decay t) + final: the prescribed performance functions gamma(t) and rho_r^i(t)."""
+    return (start - final) * np.exp(-decay * np.asarray(t, dtype=float)) + final
+
+
+@dataclass(frozen=True)
+class ObserverFunnel:
+    """rho_r^i(t) = (rho0 - rho_inf) e^{-decay t} + rho_inf, funnel of estimator i of agent r (eq. (observer dynamics))."""
+
+    estimator: str
+    estimated: str
+    rho0: float
+    rho_inf: float
+    decay: float
+    initial_consensus_error: float  # max_c |xi_{r,c}^i(0)|
+
+    def value(self, t):
+        return exponential(t, self.rho0, self.rho_inf, self.decay)
+
+
+@dataclass(frozen=True)
+class ErrorBound:
+    """delta_r(t) = scale * sqrt(quadratic e^{-2 decay t} + linear e^{-decay t} + constant)
+    = sqrt(n_r) ||rho_r(t)|| / lambda_min(M_r), the guaranteed bound ||x_tilde_r^i|| < delta_r(t)."""
+
+    estimated: str
+    scale: float
+    quadratic: float
+    linear: float
+    constant: float
+    decay: float
+
+    def value(self, t):
+        e = np.exp(-self.decay * np.asarray(t, dtype=float))
+        return self.scale * np.sqrt(self.quadratic * e * e + self.linear * e + self.constant)
+
+
+TIGHTENING_KINDS = ("none", "radius_squared", "radius_squared_outside", "lipschitz")
+
+
+@dataclass(frozen=True)
+class Tightening:
+    """rho^t(t) of one conjunct (Assumption 4, Example 1), a function of d(t) = sum_r weight_r delta_r(t):
+
+    - ``none``: rho^t = 0 (only communicated states, Remark after Lemma 1);
+    - ``radius_squared``: r^2 - ||z||^2 <= ..., rho^t = R^2 - max(R - d, 0)^2 (= 2 R d - d^2 for d < R);
+    - ``radius_squared_outside``: ||z||^2 - R^2 (negated), rho^t = 2 R d + d^2;
+    - ``lipschitz``: rho^t = d (norms with Lipschitz constant 1, linear forms with weight ||a_r||, general
+      predicates with weight = their Lipschitz constant).
+    """
+
+    kind: str
+    radius: float
+    weights: tuple[tuple[str, float], ...]
+
+    def value(self, t, bounds: Mapping[str, ErrorBound]):
+        t = np.asarray(t, dtype=float)
+        if self.kind == "none":
+            return np.zeros_like(t)
+        d = sum(w * bounds[r].value(t) for r, w in self.weights)
+        if self.kind == "radius_squared":
+            return self.radius**2 - np.maximum(self.radius - d, 0.0) ** 2
+        if self.kind == "radius_squared_outside":
+            return 2.0 * self.radius * d + d * d
+        return d
+
+
+@dataclass(frozen=True)
+class ControlFunnel:
+    """gamma(t) = (gamma0 - gamma_inf) e^{-decay t} + gamma_inf (eq. (prescribed performance on the tasks))."""
+
+    gamma0: float
+    gamma_inf: float
+    decay: float
+
+    def value(self, t):
+        return exponential(t, self.gamma0, self.gamma_inf, self.decay)
+
+
+@dataclass(frozen=True)
+class ConjunctDesign:
+    index: int
+    text: str
+    estimated: bool
+    estimated_agents: tuple[str, ...]
+    tightening: Tightening
+    funnel: ControlFunnel
+    rho_opt: float
+    initial_robustness: float
+    worst_delta: float        # max over T_wdw of sum_r weight_r delta_r (0 if not estimated)
+    worst_tightening: float   # max over T_wdw of rho^t
+
+
+@dataclass(frozen=True)
+class AgentTaskDesign:
+    """Everything the controller of one agent needs: rho^max, the conjuncts' gamma and rho^t (Section 3)."""
+
+    agent: str
+    formula_text: str
+    smoothness: float
+    rho_max: float
+    rho_opt: float
+    t_star: float
+    window: tuple[float, float]
+    margin: float
+    initial_robustness: float  # smooth, with estimates
+    conjuncts: tuple[ConjunctDesign, ...]
+
+    def tightened_funnels(self, t, bounds):
+        """Gamma_j(t) = gamma_j(t) - rho^t_j(t) per conjunct (rows) (eq. (inequality on robustness ...))."""
+        return np.array([c.funnel.value(t) - c.tightening.value(t, bounds) for c in self.conjuncts])
+
+    def tightened_funnel(self, t, bounds):
+        """Gamma_psi(t) = smooth min_j Gamma_j(t) (Section 3, after eq. (always operator properties))."""
+        return smooth_min_np(self.tightened_funnels(t, bounds), self.smoothness)
+
+
+@dataclass(frozen=True, eq=False)
+class Design:
+    problem: Problem
+    analysis: Analysis
+    gain: str
+    smoothness: float
+    observer_funnels: Mapping[tuple[str, str], ObserverFunnel]
+    error_bounds: Mapping[str, ErrorBound]
+    tasks: Mapping[str, AgentTaskDesign]
+    assumptions: tuple[AssumptionCheck, ...]
+
+    @property
+    def ok(self) -> bool:
+        return all(a.holds is not False for a in self.assumptions)
+
+    def as_dict(self) -> dict:
+        return {
+            "smoothness": self.smoothness,
+            "observer_gain": self.gain,
+            "observers": [
+                {
+                    "estimator": f.estimator, "estimated": f.estimated, "rho0": f.rho0, "rho_inf": f.rho_inf,
+                    "decay": f.decay, "initial_consensus_error": f.initial_consensus_error,
+                }
+                for f in self.observer_funnels.values()
+            ],
+            "error_bounds": {
+                r: {"delta0": float(b.value(0.0)), "delta_inf": float(b.scale * math.sqrt(b.constant)),
+                    "scale": b.scale, "decay": b.decay}
+                for r, b in self.error_bounds.items()
+            },
+            "tasks": {
+                a: {
+                    "formula": td.formula_text,
+                    "rho_max": td.rho_max, "rho_opt": td.rho_opt, "t_star": td.t_star, "window": list(td.window),
+                    "margin": td.margin, "initial_robustness": td.initial_robustness,
+                    "conjuncts": [
+                        {
+                            "predicate": c.text, "estimated": c.estimated, "estimated_agents": list(c.estimated_agents),
+                            "tightening": c.tightening.kind, "gamma0": c.funnel.gamma0,
+                            "gamma_inf": c.funnel.gamma_inf, "decay": c.funnel.decay, "rho_opt": c.rho_opt,
+                            "initial_robustness": c.initial_robustness, "worst_delta": c.worst_delta,
+                            "worst_tightening": c.worst_tightening,
+                        }
+                        for c in td.conjuncts
+                    ],
+                }
+                for a, td in self.tasks.items()
+            },
+            "assumptions": [a.as_dict() for a in self.assumptions],
+        }
+
+
+def smooth_min_np(values, eta: float):
+    """-(1/eta) ln sum_j exp(-eta v_j) over axis 0, with the max-shift (DESIGN.md, "Smooth min")."""
+    v = np.asarray(values, dtype=float)
+    if v.ndim == 0:
+        return v
+    m = np.min(v, axis=0)
+    return m - np.log(np.sum(np.exp(-eta * (v - m)), axis=0)) / eta
+
+
+# ----------------------------------------------------------------------------------------------------------
+# The design procedure
+# ----------------------------------------------------------------------------------------------------------
+def design(problem: Problem, analysis: Analysis, *, strict: bool = True) -> Design:
+    """Design observer funnels, error bounds, tightenings and control funnels; check Assumptions 4-8.
+
+    With ``strict`` (default) a failed assumption raises :class:`AssumptionError` naming the assumption, the
+    conjunct, the time and the margin, with a hint; otherwise the failure is only recorded in the report.
+    """
+    require_assumptions(analysis)
+    opts = problem.design
+    checks: list[AssumptionCheck] = []
+
+    funnels, bounds, obs_checks = _observer_design(problem, analysis)
+    checks.extend(obs_checks)
+
+    horizon = problem.simulation.t_end
+    grid = np.linspace(0.0, max(horizon, 1e-9), 4001)
+    tasks: dict[str, AgentTaskDesign] = {}
+    for t in problem.tasks:
+        td, task_checks = _task_design(problem, analysis, t, bounds, grid, opts.tasks.get(t.agent, TaskDesign()))
+        tasks[t.agent] = td
+        checks.extend(task_checks)
+
+    result = Design(
+        problem=problem,
+        analysis=analysis,
+        gain=opts.observer.gain,
+        smoothness=opts.smoothness,
+        observer_funnels=funnels,
+        error_bounds=bounds,
+        tasks=tasks,
+        assumptions=tuple(analysis.assumptions) + tuple(sorted(checks, key=lambda c: c.number)),
+    )
+    if strict:
+        for c in result.assumptions:
+            if c.holds is False:
+                raise AssumptionError(c.number, c.detail, hint=_HINTS.get(c.number))
+    return result
+
+
+_HINTS = {
+    4: "give a Lipschitz constant for the predicate (spec key `lipschitz`) or use a ball/relative/linear form",
+    5: "make the observer faster (design.observer.decay) or its floor smaller, or widen gamma (gamma_inf, gamma0)",
+    6: "use concave predicates (balls, relative balls, half-spaces); negations of balls are not concave",
+    7: "lower the observer floor / raise its decay so delta is smaller in the window, or raise rho_max toward rho_opt",
+    8: "check the initial states and estimates, or give larger gamma0 / observer rho0",
+}
+
+
+def _initial_consensus_error(problem: Problem, analysis: Analysis, i: str, r: str) -> np.ndarray:
+    """xi_r^i(0) per coordinate: sum over peers (x_hat_r^i - x_hat_r^l) + sum over relays (x_hat_r^i - x_r)."""
+    inputs = analysis.estimator_inputs[(i, r)]
+    own = np.array(problem.initial_estimate(i, r))
+    xi = np.zeros_like(own)
+    for l in inputs.peers:
+        xi += own - np.array(problem.initial_estimate(l, r))
+    for _l in inputs.relays:
+        xi += own - np.array(problem.agent(r).initial_state)
+    return xi
+
+
+def _observer_design(problem: Problem, analysis: Analysis):
+    funnels: dict[tuple[str, str], ObserverFunnel] = {}
+    bounds: dict[str, ErrorBound] = {}
+    checks: list[AssumptionCheck] = []
+    worst_ratio, worst_pair = 0.0, None
+    for r, coupling in analysis.observers.items():
+        o: ObserverOptions = problem.design.observer_for(r)
+        starts = []
+        for i in coupling.estimators:
+            xi0 = float(np.max(np.abs(_initial_consensus_error(problem, analysis, i, r))))
+            rho0 = o.rho0 if o.rho0 is not None else (1.0 + o.margin) * xi0 + o.floor
+            funnels[(i, r)] = ObserverFunnel(i, r, float(rho0), o.floor, o.decay, xi0)
+            starts.append(rho0)
+            ratio = xi0 / rho0
+            if ratio >= worst_ratio:
+                worst_ratio, worst_pair = ratio, (i, r)
+        a = np.array(starts) - o.floor
+        n_r = problem.agent(r).n
+        bounds[r] = ErrorBound(
+            estimated=r,
+            scale=math.sqrt(n_r) / coupling.lambda_min,
+            quadratic=float(np.sum(a * a)),
+            linear=float(2.0 * o.floor * np.sum(a)),
+            constant=float(len(starts) * o.floor**2),
+            decay=o.decay,
+        )
+    if funnels:
+        i, r = worst_pair
+        checks.append(AssumptionCheck(
+            8, "observer initialisation |xi(0)| < rho(0)", worst_ratio < 1.0,
+            f"worst max_c |xi_{r}^{i}(0)| / rho_{r}^{i}(0) = {worst_ratio:.4g} (estimator {i} of agent {r})",
+            margin=1.0 - worst_ratio, time=0.0))
+    return funnels, bounds, checks
+
+
+def _tightening_for(literal, owner: str, estimated: set[str], problem: Problem, lipschitz_hint=None) -> Tightening:
+    form = form_of(literal)
+    negated = isinstance(literal, Negation)
+    used = [a for a in form.agents if a in estimated]
+    if not used:
+        return Tightening("none", 0.0, ())
+    if isinstance(form, (Ball, Relative)):
+        w = tuple((a, 1.0) for a in used)
+        if not form.squared:
+            return Tightening("lipschitz", 0.0, w)
+        return Tightening("radius_squared_outside" if negated else "radius_squared", form.radius, w)
+    if isinstance(form, Linear):
+        coef = dict(form.coefficients)
+        return Tightening("lipschitz", 0.0, tuple((a, float(np.linalg.norm(coef[a]))) for a in used))
+    if isinstance(form, General):
+        if form.lipschitz is None:
+            raise AssumptionError(
+                4, f"task of agent {owner}: predicate {literal.text!r} uses estimated states of "
+                   f"{', '.join(used)} and has no derivable tightening (no closed form, no Lipschitz constant)",
+                hint=_HINTS[4])
+        return Tightening("lipschitz", 0.0, tuple((a, float(form.lipschitz)) for a in used))
+    raise TypeError(form)
+
+
+def _literal_optimum(literal) -> float:
+    form = form_of(literal)
+    if isinstance(literal, Negation) or isinstance(form, Linear):
+        return math.inf
+    if isinstance(form, (Ball, Relative)):
+        return form.bound
+    if isinstance(form, General) and form.optimum is not None:
+        return form.optimum
+    return math.nan  # unknown: computed numerically
+
+
+def _symbolic_states(problem: Problem, agents):
+    return {a: ca.SX.sym(f"x_{n}", problem.agent(a).n) for n, a in enumerate(agents)}
+
+
+def _smooth_robustness_function(problem: Problem, literals, eta: float):
+    agents = []
+    for lit in literals:
+        for a in lit.agents:
+            if a not in agents:
+                agents.append(a)
+    states = _symbolic_states(problem, agents)
+    vals = ca.vertcat(*[literal_expression(lit, states) for lit in literals])
+    m = ca.mmin(vals)
+    smooth = m - ca.log(ca.sum1(ca.exp(-eta * (vals - m)))) / eta
+    xs = ca.vertcat(*[states[a] for a in agents])
+    return agents, xs, smooth
+
+
+def _numerical_optimum(problem: Problem, literals, eta: float, start: np.ndarray) -> float:
+    """rho^opt = sup of the smooth robustness, by IPOPT through CasADi's nlpsol (the closed form is unknown)."""
+    agents, xs, smooth = _smooth_robustness_function(problem, literals, eta)
+    solver = ca.nlpsol("rho_opt", "ipopt", {"x": xs, "f": -smooth},
+                       {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes", "ipopt.max_iter": 500})
+    best = -math.inf
+    rng = np.random.default_rng(0)
+    for attempt in range(4):
+        x0 = start if attempt == 0 else start + rng.normal(scale=1.0 + np.abs(start))
+        sol = solver(x0=x0)
+        val = -float(sol["f"])
+        if math.isfinite(val):
+            best = max(best, val)
+    return best
+
+
+def _evaluate_literal(problem: Problem, literal, values: Mapping[str, np.ndarray]) -> float:
+    agents = list(literal.agents)
+    states = _symbolic_states(problem, agents)
+    f = ca.Function("p", [states[a] for a in agents], [literal_expression(literal, states)])
+    return float(f(*[values[a] for a in agents]))
+
+
+def _task_design(problem, analysis, task, bounds, grid, explicit: TaskDesign):
+    eta = problem.design.smoothness
+    owner = task.agent
+    formula = task.formula
+    literals = formula.body.literals
+    p = len(literals)
+    slack = math.log(p) / eta
+    estimated = set(analysis.estimated_in_task[owner])
+    checks: list[AssumptionCheck] = []
+    tag = f"task of agent {owner}"
+
+    # Initial states as agent `owner` knows them: true states of communicating agents, its own estimates.
+    values = {}
+    for a in formula.body.agents:
+        values[a] = np.array(problem.initial_estimate(owner, a) if a in estimated else problem.agent(a).initial_state)
+    rho0_j = np.array([_evaluate_literal(problem, lit, values) for lit in literals])
+    rho0 = float(smooth_min_np(rho0_j, eta))
+
+    # Window and t*: G[a,b] -> t* = a, T_wdw = [a,b]; F[a,b] -> t* in [a,b] (default b), T_wdw = {t*};
+    # F[a,b]G[c,d] -> enforced as G[t*+c, t*+d] with t* in [a,b] (default b).
+    if isinstance(formula, Always):
+        t_star = formula.a if explicit.t_star is None else explicit.t_star
+        if not 0 <= t_star <= formula.a:
+            raise SpecError(f"{tag}: t_star {t_star:g} is outside [0, {formula.a:g}] for G[{formula.a:g},{formula.b:g}]")
+        wdw = (formula.a, formula.b)
+    elif isinstance(formula, Eventually):
+        t_star = formula.b if explicit.t_star is None else explicit.t_star
+        if not formula.a <= t_star <= formula.b:
+            raise SpecError(f"{tag}: t_star {t_star:g} is outside F[{formula.a:g},{formula.b:g}]")
+        wdw = (t_star, t_star)
+    else:
+        assert isinstance(formula, EventuallyAlways)
+        t1 = formula.b if explicit.t_star is None else explicit.t_star
+        if not formula.a <= t1 <= formula.b:
+            raise SpecError(f"{tag}: t_star {t1:g} is outside F[{formula.a:g},{formula.b:g}]")
+        t_star, wdw = t1 + formula.c, (t1 + formula.c, t1 + formula.d)
+
+    tightenings = [_tightening_for(lit, owner, estimated, problem) for lit in literals]
+    in_wdw = (grid >= wdw[0] - 1e-12) & (grid <= wdw[1] + 1e-12)
+    wdw_grid = grid[in_wdw] if np.any(in_wdw) else np.array([wdw[0]])
+    if wdw[1] > grid[-1]:
+        wdw_grid = np.concatenate([wdw_grid, np.linspace(max(wdw[0], grid[-1]), wdw[1], 200)])
+    rt_grid = np.array([tg.value(grid, bounds) for tg in tightenings])
+    rt_wdw = np.array([tg.value(wdw_grid, bounds) for tg in tightenings])
+    rt_inf = np.array([tg.value(np.array([1e6]), bounds)[0] for tg in tightenings])
+    rt_0 = rt_grid[:, 0]
+    worst_rt = rt_wdw.max(axis=1)
+
+    # rho^opt: closed form for one conjunct, otherwise the smooth sup by nlpsol.
+    opts_j = np.array([_literal_optimum(lit) for lit in literals])
+    if p == 1 and math.isfinite(opts_j[0]):
+        rho_opt = float(opts_j[0])
+    elif p == 1 and math.isinf(opts_j[0]):
+        rho_opt = math.inf
+    else:
+        start = np.concatenate([values[a] for a in _smooth_robustness_function(problem, literals, eta)[0]])
+        rho_opt = _numerical_optimum(problem, literals, eta, start)
+        if np.all(np.isinf(opts_j)):
+            rho_opt = max(rho_opt, 1e6)
+
+    # rho^max in (max(0, rho(0)), rho^opt); above the tightening in the window (Assumption 7).
+    need = max(0.0, rho0, float(worst_rt.max()) + slack)
+    if explicit.rho_max is not None:
+        rho_max = float(explicit.rho_max)
+        if not (max(0.0, rho0) < rho_max < rho_opt):
+            raise AssumptionError(
+                8, f"{tag}: explicit rho_max {rho_max:g} is not in (max(0, rho(0)) = {max(0.0, rho0):.4g}, "
+                   f"rho_opt = {rho_opt:.4g})", hint="choose rho_max inside that interval")
+    else:
+        if math.isfinite(rho_opt):
+            rho_max = problem.design.rho_max_fraction * rho_opt
+            if rho_max <= need:
+                # raise rho^max toward rho^opt (DESIGN.md: rho^max > rho(0) can fail)
+                rho_max = need + 0.5 * (rho_opt - need) if need < rho_opt else rho_opt
+        else:
+            rho_max = need + max(1.0, abs(need))
+
+    checks.append(AssumptionCheck(
+        7, f"{tag}: rho_max - max over T_wdw of rho^t > 0", bool(np.all(rho_max - worst_rt > 0)),
+        f"rho_max = {rho_max:.4g}, max rho^t over [{wdw[0]:g}, {wdw[1]:g}] = {worst_rt.max():.4g} "
+        f"(conjunct {int(np.argmax(worst_rt)) + 1})",
+        margin=float(rho_max - worst_rt.max()), time=float(wdw_grid[int(np.argmax(rt_wdw.max(axis=0)))])))
+
+    # Margin r: gamma must reach rho^max - r by t*, and stay above rho^t + ln(p)/eta forever (Gamma_psi > 0).
+    room = rho_max - np.maximum(worst_rt, rt_inf) - slack
+    if explicit.margin is not None:
+        margin = float(explicit.margin)
+        if not 0 < margin < rho_max:
+            raise AssumptionError(7, f"{tag}: explicit margin {margin:g} is not in (0, rho_max = {rho_max:.4g})",
+                                  hint=_HINTS[7])
+    else:
+        margin = problem.design.margin_fraction * float(max(room.min(), 0.0)) if room.min() > 0 else 0.0
+    conj: list[ConjunctDesign] = []
+    if explicit.conjuncts and len(explicit.conjuncts) != p:
+        raise SpecError(f"{tag}: design gives funnels for {len(explicit.conjuncts)} conjuncts, the task has {p}")
+    # Gamma_j(0): every conjunct starts with the same tightened width, so Gamma_psi(0) exceeds rho^max - rho(0).
+    width0 = (rho_max - rho0) * (1.0 + problem.design.initial_slack) + slack
+    for j, lit in enumerate(literals):
+        given = explicit.conjuncts[j] if explicit.conjuncts else None
+        tg = tightenings[j]
+        lower_inf = rt_inf[j] + slack
+        upper = rho_max - margin
+        g_inf = given.gamma_inf if given is not None and given.gamma_inf is not None else (
+            lower_inf + 0.5 * (upper - lower_inf) if upper > lower_inf else upper)
+        g0 = given.gamma0 if given is not None and given.gamma0 is not None else max(width0 + rt_0[j], g_inf)
+
+        def decay_for(g0: float) -> float:
+            if given is not None and given.decay is not None:
+                return float(given.decay)
+            if rho_max - g0 >= margin:
+                return 1.0
+            if t_star <= 0 or upper <= g_inf:
+                return math.inf
+            return 1.1 * math.log((g0 - g_inf) / (upper - g_inf)) / t_star
+
+        decay = decay_for(g0)
+        # gamma_j must stay above rho^t_j (+ ln(p)/eta) at every t, also while delta saturates the tightening
+        # (DESIGN.md, "Tightening beyond the radius"): widen gamma0 (the decay follows) until it does.
+        if given is None or given.gamma0 is None:
+            for _ in range(80):
+                if not math.isfinite(decay):
+                    break
+                width = exponential(grid, g0, g_inf, decay) - rt_grid[j]
+                if width.min() > slack + 1e-3 * max(1.0, abs(rho_max)):
+                    break
+                g0 *= 1.25
+                decay = decay_for(g0)
+        if not math.isfinite(decay):
+            checks.append(AssumptionCheck(
+                5, f"{tag}, conjunct {j + 1}: gamma can reach rho_max - r by t*", False,
+                f"t* = {t_star:g}, gamma_inf = {g_inf:.4g} >= rho_max - r = {upper:.4g}: no decay reaches the target",
+                margin=float(upper - g_inf), time=t_star))
+            decay = 1.0
+        funnel = ControlFunnel(float(g0), float(g_inf), float(decay))
+        conj.append(ConjunctDesign(
+            index=j, text=lit.text, estimated=tg.kind != "none",
+            estimated_agents=tuple(a for a, _ in tg.weights), tightening=tg, funnel=funnel,
+            rho_opt=float(opts_j[j]) if not math.isnan(opts_j[j]) else float(rho_opt),
+            initial_robustness=float(rho0_j[j]),
+            worst_delta=float(max((sum(w * bounds[a].value(wdw_grid) for a, w in tg.weights) if tg.weights
+                                   else np.zeros(1)).max(), 0.0)),
+            worst_tightening=float(worst_rt[j]),
+        ))
+        # rho^max - gamma_j(t*) >= r (task satisfaction from t*; gamma non-increasing covers the window)
+        reach = rho_max - funnel.value(t_star)
+        checks.append(AssumptionCheck(
+            7, f"{tag}, conjunct {j + 1}: rho_max - gamma(t*) >= r", bool(reach >= margin - 1e-12 and margin > 0),
+            f"rho_max - gamma(t* = {t_star:g}) = {float(reach):.4g}, r = {margin:.4g}", margin=float(reach - margin),
+            time=t_star))
+
+    td = AgentTaskDesign(
+        agent=owner, formula_text=task.text or formula.text, smoothness=eta, rho_max=float(rho_max),
+        rho_opt=float(rho_opt), t_star=float(t_star), window=wdw, margin=float(margin),
+        initial_robustness=rho0, conjuncts=tuple(conj))
+
+    # Assumption 5: Gamma_j(t) > 0 and Gamma_psi(t) > 0 over the horizon (and asymptotically).
+    far = np.concatenate([grid, [grid[-1] * 10 + 10.0, 1e6]])
+    gam = td.tightened_funnels(far, bounds)
+    gpsi = smooth_min_np(gam, eta)
+    worst = int(np.argmin(gpsi))
+    checks.append(AssumptionCheck(
+        5, f"{tag}: Gamma_psi(t) = smooth min_j (gamma_j - rho^t_j) > 0", bool(np.all(gpsi > 0)),
+        f"min Gamma_psi = {gpsi[worst]:.4g} at t = {far[worst]:.4g}"
+        + (f" (conjunct {int(np.argmin(gam[:, worst])) + 1} narrowest)" if p > 1 else ""),
+        margin=float(gpsi[worst]), time=float(far[worst])))
+
+    # Assumption 6 (i): concavity, checked exactly for ball / relative / linear forms.
+    kinds = []
+    concave: bool | None = True
+    for lit in literals:
+        form = form_of(lit)
+        if isinstance(form, Linear):
+            kinds.append("linear")
+        elif isinstance(form, (Ball, Relative)) and not isinstance(lit, Negation):
+            kinds.append("norm ball (concave)")
+        elif isinstance(form, (Ball, Relative)):
+            kinds.append("negated norm ball (not concave)")
+            concave = False
+        else:
+            kinds.append("general (assumed)")
+            if concave is not False:
+                concave = None
+    checks.append(AssumptionCheck(
+        6, f"{tag}: robustness concave (i); well-posedness (iii) assumed", concave,
+        "; ".join(kinds) + "; the smooth min of concave functions is concave"))
+
+    # Assumption 8 (first half): -Gamma_psi(0) < rho(0) - rho^max < 0.
+    g0 = float(td.tightened_funnel(np.array([0.0]), bounds)[0])
+    e0 = (rho0 - rho_max) / g0 if g0 > 0 else -math.inf
+    checks.append(AssumptionCheck(
+        8, f"{tag}: -Gamma_psi(0) < rho(0) - rho_max < 0", bool(-1.0 < e0 < 0.0),
+        f"e(0) = (rho(0) - rho_max) / Gamma_psi(0) = ({rho0:.4g} - {rho_max:.4g}) / {g0:.4g} = {e0:.4g}",
+        margin=float(min(e0 + 1.0, -e0)), time=0.0))
+    checks.append(AssumptionCheck(
+        4, f"{tag}: tightening rho^t exists for every estimated conjunct", True,
+        ", ".join(f"conjunct {c.index + 1}: {c.tightening.kind}" for c in conj)))
+    return td, checks
