@@ -1,0 +1,360 @@
+"""Per-agent symbolic laws in CasADi SX (Sections 2.5 and 4), with every number as a parameter.
+
+For each agent i three functions, whose inputs are exactly what agent i can know:
+
+- ``observer``  (eq. (observer dynamics)): t, its own estimates x_hat^i, its peers' estimates x_hat_r^l
+  (l in N_i^C cap N_r^{k-hop}) and the states x_r relayed by the neighbours that hear r
+  -> x_hat^i', observer normalized errors e_r^i;
+- ``task_terms`` (eq. (agent's input), the summands): t, x_i, the states of its communicating task neighbours, its
+  own estimates of its non-communicating task neighbours -> dRho^psi_i/dx_j Gamma_psi^-1 J eps for each
+  j in N_i^T cap N_i^C (i first), e^psi_i, rho_hat^psi_i, Gamma_psi_i;
+- ``input``: x_i and the terms received -> u_i = -g_i(x_i)^T sum terms.
+
+Plus the plant x' = f(x) + g(x) u + w of each dynamics model. Numbers (targets, radii, funnel parameters,
+error-bound coefficients) enter through a parameter vector ``p`` so agents of the same *structure* share one
+kernel (the structure key says when two agents have the same structure); :func:`observer_parameters` and
+:func:`task_parameters` pack the numbers of one agent in the kernel's order.
+"""
+from __future__ import annotations
+
+import hashlib
+from dataclasses import dataclass
+from typing import Mapping
+
+import casadi as ca
+import numpy as np
+
+from .design import AgentTaskDesign, Design
+from .stl import Ball, General, Linear, Negation, Relative, form_of, literal_expression
+
+
+@dataclass(frozen=True, eq=False)
+class Kernel:
+    """One CasADi function shared by every agent of one structure, and its parameter count."""
+
+    kind: str            # "observer" | "task" | "input" | "plant"
+    key: str             # structure key (hash)
+    function: ca.Function
+    n_params: int
+
+
+@dataclass(frozen=True, eq=False)
+class AgentLaws:
+    """The kernels one agent uses and its own numbers for them."""
+
+    agent: str
+    observer: Kernel | None
+    observer_params: np.ndarray
+    task: Kernel | None
+    task_params: np.ndarray
+    input: Kernel
+    plant: Kernel
+
+
+@dataclass(frozen=True, eq=False)
+class SystemLaws:
+    design: Design
+    agents: tuple[AgentLaws, ...]
+    kernels: tuple[Kernel, ...]  # distinct kernels, in first-use order
+
+    def of(self, agent: str) -> AgentLaws:
+        for a in self.agents:
+            if a.agent == agent:
+                return a
+        raise KeyError(agent)
+
+
+def _key(*parts) -> str:
+    return hashlib.sha256(repr(parts).encode()).hexdigest()[:16]
+
+
+# ----------------------------------------------------------------------------------------------------------
+# Observer (eq. (observer dynamics))
+# ----------------------------------------------------------------------------------------------------------
+def observer_layout(design: Design, i: str):
+    """[(r, n_r, number of peers, number of relays)] for each r in N_i^{k-hop}, in order."""
+    an = design.analysis
+    out = []
+    for r in an.khop_neighbors[i]:
+        inp = an.estimator_inputs[(i, r)]
+        out.append((r, design.problem.agent(r).n, len(inp.peers), len(inp.relays)))
+    return tuple(out)
+
+
+def observer_parameters(design: Design, i: str) -> np.ndarray:
+    """(rho0, rho_inf, decay) per estimated agent r, in N_i^{k-hop} order."""
+    vals = []
+    for r in design.analysis.khop_neighbors[i]:
+        f = design.observer_funnels[(i, r)]
+        vals += [f.rho0, f.rho_inf, f.decay]
+    return np.array(vals, dtype=float)
+
+
+def observer_gain(e, gain: str):
+    """J(e): the paper's printed ln(2/(1-e^2)) or the derivative of eps, 2/(1-e^2) (DESIGN.md, "Observer gain")."""
+    if gain == "derivative":
+        return 2.0 / (1.0 - e * e)
+    return ca.log(2.0 / (1.0 - e * e))
+
+
+def build_observer(layout, gain: str) -> Kernel:
+    n_hat = sum(n for _, n, _, _ in layout)
+    n_peer = sum(n * p for _, n, p, _ in layout)
+    n_relay = sum(n * q for _, n, _, q in layout)
+    t = ca.SX.sym("t")
+    xhat = ca.SX.sym("xhat", n_hat)
+    peers = ca.SX.sym("peer_estimates", n_peer)
+    relays = ca.SX.sym("relayed_states", n_relay)
+    par = ca.SX.sym("p", 3 * len(layout))
+    dots, errs = [], []
+    oh = op = oq = 0
+    for k, (_r, n, np_, nq) in enumerate(layout):
+        rho0, rho_inf, decay = par[3 * k], par[3 * k + 1], par[3 * k + 2]
+        rho = (rho0 - rho_inf) * ca.exp(-decay * t) + rho_inf          # rho_r^i(t)
+        own = xhat[oh:oh + n]
+        xi = ca.SX.zeros(n)                                            # xi_r^i, per coordinate
+        for l in range(np_):
+            xi += own - peers[op + l * n: op + (l + 1) * n]
+        for q in range(nq):
+            xi += own - relays[oq + q * n: oq + (q + 1) * n]
+        e = xi / rho
+        eps = ca.log((1.0 + e) / (1.0 - e))
+        jac = observer_gain(e, gain)
+        dots.append(-jac * eps / rho)
+        errs.append(e)
+        oh += n
+        op += n * np_
+        oq += n * nq
+    f = ca.Function(
+        "observer", [t, xhat, peers, relays, par],
+        [ca.vertcat(*dots) if dots else ca.SX(0, 1), ca.vertcat(*errs) if errs else ca.SX(0, 1)],
+        ["t", "xhat", "peer_estimates", "relayed_states", "p"], ["xhat_dot", "observer_error"],
+        {"cse": True})
+    return Kernel("observer", _key("observer", layout, gain), f, 3 * len(layout))
+
+
+# ----------------------------------------------------------------------------------------------------------
+# Task terms (Section 3 and eq. (agent's input))
+# ----------------------------------------------------------------------------------------------------------
+def task_roles(design: Design, i: str):
+    """The agents of i's task by role: (communicated task neighbours incl. i, i first; estimated ones)."""
+    an = design.analysis
+    comm = tuple([i] + [j for j in an.term_targets[i] if j != i])
+    est = an.estimated_in_task[i]
+    return comm, est
+
+
+def _literal_numbers(lit) -> list[float]:
+    form = form_of(lit)
+    if isinstance(form, Ball):
+        return [*form.center, form.bound]
+    if isinstance(form, Relative):
+        return [*form.offset, form.bound]
+    if isinstance(form, Linear):
+        return [v for _a, coef in form.coefficients for v in coef] + [form.offset]
+    return []
+
+
+def task_parameters(design: Design, i: str) -> np.ndarray:
+    """Numbers of agent i's task kernel: rho_max, eta; per conjunct its predicate numbers, (gamma0, gamma_inf,
+    decay), its tightening radius and weights; per estimated agent its error-bound coefficients."""
+    td = design.tasks[i]
+    task = design.problem.task_of(i)
+    vals = [td.rho_max, td.smoothness]
+    for lit, cd in zip(task.formula.body.literals, td.conjuncts):
+        vals += _literal_numbers(lit)
+        vals += [cd.funnel.gamma0, cd.funnel.gamma_inf, cd.funnel.decay]
+        if cd.tightening.kind != "none":
+            if cd.tightening.kind.startswith("radius"):
+                vals.append(cd.tightening.radius)
+            vals += [w for _a, w in cd.tightening.weights]
+    for r in design.analysis.estimated_in_task[i]:
+        b = design.error_bounds[r]
+        vals += [b.scale, b.quadratic, b.linear, b.constant, b.decay]
+    return np.array(vals, dtype=float)
+
+
+def _task_signature(design: Design, i: str):
+    task = design.problem.task_of(i)
+    td = design.tasks[i]
+    comm, est = task_roles(design, i)
+    roles = {a: ("c", k) for k, a in enumerate(comm)}
+    roles.update({a: ("e", k) for k, a in enumerate(est)})
+    dims = tuple(design.problem.agent(a).n for a in comm) + tuple(design.problem.agent(a).n for a in est)
+    lits = []
+    for lit, cd in zip(task.formula.body.literals, td.conjuncts):
+        form = form_of(lit)
+        extra = ()
+        if isinstance(form, General):
+            extra = (form.function.serialize(),)
+        elif isinstance(form, (Ball, Relative)):
+            extra = (form.squared,)
+        lits.append((type(form).__name__, isinstance(lit, Negation), tuple(roles[a] for a in form.agents), extra,
+                     cd.tightening.kind, tuple(roles[a] for a, _w in cd.tightening.weights)))
+    return (dims, len(comm), len(est), tuple(lits))
+
+
+def _numbers_symbols(lit, par, pos, dims_of):
+    """Symbols that replace the literal's numbers, read from the parameter vector at ``pos``."""
+    form = form_of(lit)
+    if isinstance(form, Ball):
+        n = dims_of(form.agent)
+        return {"center": par[pos:pos + n], "bound": par[pos + n]}, pos + n + 1
+    if isinstance(form, Relative):
+        n = dims_of(form.agent)
+        return {"offset": par[pos:pos + n], "bound": par[pos + n]}, pos + n + 1
+    if isinstance(form, Linear):
+        coefs = []
+        for a, _c in form.coefficients:
+            n = dims_of(a)
+            coefs.append(par[pos:pos + n])
+            pos += n
+        return {"coefficients": coefs, "b": par[pos]}, pos + 1
+    return {}, pos
+
+
+def smooth_min_sx(values: ca.SX, eta) -> ca.SX:
+    """-(1/eta) ln sum_j exp(-eta v_j) with the max-shift (exact for one value)."""
+    if values.numel() == 1:
+        return values
+    m = ca.mmin(values)
+    return m - ca.log(ca.sum1(ca.exp(-eta * (values - m)))) / eta
+
+
+def build_task(design: Design, i: str) -> Kernel:
+    problem = design.problem
+    task = problem.task_of(i)
+    td: AgentTaskDesign = design.tasks[i]
+    comm, est = task_roles(design, i)
+    dims = {a: problem.agent(a).n for a in (*comm, *est)}
+    t = ca.SX.sym("t")
+    x_own = ca.SX.sym("x_own", dims[i])
+    x_nb = ca.SX.sym("x_neighbors", sum(dims[a] for a in comm[1:]))
+    x_est = ca.SX.sym("xhat_task", sum(dims[a] for a in est))
+    states = {i: x_own}
+    o = 0
+    for a in comm[1:]:
+        states[a] = x_nb[o:o + dims[a]]
+        o += dims[a]
+    o = 0
+    for a in est:
+        states[a] = x_est[o:o + dims[a]]
+        o += dims[a]
+
+    sig = _task_signature(design, i)
+    n_par = len(task_parameters(design, i))
+    par = ca.SX.sym("p", n_par)
+    rho_max, eta = par[0], par[1]
+    pos = 2
+    rhos, gammas, tight_specs = [], [], []
+    for lit, cd in zip(task.formula.body.literals, td.conjuncts):
+        nums, pos = _numbers_symbols(lit, par, pos, dims.__getitem__)
+        rhos.append(literal_expression(lit, states, nums))
+        g0, ginf, decay = par[pos], par[pos + 1], par[pos + 2]
+        pos += 3
+        gammas.append((g0 - ginf) * ca.exp(-decay * t) + ginf)     # gamma_j(t)
+        radius = None
+        if cd.tightening.kind.startswith("radius"):
+            radius = par[pos]
+            pos += 1
+        weights = []
+        for a, _w in cd.tightening.weights:
+            weights.append((a, par[pos]))
+            pos += 1
+        tight_specs.append((cd.tightening.kind, radius, weights))
+    deltas = {}
+    for a in est:
+        scale, quad, lin, const, decay = (par[pos + k] for k in range(5))
+        pos += 5
+        ex = ca.exp(-decay * t)
+        deltas[a] = scale * ca.sqrt(quad * ex * ex + lin * ex + const)  # delta_r(t)
+    assert pos == n_par, (pos, n_par)
+    tightened = []
+    for gamma, (kind, radius, weights) in zip(gammas, tight_specs):
+        if kind == "none":
+            rt = 0
+        else:
+            d = 0
+            for a, w in weights:
+                d = d + w * deltas[a]
+            if kind == "radius_squared":
+                rt = radius**2 - ca.fmax(radius - d, 0) ** 2
+            elif kind == "radius_squared_outside":
+                rt = 2 * radius * d + d * d
+            else:
+                rt = d
+        tightened.append(gamma - rt)                                 # Gamma_j = gamma_j - rho^t_j
+    robustness = smooth_min_sx(ca.vertcat(*rhos), eta)              # rho_hat^psi (smooth conjunction)
+    funnel = smooth_min_sx(ca.vertcat(*tightened), eta)             # Gamma_psi
+    e = (robustness - rho_max) / funnel                              # e^psi
+    eps = ca.log(-(e + 1.0) / e)                                     # eps^psi = T(e)
+    jac = -1.0 / (e * (e + 1.0))                                     # J^psi
+    scale = jac * eps / funnel
+    terms = [ca.gradient(robustness, states[a]) * scale for a in comm]
+    f = ca.Function(
+        "task_terms", [t, x_own, x_nb, x_est, par],
+        [ca.vertcat(*terms), e, robustness, funnel],
+        ["t", "x_own", "x_neighbors", "xhat_task", "p"], ["terms", "funnel_error", "robustness", "tightened_funnel"],
+        {"cse": True})
+    return Kernel("task", _key("task", sig), f, n_par)
+
+
+# ----------------------------------------------------------------------------------------------------------
+# Input (eq. (agent's input)) and plant (eq. (agent's dynamic))
+# ----------------------------------------------------------------------------------------------------------
+def _model_key(agent) -> str:
+    return _key(agent.drift.serialize(), agent.input_matrix.serialize())
+
+
+def build_input(agent, n_sources: int) -> Kernel:
+    x = ca.SX.sym("x_own", agent.n)
+    terms = ca.SX.sym("terms_in", agent.n * n_sources)
+    total = ca.SX.zeros(agent.n)
+    for k in range(n_sources):
+        total += terms[k * agent.n:(k + 1) * agent.n]
+    u = -ca.mtimes(agent.input_matrix(x).T, total)
+    f = ca.Function("input", [x, terms], [u], ["x_own", "terms_in"], ["u"], {"cse": True})
+    return Kernel("input", _key("input", _model_key(agent), n_sources), f, 0)
+
+
+def build_plant(agent) -> Kernel:
+    x = ca.SX.sym("x", agent.n)
+    u = ca.SX.sym("u", agent.m)
+    w = ca.SX.sym("w", agent.n)
+    xdot = agent.drift(x) + ca.mtimes(agent.input_matrix(x), u) + w
+    f = ca.Function("plant", [x, u, w], [xdot], ["x", "u", "w"], ["xdot"], {"cse": True})
+    return Kernel("plant", _key("plant", _model_key(agent)), f, 0)
+
+
+def build_laws(design: Design) -> SystemLaws:
+    """The kernels of every agent, each built once per structure."""
+    cache: dict[tuple, Kernel] = {}
+    order: list[Kernel] = []
+
+    def shared(sig, make) -> Kernel:
+        if sig not in cache:
+            k = make()
+            cache[sig] = k
+            order.append(k)
+        return cache[sig]
+
+    problem, an = design.problem, design.analysis
+    agents = []
+    for a in problem.agents:
+        i = a.id
+        obs = None
+        if an.khop_neighbors[i]:
+            layout = observer_layout(design, i)
+            obs = shared(("observer", layout, design.gain), lambda: build_observer(layout, design.gain))
+        task = None
+        if i in design.tasks:
+            sig = _task_signature(design, i)
+            task = shared(("task", sig), lambda: build_task(design, i))
+        n_src = len(an.term_sources[i])
+        mk = _model_key(a)
+        inp = shared(("input", mk, n_src), lambda: build_input(a, n_src))
+        plant = shared(("plant", mk), lambda: build_plant(a))
+        agents.append(AgentLaws(
+            agent=i, observer=obs, observer_params=observer_parameters(design, i) if obs else np.zeros(0),
+            task=task, task_params=task_parameters(design, i) if task else np.zeros(0), input=inp, plant=plant))
+    return SystemLaws(design=design, agents=tuple(agents), kernels=tuple(order))
