@@ -64,6 +64,51 @@ class SystemLaws:
         raise KeyError(agent)
 
 
+@dataclass(frozen=True)
+class Layout:
+    """Where everything lives in the stacked closed-loop state z = [x_1..x_N, xhat^1..xhat^N] and the outputs.
+
+    Shared by the generated simulation, the CasADi stacked right-hand side and the Python wrappers.
+    """
+
+    agents: tuple[str, ...]
+    x_offset: Mapping[str, int]
+    xhat_offset: Mapping[str, int]
+    estimates: Mapping[tuple[str, str], int]  # (estimator, estimated) -> offset in z
+    u_offset: Mapping[str, int]
+    tasks: tuple[str, ...]
+    n_x: int
+    n_z: int
+    n_u: int
+    n_w: int
+    n_obs: int
+    work: int = 0
+
+
+def make_layout(design: Design) -> Layout:
+    problem, an = design.problem, design.analysis
+    agents = problem.agent_ids
+    n_of = {a.id: a.n for a in problem.agents}
+    x_off, off = {}, 0
+    for a in agents:
+        x_off[a] = off
+        off += n_of[a]
+    n_x = off
+    xh_off, est_off = {}, {}
+    for a in agents:
+        xh_off[a] = off
+        for r in an.khop_neighbors[a]:
+            est_off[(a, r)] = off
+            off += n_of[r]
+    u_off, uo = {}, 0
+    for a in problem.agents:
+        u_off[a.id] = uo
+        uo += a.m
+    tasks = tuple(a for a in agents if a in design.tasks)
+    return Layout(agents=agents, x_offset=x_off, xhat_offset=xh_off, estimates=est_off, u_offset=u_off,
+                  tasks=tasks, n_x=n_x, n_z=off, n_u=uo, n_w=n_x, n_obs=off - n_x)
+
+
 def _key(*parts) -> str:
     return hashlib.sha256(repr(parts).encode()).hexdigest()[:16]
 

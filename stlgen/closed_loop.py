@@ -1,0 +1,147 @@
+"""The whole closed loop as one CasADi function: z' = F(t, z, w), from the per-agent kernels with the same routing as
+the generated simulation. Used by the step-size guard (eigenvalues of dF/dz) and as the strongest no-codegen peer
+in the benchmarks (CasADi's own ``mapaccum`` RK4). Not used by the compiled path.
+"""
+from __future__ import annotations
+
+import math
+import warnings
+from dataclasses import dataclass
+
+import casadi as ca
+import numpy as np
+
+from .laws import SystemLaws, make_layout, task_roles
+
+
+def stacked_rhs(laws: SystemLaws) -> ca.Function:
+    """F(t, z, w) -> (dz, u, e_tasks): the closed loop of every agent (eqs. (agent's dynamic), (observer dynamics),
+    (agent's input)), messages routed as in the generated simulation."""
+    design = laws.design
+    problem, an = design.problem, design.analysis
+    lay = make_layout(design)
+    n_of = {a.id: a.n for a in problem.agents}
+    t = ca.SX.sym("t")
+    z = ca.SX.sym("z", lay.n_z)
+    w = ca.SX.sym("w", lay.n_x)
+
+    def x(a):
+        return z[lay.x_offset[a]:lay.x_offset[a] + n_of[a]]
+
+    def xhat(i, r):
+        o = lay.estimates[(i, r)]
+        return z[o:o + n_of[r]]
+
+    dz = [None] * lay.n_z
+    received = {a: [None] * len(an.term_sources[a]) for a in lay.agents}
+    errors = []
+    for al in laws.agents:
+        i = al.agent
+        if al.observer is not None:
+            peers, relays, own = [], [], []
+            for r in an.khop_neighbors[i]:
+                inp = an.estimator_inputs[(i, r)]
+                own.append(xhat(i, r))
+                peers += [xhat(l, r) for l in inp.peers]
+                relays += [x(r) for _l in inp.relays]
+            out = al.observer.function(t, ca.vertcat(*own), ca.vertcat(*peers) if peers else ca.SX(0, 1),
+                                       ca.vertcat(*relays) if relays else ca.SX(0, 1), al.observer_params)
+            o = lay.xhat_offset[i]
+            for k in range(out[0].numel()):
+                dz[o + k] = out[0][k]
+        if al.task is not None:
+            comm, est = task_roles(design, i)
+            nb = [x(b) for b in comm[1:]]
+            es = [xhat(i, r) for r in est]
+            out = al.task.function(t, x(i), ca.vertcat(*nb) if nb else ca.SX(0, 1),
+                                   ca.vertcat(*es) if es else ca.SX(0, 1), al.task_params)
+            terms, e = out[0], out[1]
+            errors.append(e)
+            o = 0
+            for b in comm:
+                received[b][an.term_sources[b].index(i)] = terms[o:o + n_of[b]]
+                o += n_of[b]
+    us = []
+    for al in laws.agents:
+        i = al.agent
+        terms_in = ca.vertcat(*received[i]) if received[i] else ca.SX(0, 1)
+        u = al.input.function(x(i), terms_in)
+        us.append(u)
+        xdot = al.plant.function(x(i), u, w[lay.x_offset[i]:lay.x_offset[i] + n_of[i]])
+        for k in range(n_of[i]):
+            dz[lay.x_offset[i] + k] = xdot[k]
+    return ca.Function("closed_loop", [t, z, w], [ca.vertcat(*dz), ca.vertcat(*us), ca.vertcat(*errors)],
+                       ["t", "z", "w"], ["dz", "u", "e"])
+
+
+def initial_state(design) -> np.ndarray:
+    """z(0): true initial states, then every estimator's initial estimates (Layout order)."""
+    problem, an = design.problem, design.analysis
+    parts = [np.array(a.initial_state, dtype=float) for a in problem.agents]
+    for a in problem.agent_ids:
+        for r in an.khop_neighbors[a]:
+            parts.append(np.array(problem.initial_estimate(a, r), dtype=float))
+    return np.concatenate(parts) if parts else np.zeros(0)
+
+
+def rk4_stability_limit(eigenvalues: np.ndarray) -> float:
+    """Largest h with |R(h lambda)| <= 1 for every eigenvalue, R(s) = 1 + s + s^2/2 + s^3/6 + s^4/24 (classic RK4)."""
+    lam = np.asarray(eigenvalues, dtype=complex)
+    lam = lam[np.abs(lam) > 1e-12]
+    if lam.size == 0:
+        return math.inf
+
+    lam = lam[lam.real <= 0]  # growing modes of the plant itself are no step-size question
+    if lam.size == 0:
+        return math.inf
+
+    def stable(h):
+        s = h * lam
+        r = 1 + s + s**2 / 2 + s**3 / 6 + s**4 / 24
+        return bool(np.all(np.abs(r) <= 1 + 1e-12))
+
+    hi = 3.0 / np.max(np.abs(lam))
+    lo = 0.0
+    if stable(hi):
+        return hi
+    for _ in range(60):
+        mid = 0.5 * (lo + hi)
+        if stable(mid):
+            lo = mid
+        else:
+            hi = mid
+    return lo
+
+
+@dataclass(frozen=True)
+class StepSizeCheck:
+    stiffness: float     # max |lambda| of dF/dz at t = 0
+    limit: float         # RK4 stability limit for those eigenvalues
+    dt: float
+    ok: bool
+
+    @property
+    def suggested_dt(self) -> float:
+        return 0.5 * self.limit
+
+
+def check_step_size(laws: SystemLaws, dt: float, *, max_states: int = 3000, warn: bool = True) -> StepSizeCheck | None:
+    """Eigenvalues of the closed-loop Jacobian at t = 0 against RK4's stability region (DESIGN.md, "Step size").
+
+    Returns None (no check) for more than ``max_states`` states, where a dense eigen-decomposition is too costly.
+    """
+    lay = make_layout(laws.design)
+    if lay.n_z > max_states:
+        return None
+    f = stacked_rhs(laws)
+    t, z, w = ca.SX.sym("t"), ca.SX.sym("z", lay.n_z), ca.SX.sym("w", lay.n_x)
+    jac = ca.Function("closed_loop_jacobian", [t, z, w], [ca.jacobian(f(t, z, w)[0], z)])
+    a = np.array(jac(0.0, initial_state(laws.design), np.zeros(lay.n_x)))
+    eig = np.linalg.eigvals(a)
+    limit = rk4_stability_limit(eig)
+    check = StepSizeCheck(float(np.max(np.abs(eig))) if eig.size else 0.0, float(limit), dt, dt <= limit)
+    if warn and not check.ok:
+        warnings.warn(
+            f"dt = {dt:g} exceeds RK4's stability limit {limit:.3g} for the closed-loop Jacobian at t = 0 "
+            f"(stiffness {check.stiffness:.3g} 1/s); suggested dt <= {check.suggested_dt:.3g}", stacklevel=2)
+    return check

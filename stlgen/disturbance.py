@@ -1,0 +1,72 @@
+"""Disturbances w(t) in Python, drawn exactly as the generated C draws them (Assumption 1 (iii): bounded).
+
+The uniform disturbance uses SplitMix64 (Steele, Lea & Flood 2014) as a counter-based generator: component k of
+hold interval h is ``splitmix64(splitmix64(splitmix64(seed) ^ h) ^ k)``, its top 53 bits scaled to [0, 1) and
+mapped to [-bound, bound]. With no hold interval h is the step index, so the draws depend on dt; with a hold
+interval they do not.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from .model import Disturbance
+
+MASK = (1 << 64) - 1
+
+
+def splitmix64(x: int) -> int:
+    x = (x + 0x9E3779B97F4A7C15) & MASK
+    x = ((x ^ (x >> 30)) * 0xBF58476D1CE4E5B9) & MASK
+    x = ((x ^ (x >> 27)) * 0x94D049BB133111EB) & MASK
+    return x ^ (x >> 31)
+
+
+def hold_index(step: int, dt: float, hold: float | None) -> int:
+    if hold is None:
+        return step
+    return int(math.floor(step * dt / hold + 1e-9))
+
+
+def uniform_draw(seed: int, index: int, n: int, bound: float) -> np.ndarray:
+    base = splitmix64(splitmix64(seed) ^ (index & MASK))
+    out = np.empty(n)
+    for k in range(n):
+        r = splitmix64(base ^ k)
+        out[k] = bound * (2.0 * ((r >> 11) * 2.0**-53) - 1.0)
+    return out
+
+
+class DisturbanceSource:
+    """w for every component of every agent (agent order), as the C simulation applies it."""
+
+    def __init__(self, disturbance: Disturbance, agents, seed: int | None = None):
+        self.d = disturbance
+        self.seed = disturbance.seed if seed is None else seed
+        self.agents = tuple(agents)
+        self.n = sum(a.n for a in self.agents)
+        self._cache: tuple[int, np.ndarray] | None = None
+        self._expr = None
+        if disturbance.kind == "expression":
+            import casadi as ca
+
+            t = ca.SX.sym("t")
+            parts = []
+            for a in self.agents:
+                fn = disturbance.expressions.get(a.id)
+                parts.append(fn(t) if fn is not None else ca.SX.zeros(a.n))
+            self._expr = ca.Function("w", [t], [ca.vertcat(*parts)])
+
+    def __call__(self, t: float, step: int, dt: float) -> np.ndarray:
+        kind = self.d.kind
+        if kind == "none":
+            return np.zeros(self.n)
+        if kind == "uniform":
+            h = hold_index(step, dt, self.d.hold)
+            if self._cache is None or self._cache[0] != h:
+                self._cache = (h, uniform_draw(self.seed, h, self.n, self.d.bound))
+            return self._cache[1]
+        if kind == "sinusoidal":
+            return self.d.bound * np.sin(self.d.frequency * t + np.arange(self.n, dtype=float))
+        return np.array(self._expr(t)).reshape(-1)
