@@ -75,9 +75,10 @@ def sim_cdef(code: GeneratedCode) -> str:
 typedef struct {{ int status; long step; double t; int agent; int index; double value; long saved; }} {p}_outcome;
 int {p}_simulate(double dt, long steps, long save_every, int method, unsigned long long seed,
                  const double *z0, double *t_out, double *z_out, double *u_out, double *w_out,
-                 double *diag_out, double *obs_out, double *work, {p}_outcome *outcome);
+                 double *diag_out, double *obs_out, const double *observer_p, const double *task_p,
+                 double *work, {p}_outcome *outcome);
 int {p}_rhs(double t, const double *z, const double *w, double *dz, double *u, double *diag,
-            double *obs, double *work, {p}_outcome *outcome);
+            double *obs, const double *observer_p, const double *task_p, double *work, {p}_outcome *outcome);
 void {p}_disturbance(double t, long step, double dt, unsigned long long seed, double *w);
 """
 

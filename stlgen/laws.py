@@ -403,3 +403,22 @@ def build_laws(design: Design) -> SystemLaws:
             agent=i, observer=obs, observer_params=observer_parameters(design, i) if obs else np.zeros(0),
             task=task, task_params=task_parameters(design, i) if task else np.zeros(0), input=inp, plant=plant))
     return SystemLaws(design=design, agents=tuple(agents), kernels=tuple(order))
+
+
+def parameter_tables(laws: SystemLaws) -> tuple[np.ndarray, np.ndarray]:
+    """The simulation's OBSERVER_P and TASK_P tables: every agent's observer numbers (agent order), then every
+    tasked agent's task numbers (agent order), as the generated simulation lays them out."""
+    obs = [al.observer_params for al in laws.agents]
+    task = [al.task_params for al in laws.agents if al.task is not None]
+    return (np.concatenate(obs) if obs else np.zeros(0), np.concatenate(task) if task else np.zeros(0))
+
+
+def same_structure(a: SystemLaws, b: SystemLaws) -> bool:
+    """Whether two designs use the same kernels agent by agent (so one build serves both)."""
+    if len(a.agents) != len(b.agents):
+        return False
+    for x, y in zip(a.agents, b.agents):
+        for kx, ky in ((x.observer, y.observer), (x.task, y.task), (x.input, y.input), (x.plant, y.plant)):
+            if (kx is None) != (ky is None) or (kx is not None and kx.key != ky.key):
+                return False
+    return True

@@ -21,7 +21,7 @@ from .build import BuiltModule
 from .closed_loop import initial_state
 from .design import Design
 from .errors import SimulationError
-from .laws import make_layout
+from .laws import SystemLaws, make_layout
 
 METHODS = {"euler": 1, "rk2": 2, "rk4": 4}
 STATUS = {0: "ok", 1: "funnel_violation", 2: "funnel_violation", 3: "not_finite", 4: "kernel_failed",
@@ -138,9 +138,13 @@ def describe_violation(design: Design, status: int, t: float, agent_index: int, 
 
 
 def run_compiled(design: Design, built: BuiltModule, *, dt: float | None = None, t_end: float | None = None,
-                 save_every: int | None = None, method: str | None = None, seed: int | None = None
-                 ) -> SimulationResult:
-    """Run the generated simulation in one C call (classic RK4 by default)."""
+                 save_every: int | None = None, method: str | None = None, seed: int | None = None,
+                 parameters: "SystemLaws | None" = None) -> SimulationResult:
+    """Run the generated simulation in one C call (classic RK4 by default).
+
+    ``parameters``: the laws of another design of the same structure (e.g. other initial states); their numbers
+    are passed to the compiled code instead of the built-in tables, so nothing is recompiled. ``design`` must then
+    be that other design (its initial states and bounds are used)."""
     sim = design.problem.simulation
     dt = sim.dt if dt is None else float(dt)
     t_end = sim.t_end if t_end is None else float(t_end)
@@ -165,13 +169,22 @@ def run_compiled(design: Design, built: BuiltModule, *, dt: float | None = None,
     obs = np.zeros((n_s, max(lay.n_obs, 1)))
     work = np.zeros(lay.work)
     out = ffi.new(f"{p}_outcome *")
+    obs_p = task_p = ffi.NULL
+    keep = []
+    if parameters is not None:
+        from .laws import parameter_tables
+
+        tables = [np.ascontiguousarray(a, dtype=float) for a in parameter_tables(parameters)]
+        keep = [np.concatenate([a, [0.0]]) for a in tables]
+        obs_p = ffi.cast("double *", ffi.from_buffer(keep[0]))
+        task_p = ffi.cast("double *", ffi.from_buffer(keep[1]))
 
     def ptr(a):
         return ffi.cast("double *", ffi.from_buffer(a))
 
     start = time.perf_counter()
     getattr(lib, f"{p}_simulate")(dt, steps, save_every, METHODS[method], seed % (1 << 64), ptr(z0), ptr(t), ptr(z),
-                                  ptr(u), ptr(w), ptr(diag), ptr(obs), ptr(work), out)
+                                  ptr(u), ptr(w), ptr(diag), ptr(obs), obs_p, task_p, ptr(work), out)
     wall = time.perf_counter() - start
     saved = int(out.saved)
     status = int(out.status)

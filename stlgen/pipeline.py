@@ -1,0 +1,55 @@
+"""The pipeline, one stage after the other (spec -> analysis -> design -> laws -> C -> build -> simulate -> verify),
+with the wall time of each stage. Each function takes the previous stage's value; nothing reaches back."""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from .analysis import Analysis, analyse
+from .build import BuiltModule, build
+from .codegen import GeneratedCode, generate
+from .design import Design, design
+from .laws import SystemLaws, build_laws
+from .model import Problem
+
+
+@dataclass
+class Timings:
+    """Seconds per stage, in the order they ran."""
+
+    stages: dict = field(default_factory=dict)
+
+    def measure(self, name, fn, *args, **kwargs):
+        start = time.perf_counter()
+        value = fn(*args, **kwargs)
+        self.stages[name] = self.stages.get(name, 0.0) + time.perf_counter() - start
+        return value
+
+
+@dataclass(frozen=True, eq=False)
+class Compiled:
+    problem: Problem
+    analysis: Analysis
+    design: Design
+    laws: SystemLaws
+    code: GeneratedCode
+    built: BuiltModule | None
+
+
+def load(path: str | Path) -> Problem:
+    from .spec import load_spec
+
+    return load_spec(path)
+
+
+def compile_problem(problem: Problem, *, timings: Timings | None = None, do_build: bool = True,
+                    profile: str = "strict", cache_dir=None, embedded: bool | None = None) -> Compiled:
+    """check -> design -> laws -> generate (-> build)."""
+    tm = timings if timings is not None else Timings()
+    an = tm.measure("check", analyse, problem)
+    dz = tm.measure("design", design, problem, an)
+    laws = tm.measure("laws", build_laws, dz)
+    code = tm.measure("generate", generate, laws, embedded=embedded)
+    built = tm.measure("build", build, code, profile=profile, cache_dir=cache_dir) if do_build else None
+    return Compiled(problem, an, dz, laws, code, built)
