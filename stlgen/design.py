@@ -245,7 +245,10 @@ def design(problem: Problem, analysis: Analysis, *, strict: bool = True) -> Desi
     if strict:
         for c in result.assumptions:
             if c.holds is False:
-                raise AssumptionError(c.number, c.detail, hint=_HINTS.get(c.number))
+                where = ""
+                if c.margin is not None:
+                    where = f"; margin {c.margin:.4g}" + (f" at t = {c.time:.4g}" if c.time is not None else "")
+                raise AssumptionError(c.number, f"{c.title}: {c.detail}{where}", hint=_HINTS.get(c.number))
     return result
 
 
@@ -526,10 +529,16 @@ def _task_design(problem, analysis, task, bounds, grid, explicit: TaskDesign):
         ))
         # rho^max - gamma_j(t*) >= r (task satisfaction from t*; gamma non-increasing covers the window)
         reach = rho_max - funnel.value(t_star)
-        checks.append(AssumptionCheck(
-            7, f"{tag}, conjunct {j + 1}: rho_max - gamma(t*) >= r", bool(reach >= margin - 1e-12 and margin > 0),
-            f"rho_max - gamma(t* = {t_star:g}) = {float(reach):.4g}, r = {margin:.4g}", margin=float(reach - margin),
-            time=t_star))
+        if margin > 0:
+            checks.append(AssumptionCheck(
+                7, f"{tag}, conjunct {j + 1}: rho_max - gamma(t*) >= r", bool(reach >= margin - 1e-12),
+                f"rho_max - gamma(t* = {t_star:g}) = {float(reach):.4g}, r = {margin:.4g}",
+                margin=float(reach - margin), time=t_star))
+        elif room[j] <= 0:
+            checks.append(AssumptionCheck(
+                7, f"{tag}, conjunct {j + 1} ({lit.text!r}): room for a margin r > 0", False,
+                f"rho_max - max(rho^t over T_wdw, rho^t(inf)) - ln(p)/eta = {float(room[j]):.4g} <= 0",
+                margin=float(room[j]), time=t_star))
 
     td = AgentTaskDesign(
         agent=owner, formula_text=task.text or formula.text, smoothness=eta, rho_max=float(rho_max),
@@ -544,7 +553,8 @@ def _task_design(problem, analysis, task, bounds, grid, explicit: TaskDesign):
     checks.append(AssumptionCheck(
         5, f"{tag}: Gamma_psi(t) = smooth min_j (gamma_j - rho^t_j) > 0", bool(np.all(gpsi > 0)),
         f"min Gamma_psi = {gpsi[worst]:.4g} at t = {far[worst]:.4g}"
-        + (f" (conjunct {int(np.argmin(gam[:, worst])) + 1} narrowest)" if p > 1 else ""),
+        + (f" (conjunct {int(np.argmin(gam[:, worst])) + 1}, {literals[int(np.argmin(gam[:, worst]))].text!r}, "
+           "narrowest)" if p > 1 else ""),
         margin=float(gpsi[worst]), time=float(far[worst])))
 
     # Assumption 6 (i): concavity, checked exactly for ball / relative / linear forms.

@@ -1,0 +1,69 @@
+"""``stlgen demo``: the paper's case study (Section 5) end to end, check -> design -> generate -> build ->
+simulate (compiled) -> verify -> figures, everything written under one folder."""
+from __future__ import annotations
+
+import json
+import time
+from importlib import resources
+from pathlib import Path
+
+from .codegen import write
+from .pipeline import Timings, compile_problem
+from .simulate import run_compiled, save
+from .verify import verify
+
+
+def example_path() -> Path:
+    """examples/zaccherini2025.yaml of the source tree, or the copy installed with the package."""
+    here = Path(__file__).resolve().parent.parent / "examples" / "zaccherini2025.yaml"
+    if here.is_file():
+        return here
+    return Path(str(resources.files("stlgen").joinpath("examples/zaccherini2025.yaml")))
+
+
+def run_demo(out_dir: str | Path, *, spec: str | Path | None = None, echo=print) -> bool:
+    """Run the whole pipeline; True iff every task is satisfied and the observer bound held."""
+    from .closed_loop import check_step_size
+    from .figures import funnel_figures, paper_figures
+    from .spec import load_spec
+
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    tm = Timings()
+    spec_path = Path(spec) if spec is not None else example_path()
+    problem = tm.measure("load", load_spec, spec_path)
+    comp = compile_problem(problem, timings=tm)
+    write(comp.code, out / "generated")
+    guard = check_step_size(comp.laws, problem.simulation.dt, warn=False)
+    result = tm.measure("simulate", run_compiled, comp.design, comp.built)
+    ver = tm.measure("verify", verify, comp.design, result)
+    report = {**result.report(), **ver.as_dict(), "spec": str(spec_path), "timings_s": dict(tm.stages),
+              "design": comp.design.as_dict(),
+              "step_size_guard": None if guard is None else {"stiffness_t0": guard.stiffness, "rk4_limit": guard.limit,
+                                                              "dt": guard.dt, "ok": bool(guard.ok)}}
+    save(result, out, report)
+    start = time.perf_counter()
+    figs = paper_figures(comp.design, result, ver, out / "figures")
+    figs += funnel_figures(comp.design, result, out / "figures")
+    tm.stages["figures"] = time.perf_counter() - start
+
+    echo(f"stlgen demo: {problem.name} ({len(problem.agents)} agents, k = {comp.analysis.k}, "
+         f"{len(comp.laws.kernels)} kernels) -> {out}")
+    echo(f"simulation: {result.status}, {result.steps_done} RK4 steps of dt = {result.dt:g} in "
+         f"{result.wall_time_s * 1e3:.1f} ms ({result.wall_time_s / max(result.steps_done, 1) * 1e6:.2f} us/step)")
+    if result.violation:
+        echo("  " + result.violation["message"])
+    echo(f"observer: max ||x~||/delta = {ver.observer_max_ratio:.4f} ({'< 1, bound held' if ver.observer_ok else 'VIOLATED'})")
+    for tv in ver.tasks:
+        if tv.min_robustness is None:
+            echo(f"task of agent {tv.agent}: NOT satisfied ({tv.reason})")
+            continue
+        conj = ", ".join(f"{c.min_robustness:.3f}{'*' if c.estimated else ''}" for c in tv.conjuncts)
+        echo(f"task of agent {tv.agent}: {'satisfied' if tv.satisfied else 'NOT satisfied'}, robustness "
+             f"{tv.min_robustness:.4f} at t = {tv.t_min:.3f}; conjunct minima on [{tv.window[0]:g}, {tv.window[1]:g}]: "
+             f"{conj}")
+    echo("  (* = conjunct uses estimated states)")
+    echo("timings: " + ", ".join(f"{k} {v:.3f} s" for k, v in tm.stages.items()))
+    echo(f"wrote {out / 'report.json'}, {out / 'trajectory.npz'}, {len(figs)} figures, generated C in {out / 'generated'}")
+    (out / "timings.json").write_text(json.dumps(tm.stages, indent=2) + "\n")
+    return ver.satisfied
