@@ -49,35 +49,36 @@ WARNING_FLAGS = ("-std=c99", "-Wall", "-Wextra", "-Werror", "-pedantic")
 
 
 def c_identifier(text: str, *, standalone: bool = True) -> str:
-    """A safe C identifier for ``text``: ASCII letters, digits and '_' kept, anything else escaped as _xHH_.
+    """A safe C identifier for ``text``: ASCII letters and digits kept, anything else escaped as xHH between
+    single underscores (runs of underscores folded, none at either end, as CasADi requires of function names).
 
     ``standalone`` names (not preceded by a prefix) that start with a digit get an ``n`` in front; C keywords
-    get a trailing ``_``. The mapping is injective on strings without the escape pattern itself; callers check
-    collisions anyway.
+    get a ``kw_`` in front. Two texts can map to the same identifier (``a b`` and ``a_x20_b``): callers check
+    collisions.
     """
     out = []
     for ch in str(text):
-        if ch.isascii() and (ch.isalnum() or ch == "_"):
+        if ch.isascii() and ch.isalnum():
             out.append(ch)
+        elif ch == "_":
+            out.append("_")
         else:
             out.append(f"_x{ord(ch):x}_")
-    s = "".join(out) or "_"
+    s = re.sub(r"_+", "_", "".join(out)).strip("_") or "n"
     if standalone and s[0].isdigit():
         s = "n" + s
     if s in C_KEYWORDS:
-        s += "_"
+        s = "kw_" + s
     return s
 
 
+_COMMENT_SAFE = frozenset("abcdefghijklmnopqrstuvwxyzABCDEFGHIJKLMNOPQRSTUVWXYZ0123456789 _-.,:;()[]{}+=<>^!&|~#%@$'")
+
+
 def c_comment(text: str) -> str:
-    """Text safe inside a C block comment: printable ASCII only, no comment terminator, no line breaks."""
-    out = []
-    for ch in str(text):
-        if ch.isascii() and ch.isprintable():
-            out.append(ch)
-        else:
-            out.append(f"\\u{ord(ch):04x}")
-    return "".join(out).replace("*/", "* /").replace("/*", "/ *").replace("??", "? ?")
+    """Text safe inside a C block comment or string: letters, digits, space and harmless punctuation kept,
+    anything else (``*``, ``/``, quotes, backslashes, non-ASCII, line breaks) written as \\uXXXX."""
+    return "".join(ch if ch in _COMMENT_SAFE else f"\\u{ord(ch):04x}" for ch in str(text))
 
 
 def c_number(value) -> str:
@@ -162,7 +163,7 @@ def _kernel_source(kc: KernelCode, cname: str) -> str:
     gen.add(renamed)
     text = gen.dump()
     # CasADi's bodies ignore some of the standard arguments; say so, so -Wextra -Werror accepts the file.
-    text = _CASADI_FN.sub(r"\1  (void)iw; (void)w; (void)mem;\n", text)
+    text = _CASADI_FN.sub(r"\1  (void)arg; (void)res; (void)iw; (void)w; (void)mem;\n", text)
     text = _RELEASE.sub(r"\1  (void)mem;\n", text)
     return text
 
