@@ -53,10 +53,24 @@ agents:
 # every stated fact: clusters V_1 = {1, 2, 3} and V_2 = {4, 5}, agent 2 hears neither 4 nor 5, and k = 3.
 communication: [[1, 2], [1, 3], [2, 3], [3, 4], [4, 5]]
 
-# x_hat_r^i(0): each estimator starts its estimates at its own initial state (Assumption 8 sets the observer's
-# initial funnel rho_r^i(0) from them).
+# x_hat_r^i(0): every agent estimates all of its 3-hop neighbours (ten estimators; only agent 2's estimates of 4
+# and 5 enter a task). Each starts 0.5 away from the truth (in a different direction). The observer's initial
+# funnel rho_r^i(0) is set from these (Assumption 8). The k-hop PPSO's gain is 1/rho: with rho(0) much larger than
+# ~1.5 at decay 10 no double-precision run can follow the funnel (DESIGN.md, "Observer speed"), so initial
+# estimates that start far from the truth need a slower observer.
 initial_estimates:
   default: own
+  explicit:
+    - {estimator: 1, estimated: 4, value: [6.46, -2.81]}
+    - {estimator: 1, estimated: 5, value: [4.94, 4.5]}
+    - {estimator: 2, estimated: 4, value: [5.51, -2.93]}
+    - {estimator: 2, estimated: 5, value: [4.8, 3.54]}
+    - {estimator: 3, estimated: 5, value: [5.39, 3.68]}
+    - {estimator: 4, estimated: 1, value: [-3.59, 5.29]}
+    - {estimator: 4, estimated: 2, value: [-6.17, -1.53]}
+    - {estimator: 5, estimated: 1, value: [-4.5, 4.96]}
+    - {estimator: 5, estimated: 2, value: [-6.1, -2.49]}
+    - {estimator: 5, estimated: 3, value: [0.45, -5.22]}
 
 # w_i(t): "a random disturbance with w_{i,1}, w_{i,2} in [-6, 6]" (Section 5); reproducible draws, held over
 # each integration step (hold: null), so they depend on dt.

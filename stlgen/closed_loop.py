@@ -115,20 +115,41 @@ def rk4_stability_limit(eigenvalues: np.ndarray) -> float:
 
 @dataclass(frozen=True)
 class StepSizeCheck:
-    stiffness: float     # max |lambda| of dF/dz at t = 0
-    limit: float         # RK4 stability limit for those eigenvalues
+    stiffness: float        # max |lambda| of dF/dz at t = 0
+    limit: float            # RK4 stability limit for those eigenvalues
+    observer_stiffness: float  # observer linearised at e = 0 on its floor rho_inf (the late, narrow funnel)
+    observer_limit: float
     dt: float
-    ok: bool
+
+    @property
+    def ok(self) -> bool:
+        return self.dt <= min(self.limit, self.observer_limit)
 
     @property
     def suggested_dt(self) -> float:
-        return 0.5 * self.limit
+        return 0.5 * min(self.limit, self.observer_limit)
+
+
+#: |R(h lambda)| <= 1 of classic RK4 on the negative real axis for h |lambda| <= this
+RK4_REAL_AXIS = 2.785293563405282
+
+
+def observer_floor_stiffness(design) -> float:
+    """max_r lambda_max(M_r) * d(J eps)/de|_{e=0} / rho_inf^2: the observer's stiffness once its funnel sits on
+    its floor (it grows as 1/rho^2; 2 ln 2 for the printed gain, 4 for the derivative gain)."""
+    slope = 2.0 * math.log(2.0) if design.gain == "printed" else 4.0
+    worst = 0.0
+    for r, coupling in design.analysis.observers.items():
+        lam_max = float(np.max(np.linalg.eigvalsh(np.array(coupling.matrix))))
+        floor = min(f.rho_inf for (i, q), f in design.observer_funnels.items() if q == r)
+        worst = max(worst, slope * lam_max / floor**2)
+    return worst
 
 
 def check_step_size(laws: SystemLaws, dt: float, *, max_states: int = 3000, warn: bool = True) -> StepSizeCheck | None:
-    """Eigenvalues of the closed-loop Jacobian at t = 0 against RK4's stability region (DESIGN.md, "Step size").
-
-    Returns None (no check) for more than ``max_states`` states, where a dense eigen-decomposition is too costly.
+    """Step-size guard (DESIGN.md, "Step size"): eigenvalues of the closed-loop Jacobian at t = 0 against RK4's
+    stability region, and the observer's stiffness on its floor (the funnels narrow with time, so t = 0 alone
+    is optimistic). Returns None (no check) for more than ``max_states`` states.
     """
     lay = make_layout(laws.design)
     if lay.n_z > max_states:
@@ -139,9 +160,12 @@ def check_step_size(laws: SystemLaws, dt: float, *, max_states: int = 3000, warn
     a = np.array(jac(0.0, initial_state(laws.design), np.zeros(lay.n_x)))
     eig = np.linalg.eigvals(a)
     limit = rk4_stability_limit(eig)
-    check = StepSizeCheck(float(np.max(np.abs(eig))) if eig.size else 0.0, float(limit), dt, dt <= limit)
+    obs = observer_floor_stiffness(laws.design)
+    obs_limit = RK4_REAL_AXIS / obs if obs > 0 else math.inf
+    check = StepSizeCheck(float(np.max(np.abs(eig))) if eig.size else 0.0, float(limit), obs, obs_limit, dt)
     if warn and not check.ok:
         warnings.warn(
-            f"dt = {dt:g} exceeds RK4's stability limit {limit:.3g} for the closed-loop Jacobian at t = 0 "
-            f"(stiffness {check.stiffness:.3g} 1/s); suggested dt <= {check.suggested_dt:.3g}", stacklevel=2)
+            f"dt = {dt:g} exceeds RK4's stability limit: {limit:.3g} for the closed-loop Jacobian at t = 0 "
+            f"(stiffness {check.stiffness:.3g} 1/s), {obs_limit:.3g} for the observers on their floor "
+            f"(stiffness {obs:.3g} 1/s); suggested dt <= {check.suggested_dt:.3g}", stacklevel=2)
     return check

@@ -117,7 +117,12 @@ def _environment() -> jinja2.Environment:
 
 
 def _load_template(name: str) -> str:
-    return resources.files("stlgen.templates").joinpath(name).read_text(encoding="utf-8")
+    """A template from the installed package data (``stlgen.templates``), or from the source tree's
+    ``templates/`` when stlgen is imported from a checkout without being installed."""
+    try:
+        return resources.files("stlgen.templates").joinpath(name).read_text(encoding="utf-8")
+    except ModuleNotFoundError:
+        return (Path(__file__).resolve().parent.parent / "templates" / name).read_text(encoding="utf-8")
 
 
 def preamble(name: str) -> str:

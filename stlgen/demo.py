@@ -18,7 +18,7 @@ def example_path() -> Path:
     here = Path(__file__).resolve().parent.parent / "examples" / "zaccherini2025.yaml"
     if here.is_file():
         return here
-    return Path(str(resources.files("stlgen").joinpath("examples/zaccherini2025.yaml")))
+    return Path(str(resources.files("stlgen.examples").joinpath("zaccherini2025.yaml")))
 
 
 def run_demo(out_dir: str | Path, *, spec: str | Path | None = None, echo=print) -> bool:
@@ -39,8 +39,10 @@ def run_demo(out_dir: str | Path, *, spec: str | Path | None = None, echo=print)
     ver = tm.measure("verify", verify, comp.design, result)
     report = {**result.report(), **ver.as_dict(), "spec": str(spec_path), "timings_s": dict(tm.stages),
               "design": comp.design.as_dict(),
-              "step_size_guard": None if guard is None else {"stiffness_t0": guard.stiffness, "rk4_limit": guard.limit,
-                                                              "dt": guard.dt, "ok": bool(guard.ok)}}
+              "step_size_guard": None if guard is None else {
+                  "stiffness_t0": guard.stiffness, "rk4_limit_t0": guard.limit,
+                  "observer_floor_stiffness": guard.observer_stiffness, "rk4_limit_observer": guard.observer_limit,
+                  "dt": guard.dt, "suggested_dt": guard.suggested_dt, "ok": bool(guard.ok)}}
     save(result, out, report)
     start = time.perf_counter()
     figs = paper_figures(comp.design, result, ver, out / "figures")

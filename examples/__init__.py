@@ -1,0 +1,1 @@
+"""Example specifications (package data of stlgen, installed as stlgen.examples)."""
