@@ -84,7 +84,9 @@ def test_example_settings(example):
     assert (s.t_end, s.dt, s.save_every, s.method) == (2.5, 1e-4, 10, "rk4")
     assert example.design.smoothness == 2.0
     assert (example.design.observer.decay, example.design.observer.floor) == (10.0, 0.02)
-    assert example.default_estimate == "own" and example.initial_estimates == {}
+    assert example.default_estimate == "own"
+    assert len(example.initial_estimates) == 10                     # every estimator of the case study
+    assert example.initial_estimates[("2", "4")] == (5.51, -2.93)   # 0.5 from x_4(0) = (6, -3)
 
 
 # ----------------------------------------------------------------------------------------------------------
