@@ -257,7 +257,8 @@ _HINTS = {
     5: "make the observer faster (design.observer.decay) or its floor smaller, or widen gamma (gamma_inf, gamma0)",
     6: "use concave predicates (balls, relative balls, half-spaces); negations of balls are not concave",
     7: "lower the observer floor / raise its decay so delta is smaller in the window, or raise rho_max toward rho_opt",
-    8: "check the initial states and estimates, or give larger gamma0 / observer rho0",
+    8: "check the initial states and estimates (start the estimates closer to the truth or lower the observer "
+       "decay), or give larger gamma0 / observer rho0",
 }
 
 
@@ -299,6 +300,29 @@ def _observer_design(problem: Problem, analysis: Analysis):
             constant=float(len(starts) * o.floor**2),
             decay=o.decay,
         )
+    # Numerical feasibility (not one of the paper's assumptions): the PPSO corrects at most about
+    # lambda_max(M_r) J(e) eps(e) / rho per unit time; with |e| kept below 0.99 that must beat the funnel's own
+    # shrinking l (rho0 - rho_inf) at t = 0, or no double-precision run can follow it (DESIGN.md, observer speed).
+    speed_ratio, speed_pair = math.inf, None
+    e_max = 0.99
+    j_eps = math.log(2.0 / (1.0 - e_max**2)) * math.log((1.0 + e_max) / (1.0 - e_max))
+    for r, coupling in analysis.observers.items():
+        lam_max = float(np.max(np.linalg.eigvalsh(np.array(coupling.matrix))))
+        for i in coupling.estimators:
+            f = funnels[(i, r)]
+            need = f.decay * max(f.rho0 - f.rho_inf, 0.0)
+            if need <= 0:
+                continue
+            ratio = lam_max * j_eps / f.rho0 / need
+            if ratio < speed_ratio:
+                speed_ratio, speed_pair = ratio, (i, r)
+    if speed_pair is not None:
+        i, r = speed_pair
+        checks.append(AssumptionCheck(
+            8, "observer can follow its funnel at t = 0 (numerical feasibility)", speed_ratio > 1.0,
+            f"estimator {i} of agent {r}: correction speed lambda_max(M) J eps / rho0 at |e| = 0.99 is "
+            f"{speed_ratio:.3g} x the funnel's shrink rate decay (rho0 - rho_inf) (rho0 = {funnels[speed_pair].rho0:.4g})",
+            margin=speed_ratio - 1.0, time=0.0))
     if funnels:
         i, r = worst_pair
         checks.append(AssumptionCheck(
