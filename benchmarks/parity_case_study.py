@@ -1,0 +1,160 @@
+"""Parity and speed of the two backends on the paper's case study (Section 5) over the full horizon.
+
+    /work/venv/bin/python benchmarks/parity_case_study.py [--dt 1e-4] [--t-end 2.5] [--spec examples/zaccherini2025.yaml]
+
+Runs the compiled C simulation (``stlgen.simulate.run_compiled``) and the independent sympy/numpy reference
+(``stlgen.reference.run_reference``) with the same settings, prints the maximum absolute differences over all
+samples of x, x_hat and u (and of w, e^psi, the observer errors), the wall times and their ratio, and writes
+``benchmarks/results/parity_case_study.json``.
+
+The problem is read from ``examples/zaccherini2025.yaml`` through :func:`stlgen.spec.load_spec` when that module is
+available; otherwise the same case study is built inline with the Python API.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+DEFAULT_SPEC = ROOT / "examples" / "zaccherini2025.yaml"
+OUT = ROOT / "benchmarks" / "results" / "parity_case_study.json"
+
+
+def inline_case_study():
+    """The case study through the Python API (the same numbers as examples/zaccherini2025.yaml)."""
+    import casadi as ca
+
+    from stlgen import stl
+    from stlgen.model import (DesignOptions, Disturbance, ObserverOptions, Problem, SimulationSettings, Task,
+                              make_agent)
+
+    agents = []
+    x0s = {"1": [-4, 5], "2": [-6, -2], "3": [0, -5], "4": [6, -3], "5": [5, 4]}
+    for i in "12345":
+        x = ca.SX.sym("x", 2)
+        f = [x[0] + 2 * x[1] + 0.6 * ca.atan(x[0]) + 0.3 * ca.tanh(0.8 * x[1]),
+             3 * x[0] + 4 * x[1] + 0.5 * ca.sin(0.7 * x[0] + 0.2 * x[1]) + 0.4 * ca.atan(0.5 * x[1])]
+        g = [[ca.cos(0.5 * x[1]), -ca.sin(0.5 * x[1])], [ca.sin(0.5 * x[1]), ca.cos(0.5 * x[1])]]
+        agents.append(make_agent(i, f, g, x, x0s[i], ("p1", "p2"), "paper"))
+
+    def near(a, b, c):
+        return stl.near(a, b, c, squared=True, dimension=2)
+
+    tasks = (Task("1", stl.always(1, 2, stl.ball("1", [0, 2], 7), near("1", "2", 26.75), near("1", "3", 70.05))),
+             Task("2", stl.always(1, 2, near("2", "3", 26.75), near("2", "4", 70.05), near("2", "5", 70.05))),
+             Task("3", stl.always(1, 2, stl.ball("3", [-1.175, -1.618], 7, squared=True))),
+             Task("4", stl.always(1, 2, near("4", "5", 26.75))),
+             Task("5", stl.always(1, 2, stl.ball("5", [1.9, 0.618], 7, squared=True))))
+    return Problem(
+        "zaccherini2025", tuple(agents), (("1", "2"), ("1", "3"), ("2", "3"), ("3", "4"), ("4", "5")), tasks,
+        disturbance=Disturbance("uniform", 6.0, 1, hold=None),
+        simulation=SimulationSettings(t_end=2.5, dt=1e-4, save_every=10, method="rk4"),
+        design=DesignOptions(smoothness=2.0, observer=ObserverOptions(decay=10.0, floor=0.02)),
+        source="inline (benchmarks/parity_case_study.py)")
+
+
+def load_problem(spec: Path):
+    try:
+        from stlgen.spec import load_spec
+    except ImportError:
+        return inline_case_study(), "inline Python API (stlgen.spec not available)"
+    return load_spec(spec), str(spec.relative_to(ROOT) if spec.is_relative_to(ROOT) else spec)
+
+
+def max_abs(a, b) -> float:
+    return max((float(np.max(np.abs(a[k] - b[k]))) if a[k].size else 0.0 for k in a), default=0.0)
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--spec", type=Path, default=DEFAULT_SPEC)
+    ap.add_argument("--dt", type=float, default=1e-4)
+    ap.add_argument("--t-end", type=float, default=2.5)
+    ap.add_argument("--save-every", type=int, default=None)
+    ap.add_argument("--method", default=None)
+    ap.add_argument("--out", type=Path, default=OUT)
+    ap.add_argument("--no-progress", action="store_true")
+    args = ap.parse_args(argv)
+
+    from stlgen.analysis import analyse
+    from stlgen.build import build
+    from stlgen.codegen import generate
+    from stlgen.design import design
+    from stlgen.laws import build_laws
+    from stlgen.reference import ReferenceLaws, run_reference
+    from stlgen.simulate import run_compiled
+
+    problem, source = load_problem(args.spec)
+    d = design(problem, analyse(problem))
+    t0 = time.perf_counter()
+    laws = build_laws(d)
+    with tempfile.TemporaryDirectory(prefix="stlgen-parity-") as cache:
+        built = build(generate(laws), cache_dir=cache)
+        c_prepare = time.perf_counter() - t0
+        kw = dict(dt=args.dt, t_end=args.t_end, save_every=args.save_every, method=args.method)
+        c = run_compiled(d, built, **kw)
+    t0 = time.perf_counter()
+    ref_laws = ReferenceLaws(d)
+    r_prepare = time.perf_counter() - t0
+    r = run_reference(d, progress=not args.no_progress, laws=ref_laws, **kw)
+
+    n = min(c.t.size, r.t.size)
+
+    def cut(m):
+        return {k: v[:n] for k, v in m.items()}
+
+    diffs = {
+        "x": max_abs(cut(r.x), cut(c.x)),
+        "xhat": max_abs(cut(r.xhat), cut(c.xhat)),
+        "u": max_abs(cut(r.u), cut(c.u)),
+        "w": max_abs(cut(r.w), cut(c.w)),
+        "e": max_abs(cut(r.e), cut(c.e)),
+        "observer_error": max_abs(cut(r.observer_error), cut(c.observer_error)),
+        "robustness_estimated": max_abs(cut(r.robustness_estimated), cut(c.robustness_estimated)),
+        "tightened_funnel": max_abs(cut(r.tightened_funnel), cut(c.tightened_funnel)),
+    }
+    u_scale = max(float(np.max(np.abs(v))) for v in c.u.values())
+    steps = max(c.steps_done, 1)
+    result = {
+        "problem": problem.name,
+        "source": source,
+        "dt": c.dt, "t_end": c.t_end, "method": c.method, "seed": c.seed, "steps": c.steps,
+        "samples": int(n),
+        "status": {"c": c.status, "reference": r.status},
+        "steps_done": {"c": c.steps_done, "reference": r.steps_done},
+        "max_abs_difference": diffs,
+        "max_abs_u": u_scale,
+        "wall_time_s": {"c": c.wall_time_s, "reference": r.wall_time_s,
+                        "c_prepare": c_prepare, "reference_prepare": r_prepare},
+        "per_step_us": {"c": 1e6 * c.wall_time_s / steps, "reference": 1e6 * r.wall_time_s / max(r.steps_done, 1)},
+        "ratio_reference_over_c": r.wall_time_s / c.wall_time_s if c.wall_time_s > 0 else None,
+        "machine": {"python": sys.version.split()[0], "platform": platform.platform(),
+                    "cpus": os.cpu_count(), "build_flags": list(built.flags)},
+        "violation": {"c": c.violation, "reference": r.violation},
+    }
+    print(f"case study from {source}: dt = {c.dt:g}, t_end = {c.t_end:g}, {c.steps} {c.method} steps, "
+          f"{n} samples")
+    print(f"status: C {c.status}, reference {r.status}")
+    for k, v in diffs.items():
+        print(f"  max |reference - C| {k:22s} {v:.3e}")
+    print(f"  (max |u| = {u_scale:.3g})")
+    print(f"wall time: C {c.wall_time_s:.4f} s ({result['per_step_us']['c']:.2f} us/step), reference "
+          f"{r.wall_time_s:.2f} s ({result['per_step_us']['reference']:.0f} us/step), ratio "
+          f"{result['ratio_reference_over_c']:.0f}x; preparation: C {c_prepare:.2f} s (laws + codegen + gcc), "
+          f"reference {r_prepare:.2f} s (sympy)")
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text(json.dumps(result, indent=2, sort_keys=True, default=str) + "\n")
+    print(f"wrote {args.out}")
+    return 0 if c.status == r.status else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
