@@ -29,13 +29,21 @@ def hold_index(step: int, dt: float, hold: float | None) -> int:
     return int(math.floor(step * dt / hold + 1e-9))
 
 
+def _splitmix64_array(x: np.ndarray) -> np.ndarray:
+    """splitmix64 on a uint64 array (numpy's uint64 arithmetic wraps modulo 2^64, as C's does)."""
+    with np.errstate(over="ignore"):
+        x = x + np.uint64(0x9E3779B97F4A7C15)
+        x = (x ^ (x >> np.uint64(30))) * np.uint64(0xBF58476D1CE4E5B9)
+        x = (x ^ (x >> np.uint64(27))) * np.uint64(0x94D049BB133111EB)
+        return x ^ (x >> np.uint64(31))
+
+
 def uniform_draw(seed: int, index: int, n: int, bound: float) -> np.ndarray:
-    base = splitmix64(splitmix64(seed) ^ (index & MASK))
-    out = np.empty(n)
-    for k in range(n):
-        r = splitmix64(base ^ k)
-        out[k] = bound * (2.0 * ((r >> 11) * 2.0**-53) - 1.0)
-    return out
+    """Component k of hold interval ``index``: bound (2 u - 1), u = top 53 bits of
+    splitmix64(splitmix64(splitmix64(seed) ^ index) ^ k) / 2^53."""
+    base = np.uint64(splitmix64(splitmix64(seed) ^ (index & MASK)))
+    r = _splitmix64_array(base ^ np.arange(n, dtype=np.uint64))
+    return bound * (2.0 * ((r >> np.uint64(11)).astype(np.float64) * 2.0**-53) - 1.0)
 
 
 class DisturbanceSource:
