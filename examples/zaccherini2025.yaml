@@ -53,8 +53,10 @@ agents:
 # every stated fact: clusters V_1 = {1, 2, 3} and V_2 = {4, 5}, agent 2 hears neither 4 nor 5, and k = 3.
 communication: [[1, 2], [1, 3], [2, 3], [3, 4], [4, 5]]
 
-# x_hat_r^i(0): every agent estimates all of its 3-hop neighbours (ten estimators; only agent 2's estimates of 4
-# and 5 enter a task). Each starts 0.5 away from the truth (in a different direction). The observer's initial
+# x_hat_r^i(0): the paper's k-hop sets give ten estimators; only agent 2's estimates of 4 and 5 enter a task, so
+# by default (design: observer_scope: task) stlgen runs the observers of agents 4 and 5 only, by all their 3-hop
+# estimators (1, 2 for agent 4; 1, 2, 3 for agent 5), which the consensus couples; `observer_scope: all` runs all
+# ten. Each estimate starts 0.5 away from the truth (in a different direction). The observer's initial
 # funnel rho_r^i(0) is set from these (Assumption 8). The k-hop PPSO's gain is 1/rho: with rho(0) much larger than
 # ~1.5 at decay 10 no double-precision run can follow the funnel (DESIGN.md, "Observer speed"), so initial
 # estimates that start far from the truth need a slower observer.

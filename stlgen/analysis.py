@@ -79,6 +79,7 @@ class Analysis:
     comm_neighbors: Mapping[str, tuple[str, ...]]
     task_neighbors: Mapping[str, tuple[str, ...]]
     khop_neighbors: Mapping[str, tuple[str, ...]]
+    estimates: Mapping[str, tuple[str, ...]]
     estimated_in_task: Mapping[str, tuple[str, ...]]
     term_targets: Mapping[str, tuple[str, ...]]
     term_sources: Mapping[str, tuple[str, ...]]
@@ -91,8 +92,8 @@ class Analysis:
 
     @property
     def estimator_pairs(self) -> tuple[tuple[str, str], ...]:
-        """Every (estimator i, estimated r), r in N_i^{k-hop}, in agent order."""
-        return tuple((i, r) for i in self.agents for r in self.khop_neighbors[i])
+        """Every (estimator i, estimated r) that runs an observer, in agent order."""
+        return tuple((i, r) for i in self.agents for r in self.estimates[i])
 
     def as_dict(self) -> dict:
         return {
@@ -106,6 +107,7 @@ class Analysis:
                     "communication_neighbors": list(self.comm_neighbors[i]),
                     "task_neighbors": list(self.task_neighbors[i]),
                     "khop_neighbors": list(self.khop_neighbors[i]),
+                    "estimates": list(self.estimates[i]),
                     "estimated_in_task": list(self.estimated_in_task[i]),
                 }
                 for i in self.agents
@@ -178,11 +180,17 @@ def analyse(problem: Problem) -> Analysis:
     # N_i^{k-hop}: agents at communication distance 2..k (DESIGN.md: the shortest-distance reading).
     khop = {i: _ordered([j for j in agents if 2 <= hops.get((i, j), 10**9) <= k], order) for i in agents}
 
+    # Which agents are estimated: those some task needs (observer_scope "task"), with every k-hop estimator of
+    # them since the consensus error couples them; or every k-hop neighbour ("all", as the paper states it).
+    needed = {r for i in agents for r in estimated_in_task[i]}
+    scope_all = problem.design.observer_scope == "all"
+    estimates = {i: tuple(r for r in khop[i] if scope_all or r in needed) for i in agents}
+
     # Observer coupling per estimated agent r.
     observers: dict[str, ObserverCoupling] = {}
     inputs: dict[tuple[str, str], EstimatorInputs] = {}
     for r in agents:
-        ests = tuple(i for i in agents if r in khop[i])
+        ests = tuple(i for i in agents if r in estimates[i])
         if not ests:
             continue
         idx = {i: n for n, i in enumerate(ests)}
@@ -217,6 +225,7 @@ def analyse(problem: Problem) -> Analysis:
         comm_neighbors=comm_nb,
         task_neighbors=task_nb,
         khop_neighbors=khop,
+        estimates=estimates,
         estimated_in_task=estimated_in_task,
         term_targets=term_targets,
         term_sources=term_sources,

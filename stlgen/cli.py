@@ -64,6 +64,7 @@ def _print_analysis(problem, an) -> None:
     for i in an.agents:
         click.echo(f"agent {i}: N^C = {{{', '.join(an.comm_neighbors[i])}}}  N^T = {{{', '.join(an.task_neighbors[i])}}}"
                    f"  N^{an.k}-hop = {{{', '.join(an.khop_neighbors[i])}}}"
+                   + (f"  estimates: {{{', '.join(an.estimates[i])}}}" if an.estimates[i] != an.khop_neighbors[i] else "")
                    + (f"  estimated in task: {{{', '.join(an.estimated_in_task[i])}}}" if an.estimated_in_task[i] else ""))
     for r, c in an.observers.items():
         click.echo(f"estimated agent {r}: estimators {{{', '.join(c.estimators)}}}, lambda_min(M_{r}) = {c.lambda_min:.6g}")

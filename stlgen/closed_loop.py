@@ -39,7 +39,7 @@ def stacked_rhs(laws: SystemLaws) -> ca.Function:
         i = al.agent
         if al.observer is not None:
             peers, relays, own = [], [], []
-            for r in an.khop_neighbors[i]:
+            for r in an.estimates[i]:
                 inp = an.estimator_inputs[(i, r)]
                 own.append(xhat(i, r))
                 peers += [xhat(l, r) for l in inp.peers]
@@ -79,7 +79,7 @@ def initial_state(design) -> np.ndarray:
     problem, an = design.problem, design.analysis
     parts = [np.array(a.initial_state, dtype=float) for a in problem.agents]
     for a in problem.agent_ids:
-        for r in an.khop_neighbors[a]:
+        for r in an.estimates[a]:
             parts.append(np.array(problem.initial_estimate(a, r), dtype=float))
     return np.concatenate(parts) if parts else np.zeros(0)
 

@@ -260,7 +260,7 @@ def generate(laws: SystemLaws, *, embedded: bool | None = None) -> GeneratedCode
         tab["RELAY_START"].append(len(tab["RELAY_INDEX"]))
         tab["OBSERVER_P_START"].append(len(tab["OBSERVER_P"]))
         p0, q0 = len(tab["PEER_INDEX"]), len(tab["RELAY_INDEX"])
-        for r in an.khop_neighbors[a]:
+        for r in an.estimates[a]:
             inp = an.estimator_inputs[(a, r)]
             for l in inp.peers:
                 tab["PEER_INDEX"] += [est_off[(l, r)] + c for c in range(n_of[r])]
@@ -297,7 +297,7 @@ def generate(laws: SystemLaws, *, embedded: bool | None = None) -> GeneratedCode
     tab["TERMS_IN_START"] = [terms_in_start[a] for a in agents] + [n_terms]
     tab["TASK_AGENT"] = [agents.index(a) for a in tasks] + [0]
     tab["STATE_AGENT"] = [agents.index(a) for a in agents for _ in range(n_of[a])] + [0]
-    tab["ESTIMATE_AGENT"] = [agents.index(a) for a in agents for r in an.khop_neighbors[a] for _ in range(n_of[r])] + [0]
+    tab["ESTIMATE_AGENT"] = [agents.index(a) for a in agents for r in an.estimates[a] for _ in range(n_of[r])] + [0]
     docs = {
         "PEER_START": "per agent: first entry in PEER_INDEX", "PEER_INDEX": "z index of each peer estimate x_hat_r^l",
         "RELAY_START": "per agent: first entry in RELAY_INDEX", "RELAY_INDEX": "z index of each relayed state x_r",
@@ -435,12 +435,12 @@ def _agent_context(design, al, prefix: str, cid: str, kc_of) -> dict:
     n_of = {b.id: b.n for b in problem.agents}
     est, off = [], 0
     own_off = {}
-    for r in an.khop_neighbors[a]:
+    for r in an.estimates[a]:
         est.append({"about": c_comment(r), "offset": off, "n": n_of[r]})
         own_off[r] = off
         off += n_of[r]
     peers, relays, po, qo = [], [], 0, 0
-    for r in an.khop_neighbors[a]:
+    for r in an.estimates[a]:
         inp = an.estimator_inputs[(a, r)]
         for l in inp.peers:
             peers.append({"sender": c_comment(l), "about": c_comment(r), "offset": po, "n": n_of[r]})
@@ -474,7 +474,7 @@ def _agent_context(design, al, prefix: str, cid: str, kc_of) -> dict:
         "n_nb": sum(e["n"] for e in nb), "n_terms_out": sum(e["n"] for e in tout), "n_terms_in": o,
         "work_size": max([1] + [k.function.sz_w() for k in kernels]),
         "comm_display": ", ".join(c_comment(b) for b in an.comm_neighbours_excl(a)) or "none",
-        "khop_display": ", ".join(c_comment(r) for r in an.khop_neighbors[a]) or "none",
+        "khop_display": ", ".join(c_comment(r) for r in an.estimates[a]) or "none",
         "sources_display": ", ".join(c_comment(s) for s in an.term_sources[a]) or "none",
         "estimated_display": ", ".join(c_comment(r) for r in an.estimated_in_task[a]),
         "estimates": est, "peer_layout": peers, "relay_layout": relays, "neighbor_layout": nb,

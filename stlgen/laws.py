@@ -97,7 +97,7 @@ def make_layout(design: Design) -> Layout:
     xh_off, est_off = {}, {}
     for a in agents:
         xh_off[a] = off
-        for r in an.khop_neighbors[a]:
+        for r in an.estimates[a]:
             est_off[(a, r)] = off
             off += n_of[r]
     u_off, uo = {}, 0
@@ -120,7 +120,7 @@ def observer_layout(design: Design, i: str):
     """[(r, n_r, number of peers, number of relays)] for each r in N_i^{k-hop}, in order."""
     an = design.analysis
     out = []
-    for r in an.khop_neighbors[i]:
+    for r in an.estimates[i]:
         inp = an.estimator_inputs[(i, r)]
         out.append((r, design.problem.agent(r).n, len(inp.peers), len(inp.relays)))
     return tuple(out)
@@ -129,7 +129,7 @@ def observer_layout(design: Design, i: str):
 def observer_parameters(design: Design, i: str) -> np.ndarray:
     """(rho0, rho_inf, decay) per estimated agent r, in N_i^{k-hop} order."""
     vals = []
-    for r in design.analysis.khop_neighbors[i]:
+    for r in design.analysis.estimates[i]:
         f = design.observer_funnels[(i, r)]
         vals += [f.rho0, f.rho_inf, f.decay]
     return np.array(vals, dtype=float)
@@ -388,7 +388,7 @@ def build_laws(design: Design) -> SystemLaws:
     for a in problem.agents:
         i = a.id
         obs = None
-        if an.khop_neighbors[i]:
+        if an.estimates[i]:
             layout = observer_layout(design, i)
             obs = shared(("observer", layout, design.gain), lambda: build_observer(layout, design.gain))
         task = None

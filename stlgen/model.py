@@ -202,7 +202,10 @@ class DesignOptions:
     ``smoothness`` is eta of the smooth min. ``rho_max_fraction`` places rho^max at that fraction of rho^opt
     (raised toward rho^opt if the initial robustness lies above it). ``margin_fraction`` sets r as a fraction of
     rho^max - max rho^t over the window. ``initial_slack`` is the head room of Gamma(0) over the distance of
-    the initial robustness from rho^max.
+    the initial robustness from rho^max. ``observer_scope``: ``"task"`` (default) runs the k-hop PPSO only for
+    the agents some task estimates (with all their k-hop estimators, which the consensus couples); ``"all"``
+    runs an estimator for every k-hop neighbour, as the paper states it. Both give the same estimates of the
+    agents tasks use.
     """
 
     smoothness: float = 2.0
@@ -212,6 +215,7 @@ class DesignOptions:
     margin_fraction: float = 0.25
     initial_slack: float = 1.0
     tasks: Mapping[str, TaskDesign] = field(default_factory=dict)
+    observer_scope: str = "task"
 
     def __post_init__(self) -> None:
         if not self.smoothness > 0:
@@ -222,6 +226,8 @@ class DesignOptions:
             raise SpecError(f"margin_fraction {self.margin_fraction!r} must be in (0, 1)")
         if not self.initial_slack > 0:
             raise SpecError(f"initial_slack {self.initial_slack!r} must be > 0")
+        if self.observer_scope not in ("task", "all"):
+            raise SpecError(f"observer_scope {self.observer_scope!r} must be 'task' or 'all'")
 
     def observer_for(self, estimated: str) -> ObserverOptions:
         return self.observers.get(estimated, self.observer)

@@ -309,7 +309,7 @@ class ReferenceLaws:
             w = [sp.Symbol(f"w{k}_{c}", real=True) for c in range(a.n)]
             xdot = f_expr + g_expr * sp.Matrix(u) + sp.Matrix(w)
             ref.plant_fn = _lambdify([*x, *u, *w], list(xdot))
-            if an.khop_neighbors[i]:
+            if an.estimates[i]:
                 self._build_observer(ref, design, lay, n_of)
             if i in design.tasks:
                 ref.task_index = lay.tasks.index(i)
@@ -336,7 +336,7 @@ class ReferenceLaws:
         self._n_z, self._n_x, self._n_u, self._n_obs = lay.n_z, lay.n_x, lay.n_u, lay.n_obs
         self._tasks = [self.agents[a] for a in lay.tasks]
         self._state_agent = [idx_of[a] for a in lay.agents for _ in range(n_of[a])]
-        self._estimate_agent = [idx_of[a] for a in lay.agents for r in an.khop_neighbors[a] for _ in range(n_of[r])]
+        self._estimate_agent = [idx_of[a] for a in lay.agents for r in an.estimates[a] for _ in range(n_of[r])]
 
     # ---------------------------------------------------------------------------------- construction
     @staticmethod

@@ -119,7 +119,7 @@ def describe_violation(design: Design, status: int, t: float, agent_index: int, 
     elif status == 2:
         info["kind"] = "observer"
         off = 0
-        for r in an.khop_neighbors[agent]:
+        for r in an.estimates[agent]:
             n = design.problem.agent(r).n
             if index < off + n:
                 info["estimated"] = r

@@ -57,6 +57,7 @@ DISTURBANCE_KEYS_BY_KIND = {
 SIMULATION_KEYS = ("t_end", "dt", "save_every", "method")
 DESIGN_KEYS = (
     "smoothness", "observer", "observers", "rho_max_fraction", "margin_fraction", "initial_slack", "tasks",
+    "observer_scope",
 )
 OBSERVER_KEYS = ("decay", "floor", "margin", "gain", "rho0")
 TASK_DESIGN_KEYS = ("rho_max", "t_star", "margin", "conjuncts")
@@ -612,6 +613,12 @@ class _Reader:
                 args[key] = self.number(entries[key][1], f"design: {key}", check=fraction)
         if "initial_slack" in entries:
             args["initial_slack"] = self.number(entries["initial_slack"][1], "design: initial_slack", check=positive)
+        if "observer_scope" in entries:
+            scope_node = entries["observer_scope"][1]
+            scope = getattr(scope_node, "value", None)
+            if scope not in ("task", "all"):
+                raise self.error(scope_node, f"design: observer_scope must be 'task' or 'all', not {scope!r}")
+            args["observer_scope"] = scope
         observer = ObserverOptions()
         if "observer" in entries:
             observer = self.observer(entries["observer"][1], "design: observer", observer)

@@ -23,12 +23,27 @@ def test_case_study_clusters_k_and_khop_sets():
     assert an.khop_neighbors == {"1": ("4", "5"), "2": ("4", "5"), "3": ("5",), "4": ("1", "2"), "5": ("1", "2", "3")}
     assert an.estimated_in_task["2"] == ("4", "5")
     assert all(an.estimated_in_task[a] == () for a in "1345")
-    assert len(an.estimator_pairs) == 10
+    # observers run only for agents some task estimates (4 and 5), with all their k-hop estimators
+    assert an.estimates == {"1": ("4", "5"), "2": ("4", "5"), "3": ("5",), "4": (), "5": ()}
+    assert len(an.estimator_pairs) == 5
     assert all(c.holds for c in an.assumptions)
 
 
+def test_observer_scope_all_runs_every_khop_estimator():
+    import dataclasses
+
+    p = case_study()
+    p = dataclasses.replace(p, design=dataclasses.replace(p.design, observer_scope="all"))
+    an = analyse(p)
+    assert an.estimates == an.khop_neighbors
+    assert len(an.estimator_pairs) == 10
+
+
 def test_observer_coupling_matrices_and_lambda_min():
-    an = analyse(case_study())
+    import dataclasses
+
+    p = case_study()
+    an = analyse(dataclasses.replace(p, design=dataclasses.replace(p.design, observer_scope="all")))
     lam = {r: c.lambda_min for r, c in an.observers.items()}
     assert lam["4"] == pytest.approx(1.0)
     assert lam["5"] == pytest.approx(2 - math.sqrt(3))

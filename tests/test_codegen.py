@@ -58,7 +58,7 @@ def test_every_file_has_the_preamble_and_manifest_hashes(paper):
     for path, digest in man["files"].items():
         assert hashlib.sha256(code.files[path].encode()).hexdigest() == digest
     assert man["casadi_version"] == ca.__version__
-    assert man["sizes"]["n_z"] == 10 + 20  # 5 agents x 2 states + 10 estimators x 2
+    assert man["sizes"]["n_z"] == 10 + 10  # 5 agents x 2 states + 5 estimators (of agents 4 and 5) x 2
 
 
 def test_agents_of_one_structure_share_kernels(paper):
@@ -93,7 +93,7 @@ def test_decentralization_is_structural(paper):
 
     for i in lay.agents:
         allowed = set()
-        for r in an.khop_neighbors[i]:
+        for r in an.estimates[i]:
             allowed |= block_hat(i, r)
             inp = an.estimator_inputs[(i, r)]
             for l in inp.peers:
@@ -101,11 +101,11 @@ def test_decentralization_is_structural(paper):
             if inp.relays:
                 allowed |= block_x(r)
         o = lay.xhat_offset[i]
-        width = sum(n[r] for r in an.khop_neighbors[i])
+        width = sum(n[r] for r in an.estimates[i])
         if width:
             got = deps(dz[o:o + width])
             assert got <= allowed, (i, sorted(got - allowed))
-            assert got & block_hat(i, an.khop_neighbors[i][0])
+            assert got & block_hat(i, an.estimates[i][0])
     for j, i in enumerate(lay.tasks):
         comm, est = task_roles(d, i)
         allowed = set().union(*(block_x(b) for b in comm), *(block_hat(i, r) for r in est))
@@ -192,7 +192,7 @@ def test_compiled_agent_functions_match_casadi(paper, tmp_path):
                         est0 + rng.normal(size=n_est) * 0.5, al.task_params)
 
             # the C function takes the agent's whole estimate vector; place the task's estimates in it
-            own = list(an.khop_neighbors[i])
+            own = list(an.estimates[i])
             for args, ref in _random_points(f, make_task, lambda o: -1 < o[1][0] < 0, rng):
                 t, x, nb, es, _ = args
                 full = np.zeros(sum(d.problem.agent(r).n for r in own) or 1)

@@ -95,7 +95,7 @@ def test_observer_alone_keeps_errors_inside_delta(paper_design):
         if al.observer is None:
             continue
         own, peers, relays = [], [], []
-        for r in an.khop_neighbors[i]:
+        for r in an.estimates[i]:
             own.append(zh[offs[(i, r)]:offs[(i, r)] + 2])
             inp = an.estimator_inputs[(i, r)]
             peers += [zh[offs[(l, r)]:offs[(l, r)] + 2] for l in inp.peers]

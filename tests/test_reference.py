@@ -64,7 +64,7 @@ def case_study_est(scale: float = 0.5, **replace) -> Problem:
     est = {}
     k = 0
     for i in p.agent_ids:
-        for r in an.khop_neighbors[i]:
+        for r in an.estimates[i]:
             x = np.array(p.agent(r).initial_state)
             off = scale * np.array([np.cos(1.3 * k + 0.4), np.sin(1.3 * k + 0.4)])
             est[(i, r)] = tuple(float(v) for v in np.round(x + off, 2))
@@ -152,7 +152,7 @@ def _sample_points(trajectory, lay, rng, count):
 def _observer_args(d, lay, i, z):
     an = d.analysis
     own, peers, relays = [], [], []
-    for r in an.khop_neighbors[i]:
+    for r in an.estimates[i]:
         n = d.problem.agent(r).n
         inp = an.estimator_inputs[(i, r)]
         own += list(z[lay.estimates[(i, r)]:lay.estimates[(i, r)] + n])
@@ -203,6 +203,8 @@ def test_observer_derivative_gain_matches_casadi(trajectory):
     rng = np.random.default_rng(2)
     checked = 0
     for al in laws.agents:
+        if al.observer is None:
+            continue
         for t, z in _sample_points(trajectory, lay, rng, 20):
             own, peers, relays = _observer_args(d, lay, al.agent, z)
             dot_c, e_c = (_np(v) for v in al.observer.function(t, own, peers, relays, al.observer_params))

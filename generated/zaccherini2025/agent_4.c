@@ -2,35 +2,8 @@
 /* Agent 4: binds its numbers to its structure's kernels. */
 #include <math.h>
 #include "agent_4.h"
-#include "kernel_10_task.h"
 #include "kernel_2_input.h"
-#include "kernel_9_observer.h"
-/* rho0, rho_inf, decay of rho_r^i(t) for r = 1, 2 */
-static const casadi_real ZACCHERINI2025_AGENT_4_OBSERVER_P[6] = {
-    1.4720000000000004, 0.02, 10.0, 1.5930000000000004, 0.02, 10.0
-};
-
-int zaccherini2025_agent_4_observer(double t, const double *xhat, const double *peer_estimates,
-                                    const double *relayed_states, double *xhat_dot, double *observer_error,
-                                    double *work)
-{
-    const casadi_real *arg[5];
-    casadi_real *res[2];
-    int k;
-    arg[0] = &t;
-    arg[1] = xhat;
-    arg[2] = peer_estimates;
-    arg[3] = relayed_states;
-    arg[4] = ZACCHERINI2025_AGENT_4_OBSERVER_P;
-    res[0] = xhat_dot;
-    res[1] = observer_error;
-    if (zaccherini2025_k9_observer(arg, res, 0, work, 0) != 0) return STLGEN_KERNEL_FAILED;
-    for (k = 0; k < ZACCHERINI2025_AGENT_4_N_ESTIMATES; ++k) {
-        if (!(fabs(observer_error[k]) < 1.0)) return STLGEN_OBSERVER_VIOLATION;
-        if (!isfinite(xhat_dot[k])) return STLGEN_NOT_FINITE;
-    }
-    return STLGEN_OK;
-}
+#include "kernel_9_task.h"
 /* rho_max, eta; per conjunct: predicate numbers, gamma0, gamma_inf, decay, tightening; error bounds */
 static const casadi_real ZACCHERINI2025_AGENT_4_TASK_P[8] = {
     13.375, 2.0, 0.0, 0.0, 26.75, 73.25,
@@ -53,7 +26,7 @@ int zaccherini2025_agent_4_task_terms(double t, const double *x_own, const doubl
     res[1] = diagnostics;
     res[2] = diagnostics + 1;
     res[3] = diagnostics + 2;
-    if (zaccherini2025_k10_task(arg, res, 0, work, 0) != 0) return STLGEN_KERNEL_FAILED;
+    if (zaccherini2025_k9_task(arg, res, 0, work, 0) != 0) return STLGEN_KERNEL_FAILED;
     if (!(diagnostics[0] > -1.0 && diagnostics[0] < 0.0)) return STLGEN_TASK_VIOLATION;
     for (k = 0; k < ZACCHERINI2025_AGENT_4_N_TERMS_OUT; ++k) {
         if (!isfinite(terms[k])) return STLGEN_NOT_FINITE;

@@ -3,7 +3,7 @@
  * Embedded controller of agent 4 of problem "zaccherini2025".
  *
  * Uses only what agent 4 can know: its own state, the states of its communication neighbours
- * (3, 5), its own estimates of its k-hop neighbours (1, 2), its neighbours'
+ * (3, 5), its own estimates of its k-hop neighbours (none), its neighbours'
  * estimates of those, and the task terms sent by the cluster-mates whose tasks depend on it
  * (4). No malloc, no mutable globals: the caller owns every array, including `work`
  * (ZACCHERINI2025_AGENT_4_WORK_SIZE doubles). Every function returns STLGEN_OK (0) or a status below.
@@ -23,29 +23,19 @@
 /* Sizes (compile-time constants) */
 #define ZACCHERINI2025_AGENT_4_N_STATE 2            /* x_i */
 #define ZACCHERINI2025_AGENT_4_N_INPUT 2            /* u_i */
-#define ZACCHERINI2025_AGENT_4_N_ESTIMATES 4        /* x_hat^i: own estimates, layout below */
-#define ZACCHERINI2025_AGENT_4_N_PEER_ESTIMATES 4   /* neighbours' estimates received, layout below */
-#define ZACCHERINI2025_AGENT_4_N_RELAYED_STATES 4   /* states relayed by neighbours, layout below */
+#define ZACCHERINI2025_AGENT_4_N_ESTIMATES 0        /* x_hat^i: own estimates, layout below */
+#define ZACCHERINI2025_AGENT_4_N_PEER_ESTIMATES 0   /* neighbours' estimates received, layout below */
+#define ZACCHERINI2025_AGENT_4_N_RELAYED_STATES 0   /* states relayed by neighbours, layout below */
 #define ZACCHERINI2025_AGENT_4_N_NEIGHBOR_STATES 2  /* task neighbours' states received, layout below */
 #define ZACCHERINI2025_AGENT_4_N_TERMS_OUT 4       /* task terms this agent sends, layout below */
 #define ZACCHERINI2025_AGENT_4_N_TERMS_IN 2        /* task terms this agent receives, layout below */
 #define ZACCHERINI2025_AGENT_4_N_DIAGNOSTICS 3      /* e^psi, rho_hat^psi, Gamma_psi */
 #define ZACCHERINI2025_AGENT_4_WORK_SIZE 9
-#define ZACCHERINI2025_AGENT_4_HAS_OBSERVER 1
+#define ZACCHERINI2025_AGENT_4_HAS_OBSERVER 0
 #define ZACCHERINI2025_AGENT_4_HAS_TASK 1
 
 /*
  * Message layout (offsets in doubles).
- *
- * xhat (own estimates, integrated by the caller from xhat_dot):
- *   [0..1]  x_hat of agent 1
- *   [2..3]  x_hat of agent 2
- * peer_estimates (x_hat_r^l from neighbour l, l in N_i^C cap N_r^k-hop):
- *   [0..1]  agent 5's estimate of agent 1
- *   [2..3]  agent 5's estimate of agent 2
- * relayed_states (x_r from neighbour l, l in N_i^C cap N_r^C):
- *   [0..1]  state of agent 1 relayed by agent 3
- *   [2..3]  state of agent 2 relayed by agent 3
  *
  * x_neighbors (communicating task neighbours' states):
  *   [0..1]  state of agent 5
@@ -56,10 +46,6 @@
  * terms_in (received, one block per sender):
  *   [0..1]  from agent 4
  */
-/* Observer right-hand side, eq. (observer dynamics): xhat_dot = -rho^-1 J(e) eps(e), per coordinate. */
-int zaccherini2025_agent_4_observer(double t, const double *xhat, const double *peer_estimates,
-                                    const double *relayed_states, double *xhat_dot, double *observer_error,
-                                    double *work);
 /* Task terms, summands of eq. (agent's input); diagnostics = {e^psi, rho_hat^psi, Gamma_psi}. */
 int zaccherini2025_agent_4_task_terms(double t, const double *x_own, const double *x_neighbors, const double *xhat,
                                       double *terms, double *diagnostics, double *work);

@@ -2,36 +2,8 @@
 /* Agent 5: binds its numbers to its structure's kernels. */
 #include <math.h>
 #include "agent_5.h"
-#include "kernel_11_observer.h"
 #include "kernel_5_input.h"
 #include "kernel_7_task.h"
-/* rho0, rho_inf, decay of rho_r^i(t) for r = 1, 2, 3 */
-static const casadi_real ZACCHERINI2025_AGENT_5_OBSERVER_P[9] = {
-    1.0210000000000004, 0.02, 10.0, 1.0760000000000003, 0.02, 10.0,
-    0.515, 0.02, 10.0
-};
-
-int zaccherini2025_agent_5_observer(double t, const double *xhat, const double *peer_estimates,
-                                    const double *relayed_states, double *xhat_dot, double *observer_error,
-                                    double *work)
-{
-    const casadi_real *arg[5];
-    casadi_real *res[2];
-    int k;
-    arg[0] = &t;
-    arg[1] = xhat;
-    arg[2] = peer_estimates;
-    arg[3] = relayed_states;
-    arg[4] = ZACCHERINI2025_AGENT_5_OBSERVER_P;
-    res[0] = xhat_dot;
-    res[1] = observer_error;
-    if (zaccherini2025_k11_observer(arg, res, 0, work, 0) != 0) return STLGEN_KERNEL_FAILED;
-    for (k = 0; k < ZACCHERINI2025_AGENT_5_N_ESTIMATES; ++k) {
-        if (!(fabs(observer_error[k]) < 1.0)) return STLGEN_OBSERVER_VIOLATION;
-        if (!isfinite(xhat_dot[k])) return STLGEN_NOT_FINITE;
-    }
-    return STLGEN_OK;
-}
 /* rho_max, eta; per conjunct: predicate numbers, gamma0, gamma_inf, decay, tightening; error bounds */
 static const casadi_real ZACCHERINI2025_AGENT_5_TASK_P[8] = {
     3.5, 2.0, 1.9, 0.618, 7.0, 35.095848000000004,

@@ -3,7 +3,7 @@
  * Embedded controller of agent 5 of problem "zaccherini2025".
  *
  * Uses only what agent 5 can know: its own state, the states of its communication neighbours
- * (4), its own estimates of its k-hop neighbours (1, 2, 3), its neighbours'
+ * (4), its own estimates of its k-hop neighbours (none), its neighbours'
  * estimates of those, and the task terms sent by the cluster-mates whose tasks depend on it
  * (4, 5). No malloc, no mutable globals: the caller owns every array, including `work`
  * (ZACCHERINI2025_AGENT_5_WORK_SIZE doubles). Every function returns STLGEN_OK (0) or a status below.
@@ -23,29 +23,19 @@
 /* Sizes (compile-time constants) */
 #define ZACCHERINI2025_AGENT_5_N_STATE 2            /* x_i */
 #define ZACCHERINI2025_AGENT_5_N_INPUT 2            /* u_i */
-#define ZACCHERINI2025_AGENT_5_N_ESTIMATES 6        /* x_hat^i: own estimates, layout below */
-#define ZACCHERINI2025_AGENT_5_N_PEER_ESTIMATES 4   /* neighbours' estimates received, layout below */
-#define ZACCHERINI2025_AGENT_5_N_RELAYED_STATES 2   /* states relayed by neighbours, layout below */
+#define ZACCHERINI2025_AGENT_5_N_ESTIMATES 0        /* x_hat^i: own estimates, layout below */
+#define ZACCHERINI2025_AGENT_5_N_PEER_ESTIMATES 0   /* neighbours' estimates received, layout below */
+#define ZACCHERINI2025_AGENT_5_N_RELAYED_STATES 0   /* states relayed by neighbours, layout below */
 #define ZACCHERINI2025_AGENT_5_N_NEIGHBOR_STATES 0  /* task neighbours' states received, layout below */
 #define ZACCHERINI2025_AGENT_5_N_TERMS_OUT 2       /* task terms this agent sends, layout below */
 #define ZACCHERINI2025_AGENT_5_N_TERMS_IN 4        /* task terms this agent receives, layout below */
 #define ZACCHERINI2025_AGENT_5_N_DIAGNOSTICS 3      /* e^psi, rho_hat^psi, Gamma_psi */
-#define ZACCHERINI2025_AGENT_5_WORK_SIZE 11
-#define ZACCHERINI2025_AGENT_5_HAS_OBSERVER 1
+#define ZACCHERINI2025_AGENT_5_WORK_SIZE 9
+#define ZACCHERINI2025_AGENT_5_HAS_OBSERVER 0
 #define ZACCHERINI2025_AGENT_5_HAS_TASK 1
 
 /*
  * Message layout (offsets in doubles).
- *
- * xhat (own estimates, integrated by the caller from xhat_dot):
- *   [0..1]  x_hat of agent 1
- *   [2..3]  x_hat of agent 2
- *   [4..5]  x_hat of agent 3
- * peer_estimates (x_hat_r^l from neighbour l, l in N_i^C cap N_r^k-hop):
- *   [0..1]  agent 4's estimate of agent 1
- *   [2..3]  agent 4's estimate of agent 2
- * relayed_states (x_r from neighbour l, l in N_i^C cap N_r^C):
- *   [0..1]  state of agent 3 relayed by agent 4
  *
  * x_neighbors (communicating task neighbours' states):
  *   (none)
@@ -56,10 +46,6 @@
  *   [0..1]  from agent 4
  *   [2..3]  from agent 5
  */
-/* Observer right-hand side, eq. (observer dynamics): xhat_dot = -rho^-1 J(e) eps(e), per coordinate. */
-int zaccherini2025_agent_5_observer(double t, const double *xhat, const double *peer_estimates,
-                                    const double *relayed_states, double *xhat_dot, double *observer_error,
-                                    double *work);
 /* Task terms, summands of eq. (agent's input); diagnostics = {e^psi, rho_hat^psi, Gamma_psi}. */
 int zaccherini2025_agent_5_task_terms(double t, const double *x_own, const double *x_neighbors, const double *xhat,
                                       double *terms, double *diagnostics, double *work);

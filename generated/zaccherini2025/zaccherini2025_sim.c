@@ -3,8 +3,6 @@
 #include <string.h>
 #include "zaccherini2025_sim.h"
 #include "kernel_0_observer.h"
-#include "kernel_10_task.h"
-#include "kernel_11_observer.h"
 #include "kernel_1_task.h"
 #include "kernel_2_input.h"
 #include "kernel_3_plant.h"
@@ -13,7 +11,7 @@
 #include "kernel_6_observer.h"
 #include "kernel_7_task.h"
 #include "kernel_8_input.h"
-#include "kernel_9_observer.h"
+#include "kernel_9_task.h"
 
 typedef int (*zaccherini2025_kernel)(const casadi_real **arg, casadi_real **res, casadi_int *iw, casadi_real *w,
                                    int mem);
@@ -21,41 +19,35 @@ typedef int (*zaccherini2025_kernel)(const casadi_real **arg, casadi_real **res,
 /* Routing tables (data, not code: they grow with N, the code does not). Every array ends with a sentinel. */
 /* per agent: first entry in PEER_INDEX */
 static const int PEER_START[7] = {
-    0, 6, 12, 16, 20, 24,
+    0, 6, 12, 16, 16, 16,
     0
 };
 /* z index of each peer estimate x_hat_r^l */
-static const int PEER_INDEX[25] = {
+static const int PEER_INDEX[17] = {
     14, 15, 16, 17, 18, 19,
     10, 11, 12, 13, 18, 19,
-    12, 13, 16, 17, 24, 25,
-    26, 27, 20, 21, 22, 23,
-    0
+    12, 13, 16, 17, 0
 };
 /* per agent: first entry in RELAY_INDEX */
 static const int RELAY_START[7] = {
-    0, 2, 4, 6, 10, 12,
+    0, 2, 4, 6, 6, 6,
     0
 };
 /* z index of each relayed state x_r */
-static const int RELAY_INDEX[13] = {
+static const int RELAY_INDEX[7] = {
     6, 7, 6, 7, 8, 9,
-    0, 1, 2, 3, 4, 5,
     0
 };
 /* per agent: first observer parameter */
 static const int OBSERVER_P_START[7] = {
-    0, 6, 12, 15, 21, 30,
+    0, 6, 12, 15, 15, 15,
     0
 };
 /* observer parameters (rho0, rho_inf, decay) */
-static const double OBSERVER_P[31] = {
+static const double OBSERVER_P[16] = {
     1.5710000000000004, 0.02, 10.0, 1.978, 0.02, 10.0,
     1.6040000000000005, 0.02, 10.0, 1.2300000000000002, 0.02, 10.0,
-    1.5929999999999989, 0.02, 10.0, 1.4720000000000004, 0.02, 10.0,
-    1.5930000000000004, 0.02, 10.0, 1.0210000000000004, 0.02, 10.0,
-    1.0760000000000003, 0.02, 10.0, 0.515, 0.02, 10.0,
-    0.0
+    1.5929999999999989, 0.02, 10.0, 0.0
 };
 /* per task: first entry in NB_INDEX */
 static const int NB_START[7] = {
@@ -117,7 +109,7 @@ static const int X_OFFSET[7] = {
 };
 /* per agent: offset of x_hat^i in z */
 static const int XHAT_OFFSET[7] = {
-    10, 14, 18, 20, 24, 30,
+    10, 14, 18, 20, 20, 20,
     0
 };
 /* per agent: offset of u_i */
@@ -141,25 +133,23 @@ static const int STATE_AGENT[12] = {
     3, 3, 4, 4, 0, 0
 };
 /* estimating agent of each estimate component */
-static const int ESTIMATE_AGENT[22] = {
+static const int ESTIMATE_AGENT[12] = {
     0, 0, 0, 0, 1, 1,
-    1, 1, 2, 2, 3, 3,
-    3, 3, 4, 4, 4, 4,
-    4, 4, 0, 0
+    1, 1, 2, 2, 0, 0
 };
 
 static const zaccherini2025_kernel OBSERVER_KERNEL[6] = {
     zaccherini2025_k0_observer,
     zaccherini2025_k0_observer,
     zaccherini2025_k6_observer,
-    zaccherini2025_k9_observer,
-    zaccherini2025_k11_observer,
+    0,
+    0,
     0};
 static const zaccherini2025_kernel TASK_KERNEL[6] = {
     zaccherini2025_k1_task,
     zaccherini2025_k4_task,
     zaccherini2025_k7_task,
-    zaccherini2025_k10_task,
+    zaccherini2025_k9_task,
     zaccherini2025_k7_task,
     0};
 static const zaccherini2025_kernel INPUT_KERNEL[6] = {
