@@ -169,3 +169,20 @@ def check_step_size(laws: SystemLaws, dt: float, *, max_states: int = 3000, warn
             f"(stiffness {check.stiffness:.3g} 1/s), {obs_limit:.3g} for the observers on their floor "
             f"(stiffness {obs:.3g} 1/s); suggested dt <= {check.suggested_dt:.3g}", stacklevel=2)
     return check
+
+
+def casadi_rk4(laws: SystemLaws, dt: float, steps: int) -> ca.Function:
+    """The strongest no-codegen peer: the closed loop integrated by classic RK4 inside CasADi's own ``mapaccum``
+    (interpreted SX virtual machine, no C generated). Returns F(z0, t[1 x steps], w[n_w x steps]) -> Z[n_z x steps],
+    the state after each step, w held over each step as in the generated simulation."""
+    lay = make_layout(laws.design)
+    f = stacked_rhs(laws)
+    z = ca.SX.sym("z", lay.n_z)
+    t = ca.SX.sym("t")
+    w = ca.SX.sym("w", lay.n_x)
+    k1 = f(t, z, w)[0]
+    k2 = f(t + dt / 2, z + dt / 2 * k1, w)[0]
+    k3 = f(t + dt / 2, z + dt / 2 * k2, w)[0]
+    k4 = f(t + dt, z + dt * k3, w)[0]
+    step = ca.Function("rk4_step", [z, t, w], [z + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)], {"cse": True})
+    return step.mapaccum("rk4_mapaccum", steps)
