@@ -264,12 +264,15 @@ def demo(out_dir: str, spec: str | None) -> None:
 @click.option("--vary-initial", type=float, default=0.0,
               help="also perturb initial states and estimates by up to this much (each draw re-checked)")
 @click.option("--scheduler", default=None, help="dask.distributed scheduler address (default: local processes)")
-def montecarlo(spec, runs, jobs, out_dir, seed, vary_initial, scheduler) -> None:
+@click.option("--t-end", type=float, default=None)
+@click.option("--dt", type=float, default=None)
+@click.option("--profile", type=click.Choice(["strict", "fast"]), default="strict")
+def montecarlo(spec, runs, jobs, out_dir, seed, vary_initial, scheduler, t_end, dt, profile) -> None:
     """Monte Carlo over disturbance seeds (and optionally initial states): CSV, satisfaction rates, histogram."""
     from .montecarlo import run_montecarlo
 
     summary = run_montecarlo(spec, runs=runs, jobs=jobs, out_dir=out_dir, base_seed=seed, vary_initial=vary_initial,
-                             scheduler=scheduler, echo=click.echo)
+                             scheduler=scheduler, echo=click.echo, t_end=t_end, dt=dt, profile=profile)
     sys.exit(0 if summary["all_satisfied"] else EXIT_FAILED)
 
 
