@@ -392,7 +392,10 @@ def _numerical_optimum(problem: Problem, literals, eta: float, start: np.ndarray
                        {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes", "ipopt.max_iter": 500})
     best = -math.inf
     rng = np.random.default_rng(0)
-    for attempt in range(4):
+    # the smooth min of concave robustness functions is concave: one start finds the global sup
+    concave = all(isinstance(form_of(lit), (Ball, Relative, Linear)) and not isinstance(lit, Negation)
+                  for lit in literals)
+    for attempt in range(1 if concave else 4):
         x0 = start if attempt == 0 else start + rng.normal(scale=1.0 + np.abs(start))
         sol = solver(x0=x0)
         val = -float(sol["f"])
@@ -402,10 +405,11 @@ def _numerical_optimum(problem: Problem, literals, eta: float, start: np.ndarray
 
 
 def _evaluate_literal(problem: Problem, literal, values: Mapping[str, np.ndarray]) -> float:
-    agents = list(literal.agents)
-    states = _symbolic_states(problem, agents)
-    f = ca.Function("p", [states[a] for a in agents], [literal_expression(literal, states)])
-    return float(f(*[values[a] for a in agents]))
+    """rho of one literal at one point (exact semantics; the controller's guarded norm differs by <= 1e-9)."""
+    from .semantics import literal_values
+
+    return float(literal_values(literal, {a: np.asarray(values[a], dtype=float).reshape(1, -1)
+                                          for a in literal.agents})[0])
 
 
 def _task_design(problem, analysis, task, bounds, grid, explicit: TaskDesign):

@@ -1,0 +1,180 @@
+"""Speed and scale: N = 5 (the case study), 50, 500, 5000 agents, each measured in its own process:
+
+  analysis + design time, laws + code generation time, compile time (fresh cache), C size, peak memory, and the
+  time per RK4 step of (a) the compiled loop, (b) the reference backend, (c) CasADi's interpreted mapaccum RK4,
+  plus the ratios.
+
+    python benchmarks/scale.py [--sizes 5 50 500 5000] [--kind chain] [--horizon 1.0]
+
+Prints a table and writes benchmarks/results/scale.json. The reference and the CasADi peer are measured over
+fewer steps where a full horizon would take too long, and skipped (with the reason) where even their set-up is out
+of reach; the compiled loop always runs the whole horizon at dt = 1e-4.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import resource
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+
+
+def one(n: int, kind: str, horizon: float, ref_steps: int, peer_steps: int) -> dict:
+    import numpy as np
+
+    from stlgen.analysis import analyse
+    from stlgen.build import build
+    from stlgen.codegen import generate
+    from stlgen.design import design
+    from stlgen.laws import build_laws
+    from stlgen.simulate import run_compiled
+
+    out: dict = {"agents": n, "kind": kind if n != 5 else "case study"}
+    t0 = time.perf_counter()
+    if n == 5:
+        from stlgen.spec import load_spec
+
+        problem = load_spec(ROOT / "examples" / "zaccherini2025.yaml")
+    else:
+        from stlgen.scenarios import scenario_problem
+
+        problem = scenario_problem(kind, n)
+    out["load_s"] = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    an = analyse(problem)
+    d = design(problem, an)
+    out["analysis_design_s"] = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    laws = build_laws(d)
+    code = generate(laws)
+    out["laws_codegen_s"] = time.perf_counter() - t0
+    out["kernels"] = len(laws.kernels)
+    out["c_bytes"] = sum(len(v.encode()) for k, v in code.files.items() if k.endswith((".c", ".h")))
+    out["c_files"] = sum(1 for k in code.files if k.endswith((".c", ".h")))
+    out["states"] = code.layout.n_z
+    with tempfile.TemporaryDirectory() as cache:
+        t0 = time.perf_counter()
+        built = build(code, cache_dir=cache)
+        out["compile_s"] = time.perf_counter() - t0
+        out["generate_plus_compile_s"] = out["laws_codegen_s"] + out["compile_s"]
+        dt = 1e-4
+        res = run_compiled(d, built, dt=dt, t_end=horizon, save_every=100)
+        out["compiled_status"] = res.status
+        out["compiled_steps"] = res.steps_done
+        out["compiled_s"] = res.wall_time_s
+        out["compiled_s_per_step"] = res.wall_time_s / max(res.steps_done, 1)
+        out["compiled_ns_per_agent_per_step"] = out["compiled_s_per_step"] / n * 1e9
+
+        # (b) reference: sympy derivation per agent structure, numpy evaluation
+        if ref_steps > 0 and n <= 500:
+            from stlgen.reference import ReferenceLaws, run_reference
+
+            t0 = time.perf_counter()
+            ref = ReferenceLaws(d)
+            out["reference_setup_s"] = time.perf_counter() - t0
+            r = run_reference(d, dt=dt, t_end=ref_steps * dt, progress=False, laws=ref)
+            out["reference_steps"] = r.steps_done
+            out["reference_s_per_step"] = r.wall_time_s / max(r.steps_done, 1)
+            out["reference_over_compiled"] = out["reference_s_per_step"] / out["compiled_s_per_step"]
+        else:
+            out["reference_skipped"] = "reference set-up (a sympy derivation per agent) is out of reach at this N"
+
+        # (c) CasADi mapaccum RK4 (interpreted)
+        if peer_steps > 0 and n <= 500:
+            from stlgen.closed_loop import casadi_rk4, initial_state
+            from stlgen.disturbance import DisturbanceSource
+
+            t0 = time.perf_counter()
+            f = casadi_rk4(laws, dt, peer_steps)
+            out["casadi_setup_s"] = time.perf_counter() - t0
+            src = DisturbanceSource(problem.disturbance, problem.agents)
+            w = np.stack([src(k * dt, k, dt) for k in range(peer_steps)], axis=1)
+            tt = (np.arange(peer_steps) * dt).reshape(1, -1)
+            t0 = time.perf_counter()
+            f(initial_state(d), tt, w)
+            out["casadi_steps"] = peer_steps
+            out["casadi_s_per_step"] = (time.perf_counter() - t0) / peer_steps
+            out["casadi_over_compiled"] = out["casadi_s_per_step"] / out["compiled_s_per_step"]
+        else:
+            out["casadi_skipped"] = "one SX function for all agents is out of reach at this N (see DESIGN.md)"
+    self_rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    child_rss = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
+    out["peak_rss_mb"] = self_rss / 1024
+    out["peak_rss_compiler_mb"] = child_rss / 1024
+    return out
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--sizes", type=int, nargs="+", default=[5, 50, 500, 5000])
+    ap.add_argument("--kind", default="chain", choices=["chain", "ring", "grid"])
+    ap.add_argument("--horizon", type=float, default=1.0, help="simulated seconds for the compiled loop")
+    ap.add_argument("--reference-steps", type=int, default=200)
+    ap.add_argument("--casadi-steps", type=int, default=500)
+    ap.add_argument("--one", type=int, default=None, help=argparse.SUPPRESS)
+    ap.add_argument("--out", default=str(ROOT / "benchmarks" / "results" / "scale.json"))
+    args = ap.parse_args()
+    if args.one is not None:
+        print(json.dumps(one(args.one, args.kind, args.horizon, args.reference_steps, args.casadi_steps)))
+        return
+    rows = []
+    for n in args.sizes:
+        cmd = [sys.executable, __file__, "--one", str(n), "--kind", args.kind, "--horizon", str(args.horizon),
+               "--reference-steps", str(args.reference_steps), "--casadi-steps", str(args.casadi_steps)]
+        start = time.perf_counter()
+        proc = subprocess.run(cmd, capture_output=True, text=True, env={**os.environ, "PYTHONHASHSEED": "0"})
+        if proc.returncode != 0:
+            rows.append({"agents": n, "error": proc.stderr[-2000:]})
+            print(f"N = {n}: failed\n{proc.stderr[-2000:]}")
+            continue
+        row = json.loads(proc.stdout.strip().splitlines()[-1])
+        row["process_s"] = time.perf_counter() - start
+        rows.append(row)
+        print(f"N = {n}: done in {row['process_s']:.1f} s", flush=True)
+
+    cols = [("agents", "N", "{:d}"), ("analysis_design_s", "design s", "{:.2f}"),
+            ("laws_codegen_s", "codegen s", "{:.2f}"), ("compile_s", "compile s", "{:.2f}"),
+            ("kernels", "kernels", "{:d}"), ("c_bytes", "C kB", "{:.0f}"), ("peak_rss_mb", "RSS MB", "{:.0f}"),
+            ("peak_rss_compiler_mb", "gcc MB", "{:.0f}"), ("compiled_ns_per_agent_per_step", "ns/agent/step", "{:.0f}"),
+            ("compiled_s", "sim s", "{:.2f}"), ("reference_over_compiled", "ref/C", "{:.0f}"),
+            ("casadi_over_compiled", "casadi/C", "{:.1f}")]
+    print(" ".join(f"{h:>13s}" for _, h, _ in cols))
+    for r in rows:
+        cells = []
+        for key, _h, fmt in cols:
+            v = r.get(key)
+            if key == "c_bytes" and v is not None:
+                v = v / 1024
+            cells.append(f"{fmt.format(v):>13s}" if v is not None else f"{'-':>13s}")
+        print(" ".join(cells))
+    good = [r for r in rows if "error" not in r]
+    summary = {}
+    by_n = {r["agents"]: r for r in good}
+    if 5 in by_n and 5000 in by_n:
+        summary["generate_plus_compile_5000_over_5"] = (by_n[5000]["generate_plus_compile_s"]
+                                                        / by_n[5]["generate_plus_compile_s"])
+    if 50 in by_n and 5000 in by_n:
+        summary["per_agent_step_cost_5000_over_50"] = (by_n[5000]["compiled_ns_per_agent_per_step"]
+                                                       / by_n[50]["compiled_ns_per_agent_per_step"])
+    if 5000 in by_n:
+        summary["n5000_horizon_s"] = by_n[5000]["compiled_s"]
+    for k, v in summary.items():
+        print(f"{k}: {v:.3g}")
+    from case_study import machine  # noqa: E402
+
+    out = Path(args.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps({"machine": machine(), "kind": args.kind, "horizon_s": args.horizon, "rows": rows,
+                               "summary": summary}, indent=2) + "\n")
+    print(f"wrote {out}")
+
+
+if __name__ == "__main__":
+    main()
