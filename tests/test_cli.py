@@ -1,0 +1,116 @@
+"""The command line: outputs a user reads, exit codes, files written (tests guard: CLI and simulation guarantees)."""
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from helpers import EXAMPLE, ROOT
+
+
+def run(*args, cwd=None, env=None):
+    import os
+
+    return subprocess.run([sys.executable, "-m", "stlgen", *map(str, args)], capture_output=True, text=True,
+                          cwd=cwd or ROOT, env={**os.environ, **(env or {})})
+
+
+@pytest.fixture(scope="module")
+def cache(tmp_path_factory):
+    return {"STLGEN_CACHE": str(tmp_path_factory.mktemp("cache"))}
+
+
+def test_check_reports_the_case_study_analysis():
+    proc = run("check", EXAMPLE)
+    assert proc.returncode == 0, proc.stderr
+    out = proc.stdout
+    assert "cluster C1: {1, 2, 3}" in out and "cluster C2: {4, 5}" in out
+    assert "k = 3" in out
+    assert "agent 2: N^C = {1, 2, 3}  N^T = {2, 3, 4, 5}  N^3-hop = {4, 5}" in out
+    assert "lambda_min(M_5) = 0.267949" in out
+    proc = run("check", EXAMPLE, "--json")
+    data = json.loads(proc.stdout)
+    assert data["k"] == 3 and data["agents_detail"]["2"]["khop_neighbors"] == ["4", "5"]
+    assert data["clusters"] == [["1", "2", "3"], ["4", "5"]]
+
+
+def test_spec_error_is_exit_2_with_file_and_line(tmp_path):
+    bad = tmp_path / "bad.yaml"
+    text = EXAMPLE.read_text().replace("communication: [[1, 2], [1, 3], [2, 3], [3, 4], [4, 5]]",
+                                       "communication: [[1, 2], [1, 3], [2, 3], [3, 4], [4, 9]]")
+    bad.write_text(text)
+    proc = run("check", bad)
+    assert proc.returncode == 2
+    line = text.splitlines().index("communication: [[1, 2], [1, 3], [2, 3], [3, 4], [4, 9]]") + 1
+    assert f"bad.yaml:{line}" in proc.stderr and "'9'" in proc.stderr
+
+
+def test_failed_assumption_is_exit_3_with_its_number(tmp_path):
+    cyc = tmp_path / "cycle.yaml"
+    text = EXAMPLE.read_text().replace('task: "G[1,2]( norm(x[4] - x[5])^2 <= 26.75 )"',
+                                       'task: "G[1,2]( norm(x[4] - x[2])^2 <= 26.75 )"')
+    cyc.write_text(text)
+    proc = run("check", cyc)
+    assert proc.returncode == 3 and "Assumption 2" in proc.stderr and "2 \u2192 4 \u2192 2" in proc.stderr
+    slow = tmp_path / "slow.yaml"
+    slow.write_text(EXAMPLE.read_text().replace("observer: {decay: 10, floor: 0.02}", "observer: {decay: 0.5, floor: 0.02}"))
+    proc = run("design", slow)
+    assert proc.returncode == 3
+    assert "Assumption 5" in proc.stderr or "Assumption 7" in proc.stderr
+    assert "agent 2" in proc.stderr and "hint" in proc.stderr
+
+
+def test_design_json_marks_estimated_conjuncts(tmp_path):
+    proc = run("design", EXAMPLE, "--json", "--plot", tmp_path / "plots")
+    assert proc.returncode == 0, proc.stderr
+    data = json.loads(proc.stdout)
+    conj = data["tasks"]["2"]["conjuncts"]
+    assert [c["estimated"] for c in conj] == [False, True, True]
+    assert conj[1]["worst_tightening"] > 0 and conj[2]["worst_tightening"] > 0
+    assert all(not c["estimated"] and c["worst_tightening"] == 0 for a in "1345" for c in data["tasks"][a]["conjuncts"])
+    assert all(a["holds"] is not False for a in data["assumptions"])
+    assert sorted(p.name for p in (tmp_path / "plots").iterdir()) == [f"design_{a}.png" for a in "12345"]
+
+
+def test_simulate_writes_trajectory_and_report(tmp_path, cache):
+    out = tmp_path / "run"
+    proc = run("simulate", EXAMPLE, "--out", out, "--t-end", "2.05", env=cache)
+    assert proc.returncode == 0, proc.stderr
+    rep = json.loads((out / "report.json").read_text())
+    for key in ("backend", "dt", "t_end", "steps", "wall_time_s", "status", "violation", "observer", "satisfied", "tasks"):
+        assert key in rep
+    assert rep["status"] == "ok" and rep["violation"] is None and rep["satisfied"] is True
+    assert rep["observer"]["max_error_ratio"] < 1
+    assert rep["tasks"]["2"]["window"] == [1.0, 2.0]
+    assert [c["estimated"] for c in rep["tasks"]["2"]["conjuncts"]] == [False, True, True]
+    traj = np.load(out / "trajectory.npz")
+    for key in ("t", "x_1", "u_1", "xhat_2_4", "delta_2_4", "e_2"):
+        assert key in traj.files
+    assert traj["x_1"].shape == (traj["t"].size, 2) and traj["delta_2_4"].shape == traj["t"].shape
+
+
+def test_large_step_stops_with_a_named_violation_and_no_nan(tmp_path, cache):
+    out = tmp_path / "coarse"
+    proc = run("simulate", EXAMPLE, "--out", out, "--dt", "1e-2", env=cache)
+    assert proc.returncode == 1
+    rep = json.loads((out / "report.json").read_text())
+    assert rep["status"] == "funnel_violation"
+    v = rep["violation"]
+    assert v["agent"] in {"1", "2", "3", "4", "5"} and v["kind"] in ("task", "observer") and v["t"] > 0
+    assert "warning: dt = 0.01 exceeds RK4's stability limit" in proc.stderr
+    traj = np.load(out / "trajectory.npz")
+    assert all(np.all(np.isfinite(traj[k])) for k in traj.files)
+    assert rep["satisfied"] is False
+
+
+def test_generate_writes_the_files_atomically(tmp_path):
+    out = tmp_path / "gen"
+    proc = run("generate", EXAMPLE, "--out", out)
+    assert proc.returncode == 0, proc.stderr
+    names = {p.name for p in out.iterdir()}
+    assert {"manifest.json", "zaccherini2025_sim.c", "agent_2.h"} <= names
+    assert not [p for p in tmp_path.iterdir() if p.name.startswith(".gen.tmp")]
