@@ -41,7 +41,7 @@ C_KEYWORDS = frozenset(
 )
 
 #: compile flags of the strict IEEE profile (default; bit-reproducible, used by the parity tests)
-STRICT_FLAGS = ("-std=c99", "-O2", "-g0", "-fno-fast-math")
+STRICT_FLAGS = ("-std=c99", "-O2", "-g0", "-fno-fast-math", "-fno-math-errno")
 #: opt-in fast profile (results differ at the 1e-14 level)
 FAST_FLAGS = ("-std=c99", "-O3", "-g0", "-march=native", "-ffast-math", "-fno-builtin-cos")
 #: what the golden files and the test suite compile with

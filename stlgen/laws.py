@@ -175,7 +175,8 @@ def build_observer(layout, gain: str) -> Kernel:
         [ca.vertcat(*dots) if dots else ca.SX(0, 1), ca.vertcat(*errs) if errs else ca.SX(0, 1)],
         ["t", "xhat", "peer_estimates", "relayed_states", "p"], ["xhat_dot", "observer_error"],
         {"cse": True})
-    return Kernel("observer", _key("observer", layout, gain), f, 3 * len(layout))
+    shape = tuple((n, p, q) for _r, n, p, q in layout)
+    return Kernel("observer", _key("observer", shape, gain), f, 3 * len(layout))
 
 
 # ----------------------------------------------------------------------------------------------------------
@@ -348,7 +349,12 @@ def build_task(design: Design, i: str) -> Kernel:
 # Input (eq. (agent's input)) and plant (eq. (agent's dynamic))
 # ----------------------------------------------------------------------------------------------------------
 def _model_key(agent) -> str:
-    return _key(agent.drift.serialize(), agent.input_matrix.serialize())
+    """Structure key of an agent's dynamics: the serialized f and g, rebuilt over canonical symbols so that the
+    names the user gave the state symbols or functions do not split agents of the same model."""
+    x = ca.SX.sym("x", agent.n)
+    f = ca.Function("drift", [x], [agent.drift(x)])
+    g = ca.Function("input_matrix", [x], [agent.input_matrix(x)])
+    return _key(f.serialize(), g.serialize())
 
 
 def build_input(agent, n_sources: int) -> Kernel:
@@ -390,7 +396,8 @@ def build_laws(design: Design) -> SystemLaws:
         obs = None
         if an.estimates[i]:
             layout = observer_layout(design, i)
-            obs = shared(("observer", layout, design.gain), lambda: build_observer(layout, design.gain))
+            shape = tuple((n, p, q) for _r, n, p, q in layout)  # which agents are estimated is data, not structure
+            obs = shared(("observer", shape, design.gain), lambda: build_observer(layout, design.gain))
         task = None
         if i in design.tasks:
             sig = _task_signature(design, i)

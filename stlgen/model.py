@@ -74,8 +74,8 @@ def make_agent(
         id=aid,
         state_names=names,
         input_size=int(g_expr.shape[1]),
-        drift=ca.Function(f"f_{len(aid)}", [x], [f_expr], ["x"], ["f"]),
-        input_matrix=ca.Function(f"g_{len(aid)}", [x], [g_expr], ["x"], ["g"]),
+        drift=ca.Function("drift", [x], [f_expr], ["x"], ["f"]),
+        input_matrix=ca.Function("input_matrix", [x], [g_expr], ["x"], ["g"]),
         initial_state=x0,
         model=model,
     )

@@ -33,10 +33,10 @@ int zaccherini2025_agent_1_observer(double t, const double *xhat, const double *
 }
 /* rho_max, eta; per conjunct: predicate numbers, gamma0, gamma_inf, decay, tightening; error bounds */
 static const casadi_real ZACCHERINI2025_AGENT_1_TASK_P[20] = {
-    3.4999999995, 2.0, 0.0, 2.0, 7.0, 99.44930614333406,
-    1.6558163400212842, 4.929811604929449, 0.0, 0.0, 26.75, 99.44930614333406,
-    1.6558163400212842, 4.929811604929449, 0.0, 0.0, 70.05, 99.44930614333406,
-    1.6558163400212842, 4.929811604929449
+    3.499999999273693, 2.0, 0.0, 2.0, 7.0, 99.44930614288144,
+    1.6558163399364192, 4.929811605009679, 0.0, 0.0, 26.75, 99.44930614288144,
+    1.6558163399364192, 4.929811605009679, 0.0, 0.0, 70.05, 99.44930614288144,
+    1.6558163399364192, 4.929811605009679
 };
 
 int zaccherini2025_agent_1_task_terms(double t, const double *x_own, const double *x_neighbors, const double *xhat,
