@@ -74,7 +74,7 @@ class Analysis:
     clusters: tuple[tuple[str, ...], ...]
     cluster_of: Mapping[str, int]
     cluster_graph: nx.DiGraph
-    hops: Mapping[tuple[str, str], int]
+    hops: Mapping[tuple[str, str], int]   # D_ij for pairs within k hops and for every task pair
     k: int
     comm_neighbors: Mapping[str, tuple[str, ...]]
     task_neighbors: Mapping[str, tuple[str, ...]]
@@ -147,11 +147,6 @@ def analyse(problem: Problem) -> Analysis:
     comm_nb = {i: _ordered([i, *comm.neighbors(i)], order) for i in agents}
     task_nb = {i: _ordered([i, *task.successors(i)], order) for i in agents}
 
-    # D_ij: shortest communication path lengths.
-    hops: dict[tuple[str, str], int] = {}
-    for i, lengths in nx.all_pairs_shortest_path_length(comm):
-        for j, d in lengths.items():
-            hops[(i, j)] = d
 
     # Intersection G_T cap G_C (Definition 1) and its weakly connected components: the clusters.
     inter = nx.DiGraph()
@@ -173,12 +168,25 @@ def analyse(problem: Problem) -> Analysis:
 
     estimated_in_task = {i: tuple(j for j in task_nb[i] if j not in comm_nb[i]) for i in agents}
 
-    # k by eq. (selection of k); unreachable pairs are reported by Assumption 1.
-    candidates = [hops[(i, j)] for i in agents for j in estimated_in_task[i] if (i, j) in hops]
-    k = max(candidates) if candidates else 1
+    # D_ij for the pairs that need it: task neighbours that do not communicate (eq. (selection of k)), by
+    # breadth-first search on the sparse G_C; unreachable pairs are reported by Assumption 1.
+    hops: dict[tuple[str, str], int] = {}
+    for i in agents:
+        for j in estimated_in_task[i]:
+            try:
+                hops[(i, j)] = nx.shortest_path_length(comm, i, j)
+            except nx.NetworkXNoPath:
+                pass
+    k = max(hops.values()) if hops else 1
 
-    # N_i^{k-hop}: agents at communication distance 2..k (DESIGN.md: the shortest-distance reading).
-    khop = {i: _ordered([j for j in agents if 2 <= hops.get((i, j), 10**9) <= k], order) for i in agents}
+    # N_i^{k-hop}: agents at communication distance 2..k (DESIGN.md: the shortest-distance reading); the BFS stops
+    # at depth k, so the cost is N times the size of a k-neighbourhood, not N^2.
+    khop = {}
+    for i in agents:
+        near = nx.single_source_shortest_path_length(comm, i, cutoff=k)
+        for j, d in near.items():
+            hops[(i, j)] = d
+        khop[i] = _ordered([j for j, d in near.items() if d >= 2], order)
 
     # Which agents are estimated: those some task needs (observer_scope "task"), with every k-hop estimator of
     # them since the consensus error couples them; or every k-hop neighbour ("all", as the paper states it).
@@ -189,8 +197,12 @@ def analyse(problem: Problem) -> Analysis:
     # Observer coupling per estimated agent r.
     observers: dict[str, ObserverCoupling] = {}
     inputs: dict[tuple[str, str], EstimatorInputs] = {}
+    estimators_of: dict[str, list[str]] = {}
+    for i in agents:
+        for r in estimates[i]:
+            estimators_of.setdefault(r, []).append(i)
     for r in agents:
-        ests = tuple(i for i in agents if r in estimates[i])
+        ests = tuple(estimators_of.get(r, ()))
         if not ests:
             continue
         idx = {i: n for n, i in enumerate(ests)}
@@ -209,7 +221,11 @@ def analyse(problem: Problem) -> Analysis:
     # Task terms (eq. (agent's input)): i sends dRho_i/dx_j Gamma^-1 J eps to each j in N_i^T cap N_i^C.
     has_task = {t.agent for t in problem.tasks}
     term_targets = {i: (tuple(j for j in task_nb[i] if j in comm_nb[i]) if i in has_task else ()) for i in agents}
-    term_sources = {j: _ordered([i for i in agents if j in term_targets[i]], order) for j in agents}
+    sources: dict[str, list[str]] = {j: [] for j in agents}
+    for i in agents:
+        for j in term_targets[i]:
+            sources[j].append(i)
+    term_sources = {j: _ordered(sources[j], order) for j in agents}
 
     checks = _assumptions_1_to_3(agents, comm, task, clusters, cluster_of, comm_nb, task_nb, observers)
 
@@ -248,13 +264,12 @@ def _assumptions_1_to_3(agents, comm, task, clusters, cluster_of, comm_nb, task_
     # Assumption 2: G_T acyclic, self-loops allowed.
     no_loops = nx.DiGraph(task)
     no_loops.remove_edges_from(nx.selfloop_edges(no_loops))
-    try:
-        cycle = nx.find_cycle(no_loops)
-        path = [u for (u, _v) in cycle]
+    if nx.is_directed_acyclic_graph(no_loops):  # O(N + E); find_cycle only when there is one to name
+        checks.append(AssumptionCheck(2, "G_T acyclic (self-loops allowed)", True, "no directed cycle"))
+    else:
+        path = [u for (u, _v) in nx.find_cycle(no_loops)]
         checks.append(AssumptionCheck(2, "G_T acyclic (self-loops allowed)", False,
                                       "tasks of agents " + " \u2192 ".join(path + [path[0]]) + " form a cycle"))
-    except nx.NetworkXNoCycle:
-        checks.append(AssumptionCheck(2, "G_T acyclic (self-loops allowed)", True, "no directed cycle"))
     # Assumption 3: task neighbours within a cluster communicate.
     bad = []
     for i in agents:

@@ -295,9 +295,10 @@ def generate(laws: SystemLaws, *, embedded: bool | None = None) -> GeneratedCode
     tab["XHAT_OFFSET"] = [xh_off[a] for a in agents] + [n_z]
     tab["U_OFFSET"] = [u_off[a] for a in agents] + [n_u]
     tab["TERMS_IN_START"] = [terms_in_start[a] for a in agents] + [n_terms]
-    tab["TASK_AGENT"] = [agents.index(a) for a in tasks] + [0]
-    tab["STATE_AGENT"] = [agents.index(a) for a in agents for _ in range(n_of[a])] + [0]
-    tab["ESTIMATE_AGENT"] = [agents.index(a) for a in agents for r in an.estimates[a] for _ in range(n_of[r])] + [0]
+    index = problem.agent_index
+    tab["TASK_AGENT"] = [index[a] for a in tasks] + [0]
+    tab["STATE_AGENT"] = [index[a] for a in agents for _ in range(n_of[a])] + [0]
+    tab["ESTIMATE_AGENT"] = [index[a] for a in agents for r in an.estimates[a] for _ in range(n_of[r])] + [0]
     docs = {
         "PEER_START": "per agent: first entry in PEER_INDEX", "PEER_INDEX": "z index of each peer estimate x_hat_r^l",
         "RELAY_START": "per agent: first entry in RELAY_INDEX", "RELAY_INDEX": "z index of each relayed state x_r",

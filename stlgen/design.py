@@ -12,6 +12,7 @@ All tightenings use that norm bound.
 """
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 from typing import Mapping
@@ -23,7 +24,7 @@ from .analysis import Analysis, AssumptionCheck, require_assumptions
 from .errors import AssumptionError, SpecError
 from .model import ObserverOptions, Problem, TaskDesign
 from .stl import (Always, Ball, Eventually, EventuallyAlways, General, Linear, Negation, Relative, form_of,
-                  literal_expression)
+                  literal_expression, literal_numbers, numbers_symbols)
 
 
 # ----------------------------------------------------------------------------------------------------------
@@ -367,29 +368,73 @@ def _literal_optimum(literal) -> float:
     return math.nan  # unknown: computed numerically
 
 
-def _symbolic_states(problem: Problem, agents):
-    return {a: ca.SX.sym(f"x_{n}", problem.agent(a).n) for n, a in enumerate(agents)}
-
-
-def _smooth_robustness_function(problem: Problem, literals, eta: float):
-    agents = []
+def _literal_agents(literals) -> list[str]:
+    agents: list[str] = []
     for lit in literals:
         for a in lit.agents:
             if a not in agents:
                 agents.append(a)
-    states = _symbolic_states(problem, agents)
-    vals = ca.vertcat(*[literal_expression(lit, states) for lit in literals])
-    m = ca.mmin(vals)
-    smooth = m - ca.log(ca.sum1(ca.exp(-eta * (vals - m)))) / eta
+    return agents
+
+
+def _optimum_shape(problem: Problem, literals, eta: float):
+    """What the rho^opt NLP depends on besides the numbers: forms, roles of the agents, dimensions, eta."""
+    agents = _literal_agents(literals)
+    role = {a: k for k, a in enumerate(agents)}
+    shapes = []
+    for lit in literals:
+        form = form_of(lit)
+        extra = form.function.serialize() if isinstance(form, General) else getattr(form, "squared", None)
+        shapes.append((type(form).__name__, isinstance(lit, Negation), tuple(role[a] for a in form.agents), extra))
+    return (float(eta), tuple(problem.agent(a).n for a in agents), tuple(shapes))
+
+
+@functools.lru_cache(maxsize=256)
+def _optimum_solver(shape, literals_key):
+    """One IPOPT solver per shape (numbers as the NLP's parameters): agents of one structure share it."""
+    eta, dims, _shapes = shape
+    literals = literals_key
+    agents = _literal_agents(literals)
+    dim = dict(zip(agents, dims))
+    states = {a: ca.SX.sym(f"x_{k}", dim[a]) for k, a in enumerate(agents)}
+    n_par = sum(len(literal_numbers(lit)) for lit in literals)
+    par = ca.SX.sym("p", n_par)
+    pos, vals = 0, []
+    for lit in literals:
+        nums, pos = numbers_symbols(lit, par, pos, dim.__getitem__)
+        vals.append(literal_expression(lit, states, nums))
+    v = ca.vertcat(*vals)
+    m = ca.mmin(v)
+    smooth = m - ca.log(ca.sum1(ca.exp(-eta * (v - m)))) / eta
     xs = ca.vertcat(*[states[a] for a in agents])
-    return agents, xs, smooth
+    return ca.nlpsol("rho_opt", "ipopt", {"x": xs, "f": -smooth, "p": par},
+                     {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes", "ipopt.max_iter": 500})
+
+
+class _ShapeKey:
+    """Hashable stand-in for a tuple of literals: equal when their shapes are equal (the numbers are data)."""
+
+    def __init__(self, shape, literals):
+        self.shape, self.literals = shape, tuple(literals)
+
+    def __hash__(self):
+        return hash(self.shape)
+
+    def __eq__(self, other):
+        return isinstance(other, _ShapeKey) and self.shape == other.shape
+
+    def __iter__(self):
+        return iter(self.literals)
+
+    def __len__(self):
+        return len(self.literals)
 
 
 def _numerical_optimum(problem: Problem, literals, eta: float, start: np.ndarray) -> float:
     """rho^opt = sup of the smooth robustness, by IPOPT through CasADi's nlpsol (the closed form is unknown)."""
-    agents, xs, smooth = _smooth_robustness_function(problem, literals, eta)
-    solver = ca.nlpsol("rho_opt", "ipopt", {"x": xs, "f": -smooth},
-                       {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes", "ipopt.max_iter": 500})
+    shape = _optimum_shape(problem, literals, eta)
+    solver = _optimum_solver(shape, _ShapeKey(shape, literals))
+    p = np.array([v for lit in literals for v in literal_numbers(lit)], dtype=float)
     best = -math.inf
     rng = np.random.default_rng(0)
     # the smooth min of concave robustness functions is concave: one start finds the global sup
@@ -397,7 +442,7 @@ def _numerical_optimum(problem: Problem, literals, eta: float, start: np.ndarray
                   for lit in literals)
     for attempt in range(1 if concave else 4):
         x0 = start if attempt == 0 else start + rng.normal(scale=1.0 + np.abs(start))
-        sol = solver(x0=x0)
+        sol = solver(x0=x0, p=p)
         val = -float(sol["f"])
         if math.isfinite(val):
             best = max(best, val)
@@ -467,7 +512,7 @@ def _task_design(problem, analysis, task, bounds, grid, explicit: TaskDesign):
     elif p == 1 and math.isinf(opts_j[0]):
         rho_opt = math.inf
     else:
-        start = np.concatenate([values[a] for a in _smooth_robustness_function(problem, literals, eta)[0]])
+        start = np.concatenate([values[a] for a in _literal_agents(literals)])
         rho_opt = _numerical_optimum(problem, literals, eta, start)
         if np.all(np.isinf(opts_j)):
             rho_opt = max(rho_opt, 1e6)

@@ -17,6 +17,7 @@ kernel (the structure key says when two agents have the same structure); :func:`
 """
 from __future__ import annotations
 
+import functools
 import hashlib
 from dataclasses import dataclass
 from typing import Mapping
@@ -25,7 +26,7 @@ import casadi as ca
 import numpy as np
 
 from .design import AgentTaskDesign, Design
-from .stl import Ball, General, Linear, Negation, Relative, form_of, literal_expression
+from .stl import Ball, General, Linear, Negation, Relative, form_of, literal_expression, literal_numbers, numbers_symbols
 
 
 @dataclass(frozen=True, eq=False)
@@ -58,10 +59,11 @@ class SystemLaws:
     kernels: tuple[Kernel, ...]  # distinct kernels, in first-use order
 
     def of(self, agent: str) -> AgentLaws:
-        for a in self.agents:
-            if a.agent == agent:
-                return a
-        raise KeyError(agent)
+        return self._by_agent[agent]
+
+    @functools.cached_property
+    def _by_agent(self) -> dict[str, AgentLaws]:
+        return {a.agent: a for a in self.agents}
 
 
 @dataclass(frozen=True)
@@ -190,17 +192,6 @@ def task_roles(design: Design, i: str):
     return comm, est
 
 
-def _literal_numbers(lit) -> list[float]:
-    form = form_of(lit)
-    if isinstance(form, Ball):
-        return [*form.center, form.bound]
-    if isinstance(form, Relative):
-        return [*form.offset, form.bound]
-    if isinstance(form, Linear):
-        return [v for _a, coef in form.coefficients for v in coef] + [form.offset]
-    return []
-
-
 def task_parameters(design: Design, i: str) -> np.ndarray:
     """Numbers of agent i's task kernel: rho_max, eta; per conjunct its predicate numbers, (gamma0, gamma_inf,
     decay), its tightening radius and weights; per estimated agent its error-bound coefficients."""
@@ -208,7 +199,7 @@ def task_parameters(design: Design, i: str) -> np.ndarray:
     task = design.problem.task_of(i)
     vals = [td.rho_max, td.smoothness]
     for lit, cd in zip(task.formula.body.literals, td.conjuncts):
-        vals += _literal_numbers(lit)
+        vals += literal_numbers(lit)
         vals += [cd.funnel.gamma0, cd.funnel.gamma_inf, cd.funnel.decay]
         if cd.tightening.kind != "none":
             if cd.tightening.kind.startswith("radius"):
@@ -238,25 +229,6 @@ def _task_signature(design: Design, i: str):
         lits.append((type(form).__name__, isinstance(lit, Negation), tuple(roles[a] for a in form.agents), extra,
                      cd.tightening.kind, tuple(roles[a] for a, _w in cd.tightening.weights)))
     return (dims, len(comm), len(est), tuple(lits))
-
-
-def _numbers_symbols(lit, par, pos, dims_of):
-    """Symbols that replace the literal's numbers, read from the parameter vector at ``pos``."""
-    form = form_of(lit)
-    if isinstance(form, Ball):
-        n = dims_of(form.agent)
-        return {"center": par[pos:pos + n], "bound": par[pos + n]}, pos + n + 1
-    if isinstance(form, Relative):
-        n = dims_of(form.agent)
-        return {"offset": par[pos:pos + n], "bound": par[pos + n]}, pos + n + 1
-    if isinstance(form, Linear):
-        coefs = []
-        for a, _c in form.coefficients:
-            n = dims_of(a)
-            coefs.append(par[pos:pos + n])
-            pos += n
-        return {"coefficients": coefs, "b": par[pos]}, pos + 1
-    return {}, pos
 
 
 def smooth_min_sx(values: ca.SX, eta) -> ca.SX:
@@ -294,7 +266,7 @@ def build_task(design: Design, i: str) -> Kernel:
     pos = 2
     rhos, gammas, tight_specs = [], [], []
     for lit, cd in zip(task.formula.body.literals, td.conjuncts):
-        nums, pos = _numbers_symbols(lit, par, pos, dims.__getitem__)
+        nums, pos = numbers_symbols(lit, par, pos, dims.__getitem__)
         rhos.append(literal_expression(lit, states, nums))
         g0, ginf, decay = par[pos], par[pos + 1], par[pos + 2]
         pos += 3

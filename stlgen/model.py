@@ -4,6 +4,7 @@ disturbances, simulation settings and design options. Plain immutable values; bu
 """
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass, field
 from typing import Mapping, Sequence
@@ -251,21 +252,28 @@ class Problem:
     def __post_init__(self) -> None:
         validate_problem(self)
 
-    @property
+    @functools.cached_property
     def agent_ids(self) -> tuple[str, ...]:
         return tuple(a.id for a in self.agents)
 
+    @functools.cached_property
+    def _by_id(self) -> dict[str, Agent]:
+        return {a.id: a for a in self.agents}
+
+    @functools.cached_property
+    def _task_by_agent(self) -> dict[str, Task]:
+        return {t.agent: t for t in self.tasks}
+
+    @functools.cached_property
+    def agent_index(self) -> dict[str, int]:
+        """Position of each agent in spec order."""
+        return {a.id: k for k, a in enumerate(self.agents)}
+
     def agent(self, agent_id: str) -> Agent:
-        for a in self.agents:
-            if a.id == agent_id:
-                return a
-        raise KeyError(agent_id)
+        return self._by_id[agent_id]
 
     def task_of(self, agent_id: str) -> Task | None:
-        for t in self.tasks:
-            if t.agent == agent_id:
-                return t
-        return None
+        return self._task_by_agent.get(agent_id)
 
     def initial_estimate(self, estimator: str, estimated: str) -> tuple[float, ...]:
         """x_hat_r^i(0): given explicitly, or the estimator's own initial state ("own"), or zero ("zero")."""

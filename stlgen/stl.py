@@ -316,6 +316,37 @@ def literal_expression(
     return predicate_expression(literal.form, states, numbers)
 
 
+def literal_numbers(lit) -> list[float]:
+    """The numbers of a literal's form, in the order :func:`numbers_symbols` reads them back."""
+    form = form_of(lit)
+    if isinstance(form, Ball):
+        return [*form.center, form.bound]
+    if isinstance(form, Relative):
+        return [*form.offset, form.bound]
+    if isinstance(form, Linear):
+        return [v for _a, coef in form.coefficients for v in coef] + [form.offset]
+    return []
+
+
+def numbers_symbols(lit, par, pos, dims_of):
+    """Symbols that replace the literal's numbers, read from the parameter vector at ``pos``."""
+    form = form_of(lit)
+    if isinstance(form, Ball):
+        n = dims_of(form.agent)
+        return {"center": par[pos:pos + n], "bound": par[pos + n]}, pos + n + 1
+    if isinstance(form, Relative):
+        n = dims_of(form.agent)
+        return {"offset": par[pos:pos + n], "bound": par[pos + n]}, pos + n + 1
+    if isinstance(form, Linear):
+        coefs = []
+        for a, _c in form.coefficients:
+            n = dims_of(a)
+            coefs.append(par[pos:pos + n])
+            pos += n
+        return {"coefficients": coefs, "b": par[pos]}, pos + 1
+    return {}, pos
+
+
 def form_of(literal: Literal) -> PredicateForm:
     return literal.predicate.form if isinstance(literal, Negation) else literal.form
 
