@@ -363,6 +363,7 @@ def build_laws(design: Design) -> SystemLaws:
 
     problem, an = design.problem, design.analysis
     agents = []
+    model_keys: dict[tuple[int, int], str] = {}
     for a in problem.agents:
         i = a.id
         obs = None
@@ -375,7 +376,10 @@ def build_laws(design: Design) -> SystemLaws:
             sig = _task_signature(design, i)
             task = shared(("task", sig), lambda: build_task(design, i))
         n_src = len(an.term_sources[i])
-        mk = _model_key(a)
+        dyn = (id(a.drift), id(a.input_matrix))
+        if dyn not in model_keys:
+            model_keys[dyn] = _model_key(a)
+        mk = model_keys[dyn]
         inp = shared(("input", mk, n_src), lambda: build_input(a, n_src))
         plant = shared(("plant", mk), lambda: build_plant(a))
         agents.append(AgentLaws(

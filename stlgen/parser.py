@@ -289,7 +289,9 @@ class _FormulaBuilder:
 
     def __init__(self, text: str, agents: Mapping[str, Agent], owner: str, lipschitz: float | None, what: str):
         self.text = text
-        self.agents = {str(k): v for k, v in agents.items()}
+        # the loader passes a dict keyed by id text: use it as is (copying it per task would be O(N^2))
+        string_keyed = isinstance(agents, dict) and all(isinstance(k, str) for k in list(agents)[:1])
+        self.agents = agents if string_keyed else {str(k): v for k, v in agents.items()}
         self.owner = owner
         self.lipschitz = lipschitz
         self.what = what

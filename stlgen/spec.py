@@ -19,6 +19,9 @@ from typing import Callable, Mapping
 
 import casadi as ca
 import yaml
+
+#: libyaml's composer where PyYAML was built with it (same nodes and marks, an order of magnitude faster)
+_LOADER = getattr(yaml, "CSafeLoader", yaml.SafeLoader)
 from yaml.constructor import SafeConstructor
 from yaml.nodes import MappingNode, Node, ScalarNode, SequenceNode
 
@@ -265,7 +268,7 @@ class _Reader:
     # -- the document --------------------------------------------------------------------------------------
     def compose(self) -> Node:
         try:
-            root = yaml.compose(self.text, Loader=yaml.SafeLoader)
+            root = yaml.compose(self.text, Loader=_LOADER)
         except yaml.MarkedYAMLError as err:
             mark = err.problem_mark or err.context_mark
             problem = err.problem or "syntax error"
@@ -394,6 +397,7 @@ class _Reader:
         agents: dict[str, Agent] = {}
         id_lines: dict[str, int | None] = {}
         task_nodes: dict = {}
+        built_models: dict[int, Agent] = {}
         for index, item in enumerate(items):
             entries = self.mapping(item, f"agents[{index}]", AGENT_KEYS, required=("id",))
             id_node = entries["id"][1]
@@ -433,8 +437,14 @@ class _Reader:
                     f" has {dyn.n}",
                 )
             try:
-                agents[aid] = make_agent(aid, list(dyn.f), [list(r) for r in dyn.g], dyn.x, x0, dyn.state_names,
-                                         model=dyn.name)
+                shared = built_models.get(id(dyn))
+                if shared is None:
+                    agents[aid] = make_agent(aid, list(dyn.f), [list(r) for r in dyn.g], dyn.x, x0,
+                                             dyn.state_names, model=dyn.name)
+                    if dyn.name:
+                        built_models[id(dyn)] = agents[aid]
+                else:  # agents of one named model share its CasADi functions (and so one structure key)
+                    agents[aid] = dataclasses.replace(shared, id=aid, initial_state=tuple(float(v) for v in x0))
             except SpecError as err:
                 raise self.relocate(err, item) from None
             id_lines[aid] = _line(id_node)
