@@ -290,7 +290,7 @@ class _FormulaBuilder:
     def __init__(self, text: str, agents: Mapping[str, Agent], owner: str, lipschitz: float | None, what: str):
         self.text = text
         # the loader passes a dict keyed by id text: use it as is (copying it per task would be O(N^2))
-        string_keyed = isinstance(agents, dict) and all(isinstance(k, str) for k in list(agents)[:1])
+        string_keyed = isinstance(agents, dict) and isinstance(next(iter(agents), ""), str)
         self.agents = agents if string_keyed else {str(k): v for k, v in agents.items()}
         self.owner = owner
         self.lipschitz = lipschitz
