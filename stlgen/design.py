@@ -561,6 +561,10 @@ def _task_design(problem, analysis, task, bounds, grid, explicit: TaskDesign):
         upper = rho_max - margin
         g_inf = given.gamma_inf if given is not None and given.gamma_inf is not None else (
             lower_inf + 0.5 * (upper - lower_inf) if upper > lower_inf else upper)
+        if (given is None or given.gamma_inf is None) and g_inf > width0 + rt_0[j]:
+            # an initial state close to rho^max: a gamma_inf above the initial width would put e(0) near 0, the
+            # funnel's upper edge, and ask for a huge first input; keep gamma_inf at the initial width instead
+            g_inf = max(width0 + rt_0[j], min(lower_inf * (1 + 1e-3) + 1e-9, upper))
         g0 = given.gamma0 if given is not None and given.gamma0 is not None else max(width0 + rt_0[j], g_inf)
 
         def decay_for(g0: float) -> float:

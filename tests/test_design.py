@@ -196,3 +196,21 @@ def test_tightening_saturates_beyond_the_radius():
     assert float(tg.value(np.array([0.0]), b)[0]) == pytest.approx(4.0)  # R^2: nothing can be certified
     b = {"e": ErrorBound("e", 1.0, 0.0, 0.0, 0.25, 0.0)}  # delta = 0.5
     assert float(tg.value(np.array([0.0]), b)[0]) == pytest.approx(2 * 2 * 0.5 - 0.25)
+
+
+def test_initial_state_near_the_target_keeps_e0_away_from_the_upper_edge():
+    """A task that starts close to rho_max must not start at e(0) ~ 0 (huge first input): gamma_inf is capped."""
+    from stlgen.model import Problem, Task
+
+    from helpers import integrator_agent
+
+    a = integrator_agent("a", (0.4, 0.3))
+    b = integrator_agent("b", (0.9, 0.2))
+    tasks = (Task("a", stl.always(1, 2, stl.ball("a", [0, 0], 4.0, squared=True),
+                                  stl.near("a", "b", 9.0, dimension=2))),)
+    p = Problem("near_start", (a, b), (("a", "b"),), tasks)
+    d = design(p, analyse(p))
+    td = d.tasks["a"]
+    g0 = float(td.tightened_funnel(np.array([0.0]), d.error_bounds)[0])
+    e0 = (td.initial_robustness - td.rho_max) / g0
+    assert -1 < e0 < -0.3, e0
