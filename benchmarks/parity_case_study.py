@@ -7,8 +7,7 @@ Runs the compiled C simulation (``stlgen.simulate.run_compiled``) and the indepe
 samples of x, x_hat and u (and of w, e^psi, the observer errors), the wall times and their ratio, and writes
 ``benchmarks/results/parity_case_study.json``.
 
-The problem is read from ``examples/zaccherini2025.yaml`` through :func:`stlgen.spec.load_spec` when that module is
-available; otherwise the same case study is built inline with the Python API.
+The problem is read from ``examples/zaccherini2025.yaml`` (or ``--spec``) through :func:`stlgen.spec.load_spec`.
 """
 from __future__ import annotations
 
@@ -28,44 +27,9 @@ DEFAULT_SPEC = ROOT / "examples" / "zaccherini2025.yaml"
 OUT = ROOT / "benchmarks" / "results" / "parity_case_study.json"
 
 
-def inline_case_study():
-    """The case study through the Python API (the same numbers as examples/zaccherini2025.yaml)."""
-    import casadi as ca
-
-    from stlgen import stl
-    from stlgen.model import (DesignOptions, Disturbance, ObserverOptions, Problem, SimulationSettings, Task,
-                              make_agent)
-
-    agents = []
-    x0s = {"1": [-4, 5], "2": [-6, -2], "3": [0, -5], "4": [6, -3], "5": [5, 4]}
-    for i in "12345":
-        x = ca.SX.sym("x", 2)
-        f = [x[0] + 2 * x[1] + 0.6 * ca.atan(x[0]) + 0.3 * ca.tanh(0.8 * x[1]),
-             3 * x[0] + 4 * x[1] + 0.5 * ca.sin(0.7 * x[0] + 0.2 * x[1]) + 0.4 * ca.atan(0.5 * x[1])]
-        g = [[ca.cos(0.5 * x[1]), -ca.sin(0.5 * x[1])], [ca.sin(0.5 * x[1]), ca.cos(0.5 * x[1])]]
-        agents.append(make_agent(i, f, g, x, x0s[i], ("p1", "p2"), "paper"))
-
-    def near(a, b, c):
-        return stl.near(a, b, c, squared=True, dimension=2)
-
-    tasks = (Task("1", stl.always(1, 2, stl.ball("1", [0, 2], 7), near("1", "2", 26.75), near("1", "3", 70.05))),
-             Task("2", stl.always(1, 2, near("2", "3", 26.75), near("2", "4", 70.05), near("2", "5", 70.05))),
-             Task("3", stl.always(1, 2, stl.ball("3", [-1.175, -1.618], 7, squared=True))),
-             Task("4", stl.always(1, 2, near("4", "5", 26.75))),
-             Task("5", stl.always(1, 2, stl.ball("5", [1.9, 0.618], 7, squared=True))))
-    return Problem(
-        "zaccherini2025", tuple(agents), (("1", "2"), ("1", "3"), ("2", "3"), ("3", "4"), ("4", "5")), tasks,
-        disturbance=Disturbance("uniform", 6.0, 1, hold=None),
-        simulation=SimulationSettings(t_end=2.5, dt=1e-4, save_every=10, method="rk4"),
-        design=DesignOptions(smoothness=2.0, observer=ObserverOptions(decay=10.0, floor=0.02)),
-        source="inline (benchmarks/parity_case_study.py)")
-
-
 def load_problem(spec: Path):
-    try:
-        from stlgen.spec import load_spec
-    except ImportError:
-        return inline_case_study(), "inline Python API (stlgen.spec not available)"
+    from stlgen.spec import load_spec
+
     return load_spec(spec), str(spec.relative_to(ROOT) if spec.is_relative_to(ROOT) else spec)
 
 

@@ -21,7 +21,6 @@ from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 from types import ModuleType
-from typing import Mapping
 
 from .codegen import FAST_FLAGS, STRICT_FLAGS, GeneratedCode
 from .errors import BuildError

@@ -26,7 +26,7 @@ import casadi as ca
 import numpy as np
 
 from .design import AgentTaskDesign, Design
-from .stl import Ball, General, Linear, Negation, Relative, form_of, literal_expression, literal_numbers, numbers_symbols
+from .stl import Ball, General, Negation, Relative, form_of, literal_expression, literal_numbers, numbers_symbols
 
 
 @dataclass(frozen=True, eq=False)

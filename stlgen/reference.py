@@ -35,9 +35,8 @@ from sympy.printing.numpy import NumPyPrinter
 from .closed_loop import initial_state
 from .design import Design
 from .disturbance import DisturbanceSource
-from .errors import SimulationError
 from .laws import make_layout, observer_layout, task_roles
-from .simulate import METHODS, STATUS, SimulationResult, _wrap, describe_violation
+from .simulate import STATUS, SimulationResult, _wrap, describe_violation, run_settings
 from .stl import NORM_GUARD, Ball, General, Linear, Negation, Relative
 
 __all__ = ["casadi_to_sympy", "predicate_sympy", "literal_sympy", "ReferenceLaws", "run_reference"]
@@ -578,16 +577,7 @@ def run_reference(design: Design, *, dt: float | None = None, t_end: float | Non
     ``"reference"``). ``laws`` reuses an already built :class:`ReferenceLaws`."""
     from tqdm import tqdm
 
-    sim = design.problem.simulation
-    dt = sim.dt if dt is None else float(dt)
-    t_end = sim.t_end if t_end is None else float(t_end)
-    save_every = sim.save_every if save_every is None else int(save_every)
-    method = sim.method if method is None else method
-    seed = design.problem.disturbance.seed if seed is None else int(seed)
-    if method not in METHODS:
-        raise SimulationError(f"unknown integrator {method!r} ({', '.join(METHODS)})")
-    if not (dt > 0 and t_end > 0 and save_every >= 1):
-        raise SimulationError(f"need dt > 0, t_end > 0, save_every >= 1 (got {dt}, {t_end}, {save_every})")
+    dt, t_end, save_every, method, seed = run_settings(design, dt, t_end, save_every, method, seed)
     ref = ReferenceLaws(design) if laws is None else laws
     lay = ref.layout
     steps = int(round(t_end / dt))

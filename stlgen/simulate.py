@@ -83,7 +83,7 @@ class SimulationResult:
 
 def _wrap(design: Design, backend, dt, t_end, steps, steps_done, method, seed, wall, t, z, u, w, diag, obs,
           status, violation) -> SimulationResult:
-    problem, an = design.problem, design.analysis
+    problem = design.problem
     lay = make_layout(design)
     n_of = {a.id: a.n for a in problem.agents}
     m_of = {a.id: a.m for a in problem.agents}
@@ -137,14 +137,8 @@ def describe_violation(design: Design, status: int, t: float, agent_index: int, 
     return info
 
 
-def run_compiled(design: Design, built: BuiltModule, *, dt: float | None = None, t_end: float | None = None,
-                 save_every: int | None = None, method: str | None = None, seed: int | None = None,
-                 parameters: "SystemLaws | None" = None) -> SimulationResult:
-    """Run the generated simulation in one C call (classic RK4 by default).
-
-    ``parameters``: the laws of another design of the same structure (e.g. other initial states); their numbers
-    are passed to the compiled code instead of the built-in tables, so nothing is recompiled. ``design`` must then
-    be that other design (its initial states and bounds are used)."""
+def run_settings(design: Design, dt=None, t_end=None, save_every=None, method=None, seed=None):
+    """The run's (dt, t_end, save_every, method, seed): the spec's settings unless overridden, checked."""
     sim = design.problem.simulation
     dt = sim.dt if dt is None else float(dt)
     t_end = sim.t_end if t_end is None else float(t_end)
@@ -155,6 +149,18 @@ def run_compiled(design: Design, built: BuiltModule, *, dt: float | None = None,
         raise SimulationError(f"unknown integrator {method!r} ({', '.join(METHODS)})")
     if not (dt > 0 and t_end > 0 and save_every >= 1):
         raise SimulationError(f"need dt > 0, t_end > 0, save_every >= 1 (got {dt}, {t_end}, {save_every})")
+    return dt, t_end, save_every, method, seed
+
+
+def run_compiled(design: Design, built: BuiltModule, *, dt: float | None = None, t_end: float | None = None,
+                 save_every: int | None = None, method: str | None = None, seed: int | None = None,
+                 parameters: "SystemLaws | None" = None) -> SimulationResult:
+    """Run the generated simulation in one C call (classic RK4 by default).
+
+    ``parameters``: the laws of another design of the same structure (e.g. other initial states); their numbers
+    are passed to the compiled code instead of the built-in tables, so nothing is recompiled. ``design`` must then
+    be that other design (its initial states and bounds are used)."""
+    dt, t_end, save_every, method, seed = run_settings(design, dt, t_end, save_every, method, seed)
     steps = int(round(t_end / dt))
     lay = built.code.layout
     n_s = steps // save_every + 1

@@ -15,8 +15,8 @@ The tree is plain immutable data. Semantics live elsewhere: exact robust semanti
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
-from typing import Callable, Mapping, Sequence, Union
+from dataclasses import dataclass
+from typing import Mapping, Sequence, Union
 
 import casadi as ca
 

@@ -8,7 +8,7 @@ import casadi as ca
 import numpy as np
 
 from stlgen import stl
-from stlgen.model import Disturbance, ObserverOptions, DesignOptions, Problem, Task, make_agent
+from stlgen.model import Disturbance, ObserverOptions, Problem, Task, make_agent
 
 ROOT = Path(__file__).resolve().parent.parent
 EXAMPLE = ROOT / "examples" / "zaccherini2025.yaml"

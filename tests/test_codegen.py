@@ -159,7 +159,7 @@ def test_compiled_agent_functions_match_casadi(paper, tmp_path):
         x0 = np.array(d.problem.agent(i).initial_state)
         if al.observer is not None:
             f = al.observer.function
-            n_hat, n_peer, n_relay = f.nnz_in(1), f.nnz_in(2), f.nnz_in(3)
+            n_hat = f.nnz_in(1)
 
             layout = observer_layout(d, i)
 
