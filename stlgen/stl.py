@@ -379,6 +379,27 @@ def linear(coefficients: Mapping[str, Sequence[float]], offset: float) -> Predic
     return Predicate(Linear(coefs, float(offset)))
 
 
+def predicate(expression: ca.SX, states: Mapping[str, ca.SX], text: str | None = None,
+              lipschitz: float | None = None, optimum: float | None = None) -> Predicate:
+    """``expression >= 0`` for any CasADi expression of agents' state symbols (``states``: agent id -> the symbol
+    the expression uses for that agent's state). Only the agents whose symbols appear are involved. ``lipschitz``
+    bounds ||dP/dx_j|| (needed when a task estimates one of them, Assumption 4); ``optimum`` is rho^opt if known.
+    """
+    expr = ca.SX(expression)
+    if expr.numel() != 1:
+        raise SpecError(f"predicate expression must be scalar, got shape {expr.shape}")
+    used = set(ca.symvar(expr))
+    agents = tuple(str(a) for a, sym in states.items() if used & set(ca.symvar(sym)))
+    if not agents:
+        raise SpecError(f"predicate {text or expr} uses no agent's state")
+    allowed = set().union(*(set(ca.symvar(states[a])) for a in states))
+    if not used <= allowed:
+        extra = ", ".join(sorted(str(s) for s in used - allowed))
+        raise SpecError(f"predicate {text or expr} uses symbols that are no agent's state: {extra}")
+    function = ca.Function("predicate", [states[a] for a in agents], [expr])
+    return Predicate(General(agents, function, text or str(expr), lipschitz, optimum))
+
+
 def always(a: float, b: float, *literals: Literal) -> Always:
     return Always(float(a), float(b), Conjunction(tuple(literals)))
 

@@ -214,3 +214,15 @@ def test_initial_state_near_the_target_keeps_e0_away_from_the_upper_edge():
     g0 = float(td.tightened_funnel(np.array([0.0]), d.error_bounds)[0])
     e0 = (td.initial_robustness - td.rho_max) / g0
     assert -1 < e0 < -0.3, e0
+
+
+def test_general_predicate_from_a_casadi_expression():
+    """The Python API's general predicate: any CasADi expression of agents' states (here a box corner)."""
+    x1, x2 = ca.SX.sym("x1", 2), ca.SX.sym("x2", 2)
+    pred = stl.predicate(4 - x1[0] ** 2 - x1[1] ** 2 - 0.1 * ca.sumsqr(x1 - x2), {"1": x1, "2": x2},
+                         text="4 - |x1|^2 - 0.1|x1 - x2|^2", lipschitz=5.0)
+    assert pred.agents == ("1", "2")
+    values = literal_values(pred, {"1": np.array([[1.0, 0.0]]), "2": np.array([[1.0, 2.0]])})
+    assert values[0] == pytest.approx(4 - 1 - 0.4)
+    with pytest.raises(Exception, match="no agent's state"):
+        stl.predicate(ca.SX.sym("q") + x1[0], {"1": x1})
