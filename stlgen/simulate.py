@@ -22,6 +22,7 @@ from .closed_loop import initial_state
 from .design import Design
 from .errors import SimulationError
 from .laws import SystemLaws, make_layout
+from .semantics import signal
 
 METHODS = {"euler": 1, "rk2": 2, "rk4": 4}
 STATUS = {0: "ok", 1: "funnel_violation", 2: "funnel_violation", 3: "not_finite", 4: "kernel_failed",
@@ -46,11 +47,12 @@ class SimulationResult:
     delta: Mapping[tuple[str, str], np.ndarray]
     observer_error: Mapping[tuple[str, str], np.ndarray]
     e: Mapping[str, np.ndarray]
-    robustness_estimated: Mapping[str, np.ndarray]
+    robustness_estimated: Mapping[str, np.ndarray]   # smooth rho_hat^psi the controller used (estimates)
     tightened_funnel: Mapping[str, np.ndarray]
     status: str
     violation: dict | None = None
     extra: Mapping = field(default_factory=dict)
+    robustness_true: Mapping[str, np.ndarray] = field(default_factory=dict)  # exact rho^psi with true states
 
     @property
     def ok(self) -> bool:
@@ -101,7 +103,8 @@ def _wrap(design: Design, backend, dt, t_end, steps, steps_done, method, seed, w
     return SimulationResult(
         backend=backend, dt=dt, t_end=t_end, steps=steps, steps_done=steps_done, method=method, seed=seed,
         wall_time_s=wall, t=t, x=x, u=uu, w=ww, xhat=xhat, delta=delta, observer_error=oerr, e=e,
-        robustness_estimated=rho, tightened_funnel=gam, status=status, violation=violation)
+        robustness_estimated=rho, tightened_funnel=gam, status=status, violation=violation,
+        robustness_true={t.agent: signal(t.formula.body, x) for t in problem.tasks} if t.size else {})
 
 
 def describe_violation(design: Design, status: int, t: float, agent_index: int, index: int, value: float):
@@ -228,6 +231,8 @@ def trajectory_arrays(result: SimulationResult) -> dict[str, np.ndarray]:
     for a, v in result.e.items():
         arrays[f"e_{a}"] = v
         arrays[f"robustness_estimated_{a}"] = result.robustness_estimated[a]
+        if a in result.robustness_true:
+            arrays[f"robustness_true_{a}"] = result.robustness_true[a]
         arrays[f"tightened_funnel_{a}"] = result.tightened_funnel[a]
     for k, v in result.extra.items():
         arrays[k] = v

@@ -87,8 +87,12 @@ def test_simulate_writes_trajectory_and_report(tmp_path, cache):
     assert rep["tasks"]["2"]["window"] == [1.0, 2.0]
     assert [c["estimated"] for c in rep["tasks"]["2"]["conjuncts"]] == [False, True, True]
     traj = np.load(out / "trajectory.npz")
-    for key in ("t", "x_1", "u_1", "xhat_2_4", "delta_2_4", "e_2"):
+    for key in ("t", "x_1", "u_1", "xhat_2_4", "delta_2_4", "e_2", "robustness_estimated_2", "robustness_true_2",
+                "tightened_funnel_2"):
         assert key in traj.files
+    # the true robustness over the window is what the report's monitor found
+    window = (traj["t"] >= 1.0 - 1e-9) & (traj["t"] <= 2.0 + 1e-9)
+    assert float(traj["robustness_true_2"][window].min()) == pytest.approx(rep["tasks"]["2"]["min_robustness"])
     assert traj["x_1"].shape == (traj["t"].size, 2) and traj["delta_2_4"].shape == traj["t"].shape
 
 
