@@ -6,7 +6,6 @@ share kernels so that their number does not grow with N."""
 from __future__ import annotations
 
 import functools
-import time
 
 import networkx as nx
 import numpy as np
@@ -26,12 +25,11 @@ KINDS = scenarios.KINDS
 
 @functools.lru_cache(maxsize=None)
 def designed(kind: str, n: int, heterogeneous: bool = False, hops: int = 2):
-    """(problem, analysis, design, seconds of analysis + design), strict design."""
+    """(problem, analysis, design), strict design. Timings are measured by benchmarks/scale.py, not here."""
     problem = scenarios.scenario_problem(kind, n, hops=hops, heterogeneous=heterogeneous)
-    start = time.perf_counter()
     an = analyse(problem)
     dz = design(problem, an)
-    return problem, an, dz, time.perf_counter() - start
+    return problem, an, dz
 
 
 def kernel_counts(kind: str, n: int, heterogeneous: bool) -> dict[str, int]:
@@ -49,7 +47,7 @@ def kernel_counts(kind: str, n: int, heterogeneous: bool) -> dict[str, int]:
 @pytest.mark.parametrize("hops", [1, 2, 3])
 @pytest.mark.parametrize("kind", KINDS)
 def test_structure_meets_assumptions_1_to_3(kind, hops, heterogeneous):
-    problem, an, _dz, _s = designed(kind, 60, heterogeneous, hops)
+    problem, an, _dz = designed(kind, 60, heterogeneous, hops)
     assert [a.holds for a in an.assumptions] == [True, True, True]
     comm = an.communication
     assert nx.is_connected(comm)
@@ -87,7 +85,7 @@ def test_structure_meets_assumptions_1_to_3(kind, hops, heterogeneous):
 
 @pytest.mark.parametrize("kind", KINDS)
 def test_three_task_shapes_with_the_right_forms(kind):
-    problem, an, _dz, _s = designed(kind, 50)
+    problem, an, _dz = designed(kind, 50)
     shapes = {}
     for t in problem.tasks:
         forms = [form_of(lit) for lit in t.formula.body.literals]
@@ -103,7 +101,7 @@ def test_three_task_shapes_with_the_right_forms(kind):
 
 
 def test_heterogeneous_models_are_valid_and_mixed():
-    problem, an, _dz, _s = designed("chain", 60, True)
+    problem, an, _dz = designed("chain", 60, True)
     models = [a.model for a in problem.agents]
     assert set(models) == {"paper", "integrator", "damped", "body3d"}
     assert [models[i - 1] for i in (3, 6, 9, 12)] == ["integrator", "damped", "integrator", "damped"]
@@ -117,7 +115,7 @@ def test_heterogeneous_models_are_valid_and_mixed():
     assert len(problem.task_of("32").formula.body.literals) == 3 and an.estimated_in_task["32"] == ("30",)
     # the grid: every third column the 2-D alternates, every fourth band of three rows 3-D; 2-D agents
     # estimate 3-D ones and the other way round
-    problem, an, _dz, _s = designed("grid", 200, True)
+    problem, an, _dz = designed("grid", 200, True)
     assert {problem.agent(str(i)).model for i in (3, 18)} == {"integrator", "damped"}
     assert problem.agent(str(9 * 15 + 1)).model == "body3d"
     dims = {a.id: a.n for a in problem.agents}
@@ -127,7 +125,7 @@ def test_heterogeneous_models_are_valid_and_mixed():
 
 def test_large_hops_scale_the_geometry_and_still_design():
     # grid, hops 4: 36 estimators of an agent, lambda_min(M_r) ~ 0.19, delta ~ 0.9 in the window
-    problem, an, dz, _s = designed("grid", 100, False, 4)
+    problem, an, dz = designed("grid", 100, False, 4)
     assert an.k == 4
     ball = form_of(problem.task_of("1").formula.body.literals[0])
     assert ball.bound > scenarios.TARGET_BOUND
@@ -143,7 +141,7 @@ def test_large_hops_scale_the_geometry_and_still_design():
 @pytest.mark.parametrize("kind", KINDS)
 def test_design_passes(kind, n):
     for heterogeneous in (False, True):
-        problem, an, dz, _s = designed(kind, n, heterogeneous)
+        problem, an, dz = designed(kind, n, heterogeneous)
         assert dz.ok and len(problem.agents) == n
         assert all(c.holds is not False for c in dz.assumptions)
         assert set(dz.tasks) == set(problem.agent_ids)
@@ -153,10 +151,9 @@ def test_design_passes(kind, n):
 
 @pytest.mark.parametrize("kind,heterogeneous", [("chain", False), ("grid", True)])
 def test_design_passes_at_1000_agents(kind, heterogeneous):
-    problem, an, dz, seconds = designed(kind, 1000, heterogeneous)
+    problem, an, dz = designed(kind, 1000, heterogeneous)
     assert dz.ok and len(dz.tasks) == 1000
     assert len(an.clusters) > 300
-    assert seconds < 30, f"analysis + design of {kind} N = 1000 took {seconds:.1f} s"
 
 
 # ----------------------------------------------------------------------------------------------------------
