@@ -35,9 +35,22 @@ def exponential(t, start: float, final: float, decay: float):
     return (start - final) * np.exp(-decay * np.asarray(t, dtype=float)) + final
 
 
-@dataclass(frozen=True)
+def time_function(f: ca.Function, t):
+    """A CasADi function of time evaluated on a number or an array of times (same shape back)."""
+    tt = np.asarray(t, dtype=float)
+    flat = tt.reshape(1, -1)
+    return np.array(f.map(flat.shape[1])(flat), dtype=float).reshape(tt.shape)
+
+
+def time_derivative(f: ca.Function) -> ca.Function:
+    t = ca.SX.sym("t")
+    return ca.Function("d_dt", [t], [ca.jacobian(f(t), t)])
+
+
+@dataclass(frozen=True, eq=False)
 class ObserverFunnel:
-    """rho_r^i(t) = (rho0 - rho_inf) e^{-decay t} + rho_inf, funnel of estimator i of agent r (eq. (observer dynamics))."""
+    """rho_r^i(t), funnel of estimator i of agent r (eq. (observer dynamics)): by default
+    (rho0 - rho_inf) e^{-decay t} + rho_inf; with ``funnel`` any prescribed performance function of t."""
 
     estimator: str
     estimated: str
@@ -45,15 +58,26 @@ class ObserverFunnel:
     rho_inf: float
     decay: float
     initial_consensus_error: float  # max_c |xi_{r,c}^i(0)|
+    funnel: ca.Function | None = None
 
     def value(self, t):
+        if self.funnel is not None:
+            return time_function(self.funnel, t)
         return exponential(t, self.rho0, self.rho_inf, self.decay)
 
+    def shrink_rate(self) -> float:
+        """-d rho / dt at t = 0."""
+        if self.funnel is not None:
+            return -float(time_derivative(self.funnel)(0.0))
+        return self.decay * (self.rho0 - self.rho_inf)
 
-@dataclass(frozen=True)
+
+@dataclass(frozen=True, eq=False)
 class ErrorBound:
     """delta_r(t) = scale * sqrt(quadratic e^{-2 decay t} + linear e^{-decay t} + constant)
-    = sqrt(n_r) ||rho_r(t)|| / lambda_min(M_r), the guaranteed bound ||x_tilde_r^i|| < delta_r(t)."""
+    = sqrt(n_r) ||rho_r(t)|| / lambda_min(M_r), the guaranteed bound ||x_tilde_r^i|| < delta_r(t).
+    With a user-given funnel (the same rho(t) for every estimator of r): delta_r(t) = scale * rho(t),
+    scale = sqrt(n_r) sqrt(eta_r) / lambda_min(M_r)."""
 
     estimated: str
     scale: float
@@ -61,8 +85,11 @@ class ErrorBound:
     linear: float
     constant: float
     decay: float
+    funnel: ca.Function | None = None
 
     def value(self, t):
+        if self.funnel is not None:
+            return self.scale * time_function(self.funnel, t)
         e = np.exp(-self.decay * np.asarray(t, dtype=float))
         return self.scale * np.sqrt(self.quadratic * e * e + self.linear * e + self.constant)
 
@@ -174,8 +201,8 @@ class Design:
                 for f in self.observer_funnels.values()
             ],
             "error_bounds": {
-                r: {"delta0": float(b.value(0.0)), "delta_inf": float(b.scale * math.sqrt(b.constant)),
-                    "scale": b.scale, "decay": b.decay}
+                r: {"delta0": float(b.value(0.0)), "delta_inf": float(b.value(1e9)),
+                    "scale": b.scale, "decay": b.decay, "custom_funnel": b.funnel is not None}
                 for r, b in self.error_bounds.items()
             },
             "tasks": {
@@ -224,6 +251,11 @@ def design(problem: Problem, analysis: Analysis, *, strict: bool = True) -> Desi
 
     funnels, bounds, obs_checks = _observer_design(problem, analysis)
     checks.extend(obs_checks)
+    if strict:  # a user-given observer funnel that is no prescribed performance function is the root cause
+        for c in obs_checks:
+            if c.holds is False and "prescribed performance function" in c.title:
+                raise AssumptionError(c.number, f"{c.title}: {c.detail}",
+                                      hint="give a funnel that stays positive and smooth over the horizon")
 
     horizon = problem.simulation.t_end
     grid = np.linspace(0.0, max(horizon, 1e-9), 4001)
@@ -280,19 +312,39 @@ def _observer_design(problem: Problem, analysis: Analysis):
     bounds: dict[str, ErrorBound] = {}
     checks: list[AssumptionCheck] = []
     worst_ratio, worst_pair = 0.0, None
+    horizon = np.linspace(0.0, max(10.0, 10.0 * problem.simulation.t_end), 20001)
     for r, coupling in analysis.observers.items():
         o: ObserverOptions = problem.design.observer_for(r)
+        n_r = problem.agent(r).n
         starts = []
+        custom = o.funnel
+        if custom is not None:
+            # Definition 1: a prescribed performance function is C^1, positive, bounded, with bounded derivative
+            vals = time_function(custom, horizon)
+            slope = time_function(time_derivative(custom), horizon)
+            ok = bool(np.all(np.isfinite(vals)) and np.all(vals > 0) and np.all(np.isfinite(slope)))
+            checks.append(AssumptionCheck(
+                8, f"observer funnel of agent {r} is a prescribed performance function (Definition 1)", ok,
+                f"on [0, {horizon[-1]:g}]: min rho = {np.nanmin(vals):.4g}, max rho = {np.nanmax(vals):.4g}, "
+                f"max |rho'| = {np.nanmax(np.abs(slope)):.4g}", margin=float(np.nanmin(vals)),
+                time=float(horizon[int(np.nanargmin(vals))])))
         for i in coupling.estimators:
             xi0 = float(np.max(np.abs(_initial_consensus_error(problem, analysis, i, r))))
-            rho0 = o.rho0 if o.rho0 is not None else (1.0 + o.margin) * xi0 + o.floor
-            funnels[(i, r)] = ObserverFunnel(i, r, float(rho0), o.floor, o.decay, xi0)
+            if custom is not None:
+                rho0 = float(custom(0.0))
+                funnels[(i, r)] = ObserverFunnel(i, r, rho0, float(custom(horizon[-1])), 0.0, xi0, funnel=custom)
+            else:
+                rho0 = o.rho0 if o.rho0 is not None else (1.0 + o.margin) * xi0 + o.floor
+                funnels[(i, r)] = ObserverFunnel(i, r, float(rho0), o.floor, o.decay, xi0)
             starts.append(rho0)
-            ratio = xi0 / rho0
+            ratio = xi0 / rho0 if rho0 > 0 else math.inf
             if ratio >= worst_ratio:
                 worst_ratio, worst_pair = ratio, (i, r)
+        if custom is not None:
+            bounds[r] = ErrorBound(r, math.sqrt(n_r) * math.sqrt(len(starts)) / coupling.lambda_min,
+                                   0.0, 0.0, 0.0, 0.0, funnel=custom)
+            continue
         a = np.array(starts) - o.floor
-        n_r = problem.agent(r).n
         bounds[r] = ErrorBound(
             estimated=r,
             scale=math.sqrt(n_r) / coupling.lambda_min,
@@ -311,7 +363,7 @@ def _observer_design(problem: Problem, analysis: Analysis):
         lam_max = float(np.max(np.linalg.eigvalsh(np.array(coupling.matrix))))
         for i in coupling.estimators:
             f = funnels[(i, r)]
-            need = f.decay * max(f.rho0 - f.rho_inf, 0.0)
+            need = max(f.shrink_rate(), 0.0)
             if need <= 0:
                 continue
             ratio = lam_max * j_eps / f.rho0 / need
@@ -322,7 +374,7 @@ def _observer_design(problem: Problem, analysis: Analysis):
         checks.append(AssumptionCheck(
             8, "observer can follow its funnel at t = 0 (numerical feasibility)", speed_ratio > 1.0,
             f"estimator {i} of agent {r}: correction speed lambda_max(M) J eps / rho0 at |e| = 0.99 is "
-            f"{speed_ratio:.3g} x the funnel's shrink rate decay (rho0 - rho_inf) (rho0 = {funnels[speed_pair].rho0:.4g})",
+            f"{speed_ratio:.3g} x the funnel's shrink rate -rho'(0) (rho0 = {funnels[speed_pair].rho0:.4g})",
             margin=speed_ratio - 1.0, time=0.0))
     if funnels:
         i, r = worst_pair

@@ -144,7 +144,16 @@ def observer_gain(e, gain: str):
     return ca.log(2.0 / (1.0 - e * e))
 
 
-def build_observer(layout, gain: str) -> Kernel:
+def _serial(f) -> str | None:
+    return None if f is None else f.serialize()
+
+
+def observer_funnels_of(design: Design, i: str) -> tuple:
+    """The user-given funnel function (or None: exponential) of each agent i estimates, in layout order."""
+    return tuple(design.observer_funnels[(i, r)].funnel for r in design.analysis.estimates[i])
+
+
+def build_observer(layout, gain: str, funnels: tuple = ()) -> Kernel:
     n_hat = sum(n for _, n, _, _ in layout)
     n_peer = sum(n * p for _, n, p, _ in layout)
     n_relay = sum(n * q for _, n, _, q in layout)
@@ -157,7 +166,11 @@ def build_observer(layout, gain: str) -> Kernel:
     oh = op = oq = 0
     for k, (_r, n, np_, nq) in enumerate(layout):
         rho0, rho_inf, decay = par[3 * k], par[3 * k + 1], par[3 * k + 2]
-        rho = (rho0 - rho_inf) * ca.exp(-decay * t) + rho_inf          # rho_r^i(t)
+        custom = funnels[k] if funnels else None
+        if custom is not None:
+            rho = custom(t)                                            # a user-given rho_r^i(t)
+        else:
+            rho = (rho0 - rho_inf) * ca.exp(-decay * t) + rho_inf      # rho_r^i(t)
         own = xhat[oh:oh + n]
         xi = ca.SX.zeros(n)                                            # xi_r^i, per coordinate
         for l in range(np_):
@@ -178,7 +191,7 @@ def build_observer(layout, gain: str) -> Kernel:
         ["t", "xhat", "peer_estimates", "relayed_states", "p"], ["xhat_dot", "observer_error"],
         {"cse": True})
     shape = tuple((n, p, q) for _r, n, p, q in layout)
-    return Kernel("observer", _key("observer", shape, gain), f, 3 * len(layout))
+    return Kernel("observer", _key("observer", shape, gain, tuple(_serial(c) for c in funnels)), f, 3 * len(layout))
 
 
 # ----------------------------------------------------------------------------------------------------------
@@ -228,7 +241,7 @@ def _task_signature(design: Design, i: str):
             extra = (form.squared,)
         lits.append((type(form).__name__, isinstance(lit, Negation), tuple(roles[a] for a in form.agents), extra,
                      cd.tightening.kind, tuple(roles[a] for a, _w in cd.tightening.weights)))
-    return (dims, len(comm), len(est), tuple(lits))
+    return (dims, len(comm), len(est), tuple(lits), tuple(_serial(design.error_bounds[a].funnel) for a in est))
 
 
 def smooth_min_sx(values: ca.SX, eta) -> ca.SX:
@@ -284,6 +297,10 @@ def build_task(design: Design, i: str) -> Kernel:
     for a in est:
         scale, quad, lin, const, decay = (par[pos + k] for k in range(5))
         pos += 5
+        custom = design.error_bounds[a].funnel
+        if custom is not None:
+            deltas[a] = scale * custom(t)                               # delta_r(t) of a user-given funnel
+            continue
         ex = ca.exp(-decay * t)
         deltas[a] = scale * ca.sqrt(quad * ex * ex + lin * ex + const)  # delta_r(t)
     assert pos == n_par, (pos, n_par)
@@ -370,7 +387,9 @@ def build_laws(design: Design) -> SystemLaws:
         if an.estimates[i]:
             layout = observer_layout(design, i)
             shape = tuple((n, p, q) for _r, n, p, q in layout)  # which agents are estimated is data, not structure
-            obs = shared(("observer", shape, design.gain), lambda: build_observer(layout, design.gain))
+            customs = observer_funnels_of(design, i)
+            obs = shared(("observer", shape, design.gain, tuple(_serial(c) for c in customs)),
+                         lambda: build_observer(layout, design.gain, customs))
         task = None
         if i in design.tasks:
             sig = _task_signature(design, i)

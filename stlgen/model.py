@@ -157,6 +157,9 @@ class ObserverOptions:
     estimator from the initial estimates, ``rho0 = (1 + margin) max_c |xi_{r,c}^i(0)| + floor``
     (Assumption 8, second half), unless given. ``gain`` picks J(e): ``"printed"`` is the paper's
     ln(2 / (1 - e^2)), ``"derivative"`` is d eps / d e = 2 / (1 - e^2).
+    ``funnel`` replaces the exponential by any prescribed performance function t -> rho(t) (Definition 1: C^1,
+    positive, bounded, bounded derivative; checked on the horizon), the same for every estimator of that agent;
+    it must start above the initial consensus errors (Assumption 8), there is no automatic rho0 then.
     """
 
     decay: float = 10.0
@@ -164,8 +167,14 @@ class ObserverOptions:
     margin: float = 0.1
     gain: str = "printed"
     rho0: float | None = None
+    funnel: "ca.Function | None" = None
 
     def __post_init__(self) -> None:
+        if self.funnel is not None:
+            f = self.funnel
+            if not isinstance(f, ca.Function) or f.n_in() != 1 or f.n_out() != 1 or f.nnz_in(0) != 1 \
+                    or f.nnz_out(0) != 1:
+                raise SpecError("observer funnel must be a CasADi function t -> rho(t), one scalar in, one scalar out")
         if self.gain not in ("printed", "derivative"):
             raise SpecError(f"observer gain {self.gain!r} must be 'printed' or 'derivative'")
         if not self.decay >= 0:

@@ -352,7 +352,10 @@ class ReferenceLaws:
         oh = op = oq = 0
         for r, n, n_peers, n_relays in layout:
             fun = design.observer_funnels[(i, r)]
-            rho = (_num(fun.rho0) - _num(fun.rho_inf)) * sp.exp(-_num(fun.decay) * t) + _num(fun.rho_inf)
+            if fun.funnel is not None:  # a user-given prescribed performance function of t
+                rho = casadi_to_sympy(fun.funnel, [[t]])[0][0]
+            else:
+                rho = (_num(fun.rho0) - _num(fun.rho_inf)) * sp.exp(-_num(fun.decay) * t) + _num(fun.rho_inf)
             for c in range(n):
                 own = xhat[oh + c]
                 xi = sp.Add(*[own - peers[op + l * n + c] for l in range(n_peers)],
@@ -413,8 +416,12 @@ class ReferenceLaws:
                 d = sp.Integer(0)
                 for r, wgt in tight.weights:
                     b = design.error_bounds[r]
-                    ex = sp.exp(-_num(b.decay) * t)
-                    delta = _num(b.scale) * sp.sqrt(_num(b.quadratic) * ex**2 + _num(b.linear) * ex + _num(b.constant))
+                    if b.funnel is not None:
+                        delta = _num(b.scale) * casadi_to_sympy(b.funnel, [[t]])[0][0]
+                    else:
+                        ex = sp.exp(-_num(b.decay) * t)
+                        delta = _num(b.scale) * sp.sqrt(_num(b.quadratic) * ex**2 + _num(b.linear) * ex
+                                                        + _num(b.constant))
                     d += _num(wgt) * delta
                 radius = _num(tight.radius)
                 if tight.kind == "radius_squared":

@@ -62,7 +62,7 @@ DESIGN_KEYS = (
     "smoothness", "observer", "observers", "rho_max_fraction", "margin_fraction", "initial_slack", "tasks",
     "observer_scope",
 )
-OBSERVER_KEYS = ("decay", "floor", "margin", "gain", "rho0")
+OBSERVER_KEYS = ("decay", "floor", "margin", "gain", "rho0", "funnel")
 TASK_DESIGN_KEYS = ("rho_max", "t_star", "margin", "conjuncts")
 CONJUNCT_KEYS = ("gamma0", "gamma_inf", "decay")
 
@@ -668,6 +668,10 @@ class _Reader:
             args["gain"] = self.string(entries["gain"][1], f"{what}: gain", ("printed", "derivative"))
         if "rho0" in entries:
             args["rho0"] = self.number(entries["rho0"][1], f"{what}: rho0", null=True, check=(lambda v: v > 0, "> 0"))
+        if "funnel" in entries:
+            t = ca.SX.sym("t")
+            rho = self.expression(entries["funnel"][1], f"{what}: funnel", {"t": t})
+            args["funnel"] = ca.Function("observer_funnel", [t], [rho], ["t"], ["rho"])
         try:
             return dataclasses.replace(base, **args)
         except SpecError as err:
