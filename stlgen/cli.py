@@ -227,10 +227,7 @@ def simulate(spec, backend, out_dir, t_end, dt, seed, save_every, method, profil
         result = tm.measure("simulate", run_reference, comp.design, progress=True, **kwargs)
     ver = verify(comp.design, result)
     report = {**result.report(), **ver.as_dict(), "timings_s": tm.stages,
-              "step_size_guard": None if guard is None else {
-                  "stiffness_t0": guard.stiffness, "rk4_limit_t0": guard.limit,
-                  "observer_floor_stiffness": guard.observer_stiffness, "rk4_limit_observer": guard.observer_limit,
-                  "suggested_dt": guard.suggested_dt, "ok": bool(guard.ok)}}
+              "step_size_guard": guard.as_dict()}
     traj, rep = save(result, out_dir, report)
     click.echo(f"{backend}: {result.status}, {result.steps_done} steps in {result.wall_time_s:.3f} s; "
                f"observer max ||x~||/delta = {result.max_error_ratio():.4f}")

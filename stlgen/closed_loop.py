@@ -129,6 +129,15 @@ class StepSizeCheck:
     def suggested_dt(self) -> float:
         return 0.5 * min(self.limit, self.observer_limit)
 
+    def as_dict(self) -> dict:
+        def num(v):
+            return float(v) if math.isfinite(v) else None
+
+        return {"dt": self.dt, "stiffness_t0": num(self.stiffness), "rk4_limit_t0": num(self.limit),
+                "observer_floor_stiffness": num(self.observer_stiffness),
+                "rk4_limit_observer": num(self.observer_limit), "suggested_dt": num(self.suggested_dt),
+                "ok": bool(self.ok)}
+
 
 #: |R(h lambda)| <= 1 of classic RK4 on the negative real axis for h |lambda| <= this
 RK4_REAL_AXIS = 2.785293563405282
@@ -146,23 +155,24 @@ def observer_floor_stiffness(design) -> float:
     return worst
 
 
-def check_step_size(laws: SystemLaws, dt: float, *, max_states: int = 3000, warn: bool = True) -> StepSizeCheck | None:
+def check_step_size(laws: SystemLaws, dt: float, *, max_states: int = 3000, warn: bool = True) -> StepSizeCheck:
     """Step-size guard (DESIGN.md, "Step size"): eigenvalues of the closed-loop Jacobian at t = 0 against RK4's
     stability region, and the observer's stiffness on its floor (the funnels narrow with time, so t = 0 alone
-    is optimistic). Returns None (no check) for more than ``max_states`` states.
+    is optimistic). Above ``max_states`` states only the observer part is checked (stiffness at t = 0 is NaN).
     """
     lay = make_layout(laws.design)
-    if lay.n_z > max_states:
-        return None
-    f = stacked_rhs(laws)
-    t, z, w = ca.SX.sym("t"), ca.SX.sym("z", lay.n_z), ca.SX.sym("w", lay.n_x)
-    jac = ca.Function("closed_loop_jacobian", [t, z, w], [ca.jacobian(f(t, z, w)[0], z)])
-    a = np.array(jac(0.0, initial_state(laws.design), np.zeros(lay.n_x)))
-    eig = np.linalg.eigvals(a)
-    limit = rk4_stability_limit(eig)
     obs = observer_floor_stiffness(laws.design)
     obs_limit = RK4_REAL_AXIS / obs if obs > 0 else math.inf
-    check = StepSizeCheck(float(np.max(np.abs(eig))) if eig.size else 0.0, float(limit), obs, obs_limit, dt)
+    if lay.n_z > max_states:  # no dense eigen-decomposition; the observer part still applies
+        stiffness, limit = math.nan, math.inf
+    else:
+        f = stacked_rhs(laws)
+        t, z, w = ca.SX.sym("t"), ca.SX.sym("z", lay.n_z), ca.SX.sym("w", lay.n_x)
+        jac = ca.Function("closed_loop_jacobian", [t, z, w], [ca.jacobian(f(t, z, w)[0], z)])
+        a = np.array(jac(0.0, initial_state(laws.design), np.zeros(lay.n_x)))
+        eig = np.linalg.eigvals(a)
+        stiffness, limit = (float(np.max(np.abs(eig))) if eig.size else 0.0), float(rk4_stability_limit(eig))
+    check = StepSizeCheck(stiffness, limit, obs, obs_limit, dt)
     if warn and not check.ok:
         warnings.warn(
             f"dt = {dt:g} exceeds RK4's stability limit: {limit:.3g} for the closed-loop Jacobian at t = 0 "

@@ -39,10 +39,7 @@ def run_demo(out_dir: str | Path, *, spec: str | Path | None = None, echo=print)
     ver = tm.measure("verify", verify, comp.design, result)
     report = {**result.report(), **ver.as_dict(), "spec": str(spec_path), "timings_s": dict(tm.stages),
               "design": comp.design.as_dict(),
-              "step_size_guard": None if guard is None else {
-                  "stiffness_t0": guard.stiffness, "rk4_limit_t0": guard.limit,
-                  "observer_floor_stiffness": guard.observer_stiffness, "rk4_limit_observer": guard.observer_limit,
-                  "dt": guard.dt, "suggested_dt": guard.suggested_dt, "ok": bool(guard.ok)}}
+              "step_size_guard": guard.as_dict()}
     save(result, out, report)
     start = time.perf_counter()
     figs = paper_figures(comp.design, result, ver, out / "figures")
