@@ -12,7 +12,6 @@ All tightenings use that norm bound.
 """
 from __future__ import annotations
 
-import functools
 import math
 from dataclasses import dataclass
 from typing import Mapping
@@ -23,8 +22,9 @@ import numpy as np
 from .analysis import Analysis, AssumptionCheck, require_assumptions
 from .errors import AssumptionError, SpecError
 from .model import ObserverOptions, Problem, TaskDesign
+from .semantics import literal_values, smooth_min
 from .stl import (Always, Ball, Eventually, EventuallyAlways, General, Linear, Negation, Relative, form_of,
-                  literal_expression, literal_numbers, numbers_symbols)
+                  literal_expression, literal_numbers, literal_shape, numbers_symbols, smooth_min_sx)
 
 
 # ----------------------------------------------------------------------------------------------------------
@@ -171,7 +171,7 @@ class AgentTaskDesign:
 
     def tightened_funnel(self, t, bounds):
         """Gamma_psi(t) = smooth min_j Gamma_j(t) (Section 3, after eq. (always operator properties))."""
-        return smooth_min_np(self.tightened_funnels(t, bounds), self.smoothness)
+        return smooth_min(self.tightened_funnels(t, bounds), self.smoothness)
 
 
 @dataclass(frozen=True, eq=False)
@@ -225,15 +225,6 @@ class Design:
             },
             "assumptions": [a.as_dict() for a in self.assumptions],
         }
-
-
-def smooth_min_np(values, eta: float):
-    """-(1/eta) ln sum_j exp(-eta v_j) over axis 0, with the max-shift (DESIGN.md, "Smooth min")."""
-    v = np.asarray(values, dtype=float)
-    if v.ndim == 0:
-        return v
-    m = np.min(v, axis=0)
-    return m - np.log(np.sum(np.exp(-eta * (v - m)), axis=0)) / eta
 
 
 # ----------------------------------------------------------------------------------------------------------
@@ -429,63 +420,32 @@ def _literal_agents(literals) -> list[str]:
     return agents
 
 
-def _optimum_shape(problem: Problem, literals, eta: float):
-    """What the rho^opt NLP depends on besides the numbers: forms, roles of the agents, dimensions, eta."""
+#: one IPOPT solver per conjunction shape (numbers as the NLP's parameters): agents of one structure share it
+_OPTIMUM_SOLVERS: dict[tuple, ca.Function] = {}
+
+
+def _optimum_solver(problem: Problem, literals, eta: float) -> ca.Function:
     agents = _literal_agents(literals)
+    dim = {a: problem.agent(a).n for a in agents}
     role = {a: k for k, a in enumerate(agents)}
-    shapes = []
-    for lit in literals:
-        form = form_of(lit)
-        extra = form.function.serialize() if isinstance(form, General) else getattr(form, "squared", None)
-        shapes.append((type(form).__name__, isinstance(lit, Negation), tuple(role[a] for a in form.agents), extra))
-    return (float(eta), tuple(problem.agent(a).n for a in agents), tuple(shapes))
-
-
-@functools.lru_cache(maxsize=256)
-def _optimum_solver(shape, literals_key):
-    """One IPOPT solver per shape (numbers as the NLP's parameters): agents of one structure share it."""
-    eta, dims, _shapes = shape
-    literals = literals_key
-    agents = _literal_agents(literals)
-    dim = dict(zip(agents, dims))
-    states = {a: ca.SX.sym(f"x_{k}", dim[a]) for k, a in enumerate(agents)}
-    n_par = sum(len(literal_numbers(lit)) for lit in literals)
-    par = ca.SX.sym("p", n_par)
-    pos, vals = 0, []
-    for lit in literals:
-        nums, pos = numbers_symbols(lit, par, pos, dim.__getitem__)
-        vals.append(literal_expression(lit, states, nums))
-    v = ca.vertcat(*vals)
-    m = ca.mmin(v)
-    smooth = m - ca.log(ca.sum1(ca.exp(-eta * (v - m)))) / eta
-    xs = ca.vertcat(*[states[a] for a in agents])
-    return ca.nlpsol("rho_opt", "ipopt", {"x": xs, "f": -smooth, "p": par},
-                     {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes", "ipopt.max_iter": 500})
-
-
-class _ShapeKey:
-    """Hashable stand-in for a tuple of literals: equal when their shapes are equal (the numbers are data)."""
-
-    def __init__(self, shape, literals):
-        self.shape, self.literals = shape, tuple(literals)
-
-    def __hash__(self):
-        return hash(self.shape)
-
-    def __eq__(self, other):
-        return isinstance(other, _ShapeKey) and self.shape == other.shape
-
-    def __iter__(self):
-        return iter(self.literals)
-
-    def __len__(self):
-        return len(self.literals)
+    shape = (float(eta), tuple(dim[a] for a in agents), tuple(literal_shape(lit, role) for lit in literals))
+    if shape not in _OPTIMUM_SOLVERS:
+        states = {a: ca.SX.sym(f"x_{k}", dim[a]) for k, a in enumerate(agents)}
+        par = ca.SX.sym("p", sum(len(literal_numbers(lit)) for lit in literals))
+        pos, vals = 0, []
+        for lit in literals:
+            nums, pos = numbers_symbols(lit, par, pos, dim.__getitem__)
+            vals.append(literal_expression(lit, states, nums))
+        xs = ca.vertcat(*[states[a] for a in agents])
+        _OPTIMUM_SOLVERS[shape] = ca.nlpsol(
+            "rho_opt", "ipopt", {"x": xs, "f": -smooth_min_sx(ca.vertcat(*vals), eta), "p": par},
+            {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes", "ipopt.max_iter": 500})
+    return _OPTIMUM_SOLVERS[shape]
 
 
 def _numerical_optimum(problem: Problem, literals, eta: float, start: np.ndarray) -> float:
     """rho^opt = sup of the smooth robustness, by IPOPT through CasADi's nlpsol (the closed form is unknown)."""
-    shape = _optimum_shape(problem, literals, eta)
-    solver = _optimum_solver(shape, _ShapeKey(shape, literals))
+    solver = _optimum_solver(problem, literals, eta)
     p = np.array([v for lit in literals for v in literal_numbers(lit)], dtype=float)
     best = -math.inf
     rng = np.random.default_rng(0)
@@ -503,8 +463,6 @@ def _numerical_optimum(problem: Problem, literals, eta: float, start: np.ndarray
 
 def _evaluate_literal(problem: Problem, literal, values: Mapping[str, np.ndarray]) -> float:
     """rho of one literal at one point (exact semantics; the controller's guarded norm differs by <= 1e-9)."""
-    from .semantics import literal_values
-
     return float(literal_values(literal, {a: np.asarray(values[a], dtype=float).reshape(1, -1)
                                           for a in literal.agents})[0])
 
@@ -525,7 +483,7 @@ def _task_design(problem, analysis, task, bounds, grid, explicit: TaskDesign):
     for a in formula.body.agents:
         values[a] = np.array(problem.initial_estimate(owner, a) if a in estimated else problem.agent(a).initial_state)
     rho0_j = np.array([_evaluate_literal(problem, lit, values) for lit in literals])
-    rho0 = float(smooth_min_np(rho0_j, eta))
+    rho0 = float(smooth_min(rho0_j, eta))
 
     # Window and t*: G[a,b] -> t* = a, T_wdw = [a,b]; F[a,b] -> t* in [a,b] (default b), T_wdw = {t*};
     # F[a,b]G[c,d] -> enforced as G[t*+c, t*+d] with t* in [a,b] (default b).
@@ -677,7 +635,7 @@ def _task_design(problem, analysis, task, bounds, grid, explicit: TaskDesign):
     # Assumption 5: Gamma_j(t) > 0 and Gamma_psi(t) > 0 over the horizon (and asymptotically).
     far = np.concatenate([grid, [grid[-1] * 10 + 10.0, 1e6]])
     gam = td.tightened_funnels(far, bounds)
-    gpsi = smooth_min_np(gam, eta)
+    gpsi = smooth_min(gam, eta)
     worst = int(np.argmin(gpsi))
     checks.append(AssumptionCheck(
         5, f"{tag}: Gamma_psi(t) = smooth min_j (gamma_j - rho^t_j) > 0", bool(np.all(gpsi > 0)),

@@ -26,7 +26,7 @@ import casadi as ca
 import numpy as np
 
 from .design import AgentTaskDesign, Design
-from .stl import Ball, General, Negation, Relative, form_of, literal_expression, literal_numbers, numbers_symbols
+from .stl import literal_expression, literal_numbers, literal_shape, numbers_symbols, smooth_min_sx
 
 
 @dataclass(frozen=True, eq=False)
@@ -231,25 +231,9 @@ def _task_signature(design: Design, i: str):
     roles = {a: ("c", k) for k, a in enumerate(comm)}
     roles.update({a: ("e", k) for k, a in enumerate(est)})
     dims = tuple(design.problem.agent(a).n for a in comm) + tuple(design.problem.agent(a).n for a in est)
-    lits = []
-    for lit, cd in zip(task.formula.body.literals, td.conjuncts):
-        form = form_of(lit)
-        extra = ()
-        if isinstance(form, General):
-            extra = (form.function.serialize(),)
-        elif isinstance(form, (Ball, Relative)):
-            extra = (form.squared,)
-        lits.append((type(form).__name__, isinstance(lit, Negation), tuple(roles[a] for a in form.agents), extra,
-                     cd.tightening.kind, tuple(roles[a] for a, _w in cd.tightening.weights)))
+    lits = [literal_shape(lit, roles) + (cd.tightening.kind, tuple(roles[a] for a, _w in cd.tightening.weights))
+            for lit, cd in zip(task.formula.body.literals, td.conjuncts)]
     return (dims, len(comm), len(est), tuple(lits), tuple(_serial(design.error_bounds[a].funnel) for a in est))
-
-
-def smooth_min_sx(values: ca.SX, eta) -> ca.SX:
-    """-(1/eta) ln sum_j exp(-eta v_j) with the max-shift (exact for one value)."""
-    if values.numel() == 1:
-        return values
-    m = ca.mmin(values)
-    return m - ca.log(ca.sum1(ca.exp(-eta * (values - m)))) / eta
 
 
 def build_task(design: Design, i: str) -> Kernel:

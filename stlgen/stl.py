@@ -350,6 +350,28 @@ def numbers_symbols(lit, par, pos, dims_of):
 def form_of(literal: Literal) -> PredicateForm:
     return literal.predicate.form if isinstance(literal, Negation) else literal.form
 
+def literal_shape(literal: Literal, roles: Mapping[str, object]) -> tuple:
+    """What code built from a literal depends on besides its numbers: the form, negation, the roles of its agents
+    (``roles`` maps agent id -> role) and, for norms, squared or not; for general predicates their function."""
+    form = form_of(literal)
+    if isinstance(form, General):
+        extra = (form.function.serialize(),)
+    elif isinstance(form, (Ball, Relative)):
+        extra = (form.squared,)
+    else:
+        extra = ()
+    return (type(form).__name__, isinstance(literal, Negation), tuple(roles[a] for a in form.agents), extra)
+
+
+def smooth_min_sx(values: ca.SX, eta) -> ca.SX:
+    """Smooth conjunction -(1/eta) ln sum_j exp(-eta v_j) (Section 2.1), symbolic, with the shift by the minimum
+    (exact for one value). The numeric twin is :func:`stlgen.semantics.smooth_min`."""
+    if values.numel() == 1:
+        return values
+    m = ca.mmin(values)
+    return m - ca.log(ca.sum1(ca.exp(-eta * (values - m)))) / eta
+
+
 
 # ----------------------------------------------------------------------------------------------------------
 # Helpers that read like the paper

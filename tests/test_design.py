@@ -11,11 +11,11 @@ from hypothesis import given, settings, strategies as st
 
 from stlgen import stl
 from stlgen.analysis import analyse
-from stlgen.design import ErrorBound, Tightening, _tightening_for, design, smooth_min_np
+from stlgen.design import ErrorBound, Tightening, _tightening_for, design
 from stlgen.errors import AssumptionError
 from stlgen.laws import build_laws
 from stlgen.model import TaskDesign
-from stlgen.semantics import literal_values
+from stlgen.semantics import literal_values, smooth_min
 
 from helpers import case_study, slow_observer
 
@@ -60,7 +60,7 @@ def test_funnels_meet_the_tuning_rules(paper_design):
         assert max(0.0, td.initial_robustness) < td.rho_max < td.rho_opt
         t = np.linspace(0, 10, 5001)
         gam = td.tightened_funnels(t, bounds)
-        assert np.all(smooth_min_np(gam, td.smoothness) > 0)          # Assumption 5
+        assert np.all(smooth_min(gam, td.smoothness) > 0)          # Assumption 5
         for c in td.conjuncts:
             # rho_max - gamma(t*) >= r > 0: satisfaction from t* on (gamma non-increasing)
             assert td.rho_max - c.funnel.value(td.t_star) >= td.margin - 1e-9 > 0
