@@ -78,14 +78,14 @@ initial_estimates:
 # each integration step (hold: null), so they depend on dt.
 disturbance: {kind: uniform, bound: 6, seed: 1, hold: null}
 
-# Fig. 2 shows t in [0, 2.5]. The closed loop is stiff: fixed-step RK4 needs dt <= 3e-4 (DESIGN.md).
+# Fig. 2 shows t in [0, 2.5]. The closed loop is stiff: fixed-step RK4 needs a small dt; `stlgen design` recommends one (docs/numerics.md).
 simulation: {t_end: 2.5, dt: 1.0e-4, save_every: 10, method: rk4}
 
 design:
   smoothness: 2                     # eta of the smooth minimum (Section 2.1)
   # the k-hop PPSO's prescribed performance rho_r^i(t) = (rho0 - floor) exp(-decay t) + floor (Section 2.5);
   # it must shrink faster than the control funnels gamma(t)
-  observer: {decay: 10, floor: 0.02}
+  observer: {decay: 10, floor: 0.03}
   # control funnels gamma(t) (eq. (prescribed performance on the tasks)) are auto-tuned; to fix them, e.g.
   # tasks:
   #   2: {rho_max: 10, t_star: 1, margin: 0.5, conjuncts: [{gamma0: 200, gamma_inf: 9, decay: 4}, {}, {}]}

@@ -1,7 +1,7 @@
 """Graph analysis (Sections 2.2-2.5): task graph, clusters, cluster-induced graph, k, k-hop sets, observer coupling.
 
 ``analyse(problem) -> Analysis`` computes everything the later stages need from the graphs, and the report of
-Assumptions 1-3. It never raises on a failed assumption; :func:`require_assumptions` does, with an error that
+Assumptions 2-4 (the paper's numbering). It never raises on a failed assumption; :func:`require_assumptions` does, with an error that
 names the agents or edges at fault.
 """
 from __future__ import annotations
@@ -26,6 +26,7 @@ class AssumptionCheck:
     detail: str
     margin: float | None = None
     time: float | None = None
+    hint: str | None = None  # one fix that works, for a failed check
 
     def as_dict(self) -> dict:
         return {
@@ -35,6 +36,7 @@ class AssumptionCheck:
             "detail": self.detail,
             "margin": self.margin,
             "time": self.time,
+            "hint": self.hint,
         }
 
 
@@ -137,7 +139,7 @@ def analyse(problem: Problem) -> Analysis:
     comm.add_nodes_from(agents)
     comm.add_edges_from(problem.communication)
 
-    # Task dependency graph G_T: (i, j) iff phi_i depends on x_j (self-loops kept, Assumption 2).
+    # Task dependency graph G_T: (i, j) iff phi_i depends on x_j (self-loops kept, Assumption 3).
     task = nx.DiGraph()
     task.add_nodes_from(agents)
     for t in problem.tasks:
@@ -169,7 +171,7 @@ def analyse(problem: Problem) -> Analysis:
     estimated_in_task = {i: tuple(j for j in task_nb[i] if j not in comm_nb[i]) for i in agents}
 
     # D_ij for the pairs that need it: task neighbours that do not communicate (eq. (selection of k)), by
-    # breadth-first search on the sparse G_C; unreachable pairs are reported by Assumption 1.
+    # breadth-first search on the sparse G_C; unreachable pairs are reported by Assumption 2.
     hops: dict[tuple[str, str], int] = {}
     for i in agents:
         for j in estimated_in_task[i]:
@@ -179,7 +181,7 @@ def analyse(problem: Problem) -> Analysis:
                 pass
     k = max(hops.values()) if hops else 1
 
-    # N_i^{k-hop}: agents at communication distance 2..k (DESIGN.md: the shortest-distance reading); the BFS stops
+    # N_i^{k-hop}: agents at communication distance 2..k (docs/design-rules.md: the shortest-distance reading); the BFS stops
     # at depth k, so the cost is N times the size of a k-neighbourhood, not N^2.
     khop = {}
     for i in agents:
@@ -227,7 +229,7 @@ def analyse(problem: Problem) -> Analysis:
             sources[j].append(i)
     term_sources = {j: _ordered(sources[j], order) for j in agents}
 
-    checks = _assumptions_1_to_3(agents, comm, task, clusters, cluster_of, comm_nb, task_nb, observers)
+    checks = _graph_assumptions(agents, comm, task, clusters, cluster_of, comm_nb, task_nb, observers)
 
     return Analysis(
         agents=agents,
@@ -251,46 +253,46 @@ def analyse(problem: Problem) -> Analysis:
     )
 
 
-def _assumptions_1_to_3(agents, comm, task, clusters, cluster_of, comm_nb, task_nb, observers):
+def _graph_assumptions(agents, comm, task, clusters, cluster_of, comm_nb, task_nb, observers):
     checks: list[AssumptionCheck] = []
-    # Assumption 1: G_C connected and undirected (undirected by construction).
+    # Assumption 2: G_C connected and undirected (undirected by construction).
     components = list(nx.connected_components(comm))
     if len(components) == 1:
-        checks.append(AssumptionCheck(1, "G_C connected, undirected", True, f"{comm.number_of_edges()} edges, connected"))
+        checks.append(AssumptionCheck(2, "G_C connected, undirected", True, f"{comm.number_of_edges()} edges, connected"))
     else:
         parts = " | ".join("{" + ", ".join(sorted(c, key=agents.index)) + "}" for c in components)
-        checks.append(AssumptionCheck(1, "G_C connected, undirected", False,
+        checks.append(AssumptionCheck(2, "G_C connected, undirected", False,
                                       f"the communication graph falls apart into {len(components)} components: {parts}"))
-    # Assumption 2: G_T acyclic, self-loops allowed.
+    # Assumption 3: G_T acyclic, self-loops allowed.
     no_loops = nx.DiGraph(task)
     no_loops.remove_edges_from(nx.selfloop_edges(no_loops))
     if nx.is_directed_acyclic_graph(no_loops):  # O(N + E); find_cycle only when there is one to name
-        checks.append(AssumptionCheck(2, "G_T acyclic (self-loops allowed)", True, "no directed cycle"))
+        checks.append(AssumptionCheck(3, "G_T acyclic (self-loops allowed)", True, "no directed cycle"))
     else:
         path = [u for (u, _v) in nx.find_cycle(no_loops)]
-        checks.append(AssumptionCheck(2, "G_T acyclic (self-loops allowed)", False,
+        checks.append(AssumptionCheck(3, "G_T acyclic (self-loops allowed)", False,
                                       "tasks of agents " + " \u2192 ".join(path + [path[0]]) + " form a cycle"))
-    # Assumption 3: task neighbours within a cluster communicate.
+    # Assumption 4: task neighbours within a cluster communicate.
     bad = []
     for i in agents:
         for j in task_nb[i]:
             if j != i and cluster_of[j] == cluster_of[i] and j not in comm_nb[i]:
                 bad.append((i, j))
     if bad:
-        checks.append(AssumptionCheck(3, "intra-cluster task neighbours communicate", False,
+        checks.append(AssumptionCheck(4, "intra-cluster task neighbours communicate", False,
                                       "task edges inside a cluster without a communication edge: "
                                       + ", ".join(f"{i} \u2192 {j}" for i, j in bad)))
     else:
-        checks.append(AssumptionCheck(3, "intra-cluster task neighbours communicate", True,
+        checks.append(AssumptionCheck(4, "intra-cluster task neighbours communicate", True,
                                       f"{len(clusters)} clusters, every intra-cluster task edge is a communication edge"))
     return tuple(checks)
 
 
-def require_assumptions(analysis: Analysis, numbers=(1, 2, 3)) -> None:
+def require_assumptions(analysis: Analysis, numbers=(2, 3, 4)) -> None:
     """Raise an :class:`AssumptionError` for the first failed assumption among ``numbers``."""
     for check in analysis.assumptions:
         if check.number in numbers and check.holds is False:
-            if check.number == 2:
+            if check.number == 3:
                 no_loops = nx.DiGraph(analysis.task_graph)
                 no_loops.remove_edges_from(list(nx.selfloop_edges(no_loops)))
                 cycle = [u for (u, _v) in nx.find_cycle(no_loops)]

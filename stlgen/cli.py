@@ -107,7 +107,7 @@ def check(spec: str, as_json: bool) -> None:
 @click.option("--plot", "plot_dir", type=click.Path(file_okay=False), default=None,
               help="draw gamma, rho^t, Gamma and delta per agent into this folder (PNG)")
 def design_cmd(spec: str, as_json: bool, plot_dir: str | None) -> None:
-    """Design observer funnels, error bounds, tightenings and control funnels; report Assumptions 1-8."""
+    """Design observer funnels, error bounds, tightenings and control funnels; report Assumptions 1-9."""
     from .analysis import analyse, require_assumptions
     from .design import design
 
@@ -124,14 +124,13 @@ def design_cmd(spec: str, as_json: bool, plot_dir: str | None) -> None:
 
         for p in design_figures(d, plot_dir):
             click.echo(f"wrote {p}", err=True)
-    failed = [c for c in d.assumptions if c.holds is False]
-    if failed:
-        c = failed[0]
-        from .design import _HINTS
+    from .design import HINTS, failure_message, root_cause
 
-        click.echo(f"Assumption {c.number} fails: {c.title}: {c.detail}"
-                   + (f" (margin {c.margin:.4g} at t = {c.time:.4g})" if c.margin is not None and c.time is not None else "")
-                   + (f"; hint: {_HINTS[c.number]}" if c.number in _HINTS else ""), err=True)
+    c = root_cause(d.assumptions)
+    if c is not None:
+        hint = c.hint or HINTS.get(c.number)
+        click.echo(f"Assumption {c.number} fails: {failure_message(c, d.assumptions)}"
+                   + (f"; hint: {hint}" if hint else ""))
         sys.exit(EXIT_ASSUMPTION)
 
 

@@ -38,12 +38,12 @@ class AssumptionError(StlgenError):
 
 
 class TaskGraphCycleError(AssumptionError):
-    """The task dependency graph has a directed cycle (Assumption 2)."""
+    """The task dependency graph has a directed cycle (Assumption 3)."""
 
     def __init__(self, cycle: list[str]):
         self.cycle = cycle
         path = " \u2192 ".join(list(cycle) + [cycle[0]])
-        super().__init__(2, f"tasks of agents {path} form a cycle")
+        super().__init__(3, f"tasks of agents {path} form a cycle")
 
 
 class BuildError(StlgenError):

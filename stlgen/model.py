@@ -155,17 +155,19 @@ class ObserverOptions:
 
     ``decay`` and ``floor`` (= rho_inf) are common to all estimators of the same agent r; rho0 is chosen per
     estimator from the initial estimates, ``rho0 = (1 + margin) max_c |xi_{r,c}^i(0)| + floor``
-    (Assumption 8, second half), unless given. ``gain`` picks J(e): ``"printed"`` is the paper's
-    ln(2 / (1 - e^2)), ``"derivative"`` is d eps / d e = 2 / (1 - e^2).
+    (Assumption 9, second half), unless given. ``gain`` picks J(e): ``"derivative"`` (default) is
+    d eps / d e = 2 / (1 - e^2), which the Lyapunov argument of the observer needs; ``"printed"`` is the text's
+    ln(2 / (1 - e^2)) after eq. (observer dynamics), kept as an option: with coupled estimators it gives an indefinite
+    cross term near |e| -> 1 (docs/design-rules.md).
     ``funnel`` replaces the exponential by any prescribed performance function t -> rho(t) (Definition 1: C^1,
     positive, bounded, bounded derivative; checked on the horizon), the same for every estimator of that agent;
-    it must start above the initial consensus errors (Assumption 8), there is no automatic rho0 then.
+    it must start above the initial consensus errors (Assumption 9), there is no automatic rho0 then.
     """
 
     decay: float = 10.0
-    floor: float = 0.02
+    floor: float = 0.03
     margin: float = 0.1
-    gain: str = "printed"
+    gain: str = "derivative"
     rho0: float | None = None
     funnel: "ca.Function | None" = None
 
@@ -209,7 +211,8 @@ class TaskDesign:
 class DesignOptions:
     """Options of the design stage (:mod:`stlgen.design`).
 
-    ``smoothness`` is eta of the smooth min. ``rho_max_fraction`` places rho^max at that fraction of rho^opt
+    ``smoothness`` is eta of the smooth min; ``None`` (default) derives it per task so that ln(p)/eta takes at
+    most a tenth of rho^max (:func:`stlgen.task_design.smoothness_for`). ``rho_max_fraction`` places rho^max at that fraction of rho^opt
     (raised toward rho^opt if the initial robustness lies above it). ``margin_fraction`` sets r as a fraction of
     rho^max - max rho^t over the window. ``initial_slack`` is the head room of Gamma(0) over the distance of
     the initial robustness from rho^max. ``observer_scope``: ``"task"`` (default) runs the k-hop PPSO only for
@@ -218,17 +221,17 @@ class DesignOptions:
     agents tasks use.
     """
 
-    smoothness: float = 2.0
+    smoothness: float | None = None
     observer: ObserverOptions = ObserverOptions()
     observers: Mapping[str, ObserverOptions] = field(default_factory=dict)
-    rho_max_fraction: float = 0.5
+    rho_max_fraction: float = 0.8
     margin_fraction: float = 0.25
     initial_slack: float = 1.0
     tasks: Mapping[str, TaskDesign] = field(default_factory=dict)
     observer_scope: str = "task"
 
     def __post_init__(self) -> None:
-        if not self.smoothness > 0:
+        if self.smoothness is not None and not self.smoothness > 0:
             raise SpecError(f"smoothness eta {self.smoothness!r} must be > 0")
         if not 0 < self.rho_max_fraction < 1:
             raise SpecError(f"rho_max_fraction {self.rho_max_fraction!r} must be in (0, 1)")
@@ -334,7 +337,7 @@ def validate_problem(p: Problem) -> None:
         if t.agent not in t.formula.body.agents:
             raise SpecError(
                 f"task of agent {t.agent}: no predicate uses x[{t.agent}]; a task must depend on its own agent's state"
-                " (Assumption 6 (i))"
+                " (Assumption 7 (i))"
             )
     for (i, r), est in p.initial_estimates.items():
         if i not in ids or r not in ids:

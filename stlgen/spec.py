@@ -472,7 +472,7 @@ class _Reader:
                 raise self.error(
                     node,
                     f"task of agent {aid}: no predicate uses x[{aid}]; a task must depend on its own agent's state"
-                    " (Assumption 6 (i))",
+                    " (Assumption 7 (i))",
                 )
             out[aid] = (Task(agent=aid, formula=formula, text=text.strip()), node)
         return out

@@ -75,42 +75,42 @@ def _problem(edges, tasks, agents=None):
     return Problem("t", agents, tuple(edges), tuple(tasks))
 
 
-def test_assumption_1_disconnected_graph_names_components():
+def test_assumption_2_disconnected_graph_names_components():
     p = _problem([("1", "2"), ("2", "3"), ("4", "5")], [Task("1", stl.always(1, 2, stl.ball("1", [0, 0], 1)))])
     an = analyse(p)
-    check = [c for c in an.assumptions if c.number == 1][0]
+    check = [c for c in an.assumptions if c.number == 2][0]
     assert check.holds is False and "{1, 2, 3}" in check.detail and "{4, 5}" in check.detail
     with pytest.raises(AssumptionError) as err:
         require_assumptions(an)
-    assert err.value.number == 1
+    assert err.value.number == 2
 
 
-def test_assumption_2_cycle_names_agents():
+def test_assumption_3_cycle_names_agents():
     near = lambda a, b: stl.near(a, b, 10.0, dimension=2)  # noqa: E731
     p = _problem(EDGES, [Task("2", stl.always(1, 2, near("2", "4"))), Task("4", stl.always(1, 2, near("4", "2")))])
     with pytest.raises(TaskGraphCycleError) as err:
         require_assumptions(analyse(p))
-    assert err.value.number == 2
+    assert err.value.number == 3
     assert "2 \u2192 4 \u2192 2" in str(err.value)
 
 
 def test_self_loops_are_not_cycles():
     p = _problem(EDGES, [Task("1", stl.always(1, 2, stl.ball("1", [0, 0], 3)))])
-    assert all(c.holds for c in analyse(p).assumptions if c.number == 2)
+    assert all(c.holds for c in analyse(p).assumptions if c.number == 3)
 
 
-def test_assumption_3_intra_cluster_task_without_communication():
+def test_assumption_4_intra_cluster_task_without_communication():
     # 1-2 and 2-3 communicate; 1's task uses 2 and 3, so 3 is in 1's cluster but 1 does not hear 3
     near = lambda a, b: stl.near(a, b, 10.0, dimension=2)  # noqa: E731
     edges = [("1", "2"), ("2", "3"), ("3", "4"), ("4", "5")]
     p = _problem(edges, [Task("1", stl.always(1, 2, near("1", "2"), near("1", "3"))),
                          Task("2", stl.always(1, 2, near("2", "3")))])
     an = analyse(p)
-    check = [c for c in an.assumptions if c.number == 3][0]
+    check = [c for c in an.assumptions if c.number == 4][0]
     assert check.holds is False and "1 \u2192 3" in check.detail
     with pytest.raises(AssumptionError) as err:
         require_assumptions(an)
-    assert err.value.number == 3
+    assert err.value.number == 4
 
 
 def test_heterogeneous_state_sizes():

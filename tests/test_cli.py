@@ -54,13 +54,13 @@ def test_failed_assumption_is_exit_3_with_its_number(tmp_path):
                                        'task: "G[1,2]( norm(x[4] - x[2])^2 <= 26.75 )"')
     cyc.write_text(text)
     proc = run("check", cyc)
-    assert proc.returncode == 3 and "Assumption 2" in proc.stderr and "2 \u2192 4 \u2192 2" in proc.stderr
+    assert proc.returncode == 3 and "Assumption 3" in proc.stderr and "2 \u2192 4 \u2192 2" in proc.stderr
     slow = tmp_path / "slow.yaml"
-    slow.write_text(EXAMPLE.read_text().replace("observer: {decay: 10, floor: 0.02}", "observer: {decay: 0.5, floor: 0.02}"))
+    slow.write_text(EXAMPLE.read_text().replace("observer: {decay: 10, floor: 0.03}", "observer: {decay: 0.5, floor: 0.03}"))
     proc = run("design", slow)
     assert proc.returncode == 3
-    assert "Assumption 5" in proc.stderr or "Assumption 7" in proc.stderr
-    assert "agent 2" in proc.stderr and "hint" in proc.stderr
+    assert "Assumption 6" in proc.stdout or "Assumption 8" in proc.stdout
+    assert "agent 2" in proc.stdout and "hint" in proc.stdout
 
 
 def test_design_json_marks_estimated_conjuncts(tmp_path):

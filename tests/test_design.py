@@ -11,7 +11,8 @@ from hypothesis import given, settings, strategies as st
 
 from stlgen import stl
 from stlgen.analysis import analyse
-from stlgen.design import ErrorBound, Tightening, _tightening_for, design
+from stlgen.design import ErrorBound, Tightening, design
+from stlgen.tightening import tightening_for as _tightening_for
 from stlgen.errors import AssumptionError
 from stlgen.laws import build_laws
 from stlgen.model import TaskDesign
@@ -28,8 +29,9 @@ def paper_design():
 
 def test_case_study_passes_every_assumption(paper_design):
     numbers = {c.number for c in paper_design.assumptions}
-    assert numbers == {1, 2, 3, 4, 5, 6, 7, 8}
-    assert all(c.holds for c in paper_design.assumptions)
+    assert numbers == {1, 2, 3, 4, 5, 6, 7, 8, 9}
+    assert all(c.holds is not False for c in paper_design.assumptions)
+    assert [c.number for c in paper_design.assumptions if c.holds is None] == [1]  # held draws: not continuous
 
 
 def test_only_agent_2_towards_4_and_5_is_tightened(paper_design):
@@ -121,15 +123,15 @@ def test_observer_alone_keeps_errors_inside_delta(paper_design):
     assert worst > 1e-3  # the bound is not vacuous: the errors do come near it
 
 
-def test_slow_observer_fails_assumption_5_or_7():
+def test_slow_observer_fails_assumption_6_or_8():
     p = slow_observer(case_study(), decay=0.5)
     with pytest.raises(AssumptionError) as err:
         design(p, analyse(p))
-    assert err.value.number in (5, 7)
+    assert err.value.number in (6, 8)
     assert "agent 2" in str(err.value)
     report = design(p, analyse(p), strict=False)
     failed = [c for c in report.assumptions if c.holds is False]
-    assert failed and all(c.margin is not None and c.margin < 0 for c in failed if c.number in (5, 7))
+    assert failed and all(c.margin is not None and c.margin < 0 for c in failed if c.number in (6, 8))
 
 
 def test_explicit_rho_max_outside_rule_is_rejected():
@@ -148,7 +150,7 @@ def test_general_predicate_without_lipschitz_on_estimates_is_assumption_4():
     lit = general
     with pytest.raises(AssumptionError) as err:
         _tightening_for(lit, "2", {"4"}, None)
-    assert err.value.number == 4 and "10 - norm(x2 - x4)^4" in str(err.value)
+    assert err.value.number == 5 and "10 - norm(x2 - x4)^4" in str(err.value)
     tg = _tightening_for(stl.Predicate(dataclasses.replace(general.form, lipschitz=3.0)), "2", {"4"}, None)
     assert tg.kind == "lipschitz" and tg.weights == (("4", 3.0),)
 

@@ -136,7 +136,7 @@ def test_draws_that_break_an_assumption_are_rejected_not_run(cache, tmp_path):
     rejected = [r for r in rows if r["status"] == "rejected"]
     assert rejected, "states moved by up to 20 should break an assumption of the design"
     for r in rejected:
-        assert 1 <= int(r["assumption"]) <= 8
+        assert 1 <= int(r["assumption"]) <= 9
         assert r["violation"].startswith(f"Assumption {r['assumption']}")
         assert r["steps_done"] == "" and r["min_robustness_2"] == ""          # never simulated
     assert summary["rejected"] == len(rejected)

@@ -83,7 +83,7 @@ def test_example_settings(example):
     s = example.simulation
     assert (s.t_end, s.dt, s.save_every, s.method) == (2.5, 1e-4, 10, "rk4")
     assert example.design.smoothness == 2.0
-    assert (example.design.observer.decay, example.design.observer.floor) == (10.0, 0.02)
+    assert (example.design.observer.decay, example.design.observer.floor) == (10.0, 0.03)
     assert example.default_estimate == "own"
     assert len(example.initial_estimates) == 10                     # every estimator of the case study
     assert example.initial_estimates[("2", "4")] == (5.51, -2.93)   # 0.5 from x_4(0) = (6, -3)
@@ -200,7 +200,7 @@ BAD_INPUTS = [
     ("bad smoothness", "smoothness: 3", "smoothness: 0", "smoothness: 0", ["smoothness"]),
     ("estimate of self", "{estimator: 1, estimated: 3", "{estimator: 3, estimated: 3", "estimator: 3", ["agent 3", "own state"]),
     ("task without own state", "norm(x[2] - x[3]) <= 3", "norm(x[3] - [0, 0]) <= 3", "norm(x[3] - [0, 0])",
-     ["agent 2", "x[2]", "Assumption 6"]),
+     ["agent 2", "x[2]", "Assumption 7"]),
     ("duplicate key", "  smoothness: 3", "  smoothness: 3\n  smoothness: 4", "smoothness: 4", ["smoothness", "twice"]),
     ("wrong type", "communication: [[1, 2], [2, 3]]", "communication: {1: 2}", "communication:", ["communication", "list"]),
     ("edge not a pair", "[[1, 2], [2, 3]]", "[[1, 2], [2, 3, 1]]", "[2, 3, 1]", ["pair"]),

@@ -7,7 +7,7 @@
 #include "kernel_2_input.h"
 /* rho0, rho_inf, decay of rho_r^i(t) for r = 4, 5 */
 static const casadi_real ZACCHERINI2025_AGENT_1_OBSERVER_P[6] = {
-    1.5710000000000004, 0.02, 10.0, 1.978, 0.02, 10.0
+    1.5810000000000004, 0.03, 10.0, 1.988, 0.03, 10.0
 };
 
 int zaccherini2025_agent_1_observer(double t, const double *xhat, const double *peer_estimates,
@@ -33,10 +33,10 @@ int zaccherini2025_agent_1_observer(double t, const double *xhat, const double *
 }
 /* rho_max, eta; per conjunct: predicate numbers, gamma0, gamma_inf, decay, tightening; error bounds */
 static const casadi_real ZACCHERINI2025_AGENT_1_TASK_P[20] = {
-    3.499999999273693, 2.0, 0.0, 2.0, 7.0, 99.44930614288144,
-    1.6558163399364192, 4.929811605009679, 0.0, 0.0, 26.75, 99.44930614288144,
-    1.6558163399364192, 4.929811605009679, 0.0, 0.0, 70.05, 99.44930614288144,
-    1.6558163399364192, 4.929811605009679
+    5.5999999991999925, 2.0, 0.0, 2.0, 7.0, 103.64930614273405,
+    2.4433163399087814, 4.376307721539817, 0.0, 0.0, 26.75, 103.64930614273405,
+    2.4433163399087814, 4.376307721539817, 0.0, 0.0, 70.05, 103.64930614273405,
+    2.4433163399087814, 4.376307721539817
 };
 
 int zaccherini2025_agent_1_task_terms(double t, const double *x_own, const double *x_neighbors, const double *xhat,

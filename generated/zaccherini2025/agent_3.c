@@ -7,7 +7,7 @@
 #include "kernel_8_input.h"
 /* rho0, rho_inf, decay of rho_r^i(t) for r = 5 */
 static const casadi_real ZACCHERINI2025_AGENT_3_OBSERVER_P[3] = {
-    1.5929999999999989, 0.02, 10.0
+    1.6029999999999989, 0.03, 10.0
 };
 
 int zaccherini2025_agent_3_observer(double t, const double *xhat, const double *peer_estimates,
@@ -33,8 +33,8 @@ int zaccherini2025_agent_3_observer(double t, const double *xhat, const double *
 }
 /* rho_max, eta; per conjunct: predicate numbers, gamma0, gamma_inf, decay, tightening; error bounds */
 static const casadi_real ZACCHERINI2025_AGENT_3_TASK_P[8] = {
-    3.5, 2.0, -1.175, -1.618, 7.0, 18.637097999999995,
-    1.3125, 2.8382129884459086
+    5.6000000000000005, 2.0, -1.175, -1.618, 7.0, 22.837097999999997,
+    2.1, 2.5189856179702503
 };
 
 int zaccherini2025_agent_3_task_terms(double t, const double *x_own, const double *x_neighbors, const double *xhat,

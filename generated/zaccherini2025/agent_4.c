@@ -6,8 +6,8 @@
 #include "kernel_9_task.h"
 /* rho_max, eta; per conjunct: predicate numbers, gamma0, gamma_inf, decay, tightening; error bounds */
 static const casadi_real ZACCHERINI2025_AGENT_4_TASK_P[8] = {
-    13.375, 2.0, 0.0, 0.0, 26.75, 73.25,
-    5.015625, 2.8714294733911
+    21.400000000000002, 2.0, 0.0, 0.0, 26.75, 89.30000000000001,
+    8.025, 2.5468044768912788
 };
 
 int zaccherini2025_agent_4_task_terms(double t, const double *x_own, const double *x_neighbors, const double *xhat,

@@ -6,8 +6,8 @@
 #include "kernel_7_task.h"
 /* rho_max, eta; per conjunct: predicate numbers, gamma0, gamma_inf, decay, tightening; error bounds */
 static const casadi_real ZACCHERINI2025_AGENT_5_TASK_P[8] = {
-    3.5, 2.0, 1.9, 0.618, 7.0, 35.095848000000004,
-    1.3125, 3.5728377331738144
+    5.6000000000000005, 2.0, 1.9, 0.618, 7.0, 39.29584800000001,
+    2.1, 3.161685777159046
 };
 
 int zaccherini2025_agent_5_task_terms(double t, const double *x_own, const double *x_neighbors, const double *xhat,

@@ -88,7 +88,6 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a4=casadi_sq(a3);
   a4=(a1-a4);
   a4=(a0/a4);
-  a4=log(a4);
   a5=(a1+a3);
   a7=(a1-a3);
   a5=(a5/a7);
@@ -107,7 +106,6 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a4=casadi_sq(a5);
   a4=(a1-a4);
   a4=(a0/a4);
-  a4=log(a4);
   a7=(a1+a5);
   a8=(a1-a5);
   a7=(a7/a8);
@@ -135,7 +133,6 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a7=casadi_sq(a2);
   a7=(a1-a7);
   a7=(a0/a7);
-  a7=log(a7);
   a8=(a1+a2);
   a6=(a1-a2);
   a8=(a8/a6);
@@ -154,7 +151,6 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a7=casadi_sq(a8);
   a7=(a1-a7);
   a0=(a0/a7);
-  a0=log(a0);
   a7=(a1+a8);
   a1=(a1-a8);
   a7=(a7/a1);

@@ -91,7 +91,6 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a4=casadi_sq(a3);
   a4=(a1-a4);
   a4=(a0/a4);
-  a4=log(a4);
   a5=(a1+a3);
   a6=(a1-a3);
   a5=(a5/a6);
@@ -113,7 +112,6 @@ static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw,
   a4=casadi_sq(a5);
   a4=(a1-a4);
   a0=(a0/a4);
-  a0=log(a0);
   a4=(a1+a5);
   a1=(a1-a5);
   a4=(a4/a1);

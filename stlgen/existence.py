@@ -1,0 +1,147 @@
+"""Assumption 1 of the paper (Section 2.2, after eq. (agent's dynamic)), checked on the agents' dynamics:
+
+(i) f_i and g_i locally Lipschitz; (ii) g_i(x_i) g_i(x_i)^T positive definite for all x_i; (iii) w_i continuous and
+uniformly bounded.
+
+(i) is read off the CasADi expression: every primitive of the spec grammar is smooth (C^1) or Lipschitz (abs,
+min, max) except the discontinuous ones (sign, floor, ceil, fmod), which fail, and the roots and real powers
+(sqrt, pow), which are not Lipschitz where their argument vanishes and are reported as such (not refused).
+(ii) is exact where the form allows it: n_i > m_i means rank g_i g_i^T <= m_i < n_i everywhere (fails); a g_i that
+does not depend on x_i is checked by its eigenvalues. Otherwise it is numerical: the smallest eigenvalue of
+g_i g_i^T over a stated box that contains the initial states, the initial estimates and the tasks' sets.
+(iii) is exact from the disturbance kind: every kind is bounded by construction; held draws are piecewise constant,
+so continuity holds only for the continuous kinds.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import casadi as ca
+import numpy as np
+
+from .analysis import AssumptionCheck
+from .model import Agent, Problem
+from .stl import Ball, Relative, form_of
+
+#: CasADi operations that are discontinuous (not locally Lipschitz): Assumption 1 (i) fails
+_DISCONTINUOUS = {getattr(ca, n): label for n, label in
+                  (("OP_SIGN", "sign"), ("OP_FLOOR", "floor"), ("OP_CEIL", "ceil"), ("OP_FMOD", "fmod"))
+                  if hasattr(ca, n)}
+#: operations that are not Lipschitz where their argument vanishes
+_ROOTS = {getattr(ca, n): label for n, label in (("OP_SQRT", "sqrt"), ("OP_POW", "pow")) if hasattr(ca, n)}
+
+#: samples of the numerical check of g g^T (Assumption 1 (ii)) per model
+GRAM_SAMPLES = 2000
+
+
+@dataclass(frozen=True)
+class Region:
+    """The box over which a numerical check ran: lower and upper corner, one entry per state coordinate."""
+
+    lower: tuple[float, ...]
+    upper: tuple[float, ...]
+
+    def describe(self) -> str:
+        return " x ".join(f"[{lo:.3g}, {hi:.3g}]" for lo, hi in zip(self.lower, self.upper, strict=True))
+
+
+def _operations(f: ca.Function) -> set[int]:
+    return {int(f.instruction_id(k)) for k in range(f.n_instructions())}
+
+
+def region_of(problem: Problem, agents: tuple[Agent, ...]) -> Region:
+    """A box containing the agents' initial states, every estimate of them, and the centres of the balls of every
+    task they appear in (with the radius), widened by half its size and by 1 in every coordinate."""
+    n = agents[0].n
+    pts = [np.array(a.initial_state, dtype=float) for a in agents]
+    ids = {a.id for a in agents}
+    for t in problem.tasks:
+        for lit in t.formula.body.literals:
+            form = form_of(lit)
+            if isinstance(form, Ball) and form.agent in ids and len(form.center) == n:
+                c = np.array(form.center)
+                pts += [c - form.radius, c + form.radius]
+            if isinstance(form, Relative) and (form.agent in ids or form.other in ids):
+                anchor = problem.agent(form.other if form.agent in ids else form.agent).initial_state
+                if len(anchor) == n:
+                    pts += [np.array(anchor) - form.radius, np.array(anchor) + form.radius]
+    for (i, r) in problem.initial_estimates:
+        if r in ids:
+            pts.append(np.array(problem.initial_estimate(i, r), dtype=float))
+    arr = np.vstack(pts)
+    lo, hi = arr.min(axis=0), arr.max(axis=0)
+    pad = 0.5 * (hi - lo) + 1.0
+    return Region(tuple(float(v) for v in lo - pad), tuple(float(v) for v in hi + pad))
+
+
+def _lipschitz(model: str, agents: tuple[Agent, ...]) -> AssumptionCheck:
+    a = agents[0]
+    ops = _operations(a.drift) | _operations(a.input_matrix)
+    names = ", ".join(x.id for x in agents)
+    bad = sorted({_DISCONTINUOUS[o] for o in ops if o in _DISCONTINUOUS})
+    if bad:
+        return AssumptionCheck(1, f"(i) f, g of model {model!r} locally Lipschitz (agents {names})", False,
+                               f"the dynamics use discontinuous primitives: {', '.join(bad)}")
+    roots = sorted({_ROOTS[o] for o in ops if o in _ROOTS})
+    if roots:
+        return AssumptionCheck(1, f"(i) f, g of model {model!r} locally Lipschitz (agents {names})", None,
+                               f"exact: smooth except {', '.join(roots)}, not Lipschitz where the argument vanishes")
+    return AssumptionCheck(1, f"(i) f, g of model {model!r} locally Lipschitz (agents {names})", True,
+                           "exact: every primitive is C^1 or Lipschitz")
+
+
+def _gram(problem: Problem, model: str, agents: tuple[Agent, ...]) -> AssumptionCheck:
+    a = agents[0]
+    names = ", ".join(x.id for x in agents)
+    title = f"(ii) g g^T positive definite for model {model!r} (agents {names})"
+    if a.m < a.n:
+        return AssumptionCheck(1, title, False, f"exact: g is {a.n} x {a.m} with fewer inputs than states, so "
+                               f"g g^T has rank <= {a.m} < {a.n} everywhere", margin=0.0)
+    x = ca.SX.sym("x", a.n)
+    g = a.input_matrix(x)
+    gram = ca.Function("gram", [x], [ca.mtimes(g, g.T)])
+    if not ca.depends_on(ca.vec(g), x):
+        lam = float(np.min(np.linalg.eigvalsh(np.array(gram(np.zeros(a.n))))))
+        return AssumptionCheck(1, title, lam > 0, f"exact (constant g): lambda_min(g g^T) = {lam:.4g}", margin=lam)
+    box = region_of(problem, agents)
+    rng = np.random.default_rng(0)
+    lo, hi = np.array(box.lower), np.array(box.upper)
+    pts = np.vstack([lo + (hi - lo) * rng.random((GRAM_SAMPLES, a.n)),
+                     np.array([x.initial_state for x in agents], dtype=float)])
+    mats = np.array(gram.map(pts.shape[0])(pts.T)).T.reshape(pts.shape[0], a.n, a.n)
+    lams = np.linalg.eigvalsh(0.5 * (mats + np.transpose(mats, (0, 2, 1))))[:, 0]
+    worst = int(np.argmin(lams))
+    where = ", ".join(f"{v:.3g}" for v in pts[worst])
+    return AssumptionCheck(1, title, bool(lams[worst] > 1e-9), f"numerical over the box {box.describe()} "
+                           f"({pts.shape[0]} points): min lambda_min(g g^T) = {lams[worst]:.4g} at x = ({where})",
+                           margin=float(lams[worst]))
+
+
+def _disturbance(problem: Problem) -> AssumptionCheck:
+    d = problem.disturbance
+    title = "(iii) w continuous and uniformly bounded"
+    if d.kind == "none":
+        return AssumptionCheck(1, title, True, "exact: no disturbance (w = 0)")
+    if d.kind in ("uniform",):
+        held = f"held over {d.hold:g} s" if d.hold else "held over each integration step"
+        return AssumptionCheck(1, title, None, f"bounded by {d.bound:g} per component; draws {held} are piecewise "
+                               "constant, not continuous (the theorem's hypothesis holds literally for "
+                               "continuous kinds, e.g. sinusoidal)")
+    if d.kind == "expression":
+        return AssumptionCheck(1, title, None, "given expressions of t: boundedness and continuity assumed")
+    return AssumptionCheck(1, title, True, f"exact: {d.kind}, continuous and bounded by {d.bound:g} per component")
+
+
+def check_existence(problem: Problem) -> tuple[AssumptionCheck, ...]:
+    """Assumption 1 (i)-(iii) for every model of ``problem``; one line per model and clause."""
+    models: dict[str, list[Agent]] = {}
+    for a in problem.agents:
+        models.setdefault(a.model or f"of agent {a.id}", []).append(a)
+    checks: list[AssumptionCheck] = []
+    for model, agents in models.items():
+        group = tuple(agents)
+        checks.append(_lipschitz(model, group))
+        checks.append(_gram(problem, model, group))
+    checks.append(_disturbance(problem))
+    return tuple(checks)
+
