@@ -80,10 +80,13 @@ def task_checks(problem: Problem, td, literals, prof, bounds, room: np.ndarray) 
     checks.append(_concavity(td, literals))
     g0 = float(td.tightened_funnel(np.array([0.0]), bounds)[0])
     e0 = (td.initial_robustness - td.rho_max) / g0 if g0 > 0 else -math.inf
+    at_top = td.initial_robustness >= td.rho_opt - 1e-9 * max(1.0, abs(td.rho_opt))
     checks.append(AssumptionCheck(
         9, f"{tag}: -Gamma_psi(0) < rho(0) - rho_max < 0", bool(-1.0 < e0 < 0.0),
         f"e(0) = (rho(0) - rho_max) / Gamma_psi(0) = ({td.initial_robustness:.4g} - {td.rho_max:.4g}) / "
-        f"{g0:.4g} = {e0:.4g}, must lie in (-1, 0)", margin=float(min(e0 + 1.0, -e0)), time=0.0))
+        f"{g0:.4g} = {e0:.4g}, must lie in (-1, 0)", margin=float(min(e0 + 1.0, -e0)), time=0.0,
+        hint="the initial state already maximises the robustness (rho(0) = rho_opt), so no rho_max lies in "
+             "(rho(0), rho_opt): move the start or the target" if at_top else None))
     checks.append(AssumptionCheck(
         5, f"{tag}: tightening rho^t exists for every estimated conjunct", True,
         ", ".join(f"conjunct {c.index + 1}: {c.tightening.kind}" for c in td.conjuncts)))
