@@ -22,8 +22,7 @@ import numpy as np
 from .analysis import Analysis, AssumptionCheck, require_assumptions
 from .errors import AssumptionError
 from .existence import check_existence
-from .funnels import (ControlFunnel, ErrorBound, ObserverFunnel, Tightening, exponential, time_derivative,
-                      time_function)
+from .funnels import ControlFunnel, ErrorBound, ObserverFunnel, Tightening, exponential, time_derivative, time_function
 from .model import Problem, TaskDesign
 from .observer_design import observer_design
 from .reach import task_reach

@@ -6,7 +6,8 @@ performance on the tasks)) for the rules of :mod:`stlgen.task_design`.
 - gamma0 so that every conjunct starts with the same tightened width: Gamma_psi(0) = (1 + initial_slack)
   (rho^max - rho(0)), i.e. e(0) = -1 / (1 + initial_slack); when t* = 0 (a G[0,b] task must hold from the start)
   gamma0 = rho^max - r instead, constant width;
-- the decay reaches rho^max - r at t* with 10 % slack: l = 1.1 ln((gamma0 - gamma_inf) / (rho^max - r - gamma_inf)) / t*;
+- the decay reaches rho^max - r at t* with 10 % slack:
+  l = 1.1 ln((gamma0 - gamma_inf) / (rho^max - r - gamma_inf)) / t*;
 - gamma0 is widened until gamma_j stays above rho^t_j + ln(p)/eta at all times (the saturated tightening needs it).
 """
 from __future__ import annotations

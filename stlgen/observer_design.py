@@ -21,8 +21,8 @@ def _initial_consensus_error(problem: Problem, analysis: Analysis, i: str, r: st
     inputs = analysis.estimator_inputs[(i, r)]
     own = np.array(problem.initial_estimate(i, r))
     xi = np.zeros_like(own)
-    for l in inputs.peers:
-        xi += own - np.array(problem.initial_estimate(l, r))
+    for peer in inputs.peers:
+        xi += own - np.array(problem.initial_estimate(peer, r))
     for _l in inputs.relays:
         xi += own - np.array(problem.agent(r).initial_state)
     return xi

@@ -22,8 +22,19 @@ from scipy.optimize import linprog
 
 from .errors import AssumptionError
 from .model import Problem
-from .stl import (Ball, General, Linear, Negation, Relative, form_of, literal_expression, literal_numbers,
-                  literal_shape, numbers_symbols, smooth_min_sx)
+from .stl import (
+    Ball,
+    General,
+    Linear,
+    Negation,
+    Relative,
+    form_of,
+    literal_expression,
+    literal_numbers,
+    literal_shape,
+    numbers_symbols,
+    smooth_min_sx,
+)
 
 #: starts of the numerical solve (the first is the initial state, the second the origin, the rest perturbed)
 STARTS = 6

@@ -11,6 +11,7 @@ from .analysis import AssumptionCheck
 from .model import Problem
 from .semantics import smooth_min
 from .stl import Ball, Linear, Negation, Relative, form_of
+from .well_posedness import check_well_posed
 
 
 def _gamma_positive(problem: Problem, td, literals, bounds) -> list[AssumptionCheck]:
@@ -78,6 +79,7 @@ def task_checks(problem: Problem, td, literals, prof, bounds, room: np.ndarray) 
                 "not > 0", margin=float(room[j]), time=td.t_star))
     checks += _gamma_positive(problem, td, literals, bounds)
     checks.append(_concavity(td, literals))
+    checks.append(check_well_posed(problem, td.agent, literals))
     g0 = float(td.tightened_funnel(np.array([0.0]), bounds)[0])
     e0 = (td.initial_robustness - td.rho_max) / g0 if g0 > 0 else -math.inf
     at_top = td.initial_robustness >= td.rho_opt - 1e-9 * max(1.0, abs(td.rho_opt))

@@ -20,7 +20,7 @@ import numpy as np
 
 from .analysis import Analysis
 from .errors import AssumptionError, SpecError
-from .funnels import ControlFunnel, ErrorBound, Tightening, exponential
+from .funnels import ControlFunnel, ErrorBound, Tightening
 from .model import Problem, TaskDesign
 from .optimum import literal_agents, literal_optimum, robustness_optimum
 from .semantics import literal_values, smooth_min
@@ -38,7 +38,8 @@ def task_window(formula, explicit: TaskDesign, tag: str) -> tuple[float, tuple[f
     if isinstance(formula, Always):
         t_star = formula.a if explicit.t_star is None else explicit.t_star
         if not 0 <= t_star <= formula.a:
-            raise SpecError(f"{tag}: t_star {t_star:g} is outside [0, {formula.a:g}] for G[{formula.a:g},{formula.b:g}]")
+            raise SpecError(f"{tag}: t_star {t_star:g} is outside [0, {formula.a:g}] for "
+                            f"G[{formula.a:g},{formula.b:g}]")
         return t_star, (formula.a, formula.b)
     if isinstance(formula, Eventually):
         t_star = formula.b if explicit.t_star is None else explicit.t_star
