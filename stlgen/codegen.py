@@ -156,11 +156,12 @@ class GeneratedCode:
 
 
 _CASADI_FN = re.compile(
-    r"(static int casadi_f\d+\(const casadi_real\*\* arg, casadi_real\*\* res, casadi_int\* iw, casadi_real\* w, int mem\) \{\n)")
+    r"(static int casadi_f\d+\(const casadi_real\*\* arg, casadi_real\*\* res, casadi_int\* iw, "
+    r"casadi_real\* w, int mem\) \{\n)")
 _RELEASE = re.compile(r"(void \w+_release\(int mem\) \{\n)")
 
 
-def _kernel_source(kc: KernelCode, cname: str) -> str:
+def _kernel_source(kc: KernelCode) -> str:
     f = kc.kernel.function
     sx_in = [ca.SX.sym(f.name_in(k), f.sparsity_in(k)) for k in range(f.n_in())]
     renamed = ca.Function(kc.symbol, sx_in, f.call(sx_in), f.name_in(), f.name_out(), {"cse": True})
@@ -198,19 +199,41 @@ def generate(laws: SystemLaws, *, embedded: bool | None = None) -> GeneratedCode
 
     ``embedded``: also write the per-agent embedded files (default: when the problem has at most 200 agents).
     """
-    design = laws.design
-    problem, an = design.problem, design.analysis
+    problem = laws.design.problem
     cname = c_identifier(problem.name)
-    macro = cname.upper()
     env = _environment()
     pre = preamble(problem.name)
-    agents = problem.agent_ids
     if embedded is None:
-        embedded = len(agents) <= 200
-    aname = _agent_names(agents)
+        embedded = len(problem.agent_ids) <= 200
+    aname = _agent_names(problem.agent_ids)
     files: dict[str, str] = {}
+    kcodes = _kernel_codes(laws, cname)
+    for kc in kcodes.values():
+        _render_kernel(env, pre, kc, files)
 
-    # kernels
+    def kc_of(k: Kernel | None) -> KernelCode | None:
+        return None if k is None else kcodes[k.key + k.kind]
+
+    layout = make_layout(laws.design)
+    routing = _routing_tables(laws, layout)
+    sizes = _sim_sizes(laws, layout, routing)
+    kernel_headers = sorted({f"{kc.file_stem}.h" for kc in kcodes.values()})
+    dctx, ddoc = _disturbance(problem, cname, env, pre, files, kernel_headers)
+    _render_sim(env, pre, laws, cname, sizes, routing.tables, dctx, ddoc, kernel_headers, kc_of, files)
+    prefixes, agent_sources = _render_agents(env, pre, laws, cname, aname, kc_of, files) if embedded else ({}, [])
+    kernel_sources = tuple(sorted(p for p in files if p.startswith("kernel_") and p.endswith(".c")))
+    content_hash = _hash_files(files)
+    layout = dataclasses.replace(layout, work=sizes["work"])
+    manifest = _manifest(problem, cname, content_hash, sizes, kcodes, aname, prefixes, files)
+    files["manifest.json"] = json.dumps(manifest, indent=2, sort_keys=True) + "\n"
+    return GeneratedCode(
+        name=problem.name, cname=cname, files=files, manifest=manifest, content_hash=content_hash,
+        sim_sources=(f"{cname}_sim.c",) + kernel_sources, agent_sources=tuple(agent_sources) + kernel_sources,
+        sim_header=f"{cname}_sim.h", agent_prefixes=prefixes, layout=layout)
+
+
+def _kernel_codes(laws: SystemLaws, cname: str) -> dict[str, KernelCode]:
+    """One :class:`KernelCode` per distinct kernel (structure), named by its first-use index, with its users."""
     users: dict[str, list[str]] = {}
     for al in laws.agents:
         for k in (al.observer, al.task, al.input, al.plant):
@@ -220,40 +243,65 @@ def generate(laws: SystemLaws, *, embedded: bool | None = None) -> GeneratedCode
     for idx, k in enumerate(laws.kernels):
         stem = f"kernel_{idx}_{k.kind}"
         kcodes[k.key + k.kind] = KernelCode(k, f"{cname}_k{idx}_{k.kind}", stem, tuple(users[k.key + k.kind]))
-    for kc in kcodes.values():
-        f = kc.kernel.function
-        ctx = {
-            "preamble": pre,
-            "guard": f"{kc.symbol.upper()}_H",
-            "kernel": {
-                "symbol": kc.symbol, "macro": kc.symbol.upper(), "kind": kc.kernel.kind,
-                "users": [c_comment(u) for u in kc.users], "signature": _signature(f),
-                "n_in": f.n_in(), "n_out": f.n_out(), "sz_iw": f.sz_iw(), "sz_w": f.sz_w(),
-            },
-            "body": _kernel_source(kc, cname),
-        }
-        files[f"{kc.file_stem}.h"] = env.get_template("kernel.h.j2").render(**ctx)
-        files[f"{kc.file_stem}.c"] = env.get_template("kernel.c.j2").render(**ctx)
+    return kcodes
 
-    def kc_of(k: Kernel | None) -> KernelCode | None:
-        return None if k is None else kcodes[k.key + k.kind]
 
-    # layout of the stacked state
-    layout = make_layout(design)
-    n_of = {a: problem.agent(a).n for a in agents}
-    x_off, xh_off, est_off, u_off = layout.x_offset, layout.xhat_offset, layout.estimates, layout.u_offset
-    n_x, n_z, n_u, tasks = layout.n_x, layout.n_z, layout.n_u, layout.tasks
-    terms_in_start, to = {}, 0
-    for a in agents:
-        terms_in_start[a] = to
-        to += n_of[a] * len(an.term_sources[a])
-    n_terms = to
+def _render_kernel(env: jinja2.Environment, pre: str, kc: KernelCode, files: dict[str, str]) -> None:
+    """kernel_<k>_<kind>.c/.h of one kernel into ``files``."""
+    f = kc.kernel.function
+    ctx = {
+        "preamble": pre,
+        "guard": f"{kc.symbol.upper()}_H",
+        "kernel": {
+            "symbol": kc.symbol, "macro": kc.symbol.upper(), "kind": kc.kernel.kind,
+            "users": [c_comment(u) for u in kc.users], "signature": _signature(f),
+            "n_in": f.n_in(), "n_out": f.n_out(), "sz_iw": f.sz_iw(), "sz_w": f.sz_w(),
+        },
+        "body": _kernel_source(kc),
+    }
+    files[f"{kc.file_stem}.h"] = env.get_template("kernel.h.j2").render(**ctx)
+    files[f"{kc.file_stem}.c"] = env.get_template("kernel.c.j2").render(**ctx)
 
-    # routing tables
-    tab: dict[str, list] = {k: [] for k in (
-        "PEER_START", "PEER_INDEX", "RELAY_START", "RELAY_INDEX", "OBSERVER_P_START", "OBSERVER_P",
-        "NB_START", "NB_INDEX", "EST_START", "EST_INDEX", "TASK_P_START", "TASK_P", "TERM_START", "TERM_DEST")}
-    gathers = [1]
+
+@dataclass(frozen=True)
+class _Routing:
+    """The simulation's routing tables (data that grows with N) and the sizes the loop's buffers need."""
+
+    tables: tuple[dict, ...]
+    n_terms: int
+    max_gather: int
+
+
+_TABLE_DOCS = {
+    "PEER_START": "per agent: first entry in PEER_INDEX", "PEER_INDEX": "z index of each peer estimate x_hat_r^l",
+    "RELAY_START": "per agent: first entry in RELAY_INDEX", "RELAY_INDEX": "z index of each relayed state x_r",
+    "OBSERVER_P_START": "per agent: first observer parameter",
+    "OBSERVER_P": "observer parameters (rho0, rho_inf, decay)",
+    "NB_START": "per task: first entry in NB_INDEX", "NB_INDEX": "z index of each communicated task neighbour state",
+    "EST_START": "per task: first entry in EST_INDEX", "EST_INDEX": "z index of each own estimate the task uses",
+    "TASK_P_START": "per task: first task parameter", "TASK_P": "task parameters (see the agents' files)",
+    "TERM_START": "per task: first entry in TERM_DEST", "TERM_DEST": "terms-buffer index of each term component sent",
+    "X_OFFSET": "per agent: offset of x_i in z", "XHAT_OFFSET": "per agent: offset of x_hat^i in z",
+    "U_OFFSET": "per agent: offset of u_i", "TERMS_IN_START": "per agent: offset of its received terms",
+    "TASK_AGENT": "agent index of each task", "STATE_AGENT": "agent of each state component",
+    "ESTIMATE_AGENT": "estimating agent of each estimate component",
+}
+
+
+def _terms_in_start(laws: SystemLaws) -> tuple[dict[str, int], int]:
+    """Offset of each agent's received task terms in the terms buffer, and the buffer's length."""
+    problem, an = laws.design.problem, laws.design.analysis
+    start, to = {}, 0
+    for a in problem.agent_ids:
+        start[a] = to
+        to += problem.agent(a).n * len(an.term_sources[a])
+    return start, to
+
+
+def _observer_routing(laws: SystemLaws, layout: Layout, tab: dict[str, list], gathers: list[int]) -> None:
+    """Per agent: where in z its peers' estimates and the relayed states are (eq. (observer dynamics))."""
+    an = laws.design.analysis
+    n_of = {a.id: a.n for a in laws.design.problem.agents}
     for al in laws.agents:
         a = al.agent
         tab["PEER_START"].append(len(tab["PEER_INDEX"]))
@@ -262,90 +310,97 @@ def generate(laws: SystemLaws, *, embedded: bool | None = None) -> GeneratedCode
         p0, q0 = len(tab["PEER_INDEX"]), len(tab["RELAY_INDEX"])
         for r in an.estimates[a]:
             inp = an.estimator_inputs[(a, r)]
-            for l in inp.peers:
-                tab["PEER_INDEX"] += [est_off[(l, r)] + c for c in range(n_of[r])]
+            for peer in inp.peers:
+                tab["PEER_INDEX"] += [layout.estimates[(peer, r)] + c for c in range(n_of[r])]
             for _l in inp.relays:
-                tab["RELAY_INDEX"] += [x_off[r] + c for c in range(n_of[r])]
+                tab["RELAY_INDEX"] += [layout.x_offset[r] + c for c in range(n_of[r])]
         gathers += [len(tab["PEER_INDEX"]) - p0, len(tab["RELAY_INDEX"]) - q0]
         tab["OBSERVER_P"] += list(al.observer_params)
-    for j, a in enumerate(tasks):
+    for k in ("PEER", "RELAY"):
+        tab[f"{k}_START"].append(len(tab[f"{k}_INDEX"]))
+    tab["OBSERVER_P_START"].append(len(tab["OBSERVER_P"]))
+
+
+def _task_routing(laws: SystemLaws, layout: Layout, terms_in_start: dict[str, int], tab: dict[str, list],
+                  gathers: list[int]) -> None:
+    """Per task: where its neighbours' states and its own estimates are, and where each term it sends goes."""
+    design = laws.design
+    an = design.analysis
+    n_of = {a.id: a.n for a in design.problem.agents}
+    for a in layout.tasks:
         al = laws.of(a)
         comm, est = task_roles(design, a)
-        tab["NB_START"].append(len(tab["NB_INDEX"]))
-        tab["EST_START"].append(len(tab["EST_INDEX"]))
+        for k in ("NB", "EST"):
+            tab[f"{k}_START"].append(len(tab[f"{k}_INDEX"]))
         tab["TASK_P_START"].append(len(tab["TASK_P"]))
         tab["TERM_START"].append(len(tab["TERM_DEST"]))
         for b in comm[1:]:
-            tab["NB_INDEX"] += [x_off[b] + c for c in range(n_of[b])]
+            tab["NB_INDEX"] += [layout.x_offset[b] + c for c in range(n_of[b])]
         for r in est:
-            tab["EST_INDEX"] += [est_off[(a, r)] + c for c in range(n_of[r])]
+            tab["EST_INDEX"] += [layout.estimates[(a, r)] + c for c in range(n_of[r])]
         for b in comm:
             slot = an.term_sources[b].index(a)
             tab["TERM_DEST"] += [terms_in_start[b] + slot * n_of[b] + c for c in range(n_of[b])]
         gathers += [sum(n_of[b] for b in comm[1:]), sum(n_of[r] for r in est), sum(n_of[b] for b in comm)]
         tab["TASK_P"] += list(al.task_params)
-    for k in ("PEER", "RELAY"):
-        tab[f"{k}_START"].append(len(tab[f"{k}_INDEX"]))
-    tab["OBSERVER_P_START"].append(len(tab["OBSERVER_P"]))
     for k in ("NB", "EST"):
         tab[f"{k}_START"].append(len(tab[f"{k}_INDEX"]))
     tab["TASK_P_START"].append(len(tab["TASK_P"]))
     tab["TERM_START"].append(len(tab["TERM_DEST"]))
-    tab["X_OFFSET"] = [x_off[a] for a in agents] + [n_x]
-    tab["XHAT_OFFSET"] = [xh_off[a] for a in agents] + [n_z]
-    tab["U_OFFSET"] = [u_off[a] for a in agents] + [n_u]
+
+
+def _routing_tables(laws: SystemLaws, layout: Layout) -> _Routing:
+    """Every table of the generated simulation, in the order they are written, each with its sentinel."""
+    problem, an = laws.design.problem, laws.design.analysis
+    agents = problem.agent_ids
+    n_of = {a.id: a.n for a in problem.agents}
+    terms_in_start, n_terms = _terms_in_start(laws)
+    tab: dict[str, list] = {k: [] for k in _TABLE_DOCS}
+    gathers = [1]
+    _observer_routing(laws, layout, tab, gathers)
+    _task_routing(laws, layout, terms_in_start, tab, gathers)
+    tab["X_OFFSET"] = [layout.x_offset[a] for a in agents] + [layout.n_x]
+    tab["XHAT_OFFSET"] = [layout.xhat_offset[a] for a in agents] + [layout.n_z]
+    tab["U_OFFSET"] = [layout.u_offset[a] for a in agents] + [layout.n_u]
     tab["TERMS_IN_START"] = [terms_in_start[a] for a in agents] + [n_terms]
     index = problem.agent_index
-    tab["TASK_AGENT"] = [index[a] for a in tasks] + [0]
+    tab["TASK_AGENT"] = [index[a] for a in layout.tasks] + [0]
     tab["STATE_AGENT"] = [index[a] for a in agents for _ in range(n_of[a])] + [0]
     tab["ESTIMATE_AGENT"] = [index[a] for a in agents for r in an.estimates[a] for _ in range(n_of[r])] + [0]
-    docs = {
-        "PEER_START": "per agent: first entry in PEER_INDEX", "PEER_INDEX": "z index of each peer estimate x_hat_r^l",
-        "RELAY_START": "per agent: first entry in RELAY_INDEX", "RELAY_INDEX": "z index of each relayed state x_r",
-        "OBSERVER_P_START": "per agent: first observer parameter", "OBSERVER_P": "observer parameters (rho0, rho_inf, decay)",
-        "NB_START": "per task: first entry in NB_INDEX", "NB_INDEX": "z index of each communicated task neighbour state",
-        "EST_START": "per task: first entry in EST_INDEX", "EST_INDEX": "z index of each own estimate the task uses",
-        "TASK_P_START": "per task: first task parameter", "TASK_P": "task parameters (see the agents' files)",
-        "TERM_START": "per task: first entry in TERM_DEST", "TERM_DEST": "terms-buffer index of each term component sent",
-        "X_OFFSET": "per agent: offset of x_i in z", "XHAT_OFFSET": "per agent: offset of x_hat^i in z",
-        "U_OFFSET": "per agent: offset of u_i", "TERMS_IN_START": "per agent: offset of its received terms",
-        "TASK_AGENT": "agent index of each task", "STATE_AGENT": "agent of each state component",
-        "ESTIMATE_AGENT": "estimating agent of each estimate component",
-    }
     tables = []
-    for name in docs:
-        values = tab[name]
+    for name, doc in _TABLE_DOCS.items():
         is_float = name.endswith("_P")
-        values = [float(v) for v in values] if is_float else [int(v) for v in values]
+        values = [float(v) for v in tab[name]] if is_float else [int(v) for v in tab[name]]
         values = values + ([0.0] if is_float else [0])  # sentinel: no zero-length arrays in C99
-        tables.append({"name": name, "ctype": "double" if is_float else "int", "data": values, "doc": docs[name]})
+        tables.append({"name": name, "ctype": "double" if is_float else "int", "data": values, "doc": doc})
+    return _Routing(tables=tuple(tables), n_terms=n_terms, max_gather=max(gathers))
 
+
+def _sim_sizes(laws: SystemLaws, layout: Layout, routing: _Routing) -> dict[str, int]:
+    """The simulation's sizes, including the length of the caller's work array."""
     kernel_work = max([1] + [k.function.sz_w() for k in laws.kernels])
     for k in laws.kernels:
         if k.function.sz_iw() != 0:
             raise RuntimeError(f"kernel {k.kind} needs integer work memory, which the templates do not provide")
-    max_gather = max(gathers)
-    n_diag = 3 * len(tasks)
-    n_obs = n_z - n_x
-    rhs_work = n_terms + 3 * max_gather + kernel_work
-    work = 6 * n_z + 2 * n_u + n_x + 2 * (n_diag + 1) + 2 * (n_obs + 1) + rhs_work
-    sizes = {"n_agents": len(agents), "n_z": n_z, "n_x": n_x, "n_u": n_u, "n_w": n_x, "n_tasks": len(tasks),
-             "n_obs": n_obs, "work": work, "n_terms": n_terms, "max_gather": max_gather, "kernel_work": kernel_work}
+    n_diag = 3 * len(layout.tasks)
+    n_obs = layout.n_z - layout.n_x
+    rhs_work = routing.n_terms + 3 * routing.max_gather + kernel_work
+    work = 6 * layout.n_z + 2 * layout.n_u + layout.n_x + 2 * (n_diag + 1) + 2 * (n_obs + 1) + rhs_work
+    return {"n_agents": len(layout.agents), "n_z": layout.n_z, "n_x": layout.n_x, "n_u": layout.n_u,
+            "n_w": layout.n_x, "n_tasks": len(layout.tasks), "n_obs": n_obs, "work": work,
+            "n_terms": routing.n_terms, "max_gather": routing.max_gather, "kernel_work": kernel_work}
 
+
+def _disturbance(problem, cname: str, env: jinja2.Environment, pre: str, files: dict[str, str],
+                 kernel_headers: list[str]) -> tuple[dict, str]:
+    """The disturbance's template context and its description; an ``expression`` disturbance gets a kernel."""
     dist = problem.disturbance
     dctx = {"kind": dist.kind, "bound": float(dist.bound), "hold": dist.hold, "frequency": float(dist.frequency),
             "kernel": None}
-    kernel_headers = sorted({f"{kc.file_stem}.h" for kc in kcodes.values()})
     if dist.kind == "expression":
         dk = _disturbance_kernel(problem)
         kc = KernelCode(dk, f"{cname}_disturbance_kernel", "kernel_disturbance", ("all",))
-        ctx = {"preamble": pre, "guard": f"{kc.symbol.upper()}_H",
-               "kernel": {"symbol": kc.symbol, "macro": kc.symbol.upper(), "kind": "disturbance", "users": ["all"],
-                          "signature": _signature(dk.function), "n_in": 1, "n_out": 1,
-                          "sz_iw": dk.function.sz_iw(), "sz_w": dk.function.sz_w()},
-               "body": _kernel_source(kc, cname)}
-        files["kernel_disturbance.h"] = env.get_template("kernel.h.j2").render(**ctx)
-        files["kernel_disturbance.c"] = env.get_template("kernel.c.j2").render(**ctx)
+        _render_kernel(env, pre, kc, files)
         kernel_headers.append("kernel_disturbance.h")
         dctx["kernel"] = kc.symbol
     ddoc = {
@@ -355,38 +410,48 @@ def generate(laws: SystemLaws, *, embedded: bool | None = None) -> GeneratedCode
         "sinusoidal": f"{dist.bound:g} sin({dist.frequency:g} t + k) on component k.",
         "expression": "the spec's expressions of t, evaluated at every stage.",
     }[dist.kind]
+    return dctx, ddoc
 
+
+def _render_sim(env, pre, laws: SystemLaws, cname: str, sizes, tables, dctx, ddoc, kernel_headers, kc_of,
+                files: dict[str, str]) -> None:
+    """<name>_sim.h/.c: the plants and the whole fixed-step loop with message routing."""
+    problem = laws.design.problem
+    macro = cname.upper()
     sim_h = f"{cname}_sim.h"
     files[sim_h] = env.get_template("sim.h.j2").render(
         preamble=pre, problem_display=c_comment(problem.name), macro=macro, prefix=cname, sizes=sizes,
         disturbance_doc=ddoc)
     files[f"{cname}_sim.c"] = env.get_template("sim.c.j2").render(
         preamble=pre, header=sim_h, kernel_headers=kernel_headers, prefix=cname, macro=macro, sizes=sizes,
-        tables=tables, disturbance=dctx,
+        tables=list(tables), disturbance=dctx,
         observer_kernels=[kc_of(al.observer).symbol if al.observer else "0" for al in laws.agents],
-        task_kernels=[kc_of(laws.of(a).task).symbol for a in tasks],
+        task_kernels=[kc_of(laws.of(a).task).symbol for a in make_layout(laws.design).tasks],
         input_kernels=[kc_of(al.input).symbol for al in laws.agents],
         plant_kernels=[kc_of(al.plant).symbol for al in laws.agents],
     )
 
-    # per-agent embedded files
+
+def _render_agents(env, pre, laws: SystemLaws, cname: str, aname: Mapping[str, str], kc_of,
+                   files: dict[str, str]) -> tuple[dict[str, str], list[str]]:
+    """agent_<id>.c/.h of every agent; returns the agents' C prefixes and their source files."""
+    problem = laws.design.problem
     prefixes: dict[str, str] = {}
     agent_sources: list[str] = []
-    if embedded:
-        for al in laws.agents:
-            a = al.agent
-            prefix = f"{cname}_agent_{aname[a]}"
-            prefixes[a] = prefix
-            ctx = _agent_context(design, al, prefix, aname[a], kc_of)
-            files[f"agent_{aname[a]}.h"] = env.get_template("agent.h.j2").render(
-                preamble=pre, a=ctx, problem_display=c_comment(problem.name), status="STLGEN")
-            files[f"agent_{aname[a]}.c"] = env.get_template("agent.c.j2").render(preamble=pre, a=ctx)
-            agent_sources.append(f"agent_{aname[a]}.c")
+    for al in laws.agents:
+        a = al.agent
+        prefix = f"{cname}_agent_{aname[a]}"
+        prefixes[a] = prefix
+        ctx = _agent_context(laws.design, al, prefix, aname[a], kc_of)
+        files[f"agent_{aname[a]}.h"] = env.get_template("agent.h.j2").render(
+            preamble=pre, a=ctx, problem_display=c_comment(problem.name), status="STLGEN")
+        files[f"agent_{aname[a]}.c"] = env.get_template("agent.c.j2").render(preamble=pre, a=ctx)
+        agent_sources.append(f"agent_{aname[a]}.c")
+    return prefixes, agent_sources
 
-    kernel_sources = tuple(sorted(p for p in files if p.startswith("kernel_") and p.endswith(".c")))
-    content_hash = _hash_files(files)
-    layout = dataclasses.replace(layout, work=work)
-    manifest = {
+
+def _manifest(problem, cname: str, content_hash: str, sizes, kcodes, aname, prefixes, files) -> dict:
+    return {
         "generator": f"stlgen {__version__}",
         "stlgen_version": __version__,
         "casadi_version": ca.__version__,
@@ -400,14 +465,9 @@ def generate(laws: SystemLaws, *, embedded: bool | None = None) -> GeneratedCode
              "agents": list(kc.users)}
             for kc in kcodes.values()
         ],
-        "agents": {a: {"c_name": aname[a], "prefix": prefixes.get(a)} for a in agents},
+        "agents": {a: {"c_name": aname[a], "prefix": prefixes.get(a)} for a in problem.agent_ids},
         "files": {p: hashlib.sha256(t.encode()).hexdigest() for p, t in sorted(files.items())},
     }
-    files["manifest.json"] = json.dumps(manifest, indent=2, sort_keys=True) + "\n"
-    return GeneratedCode(
-        name=problem.name, cname=cname, files=files, manifest=manifest, content_hash=content_hash,
-        sim_sources=(f"{cname}_sim.c",) + kernel_sources, agent_sources=tuple(agent_sources) + kernel_sources,
-        sim_header=sim_h, agent_prefixes=prefixes, layout=layout)
 
 
 def _hash_files(files: Mapping[str, str]) -> str:
@@ -443,11 +503,11 @@ def _agent_context(design, al, prefix: str, cid: str, kc_of) -> dict:
     peers, relays, po, qo = [], [], 0, 0
     for r in an.estimates[a]:
         inp = an.estimator_inputs[(a, r)]
-        for l in inp.peers:
-            peers.append({"sender": c_comment(l), "about": c_comment(r), "offset": po, "n": n_of[r]})
+        for peer in inp.peers:
+            peers.append({"sender": c_comment(peer), "about": c_comment(r), "offset": po, "n": n_of[r]})
             po += n_of[r]
-        for l in inp.relays:
-            relays.append({"sender": c_comment(l), "about": c_comment(r), "offset": qo, "n": n_of[r]})
+        for relay in inp.relays:
+            relays.append({"sender": c_comment(relay), "about": c_comment(r), "offset": qo, "n": n_of[r]})
             qo += n_of[r]
     nb, tout, tidx = [], [], []
     if al.task is not None:
