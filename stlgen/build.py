@@ -83,26 +83,49 @@ void {p}_disturbance(double t, long step, double dt, unsigned long long seed, do
 
 
 def agents_cdef(code: GeneratedCode) -> str:
+    """The pure per-agent functions (observer, task terms, input) in the code's precision."""
+    from .codegen import REAL_TYPES
+
+    r = REAL_TYPES[code.precision]
     lines = []
     for agent, prefix in code.agent_prefixes.items():
         h = code.files[f"agent_{code.manifest['agents'][agent]['c_name']}.h"]
         if f"{prefix}_observer(" in h:
-            lines.append(f"int {prefix}_observer(double t, const double *xhat, const double *peer_estimates, "
-                         "const double *relayed_states, double *xhat_dot, double *observer_error, double *work);")
+            lines.append(f"int {prefix}_observer({r} t, const {r} *xhat, const {r} *peer_estimates, "
+                         f"const {r} *relayed_states, const {r} *observer_p, {r} *xhat_dot, {r} *observer_error);")
         if f"{prefix}_task_terms(" in h:
-            lines.append(f"int {prefix}_task_terms(double t, const double *x_own, const double *x_neighbors, "
-                         "const double *xhat, double *terms, double *diagnostics, double *work);")
-        lines.append(f"int {prefix}_input(const double *x_own, const double *terms_in, double *u, double *work);")
+            lines.append(f"int {prefix}_task_terms({r} t, const {r} *x_own, const {r} *x_neighbors, "
+                         f"const {r} *xhat, const {r} *task_p, {r} *terms, {r} *diagnostics);")
+        lines.append(f"int {prefix}_input(const {r} *x_own, const {r} *terms_in, {r} *u);")
     return "\n".join(lines)
+
+
+def deploy_cdef(code: GeneratedCode) -> str:
+    p = code.cname
+    return f"""
+typedef struct {{ int status; long step; double t; int agent; int index; double value; long saved; }} {p}_deploy_outcome;
+int {p}_deploy(double dt, long periods, long period_steps, long save_every, unsigned long long seed,
+               const double *z0, const double *observer_p, const double *task_p, double *t_out,
+               double *z_out, double *u_out, double *w_out, double *diag_out, double *obs_out,
+               {p}_deploy_outcome *outcome);
+"""
 
 
 def build(code: GeneratedCode, *, target: str = "sim", profile: str = "strict",
           cache_dir: str | os.PathLike | None = None) -> BuiltModule:
-    """Compile ``code`` (``target`` "sim": the simulation; "agents": the per-agent embedded functions) and load it."""
+    """Compile ``code`` (``target`` "sim": the simulation; "agents": the per-agent embedded functions; "deploy":
+    the deployment harness with every agent's own file) and load it."""
     if profile not in PROFILES:
         raise BuildError(f"unknown compile profile {profile!r} (strict, fast)")
     if target == "sim":
+        if not code.sim_sources:
+            raise BuildError(f"the {code.precision}-precision code has no Runge-Kutta simulation (double only); "
+                             "build the deployment harness (target 'deploy') instead")
         sources, header, cdef = code.sim_sources, code.sim_header, sim_cdef(code)
+    elif target == "deploy":
+        if not code.deploy_sources:
+            raise BuildError("the generated code has no deployment harness (generated with embedded=False)")
+        sources, header, cdef = code.deploy_sources, code.deploy_header, deploy_cdef(code)
     elif target == "agents":
         if not code.agent_prefixes:
             raise BuildError("the generated code has no per-agent files (generated with embedded=False)")

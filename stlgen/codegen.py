@@ -137,6 +137,7 @@ class KernelCode:
     symbol: str
     file_stem: str
     users: tuple[str, ...]
+    work: int = 0   # reals of work memory the generated body really uses (0: none, the caller passes NULL)
 
 
 @dataclass(frozen=True)
@@ -153,6 +154,9 @@ class GeneratedCode:
     sim_header: str
     agent_prefixes: Mapping[str, str]
     layout: Layout
+    precision: str = "double"
+    deploy_sources: tuple[str, ...] = ()
+    deploy_header: str | None = None
 
 
 _CASADI_FN = re.compile(
@@ -161,17 +165,48 @@ _CASADI_FN = re.compile(
 _RELEASE = re.compile(r"(void \w+_release\(int mem\) \{\n)")
 
 
-def _kernel_source(kc: KernelCode) -> str:
+#: C type of a real number per precision (``--precision``)
+REAL_TYPES = {"double": "double", "single": "float"}
+_FLOAT_LITERAL = re.compile(r"(?<![\w.])((?:\d+\.\d*|\.\d+)(?:[eE][+-]?\d+)?|\d+[eE][+-]?\d+)(?![\w.])")
+_MATH_CALL = re.compile(
+    r"(?<![\w.])(exp|expm1|exp2|log|log1p|log2|log10|sqrt|cbrt|pow|hypot|sin|cos|tan|asin|acos|atan|atan2|sinh|cosh|"
+    r"tanh|asinh|acosh|atanh|erf|fabs|fmin|fmax|fmod|floor|ceil|round|trunc|copysign)\(")
+
+
+def check_precision(precision: str) -> str:
+    if precision not in REAL_TYPES:
+        raise SpecError(f"unknown precision {precision!r} (choose one of: {', '.join(REAL_TYPES)})")
+    return precision
+
+
+def to_single(text: str) -> str:
+    """C text in ``float`` end to end: every floating literal gets an ``f`` suffix and every libm call its float
+    version (``exp`` -> ``expf``), so nothing is promoted to double (``-Wdouble-promotion -Wfloat-conversion``)."""
+    return _MATH_CALL.sub(r"\1f(", _FLOAT_LITERAL.sub(r"\1f", text))
+
+
+def _kernel_source(kc: KernelCode, precision: str = "double") -> str:
     f = kc.kernel.function
     sx_in = [ca.SX.sym(f.name_in(k), f.sparsity_in(k)) for k in range(f.n_in())]
     renamed = ca.Function(kc.symbol, sx_in, f.call(sx_in), f.name_in(), f.name_out(), {"cse": True})
-    gen = ca.CodeGenerator(f"{kc.file_stem}.c", {"prefix": f"{kc.symbol}_", "static_aux": True, "with_header": False})
+    gen = ca.CodeGenerator(f"{kc.file_stem}.c", {
+        "prefix": f"{kc.symbol}_", "static_aux": True, "with_header": False,
+        "casadi_real": REAL_TYPES[precision], "casadi_int": "int"})
     gen.add(renamed)
     text = gen.dump()
     # CasADi's bodies ignore some of the standard arguments; say so, so -Wextra -Werror accepts the file.
     text = _CASADI_FN.sub(r"\1  (void)arg; (void)res; (void)iw; (void)w; (void)mem;\n", text)
     text = _RELEASE.sub(r"\1  (void)mem;\n", text)
-    return text
+    return to_single(text) if precision == "single" else text
+
+
+def uses_work(body: str) -> bool:
+    """Whether a CasADi kernel body reads or writes its real work array ``w`` (SX bodies keep temporaries in
+    locals, so the size CasADi reports, ``sz_w``, is not what the caller must provide)."""
+    code = body.replace("(void)w;", "")
+    code = code[code.index("static int casadi_f"):] if "static int casadi_f" in code else code
+    code = code.split("CASADI_SYMBOL_EXPORT int", 1)[0]
+    return re.search(r"(?<![\w.])w(?:\[|\s*\+|\s*,)", code.split("{", 1)[1]) is not None
 
 
 def _signature(f: ca.Function) -> str:
@@ -194,10 +229,13 @@ def _agent_names(agents) -> dict[str, str]:
     return names
 
 
-def generate(laws: SystemLaws, *, embedded: bool | None = None) -> GeneratedCode:
+def generate(laws: SystemLaws, *, embedded: bool | None = None, precision: str = "double") -> GeneratedCode:
     """Render every file of the problem's generated code (deterministic, in memory).
 
-    ``embedded``: also write the per-agent embedded files (default: when the problem has at most 200 agents).
+    ``embedded``: also write the per-agent embedded files and the deployment harness (default: when the problem
+    has at most 200 agents). ``precision``: ``double`` or ``single`` (``float`` end to end in the kernels and the
+    agents' files; the table-driven Runge-Kutta simulation exists in double only, so single precision is run
+    through the deployment harness, which links the agents' own files).
     """
     problem = laws.design.problem
     cname = c_identifier(problem.name)
@@ -206,10 +244,13 @@ def generate(laws: SystemLaws, *, embedded: bool | None = None) -> GeneratedCode
     if embedded is None:
         embedded = len(problem.agent_ids) <= 200
     aname = _agent_names(problem.agent_ids)
+    check_precision(precision)
+    if precision == "single" and not embedded:
+        raise SpecError("single precision needs the per-agent files (embedded); the simulation runs in double only")
     files: dict[str, str] = {}
     kcodes = _kernel_codes(laws, cname)
-    for kc in kcodes.values():
-        _render_kernel(env, pre, kc, files)
+    for key, kc in kcodes.items():
+        kcodes[key] = _render_kernel(env, pre, kc, files, precision)
 
     def kc_of(k: Kernel | None) -> KernelCode | None:
         return None if k is None else kcodes[k.key + k.kind]
@@ -218,18 +259,30 @@ def generate(laws: SystemLaws, *, embedded: bool | None = None) -> GeneratedCode
     routing = _routing_tables(laws, layout)
     sizes = _sim_sizes(laws, layout, routing)
     kernel_headers = sorted({f"{kc.file_stem}.h" for kc in kcodes.values()})
-    dctx, ddoc = _disturbance(problem, cname, env, pre, files, kernel_headers)
-    _render_sim(env, pre, laws, cname, sizes, routing.tables, dctx, ddoc, kernel_headers, kc_of, files)
-    prefixes, agent_sources = _render_agents(env, pre, laws, cname, aname, kc_of, files) if embedded else ({}, [])
+    dctx, ddoc = _disturbance(problem, cname, env, pre, files, kernel_headers, precision)
+    if precision == "double":
+        _render_sim(env, pre, laws, cname, sizes, routing.tables, dctx, ddoc, kernel_headers, kc_of, files)
+    prefixes, agent_sources = ({}, [])
+    deploy_sources: tuple[str, ...] = ()
+    if embedded:
+        prefixes, agent_sources = _render_agents(env, pre, laws, cname, aname, kc_of, files, precision)
+        from .harness import render_harness
+
+        deploy_sources = render_harness(env, pre, laws, cname, aname, prefixes, kc_of, dctx, ddoc, precision, files)
     kernel_sources = tuple(sorted(p for p in files if p.startswith("kernel_") and p.endswith(".c")))
     content_hash = _hash_files(files)
     layout = dataclasses.replace(layout, work=sizes["work"])
     manifest = _manifest(problem, cname, content_hash, sizes, kcodes, aname, prefixes, files)
+    if precision != "double":
+        manifest["precision"] = precision
     files["manifest.json"] = json.dumps(manifest, indent=2, sort_keys=True) + "\n"
     return GeneratedCode(
         name=problem.name, cname=cname, files=files, manifest=manifest, content_hash=content_hash,
-        sim_sources=(f"{cname}_sim.c",) + kernel_sources, agent_sources=tuple(agent_sources) + kernel_sources,
-        sim_header=f"{cname}_sim.h", agent_prefixes=prefixes, layout=layout)
+        sim_sources=((f"{cname}_sim.c",) + kernel_sources) if precision == "double" else (),
+        agent_sources=tuple(agent_sources) + kernel_sources,
+        sim_header=f"{cname}_sim.h", agent_prefixes=prefixes, layout=layout, precision=precision,
+        deploy_sources=(deploy_sources + tuple(agent_sources) + kernel_sources) if deploy_sources else (),
+        deploy_header=f"{cname}_deploy.h" if deploy_sources else None)
 
 
 def _kernel_codes(laws: SystemLaws, cname: str) -> dict[str, KernelCode]:
@@ -246,9 +299,11 @@ def _kernel_codes(laws: SystemLaws, cname: str) -> dict[str, KernelCode]:
     return kcodes
 
 
-def _render_kernel(env: jinja2.Environment, pre: str, kc: KernelCode, files: dict[str, str]) -> None:
-    """kernel_<k>_<kind>.c/.h of one kernel into ``files``."""
+def _render_kernel(env: jinja2.Environment, pre: str, kc: KernelCode, files: dict[str, str],
+                   precision: str = "double") -> KernelCode:
+    """kernel_<k>_<kind>.c/.h of one kernel into ``files``; returns ``kc`` with the work memory its body uses."""
     f = kc.kernel.function
+    body = _kernel_source(kc, precision)
     ctx = {
         "preamble": pre,
         "guard": f"{kc.symbol.upper()}_H",
@@ -256,11 +311,13 @@ def _render_kernel(env: jinja2.Environment, pre: str, kc: KernelCode, files: dic
             "symbol": kc.symbol, "macro": kc.symbol.upper(), "kind": kc.kernel.kind,
             "users": [c_comment(u) for u in kc.users], "signature": _signature(f),
             "n_in": f.n_in(), "n_out": f.n_out(), "sz_iw": f.sz_iw(), "sz_w": f.sz_w(),
+            "real": REAL_TYPES[precision],
         },
-        "body": _kernel_source(kc),
+        "body": body,
     }
     files[f"{kc.file_stem}.h"] = env.get_template("kernel.h.j2").render(**ctx)
     files[f"{kc.file_stem}.c"] = env.get_template("kernel.c.j2").render(**ctx)
+    return dataclasses.replace(kc, work=f.sz_w() if uses_work(body) else 0)
 
 
 @dataclass(frozen=True)
@@ -392,7 +449,7 @@ def _sim_sizes(laws: SystemLaws, layout: Layout, routing: _Routing) -> dict[str,
 
 
 def _disturbance(problem, cname: str, env: jinja2.Environment, pre: str, files: dict[str, str],
-                 kernel_headers: list[str]) -> tuple[dict, str]:
+                 kernel_headers: list[str], precision: str = "double") -> tuple[dict, str]:
     """The disturbance's template context and its description; an ``expression`` disturbance gets a kernel."""
     dist = problem.disturbance
     dctx = {"kind": dist.kind, "bound": float(dist.bound), "hold": dist.hold, "frequency": float(dist.frequency),
@@ -400,7 +457,7 @@ def _disturbance(problem, cname: str, env: jinja2.Environment, pre: str, files: 
     if dist.kind == "expression":
         dk = _disturbance_kernel(problem)
         kc = KernelCode(dk, f"{cname}_disturbance_kernel", "kernel_disturbance", ("all",))
-        _render_kernel(env, pre, kc, files)
+        _render_kernel(env, pre, kc, files, precision)
         kernel_headers.append("kernel_disturbance.h")
         dctx["kernel"] = kc.symbol
     ddoc = {
@@ -433,9 +490,14 @@ def _render_sim(env, pre, laws: SystemLaws, cname: str, sizes, tables, dctx, ddo
 
 
 def _render_agents(env, pre, laws: SystemLaws, cname: str, aname: Mapping[str, str], kc_of,
-                   files: dict[str, str]) -> tuple[dict[str, str], list[str]]:
+                   files: dict[str, str], precision: str = "double") -> tuple[dict[str, str], list[str]]:
     """agent_<id>.c/.h of every agent; returns the agents' C prefixes and their source files."""
+    from .messages import message_plan
+
     problem = laws.design.problem
+    plan = message_plan(laws.design)
+    real = REAL_TYPES[precision]
+    post = to_single if precision == "single" else (lambda text: text)
     prefixes: dict[str, str] = {}
     agent_sources: list[str] = []
     for al in laws.agents:
@@ -443,11 +505,33 @@ def _render_agents(env, pre, laws: SystemLaws, cname: str, aname: Mapping[str, s
         prefix = f"{cname}_agent_{aname[a]}"
         prefixes[a] = prefix
         ctx = _agent_context(laws.design, al, prefix, aname[a], kc_of)
-        files[f"agent_{aname[a]}.h"] = env.get_template("agent.h.j2").render(
-            preamble=pre, a=ctx, problem_display=c_comment(problem.name), status="STLGEN")
-        files[f"agent_{aname[a]}.c"] = env.get_template("agent.c.j2").render(preamble=pre, a=ctx)
+        ctx.update(_runtime_context(laws.design, plan[a], ctx, precision))
+        files[f"agent_{aname[a]}.h"] = post(env.get_template("agent.h.j2").render(
+            preamble=pre, a=ctx, R=real, problem_display=c_comment(problem.name), status="STLGEN"))
+        files[f"agent_{aname[a]}.c"] = post(env.get_template("agent.c.j2").render(preamble=pre, a=ctx, R=real))
         agent_sources.append(f"agent_{aname[a]}.c")
     return prefixes, agent_sources
+
+
+def _runtime_context(design, msg, ctx: dict, precision: str) -> dict:
+    """What the runtime API (state, params, inbox, outbox, step) of one agent needs from the message plan."""
+    problem = design.problem
+    a = msg.agent
+    xhat0 = [float(v) for r in design.analysis.estimates[a] for v in problem.initial_estimate(a, r)]
+    what = {"states": "state of agent {about}", "peer_estimates": "its estimate of agent {about}",
+            "relayed_states": "state of agent {about} relayed", "terms": "task term of agent {about}"}
+    copies = [{"field": c.field, "offset": c.offset, "n": c.n, "sender": c_comment(c.sender),
+               "source_field": c.source_field, "source_offset": c.source_offset,
+               "what": what[c.field].format(about=c_comment(c.about))} for c in msg.copies]
+    outbox_terms = [dict(e, offset=e["offset"] - ctx["n"]) for e in ctx["terms_out_layout"][1:]]
+    return {
+        "precision": precision, "msg": msg, "copies": copies, "outbox_terms": outbox_terms,
+        "xhat0": xhat0 or [0.0],
+        "dim": {"states": max(msg.n_states_in, 1), "peer": max(msg.n_peer, 1), "relay": max(msg.n_relay_in, 1),
+                "terms_in": max(msg.n_terms_in, 1), "terms_out": max(msg.n_terms_out, 1),
+                "xhat": max(ctx["n_xhat"], 1), "observer_p": max(len(ctx["observer_params"]), 1),
+                "task_p": max(len(ctx["task_params"]), 1), "terms_all": max(ctx["n_terms_in"], 1)},
+    }
 
 
 def _manifest(problem, cname: str, content_hash: str, sizes, kcodes, aname, prefixes, files) -> dict:
@@ -526,14 +610,14 @@ def _agent_context(design, al, prefix: str, cid: str, kc_of) -> dict:
     for s in an.term_sources[a]:
         tin.append({"about": c_comment(s), "offset": o, "n": n_of[a]})
         o += n_of[a]
-    kernels = [k for k in (al.observer, al.task, al.input) if k is not None]
     obs_kc, task_kc, in_kc = kc_of(al.observer), kc_of(al.task), kc_of(al.input)
     return {
         "display": c_comment(a), "prefix": prefix, "macro": prefix.upper(), "header": f"agent_{cid}.h",
         "pad": " " * max(len(prefix) - 2, 0),
         "n": n_of[a], "m": problem.agent(a).m, "n_xhat": off, "n_peer": po, "n_relay": qo,
         "n_nb": sum(e["n"] for e in nb), "n_terms_out": sum(e["n"] for e in tout), "n_terms_in": o,
-        "work_size": max([1] + [k.function.sz_w() for k in kernels]),
+        "work": {"observer": obs_kc.work if obs_kc else 0, "task": task_kc.work if task_kc else 0,
+                 "input": in_kc.work},
         "comm_display": ", ".join(c_comment(b) for b in an.comm_neighbours_excl(a)) or "none",
         "khop_display": ", ".join(c_comment(r) for r in an.estimates[a]) or "none",
         "sources_display": ", ".join(c_comment(s) for s in an.term_sources[a]) or "none",

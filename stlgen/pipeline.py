@@ -44,12 +44,18 @@ def load(path: str | Path) -> Problem:
 
 
 def compile_problem(problem: Problem, *, timings: Timings | None = None, do_build: bool = True,
-                    profile: str = "strict", cache_dir=None, embedded: bool | None = None) -> Compiled:
-    """check -> design -> laws -> generate (-> build)."""
+                    profile: str = "strict", cache_dir=None, embedded: bool | None = None,
+                    precision: str = "double", target: str | None = None) -> Compiled:
+    """check -> design -> laws -> generate (-> build). ``target``: what to build ("sim", the Runge-Kutta loop, in
+    double; "deploy", the deployment harness of the agents' own files; default: "sim" in double, "deploy" in
+    single precision)."""
     tm = timings if timings is not None else Timings()
     an = tm.measure("check", analyse, problem)
     dz = tm.measure("design", design, problem, an)
     laws = tm.measure("laws", build_laws, dz)
-    code = tm.measure("generate", generate, laws, embedded=embedded)
-    built = tm.measure("build", build, code, profile=profile, cache_dir=cache_dir) if do_build else None
+    code = tm.measure("generate", generate, laws, embedded=embedded, precision=precision)
+    if target is None:
+        target = "sim" if precision == "double" else "deploy"
+    built = (tm.measure("build", build, code, target=target, profile=profile, cache_dir=cache_dir)
+             if do_build else None)
     return Compiled(problem, an, dz, laws, code, built)

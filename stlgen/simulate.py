@@ -6,6 +6,7 @@ allocates the arrays and wraps the samples. The reference backend (:mod:`stlgen.
 """
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import os
@@ -53,6 +54,7 @@ class SimulationResult:
     violation: dict | None = None
     extra: Mapping = field(default_factory=dict)
     robustness_true: Mapping[str, np.ndarray] = field(default_factory=dict)  # exact rho^psi with true states
+    deployment: Mapping | None = None   # sampled-data settings of a run of the deployment harness
 
     @property
     def ok(self) -> bool:
@@ -80,6 +82,7 @@ class SimulationResult:
             "status": self.status,
             "violation": self.violation,
             "observer": {"max_error_ratio": self.max_error_ratio()},
+            **({"deployment": dict(self.deployment)} if self.deployment else {}),
         }
 
 
@@ -201,6 +204,59 @@ def run_compiled(design: Design, built: BuiltModule, *, dt: float | None = None,
     return _wrap(design, "c", dt, t_end, steps, int(out.step), method, seed, wall, t[:saved], z[:saved], u[:saved],
                  w[:saved], diag[:saved, :3 * len(lay.tasks)], obs[:saved, :lay.n_obs],
                  STATUS.get(status, "error"), violation)
+
+
+def run_deployment(design: Design, built: BuiltModule, *, exchange_period: float | None = None,
+                   dt: float | None = None, t_end: float | None = None, save_every: int | None = None,
+                   seed: int | None = None, parameters: "SystemLaws | None" = None) -> SimulationResult:
+    """Sampled-data run of the deployment: every agent's own ``_step`` once per exchange period T (default: dt),
+    messages held between exchanges, u held over a period, plants integrated by RK4 with step dt (the harness of
+    :mod:`stlgen.harness`, compiled in the code's precision). ``save_every`` counts plant steps, as in
+    :func:`run_compiled`, and is rounded to whole periods."""
+    dt, t_end, save_every, _method, seed = run_settings(design, dt, t_end, save_every, None, seed)
+    period = dt if exchange_period is None else float(exchange_period)
+    period_steps = int(round(period / dt))
+    if not (period > 0 and period_steps >= 1 and abs(period_steps * dt - period) <= 1e-9 * period):
+        raise SimulationError(f"exchange period {period:g} s must be a positive whole multiple of dt = {dt:g} s")
+    periods = int(round(t_end / period))
+    save_periods = max(1, int(round(save_every / period_steps)))
+    lay = built.code.layout
+    n_s = periods // save_periods + 1
+    ffi, lib = built.ffi, built.lib
+    p = built.code.cname
+    z0 = np.ascontiguousarray(initial_state(design), dtype=float)
+    t = np.zeros(n_s)
+    z = np.zeros((n_s, lay.n_z))
+    u = np.zeros((n_s, lay.n_u))
+    w = np.zeros((n_s, lay.n_w))
+    diag = np.zeros((n_s, max(3 * len(lay.tasks), 1)))
+    obs = np.zeros((n_s, max(lay.n_obs, 1)))
+    out = ffi.new(f"{p}_deploy_outcome *")
+    obs_p = task_p = ffi.NULL
+    keep = []
+    if parameters is not None:
+        from .laws import parameter_tables
+
+        keep = [np.concatenate([np.ascontiguousarray(a, dtype=float), [0.0]]) for a in parameter_tables(parameters)]
+        obs_p, task_p = (ffi.cast("double *", ffi.from_buffer(a)) for a in keep)
+
+    def ptr(a):
+        return ffi.cast("double *", ffi.from_buffer(a))
+
+    start = time.perf_counter()
+    getattr(lib, f"{p}_deploy")(dt, periods, period_steps, save_periods, seed % (1 << 64), ptr(z0), obs_p, task_p,
+                                ptr(t), ptr(z), ptr(u), ptr(w), ptr(diag), ptr(obs), out)
+    wall = time.perf_counter() - start
+    saved = int(out.saved)
+    status = int(out.status)
+    violation = describe_violation(design, status, out.t, out.agent, out.index, out.value)
+    result = _wrap(design, f"deploy-{built.code.precision}", dt, t_end, periods * period_steps, int(out.step),
+                   "rk4", seed, wall, t[:saved], z[:saved], u[:saved], w[:saved], diag[:saved, :3 * len(lay.tasks)],
+                   obs[:saved, :lay.n_obs], STATUS.get(status, "error"), violation)
+    return dataclasses.replace(result, extra={**result.extra}, deployment={
+        "exchange_period": period, "plant_integrator": "rk4", "plant_dt": dt,
+        "observer_integrator": "euler (each agent, over the period)", "precision": built.code.precision,
+        "message_rounds_per_period": 1})
 
 
 def _atomic_write_bytes(path: Path, write) -> None:
