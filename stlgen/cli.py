@@ -161,17 +161,37 @@ def _print_design(d) -> None:
               help="output folder (default: generated/<name>)")
 @click.option("--update", is_flag=True, help="refresh the checked-in golden files under generated/<name>/")
 @click.option("--embedded/--no-embedded", default=None, help="write the per-agent embedded files (default: N <= 200)")
-def generate(spec: str, out_dir: str | None, update: bool, embedded: bool | None) -> None:
+@click.option("--precision", type=click.Choice(["double", "single"]), default="double", show_default=True,
+              help="real type of the kernels and agents' files (single: float end to end)")
+@click.option("--firmware", "firmware_dir", type=click.Path(file_okay=False), default=None,
+              help="also write a Cortex-M4F firmware project (main.c, Makefile, the agents' files) into this folder")
+@click.option("--resources/--no-resources", default=True, show_default=True,
+              help="measure flash, RAM and stack per agent with arm-none-eabi-gcc (skipped if it is absent)")
+def generate(spec: str, out_dir: str | None, update: bool, embedded: bool | None, precision: str,
+             firmware_dir: str | None, resources: bool) -> None:
     """Generate the C code of SPEC (kernels, per-agent files, simulation, manifest) without compiling it."""
     from .codegen import write
     from .pipeline import Timings, compile_problem
 
     problem = _load(spec)
     tm = Timings()
-    comp = compile_problem(problem, timings=tm, do_build=False, embedded=embedded)
-    target = Path(out_dir) if out_dir and not update else Path("generated") / comp.code.cname
-    write(comp.code, target)
-    click.echo(f"wrote {len(comp.code.files)} files to {target} (content hash {comp.code.content_hash[:16]})")
+    comp = compile_problem(problem, timings=tm, do_build=False, embedded=embedded, precision=precision)
+    code = comp.code
+    if resources and code.agent_prefixes and not update:
+        from .resources import attach_resources, format_table
+
+        code = attach_resources(comp.laws, code)
+        if "resources" in code.manifest:
+            click.echo(format_table(code.manifest["resources"]))
+        else:
+            click.echo("resources: skipped (arm-none-eabi-gcc not found)", err=True)
+    target = Path(out_dir) if out_dir and not update else Path("generated") / code.cname
+    write(code, target)
+    click.echo(f"wrote {len(code.files)} files to {target} (content hash {code.content_hash[:16]})")
+    if firmware_dir:
+        from .firmware import write_firmware
+
+        click.echo(f"wrote the firmware project {write_firmware(comp.laws, code, firmware_dir)}")
     click.echo("timings: " + ", ".join(f"{k} {v:.3f} s" for k, v in tm.stages.items()))
 
 
@@ -179,13 +199,15 @@ def generate(spec: str, out_dir: str | None, update: bool, embedded: bool | None
 @click.argument("spec", type=click.Path(dir_okay=False))
 @click.option("--profile", type=click.Choice(["strict", "fast"]), default="strict")
 @click.option("--cache", "cache_dir", type=click.Path(file_okay=False), default=None)
-def build_cmd(spec: str, profile: str, cache_dir: str | None) -> None:
+@click.option("--precision", type=click.Choice(["double", "single"]), default="double", show_default=True,
+              help="real type of the generated code (single builds the deployment harness)")
+def build_cmd(spec: str, profile: str, cache_dir: str | None, precision: str) -> None:
     """Generate and compile SPEC's simulation; print the cache path and timings."""
     from .pipeline import Timings, compile_problem
 
     problem = _load(spec)
     tm = Timings()
-    comp = compile_problem(problem, timings=tm, profile=profile, cache_dir=cache_dir)
+    comp = compile_problem(problem, timings=tm, profile=profile, cache_dir=cache_dir, precision=precision)
     b = comp.built
     click.echo(f"module {b.module.__name__}")
     click.echo(f"cache {b.path} ({'cached' if b.cached else 'built'}, flags {' '.join(b.flags)})")
@@ -202,16 +224,26 @@ def build_cmd(spec: str, profile: str, cache_dir: str | None) -> None:
 @click.option("--save-every", type=int, default=None)
 @click.option("--method", type=click.Choice(["rk4", "rk2", "euler"]), default=None)
 @click.option("--profile", type=click.Choice(["strict", "fast"]), default="strict")
-def simulate(spec, backend, out_dir, t_end, dt, seed, save_every, method, profile) -> None:
+@click.option("--precision", type=click.Choice(["double", "single"]), default="double", show_default=True,
+              help="real type of the agents' code (single runs the deployment harness)")
+@click.option("--exchange-period", type=float, default=None, show_default=True,
+              help="run the deployment: each agent's own step every T s, messages held between exchanges "
+                   "(default: dt in single precision, otherwise the Runge-Kutta loop)")
+def simulate(spec, backend, out_dir, t_end, dt, seed, save_every, method, profile, precision,
+             exchange_period) -> None:
     """Simulate SPEC with the compiled C loop or the independent reference; write trajectory.npz, report.json."""
     from .closed_loop import check_step_size
     from .pipeline import Timings, compile_problem
-    from .simulate import run_compiled, save
+    from .simulate import run_compiled, run_deployment, save
     from .verify import verify
 
     problem = _load(spec)
     tm = Timings()
-    comp = compile_problem(problem, timings=tm, do_build=(backend == "c"), profile=profile)
+    deploy = backend == "c" and (precision == "single" or exchange_period is not None)
+    if backend == "reference" and (precision == "single" or exchange_period is not None):
+        raise SpecError("--precision single and --exchange-period run the compiled agents: use --backend c")
+    comp = compile_problem(problem, timings=tm, do_build=(backend == "c"), profile=profile, precision=precision,
+                           target="deploy" if deploy else "sim")
     step = dt if dt is not None else problem.simulation.dt
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
@@ -219,7 +251,11 @@ def simulate(spec, backend, out_dir, t_end, dt, seed, save_every, method, profil
     for w in caught:
         click.echo(f"warning: {w.message}", err=True)
     kwargs = dict(dt=dt, t_end=t_end, save_every=save_every, method=method, seed=seed)
-    if backend == "c":
+    if deploy:
+        kwargs.pop("method")
+        result = tm.measure("simulate", run_deployment, comp.design, comp.built, exchange_period=exchange_period,
+                            **kwargs)
+    elif backend == "c":
         result = tm.measure("simulate", run_compiled, comp.design, comp.built, **kwargs)
     else:
         from .reference import run_reference
@@ -264,12 +300,18 @@ def demo(out_dir: str, spec: str | None) -> None:
 @click.option("--t-end", type=float, default=None)
 @click.option("--dt", type=float, default=None)
 @click.option("--profile", type=click.Choice(["strict", "fast"]), default="strict")
-def montecarlo(spec, runs, jobs, out_dir, seed, vary_initial, scheduler, t_end, dt, profile) -> None:
+@click.option("--precision", type=click.Choice(["double", "single"]), default="double", show_default=True,
+              help="real type of the agents' code (single runs the deployment harness)")
+@click.option("--exchange-period", type=float, default=None, show_default=True,
+              help="run the deployment with messages exchanged every T s (default: dt in single precision)")
+def montecarlo(spec, runs, jobs, out_dir, seed, vary_initial, scheduler, t_end, dt, profile, precision,
+               exchange_period) -> None:
     """Monte Carlo over disturbance seeds (and optionally initial states): CSV, satisfaction rates, histogram."""
     from .montecarlo import run_montecarlo
 
     summary = run_montecarlo(spec, runs=runs, jobs=jobs, out_dir=out_dir, base_seed=seed, vary_initial=vary_initial,
-                             scheduler=scheduler, echo=click.echo, t_end=t_end, dt=dt, profile=profile)
+                             scheduler=scheduler, echo=click.echo, t_end=t_end, dt=dt, profile=profile,
+                             precision=precision, exchange_period=exchange_period)
     sys.exit(0 if summary["all_satisfied"] else EXIT_FAILED)
 
 

@@ -96,6 +96,8 @@ class _Job:
     dt: float | None
     t_end: float | None
     vary_initial: float
+    target: str = "sim"                  # "deploy": the deployment harness (agents' own files)
+    exchange_period: float | None = None
 
 
 @dataclass
@@ -124,7 +126,7 @@ def _cache_dir(job: _Job) -> str:
 
 def _base(job: _Job) -> _Base:
     """The unperturbed problem, its design and laws, and the built module: once per worker process."""
-    key = (job.code.content_hash, job.spec_text, job.profile, job.cache_dir)
+    key = (job.code.content_hash, job.spec_text, job.profile, job.cache_dir, job.target)
     base = _BASES.get(key)
     if base is None:
         from .analysis import analyse
@@ -140,7 +142,7 @@ def _base(job: _Job) -> _Base:
         if replace(make_layout(dz), work=job.code.layout.work) != job.code.layout:
             raise SimulationError(f"{job.spec_name}: the worker's design does not match the generated code "
                                   "(different stlgen versions on parent and worker?)")
-        built = build(job.code, profile=job.profile, cache_dir=_cache_dir(job))
+        built = build(job.code, target=job.target, profile=job.profile, cache_dir=_cache_dir(job))
         base = _BASES[key] = _Base(problem, an, dz, laws, built)
     return base
 
@@ -199,9 +201,16 @@ def _simulate(job: _Job, base: _Base, seed: int) -> dict:
             parameters = laws
             out["rebuilt"] = False
         else:
-            built = build(generate(laws), profile=job.profile, cache_dir=_cache_dir(job))
+            built = build(generate(laws, precision=job.code.precision), target=job.target, profile=job.profile,
+                          cache_dir=_cache_dir(job))
             out["rebuilt"] = True
-    result = run_compiled(design, built, dt=job.dt, t_end=job.t_end, seed=seed, parameters=parameters)
+    if job.target == "deploy":
+        from .simulate import run_deployment
+
+        result = run_deployment(design, built, exchange_period=job.exchange_period, dt=job.dt, t_end=job.t_end,
+                                seed=seed, parameters=parameters)
+    else:
+        result = run_compiled(design, built, dt=job.dt, t_end=job.t_end, seed=seed, parameters=parameters)
     ver = verify(design, result)
     out.update(status=result.status, satisfied=bool(ver.satisfied), observer_max_ratio=ver.observer_max_ratio,
                sim_time_s=result.wall_time_s, steps_done=result.steps_done)
@@ -402,7 +411,8 @@ def _dask(job: _Job, seeds, scheduler):
 def run_montecarlo(spec, *, runs: int, jobs: int | None = None, out_dir, base_seed: int = 0,
                    vary_initial: float = 0.0, scheduler=None, echo: Callable[[str], None] = print, cache_dir=None,
                    dt: float | None = None, t_end: float | None = None, profile: str = "strict",
-                   progress: bool | None = None) -> dict:
+                   progress: bool | None = None, precision: str = "double",
+                   exchange_period: float | None = None) -> dict:
     """Run ``runs`` closed-loop simulations of the spec file ``spec``; write ``runs.csv``, ``summary.json``,
     ``histogram.png`` (and ``runs/run_<k>.json`` with the drawn initial values when ``vary_initial > 0``) into
     ``out_dir``; return the summary (``all_satisfied``: every simulated run satisfied every task, no run failed
@@ -410,7 +420,8 @@ def run_montecarlo(spec, *, runs: int, jobs: int | None = None, out_dir, base_se
 
     ``jobs``: local worker processes (default: CPU count; 1 runs in this process). ``scheduler``: a
     dask.distributed scheduler address (or cluster / Client) instead of local processes. ``dt``, ``t_end``:
-    override the spec's simulation settings (as ``stlgen simulate --dt/--t-end``)."""
+    override the spec's simulation settings (as ``stlgen simulate --dt/--t-end``). ``precision`` single or an
+    ``exchange_period`` run the deployment harness (each agent's own step, messages held between exchanges)."""
     from .pipeline import Timings, compile_problem
     from .spec import load_spec_text
 
@@ -427,13 +438,16 @@ def run_montecarlo(spec, *, runs: int, jobs: int | None = None, out_dir, base_se
         raise SpecError(f"cannot read the spec: {err}", file=str(spec_path)) from None
     problem = load_spec_text(text, str(spec_path))
     tm = Timings()
-    comp = compile_problem(problem, timings=tm, profile=profile, cache_dir=cache_dir)
+    target = "deploy" if precision == "single" or exchange_period is not None else "sim"
+    comp = compile_problem(problem, timings=tm, profile=profile, cache_dir=cache_dir, precision=precision,
+                           target=target)
     tasks = [t.agent for t in problem.tasks]
     seeds = [run_seed(base_seed, k) for k in range(runs)]
     if jobs is None:
         jobs = os.cpu_count() or 1
     job = _Job(text, str(spec_path), comp.code, profile,
-               None if scheduler is not None else str(comp.built.path.parent), dt, t_end, float(vary_initial))
+               None if scheduler is not None else str(comp.built.path.parent), dt, t_end, float(vary_initial),
+               target, exchange_period)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     columns = csv_columns(tasks)

@@ -1,0 +1,177 @@
+"""Per-agent firmware: single precision end to end, the runtime API, the deployment harness, Cortex-M builds and a
+closed loop of every agent's Cortex-M4F object code under qemu-arm compared with the host run."""
+from __future__ import annotations
+
+import shutil
+import subprocess
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from stlgen.closed_loop import initial_state
+from stlgen.codegen import write
+from stlgen.firmware import write_firmware
+from stlgen.pipeline import compile_problem
+from stlgen.simulate import run_compiled, run_deployment
+from stlgen.verify import verify
+
+from helpers import case_study
+
+M4F = ("-mcpu=cortex-m4", "-mthumb", "-mfloat-abi=hard", "-mfpu=fpv4-sp-d16")
+M0 = ("-mcpu=cortex-m0", "-mthumb", "-mfloat-abi=soft")
+STRICT_FLOAT = ("-std=c99", "-O2", "-fno-math-errno", "-Wall", "-Wextra", "-Werror", "-pedantic",
+                "-Wdouble-promotion", "-Wfloat-conversion")
+APT = "apt-get install -y gcc-arm-none-eabi libnewlib-arm-none-eabi qemu-user gcc-arm-linux-gnueabihf"
+NEWLIB_M4F_LIBM = Path("/usr/lib/arm-none-eabi/newlib/thumb/v7e-m+fp/hard/libm.a")
+
+
+def _need(*tools: str) -> None:
+    missing = [t for t in tools if shutil.which(t) is None]
+    if missing:
+        pytest.skip(f"cross toolchain absent ({', '.join(missing)} not found); install it with: {APT}")
+
+
+@pytest.fixture(scope="module")
+def single(tmp_path_factory):
+    comp = compile_problem(case_study(), precision="single", target="deploy",
+                           cache_dir=tmp_path_factory.mktemp("cache"))
+    return comp
+
+
+@pytest.fixture(scope="module")
+def double(tmp_path_factory):
+    return compile_problem(case_study(), precision="double", target="deploy",
+                           cache_dir=tmp_path_factory.mktemp("cache"))
+
+
+def test_single_precision_files_are_float_end_to_end(single, tmp_path):
+    code = single.code
+    gen = write(code, tmp_path / "gen")
+    assert not any(p.endswith("_sim.c") for p in code.files)      # the Runge-Kutta loop is double only
+    for name in sorted(p for p in code.files if p.startswith(("agent_", "kernel_")) and p.endswith(".c")):
+        text = code.files[name]
+        assert "double" not in text.split("*/", 1)[1], name
+        proc = subprocess.run(["gcc", *STRICT_FLOAT, "-c", str(gen / name), "-o", str(tmp_path / (name + ".o"))],
+                              capture_output=True, text=True)
+        assert proc.returncode == 0, f"{name}:\n{proc.stderr}"
+    assert "expf(" in code.files["kernel_0_observer.c"] and "exp(" not in code.files["kernel_0_observer.c"]
+
+
+def test_m4f_objects_use_no_double_helpers_and_m0_links(single, tmp_path):
+    _need("arm-none-eabi-gcc", "arm-none-eabi-nm")
+    code = single.code
+    gen = write(code, tmp_path / "gen")
+    sources = sorted(p for p in code.files if p.startswith(("agent_", "kernel_")) and p.endswith(".c"))
+    for name in sources:
+        obj = tmp_path / (name + ".o")
+        proc = subprocess.run(["arm-none-eabi-gcc", *M4F, *STRICT_FLOAT, "-c", str(gen / name), "-o", str(obj)],
+                              capture_output=True, text=True)
+        assert proc.returncode == 0, f"{name}:\n{proc.stderr}"
+        undefined = subprocess.run(["arm-none-eabi-nm", "-u", str(obj)], capture_output=True, text=True,
+                                   check=True).stdout
+        assert "__aeabi_d" not in undefined, f"{name} needs software double: {undefined}"
+    fw = write_firmware(single.laws, code, tmp_path / "fw")
+    for cpu in (M4F, M0):
+        proc = subprocess.run(["make", "-C", str(fw), "clean", "all", "CPU=" + " ".join(cpu)],
+                              capture_output=True, text=True)
+        assert proc.returncode == 0, proc.stdout + proc.stderr
+        assert len(list(fw.glob("agent_*.elf"))) == len(single.problem.agents)
+
+
+def test_deployment_single_matches_double_and_satisfies_every_task(single, double):
+    rs = run_deployment(single.design, single.built)
+    rd = run_deployment(double.design, double.built)
+    assert rs.status == rd.status == "ok"
+    vs, vd = verify(single.design, rs), verify(double.design, rd)
+    assert vs.satisfied and vd.satisfied
+    for a, b in zip(vs.tasks, vd.tasks, strict=True):
+        assert abs(a.min_robustness - b.min_robustness) < 1e-3, (a.agent, a.min_robustness, b.min_robustness)
+    assert max(float(np.max(np.abs(rs.x[a] - rd.x[a]))) for a in rs.x) < 1e-3
+    assert rs.deployment["exchange_period"] == pytest.approx(single.problem.simulation.dt)
+
+
+def test_deployment_at_the_integrator_step_stays_close_to_runge_kutta(double, tmp_path):
+    sim = compile_problem(case_study(), cache_dir=tmp_path)
+    rk = run_compiled(sim.design, sim.built)
+    dep = run_deployment(double.design, double.built)
+    gap = max(float(np.max(np.abs(rk.x[a][:dep.t.size] - dep.x[a]))) for a in rk.x)
+    assert np.allclose(rk.t[:dep.t.size], dep.t)
+    assert 0 < gap < 0.1  # held messages and Euler observers differ from RK4 with mid-step messages, a little
+
+
+def test_a_long_exchange_period_is_reported_and_a_bad_one_rejected(double):
+    from stlgen.errors import SimulationError
+
+    with pytest.raises(SimulationError, match="whole multiple"):
+        run_deployment(double.design, double.built, exchange_period=1.5e-4)
+    slow = run_deployment(double.design, double.built, exchange_period=2e-2)
+    assert slow.status == "funnel_violation" and slow.violation["agent"] is not None
+
+
+def _arm_closed_loop(comp, tmp_path: Path, t_end: float) -> np.ndarray:
+    """The deployment harness with every agent and kernel compiled for the M4F by arm-none-eabi-gcc (newlib's
+    float libm), driven by a Linux/ARM main under qemu-arm; returns the final x."""
+    code = comp.code
+    gen = write(code, tmp_path / "gen")
+    dt = comp.problem.simulation.dt
+    periods = int(round(t_end / dt))
+    z0 = ", ".join(repr(float(v)) for v in initial_state(comp.design))
+    n_z, n_x = code.layout.n_z, code.layout.n_x
+    n_s = periods + 1
+    (gen / "main_arm.c").write_text(f"""
+#include <stdio.h>
+#include <stdlib.h>
+#include "{code.deploy_header}"
+int *__errno(void);
+static int errno_value;
+int *__errno(void) {{ return &errno_value; }}
+int main(void) {{
+    static const double z0[{n_z}] = {{{z0}}};
+    double *buf = calloc((size_t){n_s} * ({n_z} + {code.layout.n_u} + {n_x} + 3 * {len(code.layout.tasks)}
+                         + {code.layout.n_obs} + 2), sizeof(double));
+    double *t = buf, *z = t + {n_s}, *u = z + {n_s} * {n_z}, *w = u + {n_s} * {code.layout.n_u};
+    double *diag = w + {n_s} * {n_x}, *obs = diag + {n_s} * {3 * len(code.layout.tasks)};
+    {code.cname}_deploy_outcome out;
+    int k;
+    {code.cname}_deploy({dt!r}, {periods}, 1, 1, {comp.problem.disturbance.seed}ULL, z0, 0, 0, t, z, u, w, diag,
+                        obs, &out);
+    printf("%d %ld\\n", out.status, out.saved);
+    for (k = 0; k < {n_x}; ++k) printf("%.9g\\n", z[(out.saved - 1) * {n_z} + k]);
+    free(buf);
+    return 0;
+}}
+""")
+    objs = []
+    for name in sorted(p for p in code.files if p.startswith(("agent_", "kernel_")) and p.endswith(".c")):
+        obj = tmp_path / (name + ".o")
+        subprocess.run(["arm-none-eabi-gcc", *M4F, *STRICT_FLOAT, "-c", str(gen / name), "-o", str(obj)],
+                       check=True)
+        objs.append(str(obj))
+    exe = tmp_path / "closed_loop_arm"
+    host = ["arm-linux-gnueabihf-gcc", "-std=c99", "-O2", "-mthumb", "-march=armv7-a", "-mfpu=vfpv3-d16",
+            "-mfloat-abi=hard", "-I", str(gen)]
+    subprocess.run([*host, "-c", str(gen / f"{code.cname}_deploy.c"), "-o", str(tmp_path / "deploy.o")], check=True)
+    subprocess.run([*host, "-c", str(gen / "main_arm.c"), "-o", str(tmp_path / "main.o")], check=True)
+    link = subprocess.run(["arm-linux-gnueabihf-gcc", "-static", "-Wl,--no-warn-mismatch", "-o", str(exe),
+                           str(tmp_path / "main.o"), str(tmp_path / "deploy.o"), *objs, str(NEWLIB_M4F_LIBM), "-lm"],
+                          capture_output=True, text=True)
+    assert link.returncode == 0, link.stderr
+    run = subprocess.run(["qemu-arm", "-cpu", "cortex-a7", str(exe)], capture_output=True, text=True, timeout=600)
+    assert run.returncode == 0, run.stderr
+    lines = run.stdout.split()
+    assert lines[0] == "0", f"closed loop under qemu stopped with status {lines[0]}"
+    assert int(lines[1]) == periods + 1
+    return np.array([float(v) for v in lines[2:]])
+
+
+def test_closed_loop_of_m4f_agents_under_qemu_matches_the_host(single, tmp_path):
+    _need("arm-none-eabi-gcc", "arm-linux-gnueabihf-gcc", "qemu-arm")
+    if not NEWLIB_M4F_LIBM.is_file():
+        pytest.skip(f"newlib for the M4F absent ({NEWLIB_M4F_LIBM}); install it with: {APT}")
+    t_end = single.problem.simulation.t_end
+    x_arm = _arm_closed_loop(single, tmp_path, t_end)
+    host = run_deployment(single.design, single.built, t_end=t_end, save_every=1)
+    x_host = np.concatenate([host.x[a][-1] for a in single.design.problem.agent_ids])
+    assert host.status == "ok"
+    assert np.max(np.abs(x_arm - x_host)) < 1e-3, (x_arm, x_host)
