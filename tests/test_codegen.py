@@ -155,7 +155,6 @@ def test_compiled_agent_functions_match_casadi(paper, tmp_path):
     for al in laws.agents:
         i = al.agent
         prefix = code.agent_prefixes[i]
-        work = np.zeros(256)
         x0 = np.array(d.problem.agent(i).initial_state)
         if al.observer is not None:
             f = al.observer.function
@@ -177,7 +176,7 @@ def test_compiled_agent_functions_match_casadi(paper, tmp_path):
                 t, xh, pe, rl, _ = args
                 out_dot, out_e = np.zeros(n_hat), np.zeros(n_hat)
                 st = getattr(lib, f"{prefix}_observer")(t, ptr(np.ascontiguousarray(xh)), ptr(np.ascontiguousarray(pe) if pe.size else np.zeros(1)),
-                                                       ptr(np.ascontiguousarray(rl) if rl.size else np.zeros(1)), ptr(out_dot), ptr(out_e), ptr(work))
+                                                       ptr(np.ascontiguousarray(rl) if rl.size else np.zeros(1)), ffi.NULL, ptr(out_dot), ptr(out_e))
                 assert st == 0
                 worst = max(worst, rel(out_dot, ref[0]), rel(out_e, ref[1]))
         if al.task is not None:
@@ -203,7 +202,7 @@ def test_compiled_agent_functions_match_casadi(paper, tmp_path):
                     o += 2
                 terms, diag = np.zeros(f.nnz_out(0)), np.zeros(3)
                 st = getattr(lib, f"{prefix}_task_terms")(t, ptr(np.ascontiguousarray(x)), ptr(np.ascontiguousarray(nb) if nb.size else np.zeros(1)),
-                                                         ptr(full), ptr(terms), ptr(diag), ptr(work))
+                                                         ptr(full), ffi.NULL, ptr(terms), ptr(diag))
                 assert st == 0
                 worst = max(worst, rel(terms, ref[0]), rel(diag, np.concatenate(ref[1:])))
         f = al.input.function
@@ -212,7 +211,7 @@ def test_compiled_agent_functions_match_casadi(paper, tmp_path):
             terms_in = rng.normal(size=f.nnz_in(1)) * 10
             ref = np.array(f(x, terms_in)).ravel()
             uo = np.zeros(ref.size)
-            st = getattr(lib, f"{prefix}_input")(ptr(x), ptr(terms_in if terms_in.size else np.zeros(1)), ptr(uo), ptr(work))
+            st = getattr(lib, f"{prefix}_input")(ptr(x), ptr(terms_in if terms_in.size else np.zeros(1)), ptr(uo))
             assert st == 0
             worst = max(worst, rel(uo, ref))
     assert worst < 1e-12
@@ -223,10 +222,10 @@ def test_task_terms_report_a_funnel_violation(paper, tmp_path):
     built = build(code, target="agents", cache_dir=tmp_path)
     ffi, lib = built.ffi, built.lib
     x = np.array([40.0, 40.0])  # far outside every funnel
-    terms, diag, work = np.zeros(2), np.zeros(3), np.zeros(256)
+    terms, diag = np.zeros(2), np.zeros(3)
     p = lambda a: ffi.cast("double *", ffi.from_buffer(a))  # noqa: E731
-    st = getattr(lib, f"{code.agent_prefixes['3']}_task_terms")(1.0, p(x), p(np.zeros(1)), p(np.zeros(2)), p(terms),
-                                                               p(diag), p(work))
+    st = getattr(lib, f"{code.agent_prefixes['3']}_task_terms")(1.0, p(x), p(np.zeros(1)), p(np.zeros(2)), ffi.NULL,
+                                                               p(terms), p(diag))
     assert st == 1 and diag[0] < -1
 
 
@@ -237,9 +236,9 @@ def test_two_agents_link_into_one_executable(paper, tmp_path):
     main.write_text(
         '#include <stdio.h>\n#include "agent_1.h"\n#include "agent_2.h"\n'
         "int main(void) {\n"
-        "    double x[2] = {0.0, 1.0}, terms[6] = {1, 2, 3, 4, 5, 6}, u1[2], u2[2], work[64];\n"
-        "    int s1 = zaccherini2025_agent_1_input(x, terms, u1, work);\n"
-        "    int s2 = zaccherini2025_agent_2_input(x, terms, u2, work);\n"
+        "    double x[2] = {0.0, 1.0}, terms[6] = {1, 2, 3, 4, 5, 6}, u1[2], u2[2];\n"
+        "    int s1 = zaccherini2025_agent_1_input(x, terms, u1);\n"
+        "    int s2 = zaccherini2025_agent_2_input(x, terms, u2);\n"
         '    printf("%d %d %.17g %.17g\\n", s1, s2, u1[0], u2[0]);\n'
         "    return 0;\n}\n")
     kernels = sorted(p for p in code.files if p.startswith("kernel_") and p.endswith(".c"))
