@@ -103,7 +103,8 @@ def agents_cdef(code: GeneratedCode) -> str:
 def deploy_cdef(code: GeneratedCode) -> str:
     p = code.cname
     return f"""
-typedef struct {{ int status; long step; double t; int agent; int index; double value; long saved; }} {p}_deploy_outcome;
+typedef struct {{ int status; long step; double t; int agent; int index; double value; long saved; }}
+    {p}_deploy_outcome;
 int {p}_deploy(double dt, long periods, long period_steps, long save_every, unsigned long long seed,
                const double *z0, const double *observer_p, const double *task_p, double *t_out,
                double *z_out, double *u_out, double *w_out, double *diag_out, double *obs_out,

@@ -80,7 +80,7 @@ def message_plan(design: Design) -> dict[str, AgentMessages]:
     term_off = {a: _offsets(others[a], n_of.__getitem__) for a in problem.agent_ids}
     plan = {}
     for i in problem.agent_ids:
-        copies = [Copy("states", state_off[i][l], n_of[l], l, "state", 0, l) for l in comm[i]]
+        copies = [Copy("states", state_off[i][b], n_of[b], b, "state", 0, b) for b in comm[i]]
         po = qo = 0
         for r in an.estimates[i]:
             inp = an.estimator_inputs[(i, r)]
@@ -101,11 +101,11 @@ def message_plan(design: Design) -> dict[str, AgentMessages]:
         task_states: list[int] = []
         for b in others[i]:
             task_states += [state_off[i][b] + c for c in range(n_of[b])]
-        n_states = sum(n_of[l] for l in comm[i])
+        n_states = sum(n_of[b] for b in comm[i])
         plan[i] = AgentMessages(
             agent=i, n_states_in=n_states, n_peer=po, n_relay_in=qo, n_terms_in=to,
             n_estimates=sum(n_of[r] for r in an.estimates[i]), n_relay_out=n_states,
             n_terms_out=sum(n_of[b] for b in others[i]),
-            states=tuple(Block(state_off[i][l], n_of[l], l) for l in comm[i]), copies=tuple(copies),
+            states=tuple(Block(state_off[i][b], n_of[b], b) for b in comm[i]), copies=tuple(copies),
             task_states=tuple(task_states), terms_assembly=tuple(assembly))
     return plan

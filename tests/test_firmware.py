@@ -8,6 +8,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from helpers import case_study
 
 from stlgen.closed_loop import initial_state
 from stlgen.codegen import write
@@ -15,8 +16,6 @@ from stlgen.firmware import write_firmware
 from stlgen.pipeline import compile_problem
 from stlgen.simulate import run_compiled, run_deployment
 from stlgen.verify import verify
-
-from helpers import case_study
 
 M4F = ("-mcpu=cortex-m4", "-mthumb", "-mfloat-abi=hard", "-mfpu=fpv4-sp-d16")
 M0 = ("-mcpu=cortex-m0", "-mthumb", "-mfloat-abi=soft")
