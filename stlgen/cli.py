@@ -264,6 +264,11 @@ def simulate(spec, backend, out_dir, t_end, dt, seed, save_every, method, profil
     ver = verify(comp.design, result)
     report = {**result.report(), **ver.as_dict(), "timings_s": tm.stages,
               "step_size_guard": guard.as_dict()}
+    if deploy and precision == "single":
+        report["deviation_from_double"] = _deviation_from_double(problem, result, ver, kwargs, exchange_period,
+                                                                 profile)
+        click.echo("single vs double (same deployment): " + ", ".join(
+            f"{k} {v:.3g}" for k, v in report["deviation_from_double"].items() if isinstance(v, float)))
     traj, rep = save(result, out_dir, report)
     click.echo(f"{backend}: {result.status}, {result.steps_done} steps in {result.wall_time_s:.3f} s; "
                f"observer max ||x~||/delta = {result.max_error_ratio():.4f}")
@@ -274,6 +279,24 @@ def simulate(spec, backend, out_dir, t_end, dt, seed, save_every, method, profil
                    + (f", min robustness {tv.min_robustness:.4g}" if tv.min_robustness is not None else f" ({tv.reason})"))
     click.echo(f"wrote {traj} and {rep}")
     sys.exit(0 if result.ok else EXIT_FAILED)
+
+
+def _deviation_from_double(problem, result, ver, kwargs, exchange_period, profile) -> dict:
+    """The same deployment run in double precision, and how far the single-precision run is from it."""
+    import numpy as np
+
+    from .pipeline import compile_problem
+    from .simulate import run_deployment
+    from .verify import verify
+
+    comp = compile_problem(problem, profile=profile, precision="double", target="deploy")
+    ref = run_deployment(comp.design, comp.built, exchange_period=exchange_period, **kwargs)
+    n = min(ref.t.size, result.t.size)
+    x_dev = max((float(np.max(np.abs(result.x[a][:n] - ref.x[a][:n]))) for a in ref.x), default=0.0)
+    rob = {tv.agent: tv.min_robustness for tv in verify(comp.design, ref).tasks}
+    rob_dev = max((abs(tv.min_robustness - rob[tv.agent]) for tv in ver.tasks
+                   if tv.min_robustness is not None and rob.get(tv.agent) is not None), default=0.0)
+    return {"double_status": ref.status, "max_state_deviation": x_dev, "max_min_robustness_deviation": rob_dev}
 
 
 @main.command()

@@ -174,3 +174,21 @@ def test_closed_loop_of_m4f_agents_under_qemu_matches_the_host(single, tmp_path)
     x_host = np.concatenate([host.x[a][-1] for a in single.design.problem.agent_ids])
     assert host.status == "ok"
     assert np.max(np.abs(x_arm - x_host)) < 1e-3, (x_arm, x_host)
+
+
+def test_cli_simulate_single_precision_reports_its_deviation_from_double(tmp_path):
+    import json
+
+    from click.testing import CliRunner
+    from helpers import EXAMPLE
+
+    from stlgen.cli import main
+
+    out = tmp_path / "run"
+    res = CliRunner().invoke(main, ["simulate", str(EXAMPLE), "--precision", "single", "--exchange-period", "1e-4",
+                                    "--t-end", "0.5", "--out", str(out)])
+    assert res.exit_code == 0, res.output
+    report = json.loads((out / "report.json").read_text())
+    assert report["deployment"]["precision"] == "single" and report["deployment"]["exchange_period"] == 1e-4
+    dev = report["deviation_from_double"]
+    assert dev["double_status"] == "ok" and 0 < dev["max_state_deviation"] < 1e-3
