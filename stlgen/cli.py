@@ -173,6 +173,8 @@ def generate(spec: str, out_dir: str | None, update: bool, embedded: bool | None
     from .codegen import write
     from .pipeline import Timings, compile_problem
 
+    if update and precision != "double":
+        raise SpecError("--update refreshes the golden double-precision files; use --out for single precision")
     problem = _load(spec)
     tm = Timings()
     comp = compile_problem(problem, timings=tm, do_build=False, embedded=embedded, precision=precision)

@@ -179,10 +179,17 @@ def check_precision(precision: str) -> str:
     return precision
 
 
+_COMMENT_OR_STRING = re.compile(r'(/\*.*?\*/|//[^\n]*|"(?:[^"\\\n]|\\.)*")', re.S)
+
+
 def to_single(text: str) -> str:
     """C text in ``float`` end to end: every floating literal gets an ``f`` suffix and every libm call its float
-    version (``exp`` -> ``expf``), so nothing is promoted to double (``-Wdouble-promotion -Wfloat-conversion``)."""
-    return _MATH_CALL.sub(r"\1f(", _FLOAT_LITERAL.sub(r"\1f", text))
+    version (``exp`` -> ``expf``), so nothing is promoted to double (``-Wdouble-promotion -Wfloat-conversion``).
+    Comments and string literals are left as they are."""
+    parts = _COMMENT_OR_STRING.split(text)
+    for k in range(0, len(parts), 2):  # even parts are code, odd ones comments or strings
+        parts[k] = _MATH_CALL.sub(r"\1f(", _FLOAT_LITERAL.sub(r"\1f", parts[k]))
+    return "".join(parts)
 
 
 def _kernel_source(kc: KernelCode, precision: str = "double") -> str:
@@ -526,6 +533,7 @@ def _runtime_context(design, msg, ctx: dict, precision: str) -> dict:
     outbox_terms = [dict(e, offset=e["offset"] - ctx["n"]) for e in ctx["terms_out_layout"][1:]]
     return {
         "precision": precision, "msg": msg, "copies": copies, "outbox_terms": outbox_terms,
+        "spec_dt": f"{problem.simulation.dt:g}",
         "xhat0": xhat0 or [0.0],
         "dim": {"states": max(msg.n_states_in, 1), "peer": max(msg.n_peer, 1), "relay": max(msg.n_relay_in, 1),
                 "terms_in": max(msg.n_terms_in, 1), "terms_out": max(msg.n_terms_out, 1),

@@ -11,6 +11,10 @@ from pathlib import Path
 from .codegen import REAL_TYPES, GeneratedCode, _environment, c_comment, c_number, preamble, to_single, write
 from .laws import SystemLaws
 
+#: libm functions newlib wraps for errno, whose IEEE-754 core ``__ieee754_<name>`` the no-errno build calls
+NO_ERRNO_FUNCTIONS = ("exp", "expf", "log", "logf", "pow", "powf", "sqrt", "sqrtf", "atan2", "atan2f", "acos",
+                      "acosf", "asin", "asinf", "sinh", "sinhf", "cosh", "coshf")
+
 
 def agent_kernel_files(code: GeneratedCode, c_name: str) -> list[str]:
     """The kernel sources one agent's file includes."""
@@ -41,6 +45,7 @@ def firmware_files(laws: SystemLaws, code: GeneratedCode) -> dict[str, str]:
         files[f"main_{c_name}.c"] = to_single(text) if code.precision == "single" else text
         agents.append({"c_name": c_name, "kernels": agent_kernel_files(code, c_name)})
     kernels = sorted({k for g in agents for k in g["kernels"]})
+    files["stlgen_no_errno.h"] = env.get_template("firmware_libm.h.j2").render(functions=NO_ERRNO_FUNCTIONS)
     files["Makefile"] = env.get_template("firmware.mk.j2").render(
         problem_display=c_comment(problem.name), agents=agents, kernels=kernels, precision=code.precision)
     return files

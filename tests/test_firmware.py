@@ -76,6 +76,12 @@ def test_m4f_objects_use_no_double_helpers_and_m0_links(single, tmp_path):
                               capture_output=True, text=True)
         assert proc.returncode == 0, proc.stdout + proc.stderr
         assert len(list(fw.glob("agent_*.elf"))) == len(single.problem.agents)
+    # the no-errno libm option: newlib's IEEE-754 cores, not its errno wrappers
+    proc = subprocess.run(["make", "-C", str(fw), "clean", "all", "LIBM=no-errno"], capture_output=True, text=True)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    symbols = subprocess.run(["arm-none-eabi-nm", str(fw / "agent_2.elf")], capture_output=True, text=True,
+                             check=True).stdout.split()
+    assert "__ieee754_expf" in symbols and "expf" not in symbols
 
 
 def test_deployment_single_matches_double_and_satisfies_every_task(single, double):
@@ -192,3 +198,68 @@ def test_cli_simulate_single_precision_reports_its_deviation_from_double(tmp_pat
     assert report["deployment"]["precision"] == "single" and report["deployment"]["exchange_period"] == 1e-4
     dev = report["deviation_from_double"]
     assert dev["double_status"] == "ok" and 0 < dev["max_state_deviation"] < 1e-3
+
+
+def test_runtime_api_clock_hold_and_parameters(single, tmp_path):
+    """init/step of agent 2 in C: a float clock that does not drift, messages held when the inbox is NULL, the
+    outbox carrying the values at t, and a non-finite initial estimate refused."""
+    code = single.code
+    gen = write(code, tmp_path / "gen")
+    p = code.agent_prefixes["2"]
+    (gen / "api.c").write_text(f"""
+#include <math.h>
+#include <stdio.h>
+#include <string.h>
+#include "agent_2.h"
+int main(void) {{
+    {p}_state s;
+    {p}_inbox in;
+    {p}_outbox out;
+    {p}_params bad = {p}_DEFAULT_PARAMS;
+    float x[2] = {{0.0f, 0.0f}}, u[2];
+    long k;
+    int held, refused, accepted;
+    float t_end;
+    memset(&in, 0, sizeof(in));
+    in.states[0] = 1.25f;
+    {p}_init(&s, 0);
+    {p}_step(&s, 0.0f, x, &in, &out, u);
+    for (k = 0; k < 25000; ++k) {p}_step(&s, 1e-4f, x, 0, &out, u);
+    held = out.relayed[0] == 1.25f && s.last.states[0] == 1.25f;
+    t_end = s.t;
+    bad.xhat0[0] = NAN;
+    refused = {p}_init(&s, &bad);
+    accepted = {p}_init(&s, &{p}_DEFAULT_PARAMS);
+    printf("%.9g %d %d %d\\n", (double)t_end, held, refused, accepted);
+    printf("%.9g %.9g\\n", (double)s.xhat[0], (double){p}_DEFAULT_PARAMS.xhat0[0]);
+    return 0;
+}}
+""")
+    kernels = [str(gen / k) for k in code.files if k.startswith("kernel_") and k.endswith(".c")]
+    exe = tmp_path / "api"
+    proc = subprocess.run(["gcc", *STRICT_FLOAT, "-o", str(exe), str(gen / "api.c"), str(gen / "agent_2.c"),
+                           *kernels, "-lm"], capture_output=True, text=True)
+    assert proc.returncode == 0, proc.stderr
+    first, second = subprocess.run([str(exe)], capture_output=True, text=True, check=True).stdout.splitlines()
+    t, held, bad, good = first.split()
+    assert abs(float(t) - 2.5) < 1e-6          # compensated: a plain float sum ends at 2.49971
+    assert (held, bad, good) == ("1", "3", "0")
+    assert float(second.split()[0]) == float(second.split()[1])
+    assert float(second.split()[1]) == pytest.approx(single.problem.initial_estimate("2", "4")[0], rel=1e-6)
+
+
+def test_resource_table_and_operation_counts(single):
+    from stlgen.resources import measure, operation_counts
+
+    counts = operation_counts("static int casadi_f0(...) {\n  a0=expf(a1);\n  a2=(a0*a1);\n  a3=(a2/a0);\n"
+                              "  a4=(a3-a2);\n  a5=(-a4);\n  a6=casadi_sq(a5);\n  a7=logf(a6);\n}\n"
+                              "CASADI_SYMBOL_EXPORT int f(void)")
+    assert counts == {"add": 2, "mul": 2, "div": 1, "exp": 1, "log": 1}
+    _need("arm-none-eabi-gcc", "arm-none-eabi-size")
+    table = measure(single.laws, single.code)
+    assert set(table["agents"]) == set(single.problem.agent_ids)
+    a2, a4 = table["agents"]["2"], table["agents"]["4"]
+    assert a2["static_ram_bytes"] == 0 and a2["flash_text_bytes"] > a4["flash_text_bytes"] > 500
+    assert a2["worst_stack_bytes"] > a4["worst_stack_bytes"] > 0
+    assert a2["transcendental_calls"] > a4["transcendental_calls"] > 0
+    assert 0 < a2["estimated_us_m4f_single"] < a2["estimated_us_m4f_double"] / 10
