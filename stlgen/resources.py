@@ -64,6 +64,7 @@ def measure(laws: SystemLaws, code: GeneratedCode) -> dict | None:
     from .firmware import agent_kernel_files
 
     table = {}
+    symbol_of = {k["file"]: k["symbol"] for k in code.manifest["kernels"]}
     with tempfile.TemporaryDirectory(prefix="stlgen-resources-") as tmp:
         root = Path(tmp)
         for rel, text in code.files.items():
@@ -80,20 +81,19 @@ def measure(laws: SystemLaws, code: GeneratedCode) -> dict | None:
                                capture_output=True)
                 objs.append(str(obj))
             sizes = subprocess.run([size, "-t", *objs], capture_output=True, text=True, check=True).stdout
-            text, data, bss = (int(v) for v in sizes.strip().splitlines()[-1].split()[:3])
+            flash, data, bss = (int(v) for v in sizes.strip().splitlines()[-1].split()[:3])
             frames = _stack(out)
             counts: dict[str, int] = {}
             kernel_stack = []
             for k in kernels:
                 for op, n in operation_counts(code.files[k]).items():
                     counts[op] = counts.get(op, 0) + n
-                symbol = re.search(r"int (\w+)\(const casadi_real\*\* arg", code.files[k[:-2] + ".h"]).group(1)
-                kernel_stack.append(frames.get(symbol, 0) + frames.get("casadi_f0", 0))
+                kernel_stack.append(frames.get(symbol_of[k[:-2]], 0) + frames.get("casadi_f0", 0))
             wrappers = [frames.get(f"{prefix}_{f}", 0) for f in ("observer", "task_terms", "input")]
             stack = frames.get(f"{prefix}_step", 0) + max(wrappers) + max(kernel_stack or [0])
             cycles = {p: sum(CYCLES[p].get(op, CYCLES[p]["other"]) * n for op, n in counts.items()) for p in CYCLES}
             table[agent] = {
-                "flash_text_bytes": text, "static_ram_bytes": data + bss, "worst_stack_bytes": stack,
+                "flash_text_bytes": flash, "static_ram_bytes": data + bss, "worst_stack_bytes": stack,
                 "transcendental_calls": sum(n for op, n in counts.items() if op not in ("add", "mul", "div")),
                 "flops": counts.get("add", 0) + counts.get("mul", 0) + counts.get("div", 0),
                 "estimated_us_m4f_single": round(cycles["single"] / CLOCK_HZ * 1e6, 2),
