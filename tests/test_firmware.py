@@ -179,7 +179,7 @@ def test_closed_loop_of_m4f_agents_under_qemu_matches_the_host(single, tmp_path)
     host = run_deployment(single.design, single.built, t_end=t_end, save_every=1)
     x_host = np.concatenate([host.x[a][-1] for a in single.design.problem.agent_ids])
     assert host.status == "ok"
-    assert np.max(np.abs(x_arm - x_host)) < 1e-3, (x_arm, x_host)
+    assert np.max(np.abs(x_arm - x_host)) < 1e-5, (x_arm, x_host)  # measured: 1.5e-8 (newlib vs glibc expf)
 
 
 def test_cli_simulate_single_precision_reports_its_deviation_from_double(tmp_path):
