@@ -6,7 +6,7 @@
 #define casadi_real double
 #endif
 #ifndef casadi_int
-#define casadi_int long long int
+#define casadi_int int
 #endif
 
 /* (t[1], xhat[4], peer_estimates[6], relayed_states[2], p[6]) -> (xhat_dot[4], observer_error[4]) */

@@ -6,7 +6,7 @@
 #define casadi_real double
 #endif
 #ifndef casadi_int
-#define casadi_int long long int
+#define casadi_int int
 #endif
 
 /* (t[1], x_own[2], x_neighbors[4], xhat_task[0], p[20]) -> (terms[6], funnel_error[1], robustness[1], tightened_funnel[1]) */

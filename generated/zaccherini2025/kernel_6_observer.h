@@ -6,7 +6,7 @@
 #define casadi_real double
 #endif
 #ifndef casadi_int
-#define casadi_int long long int
+#define casadi_int int
 #endif
 
 /* (t[1], xhat[2], peer_estimates[4], relayed_states[2], p[3]) -> (xhat_dot[2], observer_error[2]) */

@@ -6,7 +6,7 @@
 #define casadi_real double
 #endif
 #ifndef casadi_int
-#define casadi_int long long int
+#define casadi_int int
 #endif
 
 /* (x_own[2], terms_in[6]) -> (u[2]) */
