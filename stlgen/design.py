@@ -13,6 +13,7 @@ then the derived positivity of Gamma (6), whose failure is usually a symptom of 
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Mapping
 
@@ -158,6 +159,12 @@ def _task_within_reach(problem: Problem, analysis: Analysis, task, bounds, grid,
     if td.rho_max >= found.value and explicit.rho_max is None:
         td, lines = task_design(problem, analysis, task, bounds, grid, explicit, reach_cap=found.value)
     ok = td.rho_max < found.value
+    tightened = max(c.worst_tightening for c in td.conjuncts) + math.log(len(td.conjuncts)) / td.smoothness
+    if not ok and tightened >= found.value:  # the root cause is the tightening in the window (Assumption 8)
+        return td, lines + [AssumptionCheck(
+            8, f"{tag}: rho_max - max over T_wdw of rho^t > 0 below what agent {task.agent} can reach", False,
+            f"rho_max must exceed max rho^t + ln(p)/eta = {tightened:.4g} in the window, but agent {task.agent} can "
+            f"reach only {found.value:.4g}; {found.detail}", margin=float(found.value - tightened))]
     check = AssumptionCheck(
         7, f"{tag}: (i) d rho / d x_{task.agent} = 0 only at the maximum (what agent {task.agent} can reach)", ok,
         f"reach = {found.value:.4g} {'>' if ok else '<='} rho_max = {td.rho_max:.4g}; {found.detail}",
