@@ -123,7 +123,8 @@ def _task_gains(design: Design, owner: str, steps: int = 300) -> dict[str, float
     rho = smooth_min_sx(ca.vertcat(*[literal_expression(lit, states) for lit in body.literals]), td.smoothness)
     x = ca.vertcat(*[states[b] for b in driven])
     grads = [ca.gradient(rho, states[b]) for b in driven]
-    gains = [ca.sumsqr(ca.mtimes(problem.agent(b).input_matrix(states[b]).T, gr)) for b, gr in zip(driven, grads)]
+    gains = [ca.sumsqr(ca.mtimes(problem.agent(b).input_matrix(states[b]).T, gr))
+             for b, gr in zip(driven, grads, strict=True)]
     fixed = [states[b] for b in estimated]
     fn = ca.Function("ascent", [x, *fixed], [rho, ca.vertcat(*grads), ca.vertcat(*gains)])
     z = np.concatenate([np.array(problem.agent(b).initial_state, dtype=float) for b in driven])
@@ -137,7 +138,7 @@ def _task_gains(design: Design, owner: str, steps: int = 300) -> dict[str, float
         if gap <= 1e-6 * (1.0 + abs(td.rho_max)) or norm2 <= 1e-24:
             break
         z = z + min(0.1 * gap / norm2, max_len / math.sqrt(norm2)) * gr
-    return dict(zip(driven, (float(v) for v in best)))
+    return {b: float(v) for b, v in zip(driven, best, strict=True)}
 
 
 def _task_bounds(design: Design, grid: np.ndarray, real_axis: float) -> list[StiffnessBound]:
