@@ -1,0 +1,176 @@
+"""Confirmation of a step size: a dt at which the compiled closed loop has been SEEN to hold.
+
+At a candidate dt the compiled simulation (the module of :func:`stlgen.pipeline.compile_problem`) runs with the
+spec's disturbance, and a comparison pair runs at dt and dt/2 with one and the same disturbance signal. Classic RK4
+has order 4, so the pair's largest difference of the normalized funnel errors (e^psi of every task, e of every
+observer; Section 3 and eq. (observer dynamics)) times 16/15 estimates the error of the dt run. The dt holds when
+all three runs end without leaving a funnel, every task is satisfied (exact semantics, true states), the
+observer bound holds, and the error estimate is below both an absolute tolerance and a share of the room the
+finer run keeps to the funnels' edges (so the exact solution stays inside too). Otherwise dt is halved, from the
+a-priori guard's suggestion (:mod:`stlgen.step_size`), until it holds or a floor or time budget is reached.
+
+The spec's uniform disturbance without a hold interval draws anew at every step, so its draws differ between dt
+and dt/2 and the difference of two runs would measure the draws, not the integration. For that case the pair
+runs a second build whose uniform draws are held over the first candidate dt (the same bound and seed: an
+admissible disturbance of the same family, identical at every dt tried).
+"""
+from __future__ import annotations
+
+import dataclasses
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from .build import build
+from .codegen import generate
+from .pipeline import Compiled
+from .simulate import SimulationResult, run_compiled
+from .step_size import StepSizeGuard, guard_step_size
+from .verify import verify
+
+#: order p of each integrator: error(dt) ~ 2^p / (2^p - 1) |z(dt) - z(dt/2)| (16/15 for RK4)
+ORDER = {"rk4": 4, "rk2": 2, "euler": 1}
+
+
+@dataclass(frozen=True)
+class Attempt:
+    """One candidate dt: the run with the spec's disturbance and the comparison pair (dt, dt/2)."""
+
+    dt: float
+    status: str                  # of the run at dt with the spec's disturbance
+    satisfied: bool
+    violation: dict | None
+    pair_status: tuple[str, str]  # comparison runs at dt and dt/2
+    error_estimate: float | None  # 16/15 max |e(dt) - e(dt/2)| over tasks and observers
+    room: float | None            # min distance of e(dt/2) to its funnel's edges
+    state_difference: float | None  # max |x(dt) - x(dt/2)| at common samples
+    holds: bool
+    reason: str
+
+    def as_dict(self) -> dict:
+        return dataclasses.asdict(self) | {"pair_status": list(self.pair_status)}
+
+
+@dataclass(frozen=True)
+class StepSizeCertificate:
+    guard: StepSizeGuard
+    attempts: tuple[Attempt, ...]
+    recommended_dt: float | None
+    comparison: str              # which disturbance the comparison pair used
+    tolerance: float
+    room_share: float
+    stopped: str | None          # why the search ended without a dt that holds
+
+    def message(self) -> str:
+        tried = ", ".join(f"{a.dt:g} ({'holds' if a.holds else a.reason})" for a in self.attempts)
+        if self.recommended_dt is None:
+            return f"no step size seen to hold ({self.stopped}); tried {tried}"
+        last = self.attempts[-1]
+        return (f"recommended dt = {self.recommended_dt:g}: seen to hold at dt and dt/2, error estimate "
+                f"{last.error_estimate:.2g} in funnel units (room {last.room:.2g}); tried {tried}")
+
+    def as_dict(self) -> dict:
+        return {"recommended_dt": self.recommended_dt, "message": self.message(), "guard": self.guard.as_dict(),
+                "attempts": [a.as_dict() for a in self.attempts], "comparison_disturbance": self.comparison,
+                "tolerance": self.tolerance, "room_share": self.room_share, "stopped": self.stopped}
+
+
+def comparison_module(comp: Compiled, hold: float, *, profile: str = "strict", cache_dir=None):
+    """(design, built, description) of the runs compared at dt and dt/2: the spec's own build when its disturbance
+    does not depend on dt, else a build whose uniform draws are held over ``hold`` seconds."""
+    dist = comp.problem.disturbance
+    if not (dist.kind == "uniform" and dist.hold is None and dist.bound > 0):
+        return comp.design, comp.built, "the spec's disturbance (independent of dt)"
+    problem = dataclasses.replace(comp.problem, disturbance=dataclasses.replace(dist, hold=float(hold)))
+    design = dataclasses.replace(comp.design, problem=problem)
+    laws = dataclasses.replace(comp.laws, design=design)
+    built = build(generate(laws, embedded=False), profile=profile, cache_dir=cache_dir)
+    return design, built, (f"uniform in [-{dist.bound:g}, {dist.bound:g}], seed {dist.seed}, held over {hold:g} s "
+                           "(the spec's draws change with dt)")
+
+
+def _room(result: SimulationResult) -> float:
+    """Smallest distance of a normalized error to its funnel's edges: e^psi in (-1, 0), observer e in (-1, 1)."""
+    rooms = [float(np.min(np.minimum(1.0 + e, -e))) for e in result.e.values() if e.size]
+    rooms += [float(np.min(1.0 - np.abs(e))) for e in result.observer_error.values() if e.size]
+    return min(rooms, default=1.0)
+
+
+def compare_runs(coarse: SimulationResult, fine: SimulationResult) -> tuple[float, float, float]:
+    """(error estimate of the coarse run in funnel units, room of the fine run, max state difference) at the
+    samples the two runs share (the fine run saves every other of its steps' samples as the coarse one)."""
+    n = min(coarse.t.size, fine.t.size)
+    if n == 0 or not np.allclose(coarse.t[:n], fine.t[:n], rtol=0, atol=1e-9 * max(1.0, coarse.t_end)):
+        raise ValueError("the two runs share no sample times")
+    diffs = [np.max(np.abs(coarse.e[a][:n] - fine.e[a][:n])) for a in coarse.e]
+    diffs += [np.max(np.abs(coarse.observer_error[k][:n] - fine.observer_error[k][:n])) for k in coarse.observer_error]
+    states = [np.max(np.abs(coarse.x[a][:n] - fine.x[a][:n])) for a in coarse.x]
+    p = ORDER.get(coarse.method, 4)
+    return 2**p / (2**p - 1) * float(max(diffs, default=0.0)), _room(fine), float(max(states, default=0.0))
+
+
+def _holds(design, result) -> tuple[bool, str]:
+    if not result.ok:
+        return False, (result.violation or {}).get("message", result.status)
+    ver = verify(design, result)
+    if not ver.observer_ok:
+        return False, f"observer bound exceeded (max ||x~||/delta = {ver.observer_max_ratio:.4g})"
+    failed = [tv.agent for tv in ver.tasks if not tv.satisfied]
+    return (False, f"task of agent {failed[0]} not satisfied") if failed else (True, "holds")
+
+
+def certify_step_size(comp: Compiled, *, dt: float | None = None, t_end: float | None = None,
+                      method: str | None = None, seed: int | None = None, tolerance: float = 0.01,
+                      room_share: float = 0.25, max_halvings: int = 6, budget_s: float = 120.0,
+                      profile: str = "strict", cache_dir=None, echo=None) -> StepSizeCertificate:
+    """Search a dt at which the closed loop holds and agrees with dt/2, starting from the a-priori guard's
+    suggestion at or below ``dt`` (default: the spec's), halving at most ``max_halvings`` times and stopping
+    once ``budget_s`` seconds are spent. ``comp`` must be built (``compile_problem(..., do_build=True)``)."""
+    if comp.built is None:
+        raise ValueError("certify_step_size needs the built module (compile_problem with do_build=True)")
+    sim = comp.problem.simulation
+    method = method or sim.method
+    horizon = sim.t_end if t_end is None else float(t_end)
+    guard = guard_step_size(comp.laws, sim.dt if dt is None else float(dt), t_end=horizon, method=method)
+    period = sim.dt * sim.save_every
+    begin, h, pair, attempts, stopped = time.perf_counter(), guard.suggested_dt, None, [], None
+    for _ in range(max_halvings + 1):
+        spent = time.perf_counter() - begin
+        if attempts and spent > budget_s:
+            stopped = f"time budget of {budget_s:g} s spent"
+            break
+        every = max(1, int(round(period / h)))
+        kw = dict(t_end=horizon, method=method, seed=seed)
+        run = run_compiled(comp.design, comp.built, dt=h, save_every=every, **kw)
+        holds, why = _holds(comp.design, run)
+        seen = holds
+        statuses, estimate, room, dx = ("not run", "not run"), None, None, None
+        if holds:
+            if pair is None:
+                pair = comparison_module(comp, h, profile=profile, cache_dir=cache_dir)
+            design, built, _ = pair
+            coarse = run if built is comp.built else run_compiled(design, built, dt=h, save_every=every, **kw)
+            fine = run_compiled(design, built, dt=h / 2, save_every=2 * every, **kw)
+            (c_ok, c_why), (f_ok, f_why) = _holds(design, coarse), _holds(design, fine)
+            statuses = (coarse.status, fine.status)
+            if c_ok and f_ok:
+                estimate, room, dx = compare_runs(coarse, fine)
+                limit = min(tolerance, room_share * room)
+                holds = estimate <= limit
+                why = "holds" if holds else (f"dt and dt/2 differ by {estimate:.2g} in funnel units "
+                                             f"(allowed {limit:.2g})")
+            else:
+                holds, why = False, f"comparison run at {'dt' if not c_ok else 'dt/2'}: {c_why if not c_ok else f_why}"
+        attempts.append(Attempt(h, run.status, seen, run.violation, statuses,
+                                estimate, room, dx, holds, why))
+        if echo is not None:
+            echo(f"step size {h:g}: {why}")
+        if holds:
+            break
+        h = h / 2
+    else:
+        stopped = f"still failing after {max_halvings} halvings (dt {attempts[-1].dt:g})"
+    recommended = attempts[-1].dt if attempts and attempts[-1].holds else None
+    return StepSizeCertificate(guard, tuple(attempts), recommended, pair[2] if pair else "not run", tolerance,
+                               room_share, None if recommended is not None else stopped)
