@@ -1,0 +1,102 @@
+"""A step-size failure or a design failure? The classification of a run that left a funnel.
+
+A fixed-step run can leave a funnel because the step is too large for the stiffness of a narrow funnel (the
+exact closed loop of Sections 3-4 stays inside: Theorem 1 holds) or because the design does not hold (the exact
+closed loop leaves it too). Re-running at dt/2, and once at dt/4, tells them apart: a run that then holds is a
+step-size failure; two runs that fail in the same way (the same agent, the same kind of funnel, at nearly the same
+time) are a design failure. A violation that keeps moving with the step is tried once more at the a-priori
+guard's dt (:mod:`stlgen.step_size`) when that is smaller; if that does not settle it, it stays undecided.
+"""
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+from typing import Callable
+
+from .design import Design
+from .simulate import SimulationResult
+from .verify import verify
+
+#: statuses that mean the run stopped because a normalized error left its funnel (or blew up on the way)
+CLASSIFIED = ("funnel_violation", "not_finite")
+
+
+@dataclass(frozen=True)
+class RunAt:
+    dt: float
+    status: str
+    holds: bool                # funnels respected, every task satisfied, observer bound held
+    violation: dict | None
+    reason: str
+
+
+@dataclass(frozen=True)
+class ViolationClass:
+    kind: str                  # "step_size" | "design" | "undecided"
+    message: str
+    runs: tuple[RunAt, ...]
+    holds_at: float | None     # the dt at which the closed loop was seen to hold
+
+    def as_dict(self) -> dict:
+        return {"kind": self.kind, "message": self.message, "holds_at": self.holds_at,
+                "runs": [asdict(r) for r in self.runs]}
+
+
+def _run_at(design: Design, result: SimulationResult) -> RunAt:
+    if not result.ok:
+        return RunAt(result.dt, result.status, False, result.violation,
+                     (result.violation or {}).get("message", result.status))
+    ver = verify(design, result)
+    bad = [tv.agent for tv in ver.tasks if not tv.satisfied]
+    if bad or not ver.observer_ok:
+        why = f"task of agent {bad[0]} not satisfied" if bad else "observer bound exceeded"
+        return RunAt(result.dt, result.status, False, None, why)
+    return RunAt(result.dt, result.status, True, None, "holds")
+
+
+def same_way(a: RunAt, b: RunAt) -> bool:
+    """Both left a funnel: the same agent, the same kind (and estimated agent), at times within 2 % (or 20 of the
+    coarser steps)."""
+    va, vb = a.violation, b.violation
+    if not va or not vb:
+        return False
+    keys = ("kind", "agent", "estimated")
+    if any(va.get(k) != vb.get(k) for k in keys):
+        return False
+    return abs(va["t"] - vb["t"]) <= max(0.02 * max(va["t"], vb["t"]), 20.0 * max(a.dt, b.dt))
+
+
+def _where(r: RunAt) -> str:
+    v = r.violation or {}
+    what = f"{v.get('kind')} funnel of agent {v.get('agent')}"
+    if v.get("estimated") is not None:
+        what += f" (estimate of agent {v['estimated']})"
+    return f"{what} at t = {v.get('t', float('nan')):.4g}"
+
+
+def classify_violation(design: Design, result: SimulationResult, rerun: Callable[[float], SimulationResult], *,
+                       guard_dt: float | None = None) -> ViolationClass | None:
+    """Classify the failed ``result`` by ``rerun(dt)`` (the same run at another step); None if it did not fail
+    by leaving a funnel."""
+    if result.status not in CLASSIFIED:
+        return None
+    first = _run_at(design, result)
+    runs = [first]
+    trials = [result.dt / 2, result.dt / 4]
+    if guard_dt is not None and guard_dt < result.dt / 4 * (1 - 1e-9):
+        trials.append(guard_dt)
+    for h in trials:
+        prev, now = runs[-1], _run_at(design, rerun(h))
+        runs.append(now)
+        if now.holds:
+            return ViolationClass("step_size", f"step-size failure: funnel left at t = {first.violation['t']:.4g} "
+                                  f"with dt = {first.dt:g}; holds at dt = {h:g} — use --dt auto or dt <= {h:g}",
+                                  tuple(runs), h)
+        if now.status == "ok":
+            return ViolationClass("design", f"design failure: the funnels hold at dt = {h:g} but {now.reason}",
+                                  tuple(runs), None)
+        if same_way(prev, now):
+            return ViolationClass("design", f"design failure: fails at dt = {prev.dt:g} and dt = {h:g} in the same "
+                                  f"way ({_where(prev)}; {_where(now)})", tuple(runs), None)
+    moves = "; ".join(f"dt = {r.dt:g}: {_where(r)}" for r in runs)
+    return ViolationClass("undecided", f"not classified: the violation moves with the step ({moves}), which points "
+                          "to the step size — use --dt auto", tuple(runs), None)
