@@ -7,7 +7,8 @@ observer; Section 3 and eq. (observer dynamics)) times 16/15 estimates the error
 all three runs end without leaving a funnel, every task is satisfied (exact semantics, true states), the
 observer bound holds, and the error estimate is below both an absolute tolerance and a share of the room the
 finer run keeps to the funnels' edges (so the exact solution stays inside too). Otherwise dt is halved, from the
-a-priori guard's suggestion (:mod:`stlgen.step_size`), until it holds or a floor or time budget is reached.
+a-priori guard's suggestion (:mod:`stlgen.step_size`), until it holds or a floor or time budget is reached, or
+two successive runs leave the same funnel at nearly the same time (a design failure, :mod:`stlgen.diagnose`).
 
 The spec's uniform disturbance without a hold interval draws anew at every step, so its draws differ between dt
 and dt/2 and the difference of two runs would measure the draws, not the integration. For that case the pair
@@ -24,6 +25,7 @@ import numpy as np
 
 from .build import build
 from .codegen import generate
+from .diagnose import RunAt, same_way
 from .pipeline import Compiled
 from .simulate import SimulationResult, run_compiled
 from .step_size import StepSizeGuard, guard_step_size
@@ -135,6 +137,7 @@ def certify_step_size(comp: Compiled, *, dt: float | None = None, t_end: float |
     guard = guard_step_size(comp.laws, sim.dt if dt is None else float(dt), t_end=horizon, method=method)
     period = sim.dt * sim.save_every
     begin, h, pair, attempts, stopped = time.perf_counter(), guard.suggested_dt, None, [], None
+    failed: RunAt | None = None
     for _ in range(max_halvings + 1):
         spent = time.perf_counter() - begin
         if attempts and spent > budget_s:
@@ -168,9 +171,26 @@ def certify_step_size(comp: Compiled, *, dt: float | None = None, t_end: float |
             echo(f"step size {h:g}: {why}")
         if holds:
             break
+        if run.violation:
+            now = RunAt(h, run.status, False, run.violation, why)
+            if failed is not None and same_way(failed, now):
+                stopped = (f"design failure: dt = {failed.dt:g} and dt = {h:g} leave the {run.violation['kind']} "
+                           f"funnel of agent {run.violation['agent']} at t = {failed.violation['t']:.4g} and "
+                           f"{run.violation['t']:.4g}")
+                break
+            failed = now
         h = h / 2
     else:
         stopped = f"still failing after {max_halvings} halvings (dt {attempts[-1].dt:g})"
-    recommended = attempts[-1].dt if attempts and attempts[-1].holds else None
+    recommended = attempts[-1].dt if attempts[-1].holds else None
     return StepSizeCertificate(guard, tuple(attempts), recommended, pair[2] if pair else "not run", tolerance,
                                room_share, None if recommended is not None else stopped)
+
+
+def resolve_dt(comp: Compiled, dt, **options) -> tuple[float | None, StepSizeCertificate | None]:
+    """The step of a run asked for as ``dt``: a number (or None: the spec's) as it is, ``"auto"`` the certified
+    :attr:`StepSizeCertificate.recommended_dt` (None if no step was seen to hold) with its certificate."""
+    if not (isinstance(dt, str) and dt.strip().lower() == "auto"):
+        return (None if dt is None else float(dt)), None
+    cert = certify_step_size(comp, **options)
+    return cert.recommended_dt, cert
