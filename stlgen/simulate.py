@@ -143,6 +143,9 @@ def describe_violation(design: Design, status: int, t: float, agent_index: int, 
 def run_settings(design: Design, dt=None, t_end=None, save_every=None, method=None, seed=None):
     """The run's (dt, t_end, save_every, method, seed): the spec's settings unless overridden, checked."""
     sim = design.problem.simulation
+    if isinstance(dt, str) and dt.strip().lower() == "auto":
+        raise SimulationError("dt 'auto' is resolved before the run: stlgen.certify.resolve_dt gives the step at "
+                              "which the closed loop was seen to hold (stlgen simulate --dt auto)")
     dt = sim.dt if dt is None else float(dt)
     t_end = sim.t_end if t_end is None else float(t_end)
     save_every = sim.save_every if save_every is None else int(save_every)
