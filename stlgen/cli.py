@@ -7,7 +7,6 @@ from __future__ import annotations
 
 import json
 import sys
-import warnings
 from pathlib import Path
 
 import click
@@ -32,6 +31,25 @@ def _fail(exc: Exception) -> None:
         click.echo(f"SimulationError: {exc}", err=True)
         sys.exit(EXIT_SPEC)
     raise exc
+
+
+class _StepSize(click.ParamType):
+    """A positive step in seconds, or ``auto`` (the certified step, :func:`stlgen.certify.resolve_dt`)."""
+
+    name = "DT|auto"
+
+    def convert(self, value, param, ctx):
+        if value is None or isinstance(value, float) or value == "auto":
+            return value
+        if str(value).strip().lower() == "auto":
+            return "auto"
+        try:
+            step = float(value)
+        except ValueError:
+            self.fail(f"{value!r} is neither a number of seconds nor 'auto'", param, ctx)
+        if not step > 0:
+            self.fail(f"{value!r} must be > 0 (or 'auto')", param, ctx)
+        return step
 
 
 def _load(spec: str):
@@ -106,8 +124,13 @@ def check(spec: str, as_json: bool) -> None:
 @click.option("--json", "as_json", is_flag=True, help="print the design as JSON")
 @click.option("--plot", "plot_dir", type=click.Path(file_okay=False), default=None,
               help="draw gamma, rho^t, Gamma and delta per agent into this folder (PNG)")
-def design_cmd(spec: str, as_json: bool, plot_dir: str | None) -> None:
-    """Design observer funnels, error bounds, tightenings and control funnels; report Assumptions 1-8."""
+@click.option("--certify-dt/--no-certify-dt", default=True, show_default=True,
+              help="build and simulate to find a dt at which the closed loop holds and agrees with dt/2")
+@click.option("--dt-budget", type=float, default=120.0, show_default=True,
+              help="seconds the step-size search may spend simulating")
+def design_cmd(spec: str, as_json: bool, plot_dir: str | None, certify_dt: bool, dt_budget: float) -> None:
+    """Design observer funnels, error bounds, tightenings and control funnels; report Assumptions 1-9 and the
+    recommended step size."""
     from .analysis import analyse, require_assumptions
     from .design import design
 
@@ -115,10 +138,15 @@ def design_cmd(spec: str, as_json: bool, plot_dir: str | None) -> None:
     an = analyse(problem)
     require_assumptions(an)
     d = design(problem, an, strict=False)
+    step = _step_size_report(problem, d, certify_dt, dt_budget) if d.ok else None
     if as_json:
-        click.echo(json.dumps({"problem": problem.name, **d.as_dict()}, indent=2))
+        extra = {"recommended_dt": step["recommended_dt"], "step_size": step} if step else {}
+        click.echo(json.dumps({"problem": problem.name, **d.as_dict(), **extra}, indent=2))
     else:
         _print_design(d)
+        if step:
+            click.echo(f"step size: {step['guard']['message']}")
+            click.echo(f"step size: {step['message']}")
     if plot_dir:
         from .figures import design_figures
 
@@ -130,9 +158,28 @@ def design_cmd(spec: str, as_json: bool, plot_dir: str | None) -> None:
         from .design import _HINTS
 
         click.echo(f"Assumption {c.number} fails: {c.title}: {c.detail}"
-                   + (f" (margin {c.margin:.4g} at t = {c.time:.4g})" if c.margin is not None and c.time is not None else "")
+                   + (f" (margin {c.margin:.4g} at t = {c.time:.4g})"
+                      if c.margin is not None and c.time is not None else "")
                    + (f"; hint: {_HINTS[c.number]}" if c.number in _HINTS else ""), err=True)
         sys.exit(EXIT_ASSUMPTION)
+    if step and step["recommended_dt"] is None and step["certified"]:
+        click.echo(f"no step size was seen to hold: {step['stopped']}", err=True)
+        sys.exit(EXIT_FAILED)
+
+
+def _step_size_report(problem, d, certify_dt: bool, budget: float) -> dict:
+    """The a-priori guard, and with ``certify_dt`` the certified step (stlgen.certify), as one JSON-able dict."""
+    from .certify import certify_step_size
+    from .laws import build_laws
+    from .pipeline import compile_problem
+    from .step_size import guard_step_size
+
+    if not certify_dt:
+        guard = guard_step_size(build_laws(d), problem.simulation.dt, method=problem.simulation.method)
+        return {"recommended_dt": None, "certified": False, "guard": guard.as_dict(), "stopped": None,
+                "message": "not certified (--no-certify-dt): no simulation was run"}
+    cert = certify_step_size(compile_problem(problem), budget_s=budget)
+    return {"certified": True, **cert.as_dict()}
 
 
 def _print_design(d) -> None:
@@ -197,45 +244,64 @@ def build_cmd(spec: str, profile: str, cache_dir: str | None) -> None:
 @click.option("--backend", type=click.Choice(["c", "reference"]), default="c")
 @click.option("--out", "out_dir", type=click.Path(file_okay=False), required=True)
 @click.option("--t-end", type=float, default=None)
-@click.option("--dt", type=float, default=None)
+@click.option("--dt", type=_StepSize(), default=None, show_default=True,
+              help="fixed step in seconds (default: the spec's), or 'auto': the step `stlgen design` recommends, "
+                   "seen to hold at dt and at dt/2")
 @click.option("--seed", type=int, default=None)
 @click.option("--save-every", type=int, default=None)
 @click.option("--method", type=click.Choice(["rk4", "rk2", "euler"]), default=None)
 @click.option("--profile", type=click.Choice(["strict", "fast"]), default="strict")
-def simulate(spec, backend, out_dir, t_end, dt, seed, save_every, method, profile) -> None:
+@click.option("--classify/--no-classify", default=True, show_default=True,
+              help="after a funnel violation re-run at dt/2 and dt/4 to tell a step-size from a design failure")
+def simulate(spec, backend, out_dir, t_end, dt, seed, save_every, method, profile, classify) -> None:
     """Simulate SPEC with the compiled C loop or the independent reference; write trajectory.npz, report.json."""
-    from .closed_loop import check_step_size
+    from .certify import resolve_dt
+    from .diagnose import classify_violation
     from .pipeline import Timings, compile_problem
     from .simulate import run_compiled, save
+    from .step_size import guard_step_size
     from .verify import verify
 
     problem = _load(spec)
     tm = Timings()
-    comp = compile_problem(problem, timings=tm, do_build=(backend == "c"), profile=profile)
-    step = dt if dt is not None else problem.simulation.dt
-    with warnings.catch_warnings(record=True) as caught:
-        warnings.simplefilter("always")
-        guard = check_step_size(comp.laws, step)
-    for w in caught:
-        click.echo(f"warning: {w.message}", err=True)
-    kwargs = dict(dt=dt, t_end=t_end, save_every=save_every, method=method, seed=seed)
-    if backend == "c":
-        result = tm.measure("simulate", run_compiled, comp.design, comp.built, **kwargs)
-    else:
+    comp = compile_problem(problem, timings=tm, do_build=(backend == "c" or dt == "auto"), profile=profile)
+    run_dt, cert = tm.measure("step size", resolve_dt, comp, dt, t_end=t_end, method=method, seed=seed,
+                              profile=profile)
+    if cert is not None:
+        click.echo(f"dt auto: {cert.message()}", err=True)
+        if run_dt is None:
+            sys.exit(EXIT_FAILED)
+    guard = guard_step_size(comp.laws, problem.simulation.dt if run_dt is None else run_dt, t_end=t_end,
+                            method=method or problem.simulation.method)
+    if not guard.ok:
+        click.echo(f"warning: {guard.message()}", err=True)
+
+    def run(step=run_dt, progress=True):
+        kwargs = dict(dt=step, t_end=t_end, save_every=save_every, method=method, seed=seed)
+        if backend == "c":
+            return run_compiled(comp.design, comp.built, **kwargs)
         from .reference import run_reference
 
-        result = tm.measure("simulate", run_reference, comp.design, progress=True, **kwargs)
+        return run_reference(comp.design, progress=progress, **kwargs)
+
+    result = tm.measure("simulate", run)
+    verdict = None
+    if classify:
+        verdict = tm.measure("classify", classify_violation, comp.design, result,
+                             lambda step: run(step, progress=False), guard_dt=guard.suggested_dt)
     ver = verify(comp.design, result)
-    report = {**result.report(), **ver.as_dict(), "timings_s": tm.stages,
-              "step_size_guard": guard.as_dict()}
+    report = {**result.report(), **ver.as_dict(), "timings_s": tm.stages, "step_size_guard": guard.as_dict(),
+              "step_size": cert.as_dict() if cert else None, "classification": verdict.as_dict() if verdict else None}
     traj, rep = save(result, out_dir, report)
-    click.echo(f"{backend}: {result.status}, {result.steps_done} steps in {result.wall_time_s:.3f} s; "
-               f"observer max ||x~||/delta = {result.max_error_ratio():.4f}")
+    click.echo(f"{backend}: {result.status}, {result.steps_done} steps of dt = {result.dt:g} in "
+               f"{result.wall_time_s:.3f} s; observer max ||x~||/delta = {result.max_error_ratio():.4f}"
+               + (f"; {verdict.message}" if verdict else ""))
     if result.violation:
         click.echo(result.violation["message"], err=True)
     for tv in ver.tasks:
         click.echo(f"  task of agent {tv.agent}: {'satisfied' if tv.satisfied else 'NOT satisfied'}"
-                   + (f", min robustness {tv.min_robustness:.4g}" if tv.min_robustness is not None else f" ({tv.reason})"))
+                   + (f", min robustness {tv.min_robustness:.4g}" if tv.min_robustness is not None
+                      else f" ({tv.reason})"))
     click.echo(f"wrote {traj} and {rep}")
     sys.exit(0 if result.ok else EXIT_FAILED)
 
