@@ -23,7 +23,8 @@ def example_path() -> Path:
 
 def run_demo(out_dir: str | Path, *, spec: str | Path | None = None, echo=print) -> bool:
     """Run the whole pipeline; True iff every task is satisfied and the observer bound held."""
-    from .closed_loop import check_step_size
+    from .certify import certify_step_size
+    from .diagnose import classify_violation
     from .figures import funnel_figures, paper_figures
     from .spec import load_spec
 
@@ -34,12 +35,15 @@ def run_demo(out_dir: str | Path, *, spec: str | Path | None = None, echo=print)
     problem = tm.measure("load", load_spec, spec_path)
     comp = compile_problem(problem, timings=tm)
     write(comp.code, out / "generated")
-    guard = check_step_size(comp.laws, problem.simulation.dt, warn=False)
-    result = tm.measure("simulate", run_compiled, comp.design, comp.built)
+    cert = tm.measure("step size", certify_step_size, comp)
+    dt = cert.recommended_dt  # None: the spec's dt, and the classification below says why it fails
+    result = tm.measure("simulate", run_compiled, comp.design, comp.built, dt=dt)
+    verdict = classify_violation(comp.design, result, lambda h: run_compiled(comp.design, comp.built, dt=h),
+                                 guard_dt=cert.guard.suggested_dt)
     ver = tm.measure("verify", verify, comp.design, result)
     report = {**result.report(), **ver.as_dict(), "spec": str(spec_path), "timings_s": dict(tm.stages),
-              "design": comp.design.as_dict(),
-              "step_size_guard": guard.as_dict()}
+              "design": comp.design.as_dict(), "step_size_guard": cert.guard.as_dict(), "step_size": cert.as_dict(),
+              "recommended_dt": cert.recommended_dt, "classification": verdict.as_dict() if verdict else None}
     save(result, out, report)
     start = time.perf_counter()
     figs = paper_figures(comp.design, result, ver, out / "figures")
@@ -48,11 +52,14 @@ def run_demo(out_dir: str | Path, *, spec: str | Path | None = None, echo=print)
 
     echo(f"stlgen demo: {problem.name} ({len(problem.agents)} agents, k = {comp.analysis.k}, "
          f"{len(comp.laws.kernels)} kernels) -> {out}")
+    echo(f"step size: {cert.message()}")
     echo(f"simulation: {result.status}, {result.steps_done} RK4 steps of dt = {result.dt:g} in "
-         f"{result.wall_time_s * 1e3:.1f} ms ({result.wall_time_s / max(result.steps_done, 1) * 1e6:.2f} us/step)")
+         f"{result.wall_time_s * 1e3:.1f} ms ({result.wall_time_s / max(result.steps_done, 1) * 1e6:.2f} us/step)"
+         + (f"; {verdict.message}" if verdict else ""))
     if result.violation:
         echo("  " + result.violation["message"])
-    echo(f"observer: max ||x~||/delta = {ver.observer_max_ratio:.4f} ({'< 1, bound held' if ver.observer_ok else 'VIOLATED'})")
+    echo(f"observer: max ||x~||/delta = {ver.observer_max_ratio:.4f} "
+         f"({'< 1, bound held' if ver.observer_ok else 'VIOLATED'})")
     for tv in ver.tasks:
         if tv.min_robustness is None:
             echo(f"task of agent {tv.agent}: NOT satisfied ({tv.reason})")
@@ -63,6 +70,7 @@ def run_demo(out_dir: str | Path, *, spec: str | Path | None = None, echo=print)
              f"{conj}")
     echo("  (* = conjunct uses estimated states)")
     echo("timings: " + ", ".join(f"{k} {v:.3f} s" for k, v in tm.stages.items()))
-    echo(f"wrote {out / 'report.json'}, {out / 'trajectory.npz'}, {len(figs)} figures, generated C in {out / 'generated'}")
+    echo(f"wrote {out / 'report.json'}, {out / 'trajectory.npz'}, {len(figs)} figures, "
+         f"generated C in {out / 'generated'}")
     (out / "timings.json").write_text(json.dumps(tm.stages, indent=2) + "\n")
     return ver.satisfied

@@ -104,7 +104,8 @@ def test_large_step_stops_with_a_named_violation_and_no_nan(tmp_path, cache):
     assert rep["status"] == "funnel_violation"
     v = rep["violation"]
     assert v["agent"] in {"1", "2", "3", "4", "5"} and v["kind"] in ("task", "observer") and v["t"] > 0
-    assert "warning: dt = 0.01 exceeds RK4's stability limit" in proc.stderr
+    assert "warning: dt = 0.01 exceeds the a-priori rk4 stability bound" in proc.stderr
+    assert "step-size failure" in proc.stdout.splitlines()[0] and rep["classification"]["kind"] == "step_size"
     traj = np.load(out / "trajectory.npz")
     assert all(np.all(np.isfinite(traj[k])) for k in traj.files)
     assert rep["satisfied"] is False
