@@ -173,7 +173,7 @@ def certify_step_size(comp: Compiled, *, dt: float | None = None, t_end: float |
             break
         if run.violation:
             now = RunAt(h, run.status, False, run.violation, why)
-            if failed is not None and same_way(failed, now):
+            if failed is not None and same_way(failed, now, comp.design):
                 stopped = (f"design failure: dt = {failed.dt:g} and dt = {h:g} leave the {run.violation['kind']} "
                            f"funnel of agent {run.violation['agent']} at t = {failed.violation['t']:.4g} and "
                            f"{run.violation['t']:.4g}")

@@ -4,8 +4,10 @@ A fixed-step run can leave a funnel because the step is too large for the stiffn
 exact closed loop of Sections 3-4 stays inside: Theorem 1 holds) or because the design does not hold (the exact
 closed loop leaves it too). Re-running at dt/2, and once at dt/4, tells them apart: a run that then holds is a
 step-size failure; two runs that fail in the same way (the same agent, the same kind of funnel, at nearly the same
-time) are a design failure. A violation that keeps moving with the step is tried once more at the a-priori
-guard's dt (:mod:`stlgen.step_size`) when that is smaller; if that does not settle it, it stays undecided.
+time) are a design failure, provided the finer of them is within the a-priori guard's bound
+(:mod:`stlgen.step_size`): above it a run can fail early in the same way at dt and dt/2 without resolving the
+dynamics at all. A violation that is not settled so is tried once more at the guard's dt when that is smaller; if
+that does not settle it either, it stays undecided.
 """
 from __future__ import annotations
 
@@ -53,14 +55,21 @@ def _run_at(design: Design, result: SimulationResult) -> RunAt:
     return RunAt(result.dt, result.status, True, None, "holds")
 
 
-def same_way(a: RunAt, b: RunAt) -> bool:
-    """Both left a funnel: the same agent, the same kind (and estimated agent), at times within 2 % (or 20 of the
-    coarser steps)."""
-    va, vb = a.violation, b.violation
-    if not va or not vb:
+def _coupled(design: Design | None, i: str, j: str) -> bool:
+    """Whether the task of one of the agents involves the other (their funnels fail together)."""
+    if design is None:
         return False
-    keys = ("kind", "agent", "estimated")
-    if any(va.get(k) != vb.get(k) for k in keys):
+    tasks = [design.problem.task_of(i), design.problem.task_of(j)]
+    return bool(tasks[0] and j in tasks[0].formula.body.agents) or bool(tasks[1] and i in tasks[1].formula.body.agents)
+
+
+def same_way(a: RunAt, b: RunAt, design: Design | None = None) -> bool:
+    """Both left a funnel of the same kind, at times within 2 % (or 20 of the coarser steps): the same agent (and
+    estimated agent), or, given the design, two task funnels of agents one of whose tasks involves the other."""
+    va, vb = a.violation, b.violation
+    if not va or not vb or va.get("kind") != vb.get("kind") or va.get("estimated") != vb.get("estimated"):
+        return False
+    if va.get("agent") != vb.get("agent") and not (va["kind"] == "task" and _coupled(design, va["agent"], vb["agent"])):
         return False
     return abs(va["t"] - vb["t"]) <= max(0.02 * max(va["t"], vb["t"]), 20.0 * max(a.dt, b.dt))
 
@@ -76,7 +85,8 @@ def _where(r: RunAt) -> str:
 def classify_violation(design: Design, result: SimulationResult, rerun: Callable[[float], SimulationResult], *,
                        guard_dt: float | None = None) -> ViolationClass | None:
     """Classify the failed ``result`` by ``rerun(dt)`` (the same run at another step); None if it did not fail
-    by leaving a funnel."""
+    by leaving a funnel. ``guard_dt``: the a-priori guard's suggested dt (a run above it never proves a design
+    failure)."""
     if result.status not in CLASSIFIED:
         return None
     first = _run_at(design, result)
@@ -94,9 +104,10 @@ def classify_violation(design: Design, result: SimulationResult, rerun: Callable
         if now.status == "ok":
             return ViolationClass("design", f"design failure: the funnels hold at dt = {h:g} but {now.reason}",
                                   tuple(runs), None)
-        if same_way(prev, now):
+        trusted = guard_dt is None or h <= guard_dt * (1 + 1e-9)  # above the stability bound nothing is resolved
+        if trusted and same_way(prev, now, design):
             return ViolationClass("design", f"design failure: fails at dt = {prev.dt:g} and dt = {h:g} in the same "
                                   f"way ({_where(prev)}; {_where(now)})", tuple(runs), None)
     moves = "; ".join(f"dt = {r.dt:g}: {_where(r)}" for r in runs)
-    return ViolationClass("undecided", f"not classified: the violation moves with the step ({moves}), which points "
-                          "to the step size — use --dt auto", tuple(runs), None)
+    return ViolationClass("undecided", f"not classified: no run held and no two failed in the same way ({moves}); "
+                          "try --dt auto", tuple(runs), None)
