@@ -9,8 +9,8 @@ import subprocess
 import sys
 
 import pytest
-
 from helpers import EXAMPLE, ROOT
+
 from stlgen.analysis import analyse
 from stlgen.build import build
 from stlgen.certify import certify_step_size, compare_runs, comparison_module
@@ -26,28 +26,35 @@ from stlgen.verify import verify
 
 # Three single integrators x' = u, each with two conjuncts whose smooth sup (smoothness 2) leaves little above
 # ln(2)/2: Gamma_psi narrows to ~0.012 by t = 1.5, the stiffness grows to ~1e5 1/s. The funnels are given
-# explicitly so that the property does not hang on the tuning defaults.
-_FUNNELS = {1: (0.8991, 4.2557), 2: (0.4969, 2.7605), 3: (3.727, 6.2671)}
-STIFF = """
-name: stiff_funnels
-models:
-  single: {state: [p1, p2], input: 2, f: ["0", "0"], g: [["1", "0"], ["0", "1"]]}
-agents:
-  - {id: 1, model: single, initial_state: [0.0, 0.5],
-     task: "F[0,1]( norm(x[1] - [0, 0]) <= 2 & norm(x[1] - [1.8, 0]) <= 2 )"}
-  - {id: 2, model: single, initial_state: [1.0, 2.0],
-     task: "F[0,1]( norm(x[2] - [0, 3]) <= 2 & norm(x[2] - [1.8, 3]) <= 2 )"}
-  - {id: 3, model: single, initial_state: [3.0, 0.5],
-     task: "F[0,1]( norm(x[3] - [3, 2]) <= 2 & norm(x[3] - [3, 3.8]) <= 2 )"}
-communication: [[1, 2], [2, 3]]
-disturbance: {kind: uniform, bound: 0.5, seed: 1, hold: null}
-simulation: {t_end: 1.5, dt: 1.0e-4, save_every: 10}
-design:
-  smoothness: 2
-  tasks:
-""" + "".join(f"    {a}: {{rho_max: 0.3767, t_star: 1, margin: 0.0075, conjuncts: "
-              f"[{{gamma0: {g0}, gamma_inf: 0.3579, decay: {k}}}, {{gamma0: {g0}, gamma_inf: 0.3579, decay: {k}}}]}}\n"
-              for a, (g0, k) in _FUNNELS.items())
+# explicitly (rho_max, margin, gamma0, gamma_inf, decay) so that the property does not hang on tuning defaults.
+TASKS = {1: "norm(x[1] - [0, 0]) <= 2 & norm(x[1] - [1.8, 0]) <= 2",
+         2: "norm(x[2] - [0, 3]) <= 2 & norm(x[2] - [1.8, 3]) <= 2",
+         3: "norm(x[3] - [3, 2]) <= 2 & norm(x[3] - [3, 3.8]) <= 2"}
+FUNNELS = {1: (0.3767, 0.0075, 0.8991, 0.3579, 4.2557), 2: (0.3767, 0.0075, 0.4969, 0.3579, 2.7605),
+           3: (0.3767, 0.0075, 3.727, 0.3579, 6.2671)}
+START = {1: (0.0, 0.5), 2: (1.0, 2.0), 3: (3.0, 0.5)}
+
+
+def spec_text(tasks, funnels) -> str:
+    agents = "".join(f"  - {{id: {a}, model: single, initial_state: {list(START[a])}, task: \"F[0,1]( {t} )\"}}\n"
+                     for a, t in tasks.items())
+    designs = ""
+    for a, (rho_max, margin, g0, g_inf, decay) in funnels.items():
+        gamma = f"{{gamma0: {g0}, gamma_inf: {g_inf}, decay: {decay}}}"
+        designs += f"    {a}: {{rho_max: {rho_max}, t_star: 1, margin: {margin}, conjuncts: [{gamma}, {gamma}]}}\n"
+    return ("name: stiff_funnels\nmodels:\n"
+            '  single: {state: [p1, p2], input: 2, f: ["0", "0"], g: [["1", "0"], ["0", "1"]]}\n'
+            f"agents:\n{agents}communication: [[1, 2], [2, 3]]\n"
+            "disturbance: {kind: uniform, bound: 0.5, seed: 1, hold: null}\n"
+            "simulation: {t_end: 1.5, dt: 1.0e-4, save_every: 10}\n"
+            f"design:\n  smoothness: 2\n  tasks:\n{designs}")
+
+
+STIFF = spec_text(TASKS, FUNNELS)
+# Agent 2 pulls agent 1 (a relative conjunct it sends agent 1 a term for) towards a point agent 1's own narrow
+# funnel does not allow: the runs leave agent 1's (or 2's) funnel at t ~ 0.67 whatever the step.
+CONFLICT = spec_text({**TASKS, 2: "norm(x[2] - x[1]) <= 2 & norm(x[2] - [0.9, 3.6]) <= 2"},
+                     {**FUNNELS, 2: (0.8267, 0.12, 2.1188, 0.5266, 2.3976)})
 
 
 @pytest.fixture(scope="module")
@@ -133,5 +140,60 @@ def test_a_too_large_dt_on_the_case_study_is_a_step_size_failure(case_study):
     assert verdict.kind == "step_size" and verdict.holds_at is not None and verdict.holds_at <= 2.5e-4
     assert [r.dt for r in verdict.runs][:3] == [1e-3, 5e-4, 2.5e-4]
     assert verdict.runs[-1].holds and not any(r.holds for r in verdict.runs[:-1])
-    assert verdict.message.startswith(f"step-size failure: funnel left at t = {result.violation['t']:.4g} with dt = 0.001")
+    t = result.violation["t"]
+    assert verdict.message.startswith(f"step-size failure: funnel left at t = {t:.4g} with dt = 0.001")
     assert f"holds at dt = {verdict.holds_at:g}" in verdict.message
+
+
+def test_a_failure_that_does_not_move_with_the_step_is_a_design_failure(cache):
+    problem = load_spec_text(CONFLICT, "conflict.yaml")
+    an = analyse(problem)
+    d = design(problem, an, strict=False)  # whatever the checks say: the classification is what is tested here
+    laws = build_laws(d)
+    code = generate(laws, embedded=False)
+    comp = Compiled(problem, an, d, laws, code, build(code, cache_dir=cache))
+    guard = guard_step_size(laws, 1e-4)
+    result = run_compiled(d, comp.built, dt=guard.suggested_dt)
+    assert result.status == "funnel_violation"
+    verdict = classify_violation(d, result, lambda h: run_compiled(d, comp.built, dt=h), guard_dt=guard.suggested_dt)
+    assert verdict.kind == "design" and verdict.holds_at is None
+    assert verdict.message.startswith(f"design failure: fails at dt = {guard.suggested_dt:g} and dt = "
+                                      f"{guard.suggested_dt / 2:g} in the same way (task funnel of agent")
+    first, second = verdict.runs[:2]
+    assert abs(first.violation["t"] - second.violation["t"]) < 0.02 * first.violation["t"]
+    # the search for a certified step stops on the same evidence instead of halving to its floor
+    cert = certify_step_size(comp, cache_dir=cache)
+    assert cert.recommended_dt is None and cert.stopped.startswith("design failure") and len(cert.attempts) == 2
+
+
+def run_cli(*args, cache):
+    env = {**os.environ, "STLGEN_CACHE": str(cache), "PYTHONPATH": str(ROOT)}
+    return subprocess.run([sys.executable, "-m", "stlgen", *map(str, args)], capture_output=True, text=True,
+                          cwd=ROOT, env=env)
+
+
+def test_cli_dt_auto_runs_at_the_certified_step_and_design_reports_it(tmp_path, cache):
+    spec = tmp_path / "stiff.yaml"
+    spec.write_text(STIFF)
+    proc = run_cli("design", spec, "--json", cache=cache)
+    assert proc.returncode == 0, proc.stderr
+    data = json.loads(proc.stdout)
+    recommended = data["recommended_dt"]
+    assert recommended is not None and recommended < 1e-4
+    assert data["step_size"]["guard"]["ok"] is False and data["step_size"]["attempts"][-1]["dt"] == recommended
+    assert data["step_size"]["attempts"][-1]["error_estimate"] is not None
+    text = run_cli("design", spec, cache=cache)
+    assert f"step size: recommended dt = {recommended:g}" in text.stdout
+    proc = run_cli("simulate", spec, "--out", tmp_path / "auto", "--dt", "auto", cache=cache)
+    assert proc.returncode == 0, proc.stderr
+    rep = json.loads((tmp_path / "auto" / "report.json").read_text())
+    assert rep["dt"] == recommended and rep["status"] == "ok" and rep["satisfied"] is True
+    assert rep["step_size"]["recommended_dt"] == recommended and rep["classification"] is None
+    proc = run_cli("simulate", spec, "--out", tmp_path / "fixed", cache=cache)  # the spec's dt 1e-4
+    assert proc.returncode == 1
+    first = proc.stdout.splitlines()[0]
+    assert first.startswith("c: funnel_violation") and "step-size failure" in first and "--dt auto" in first
+    rep = json.loads((tmp_path / "fixed" / "report.json").read_text())
+    assert rep["classification"]["kind"] == "step_size" and rep["classification"]["holds_at"] < 1e-4
+    bad = run_cli("simulate", spec, "--out", tmp_path / "bad", "--dt", "fast", cache=cache)
+    assert bad.returncode == 2 and "neither a number of seconds nor 'auto'" in bad.stderr
