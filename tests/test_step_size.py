@@ -24,37 +24,25 @@ from stlgen.spec import load_spec, load_spec_text
 from stlgen.step_size import TASK_CENTRE_SLOPE, guard_step_size, nice_floor
 from stlgen.verify import verify
 
-# Three single integrators x' = u, each with two conjuncts whose smooth sup (smoothness 2) leaves little above
-# ln(2)/2: Gamma_psi narrows to ~0.012 by t = 1.5, the stiffness grows to ~1e5 1/s. The funnels are given
-# explicitly (rho_max, margin, gamma0, gamma_inf, decay) so that the property does not hang on tuning defaults.
-TASKS = {1: "norm(x[1] - [0, 0]) <= 2 & norm(x[1] - [1.8, 0]) <= 2",
-         2: "norm(x[2] - [0, 3]) <= 2 & norm(x[2] - [1.8, 3]) <= 2",
-         3: "norm(x[3] - [3, 2]) <= 2 & norm(x[3] - [3, 3.8]) <= 2"}
-FUNNELS = {1: (0.3767, 0.0075, 0.8991, 0.3579, 4.2557), 2: (0.3767, 0.0075, 0.4969, 0.3579, 2.7605),
-           3: (0.3767, 0.0075, 3.727, 0.3579, 6.2671)}
-START = {1: (0.0, 0.5), 2: (1.0, 2.0), 3: (3.0, 0.5)}
+# Three single integrators x' = u with two conjuncts each at smoothness 2 (see the file's comments): Gamma_psi
+# narrows to ~0.012, the stiffness grows to ~1e5 1/s. Its funnels are explicit, so this does not hang on tuning.
+STIFF_SPEC = ROOT / "examples" / "stiff_funnels.yaml"
+STIFF = STIFF_SPEC.read_text()
 
 
-def spec_text(tasks, funnels) -> str:
-    agents = "".join(f"  - {{id: {a}, model: single, initial_state: {list(START[a])}, task: \"F[0,1]( {t} )\"}}\n"
-                     for a, t in tasks.items())
-    designs = ""
-    for a, (rho_max, margin, g0, g_inf, decay) in funnels.items():
-        gamma = f"{{gamma0: {g0}, gamma_inf: {g_inf}, decay: {decay}}}"
-        designs += f"    {a}: {{rho_max: {rho_max}, t_star: 1, margin: {margin}, conjuncts: [{gamma}, {gamma}]}}\n"
-    return ("name: stiff_funnels\nmodels:\n"
-            '  single: {state: [p1, p2], input: 2, f: ["0", "0"], g: [["1", "0"], ["0", "1"]]}\n'
-            f"agents:\n{agents}communication: [[1, 2], [2, 3]]\n"
-            "disturbance: {kind: uniform, bound: 0.5, seed: 1, hold: null}\n"
-            "simulation: {t_end: 1.5, dt: 1.0e-4, save_every: 10}\n"
-            f"design:\n  smoothness: 2\n  tasks:\n{designs}")
+def _replace_once(text: str, old: str, new: str) -> str:
+    assert text.count(old) == 1, old
+    return text.replace(old, new)
 
 
-STIFF = spec_text(TASKS, FUNNELS)
 # Agent 2 pulls agent 1 (a relative conjunct it sends agent 1 a term for) towards a point agent 1's own narrow
 # funnel does not allow: the runs leave agent 1's (or 2's) funnel at t ~ 0.67 whatever the step.
-CONFLICT = spec_text({**TASKS, 2: "norm(x[2] - x[1]) <= 2 & norm(x[2] - [0.9, 3.6]) <= 2"},
-                     {**FUNNELS, 2: (0.8267, 0.12, 2.1188, 0.5266, 2.3976)})
+CONFLICT = _replace_once(_replace_once(STIFF, "norm(x[2] - [0, 3]) <= 2 & norm(x[2] - [1.8, 3]) <= 2",
+                                       "norm(x[2] - x[1]) <= 2 & norm(x[2] - [0.9, 3.6]) <= 2"),
+    "2: {rho_max: 0.3767, t_star: 1, margin: 0.0075, conjuncts: [{gamma0: 0.4969, gamma_inf: 0.3579, decay: 2.7605}, "
+    "{gamma0: 0.4969, gamma_inf: 0.3579, decay: 2.7605}]}",
+    "2: {rho_max: 0.8267, t_star: 1, margin: 0.12, conjuncts: [{gamma0: 2.1188, gamma_inf: 0.5266, decay: 2.3976}, "
+    "{gamma0: 2.1188, gamma_inf: 0.5266, decay: 2.3976}]}")
 
 
 @pytest.fixture(scope="module")
@@ -64,7 +52,7 @@ def cache(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def stiff(cache):
-    return compile_problem(load_spec_text(STIFF, "stiff.yaml"), cache_dir=cache)
+    return compile_problem(load_spec(STIFF_SPEC), cache_dir=cache)
 
 
 @pytest.fixture(scope="module")
@@ -173,8 +161,7 @@ def run_cli(*args, cache):
 
 
 def test_cli_dt_auto_runs_at_the_certified_step_and_design_reports_it(tmp_path, cache):
-    spec = tmp_path / "stiff.yaml"
-    spec.write_text(STIFF)
+    spec = STIFF_SPEC
     proc = run_cli("design", spec, "--json", cache=cache)
     assert proc.returncode == 0, proc.stderr
     data = json.loads(proc.stdout)
