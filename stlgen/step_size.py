@@ -29,7 +29,7 @@ import numpy as np
 from .closed_loop import check_step_size
 from .design import Design
 from .laws import SystemLaws, task_roles
-from .stl import literal_expression, smooth_min_sx
+from .stl import literal_expression, literal_numbers, literal_shape, numbers_symbols, smooth_min_sx
 
 #: h |lambda| on the negative real axis up to which |R(h lambda)| <= 1 (classic RK4; Euler and Heun/midpoint: 2)
 REAL_AXIS = {"rk4": 2.785293563405282, "rk2": 2.0, "euler": 2.0}
@@ -110,44 +110,84 @@ def nice_floor(value: float) -> float:
     return float(f"{10.0 ** (k - 1) * 5:.12g}")
 
 
-def _task_gains(design: Design, owner: str, steps: int = 300) -> dict[str, float]:
-    """max over the ascent path of ||g_i(x_i)^T d rho^psi/dx_i||^2 per agent i that receives the task's term.
-
-    The path starts at the initial states (the owner's estimates for estimated agents, which stay there) and
-    follows the gradient of rho^psi in the driven agents' states until rho^psi = rho^max (the funnel keeps
-    rho^psi below rho^max) or the gradient vanishes."""
+def _gain_function(design: Design, owner: str) -> ca.Function:
+    """(x of the driven agents, x of the estimated ones, the literals' numbers) -> (rho^psi, its gradient in the
+    driven agents' states, ||g_i^T d rho^psi/dx_i||^2 per driven agent i); one function per task structure."""
     problem, td = design.problem, design.tasks[owner]
     driven, estimated = task_roles(design, owner)
     states = {b: ca.SX.sym(f"x_{k}", problem.agent(b).n) for k, b in enumerate((*driven, *estimated))}
-    body = problem.task_of(owner).formula.body
-    rho = smooth_min_sx(ca.vertcat(*[literal_expression(lit, states) for lit in body.literals]), td.smoothness)
-    x = ca.vertcat(*[states[b] for b in driven])
+    literals = problem.task_of(owner).formula.body.literals
+    par = ca.SX.sym("p", sum(len(literal_numbers(lit)) for lit in literals))
+    values, pos = [], 0
+    for lit in literals:
+        nums, pos = numbers_symbols(lit, par, pos, lambda b: problem.agent(b).n)
+        values.append(literal_expression(lit, states, nums))
+    rho = smooth_min_sx(ca.vertcat(*values), td.smoothness)
     grads = [ca.gradient(rho, states[b]) for b in driven]
     gains = [ca.sumsqr(ca.mtimes(problem.agent(b).input_matrix(states[b]).T, gr))
              for b, gr in zip(driven, grads, strict=True)]
-    fixed = [states[b] for b in estimated]
-    fn = ca.Function("ascent", [x, *fixed], [rho, ca.vertcat(*grads), ca.vertcat(*gains)])
-    z = np.concatenate([np.array(problem.agent(b).initial_state, dtype=float) for b in driven])
-    others = [np.array(problem.initial_estimate(owner, b), dtype=float) for b in estimated]
-    max_len = 0.02 * (1.0 + float(np.max(np.abs(z))))
-    best = np.zeros(len(driven))
-    for _ in range(steps):
-        r, gr, gn = (np.array(v, dtype=float).reshape(-1) for v in fn(z, *others))
-        best = np.maximum(best, gn)
-        gap, norm2 = td.rho_max - float(r[0]), float(gr @ gr)
-        if gap <= 1e-6 * (1.0 + abs(td.rho_max)) or norm2 <= 1e-24:
-            break
-        z = z + min(0.1 * gap / norm2, max_len / math.sqrt(norm2)) * gr
-    return {b: float(v) for b, v in zip(driven, best, strict=True)}
+    est = ca.vertcat(*[states[b] for b in estimated]) if estimated else ca.SX(0, 1)
+    return ca.Function("ascent", [ca.vertcat(*[states[b] for b in driven]), est, par],
+                       [rho, ca.vertcat(*grads), ca.vertcat(*gains)])
+
+
+def _structure(design: Design, owner: str) -> tuple:
+    problem = design.problem
+    driven, estimated = task_roles(design, owner)
+    roles = {b: ("d", k) for k, b in enumerate(driven)} | {b: ("e", k) for k, b in enumerate(estimated)}
+    return (design.tasks[owner].smoothness, tuple(problem.agent(b).n for b in (*driven, *estimated)),
+            tuple(id(problem.agent(b).input_matrix) for b in driven),
+            tuple(literal_shape(lit, roles) for lit in problem.task_of(owner).formula.body.literals))
+
+
+def _columns(parts: list[np.ndarray]) -> np.ndarray:
+    """One column per task (an empty block for tasks without estimated agents or numbers)."""
+    return np.column_stack(parts) if parts[0].size else np.zeros((0, len(parts)))
+
+
+def _task_gains(design: Design, steps: int = 80) -> dict[str, dict[str, float]]:
+    """max over the ascent path of ||g_i(x_i)^T d rho^psi/dx_i||^2 per task and agent i that receives its term.
+
+    The path starts at the initial states (the owner's estimates for estimated agents, which stay there) and
+    follows the gradient of rho^psi in the driven agents' states until rho^psi = rho^max (the funnel keeps
+    rho^psi below rho^max) or the gradient vanishes. Tasks of one structure ascend together (one mapped call)."""
+    problem, groups = design.problem, {}
+    for owner in design.tasks:
+        groups.setdefault(_structure(design, owner), []).append(owner)
+    out: dict[str, dict[str, float]] = {}
+    for owners in groups.values():
+        fn = _gain_function(design, owners[0]).map(len(owners))
+        roles = [task_roles(design, a) for a in owners]
+
+        z = _columns([np.concatenate([problem.agent(b).initial_state for b in d]).astype(float) for d, _ in roles])
+        fixed = _columns([np.concatenate([problem.initial_estimate(a, b) for b in e] or [np.zeros(0)]).astype(float)
+                       for a, (_, e) in zip(owners, roles, strict=True)])
+        par = _columns([np.array([v for lit in problem.task_of(a).formula.body.literals for v in literal_numbers(lit)],
+                              dtype=float) for a in owners])
+        rho_max = np.array([design.tasks[a].rho_max for a in owners])
+        max_len = 0.02 * (1.0 + np.max(np.abs(z), axis=0))
+        best = None
+        for _ in range(steps):
+            r, gr, gn = (np.array(v.full()) for v in fn(z, fixed, par))
+            best = gn if best is None else np.maximum(best, gn)
+            gap, norm2 = rho_max - r[0], np.sum(gr * gr, axis=0)
+            active = (gap > 1e-6 * (1.0 + np.abs(rho_max))) & (norm2 > 1e-24)
+            if not np.any(active):
+                break
+            safe = np.where(active, norm2, 1.0)
+            step = np.where(active, np.minimum(0.25 * gap / safe, max_len / np.sqrt(safe)), 0.0)
+            z = z + step * gr
+        for k, (a, (driven, _)) in enumerate(zip(owners, roles, strict=True)):
+            out[a] = {b: float(best[j, k]) for j, b in enumerate(driven)}
+    return out
 
 
 def _task_bounds(design: Design, grid: np.ndarray, real_axis: float) -> list[StiffnessBound]:
-    gains, narrowest = {}, {}
+    gains, narrowest = _task_gains(design), {}
     for a, td in design.tasks.items():
         gamma = np.asarray(td.tightened_funnel(grid, design.error_bounds), dtype=float).reshape(-1)
         k = int(np.argmin(gamma))
         narrowest[a] = (float(gamma[k]), float(grid[k]))
-        gains[a] = _task_gains(design, a)
     out = []
     for a, per_agent in gains.items():
         width, when = narrowest[a]
@@ -187,8 +227,10 @@ def _observer_bounds(design: Design, grid: np.ndarray, real_axis: float) -> list
 
 
 def guard_step_size(laws: SystemLaws, dt: float, *, t_end: float | None = None, method: str = "rk4",
-                    max_states: int = 3000) -> StepSizeGuard:
-    """The a-priori guard for a run of ``laws`` at step ``dt`` over [0, t_end] (default: the spec's horizon)."""
+                    max_states: int = 600) -> StepSizeGuard:
+    """The a-priori guard for a run of ``laws`` at step ``dt`` over [0, t_end] (default: the spec's horizon).
+    Above ``max_states`` closed-loop states the dense Jacobian at t = 0 is skipped (its eigenvalues cost O(n^3));
+    the funnels' bounds do not depend on the size."""
     design = laws.design
     horizon = design.problem.simulation.t_end if t_end is None else float(t_end)
     grid = np.linspace(0.0, horizon, 2001)
