@@ -138,10 +138,11 @@ def certify_step_size(comp: Compiled, *, dt: float | None = None, t_end: float |
     period = sim.dt * sim.save_every
     begin, h, pair, attempts, stopped = time.perf_counter(), guard.suggested_dt, None, [], None
     failed: RunAt | None = None
+    last = 0.0
     for _ in range(max_halvings + 1):
-        spent = time.perf_counter() - begin
-        if attempts and spent > budget_s:
-            stopped = f"time budget of {budget_s:g} s spent"
+        spent, started = time.perf_counter() - begin, time.perf_counter()
+        if attempts and spent + 2.0 * last > budget_s:  # the next attempt runs twice the steps of the last
+            stopped = f"time budget of {budget_s:g} s: {spent:.3g} s spent, the next dt would need ~{2 * last:.3g} s"
             break
         every = max(1, int(round(period / h)))
         kw = dict(t_end=horizon, method=method, seed=seed)
@@ -167,6 +168,7 @@ def certify_step_size(comp: Compiled, *, dt: float | None = None, t_end: float |
                 holds, why = False, f"comparison run at {'dt' if not c_ok else 'dt/2'}: {c_why if not c_ok else f_why}"
         attempts.append(Attempt(h, run.status, seen, run.violation, statuses,
                                 estimate, room, dx, holds, why))
+        last = time.perf_counter() - started
         if echo is not None:
             echo(f"step size {h:g}: {why}")
         if holds:
