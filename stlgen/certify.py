@@ -122,70 +122,78 @@ def _holds(design, result) -> tuple[bool, str]:
     return (False, f"task of agent {failed[0]} not satisfied") if failed else (True, "holds")
 
 
+def _attempt(comp: Compiled, comparison, h: float, every: int, kw: dict, tolerance: float,
+             room_share: float) -> Attempt:
+    """One candidate dt: the spec's run, then (if it holds) the comparison pair and its error estimate."""
+    run = run_compiled(comp.design, comp.built, dt=h, save_every=every, **kw)
+    seen, why = _holds(comp.design, run)
+    if not seen:
+        return Attempt(h, run.status, False, run.violation, ("not run", "not run"), None, None, None, False, why)
+    design, built, _ = comparison(h)
+    coarse = run if built is comp.built else run_compiled(design, built, dt=h, save_every=every, **kw)
+    fine = run_compiled(design, built, dt=h / 2, save_every=2 * every, **kw)
+    statuses = (coarse.status, fine.status)
+    for label, r in (("dt", coarse), ("dt/2", fine)):
+        ok, reason = _holds(design, r)
+        if not ok:
+            return Attempt(h, run.status, True, None, statuses, None, None, None, False,
+                           f"comparison run at {label}: {reason}")
+    estimate, room, dx = compare_runs(coarse, fine)
+    limit = min(tolerance, room_share * room)
+    holds = estimate <= limit
+    why = "holds" if holds else f"dt and dt/2 differ by {estimate:.2g} in funnel units (allowed {limit:.2g})"
+    return Attempt(h, run.status, True, None, statuses, estimate, room, dx, holds, why)
+
+
 def certify_step_size(comp: Compiled, *, dt: float | None = None, t_end: float | None = None,
                       method: str | None = None, seed: int | None = None, tolerance: float = 0.01,
                       room_share: float = 0.25, max_halvings: int = 6, budget_s: float = 120.0,
                       profile: str = "strict", cache_dir=None, echo=None) -> StepSizeCertificate:
     """Search a dt at which the closed loop holds and agrees with dt/2, starting from the a-priori guard's
     suggestion at or below ``dt`` (default: the spec's), halving at most ``max_halvings`` times and stopping
-    once ``budget_s`` seconds are spent. ``comp`` must be built (``compile_problem(..., do_build=True)``)."""
+    before ``budget_s`` seconds are spent. ``comp`` must be built (``compile_problem(..., do_build=True)``)."""
     if comp.built is None:
         raise ValueError("certify_step_size needs the built module (compile_problem with do_build=True)")
     sim = comp.problem.simulation
     method = method or sim.method
     horizon = sim.t_end if t_end is None else float(t_end)
     guard = guard_step_size(comp.laws, sim.dt if dt is None else float(dt), t_end=horizon, method=method)
-    period = sim.dt * sim.save_every
-    begin, h, pair, attempts, stopped = time.perf_counter(), guard.suggested_dt, None, [], None
-    failed: RunAt | None = None
-    last = 0.0
+    pair: list = []
+
+    def comparison(h):  # built once, at the first candidate that holds: its hold interval serves every dt/2^k
+        if not pair:
+            pair.append(comparison_module(comp, h, profile=profile, cache_dir=cache_dir))
+        return pair[0]
+
+    begin, h, attempts, stopped, failed, last = time.perf_counter(), guard.suggested_dt, [], None, None, 0.0
     for _ in range(max_halvings + 1):
-        spent, started = time.perf_counter() - begin, time.perf_counter()
-        if attempts and spent + 2.0 * last > budget_s:  # the next attempt runs twice the steps of the last
-            stopped = f"time budget of {budget_s:g} s: {spent:.3g} s spent, the next dt would need ~{2 * last:.3g} s"
+        started = time.perf_counter()
+        if attempts and started - begin + 2.0 * last > budget_s:  # the next attempt runs twice the steps
+            stopped = (f"time budget of {budget_s:g} s: {started - begin:.3g} s spent, the next dt would need "
+                       f"~{2 * last:.3g} s")
             break
-        every = max(1, int(round(period / h)))
-        kw = dict(t_end=horizon, method=method, seed=seed)
-        run = run_compiled(comp.design, comp.built, dt=h, save_every=every, **kw)
-        holds, why = _holds(comp.design, run)
-        seen = holds
-        statuses, estimate, room, dx = ("not run", "not run"), None, None, None
-        if holds:
-            if pair is None:
-                pair = comparison_module(comp, h, profile=profile, cache_dir=cache_dir)
-            design, built, _ = pair
-            coarse = run if built is comp.built else run_compiled(design, built, dt=h, save_every=every, **kw)
-            fine = run_compiled(design, built, dt=h / 2, save_every=2 * every, **kw)
-            (c_ok, c_why), (f_ok, f_why) = _holds(design, coarse), _holds(design, fine)
-            statuses = (coarse.status, fine.status)
-            if c_ok and f_ok:
-                estimate, room, dx = compare_runs(coarse, fine)
-                limit = min(tolerance, room_share * room)
-                holds = estimate <= limit
-                why = "holds" if holds else (f"dt and dt/2 differ by {estimate:.2g} in funnel units "
-                                             f"(allowed {limit:.2g})")
-            else:
-                holds, why = False, f"comparison run at {'dt' if not c_ok else 'dt/2'}: {c_why if not c_ok else f_why}"
-        attempts.append(Attempt(h, run.status, seen, run.violation, statuses,
-                                estimate, room, dx, holds, why))
+        every = max(1, int(round(sim.dt * sim.save_every / h)))
+        att = _attempt(comp, comparison, h, every, dict(t_end=horizon, method=method, seed=seed), tolerance,
+                       room_share)
+        attempts.append(att)
         last = time.perf_counter() - started
         if echo is not None:
-            echo(f"step size {h:g}: {why}")
-        if holds:
+            echo(f"step size {h:g}: {att.reason}")
+        if att.holds:
             break
-        if run.violation:
-            now = RunAt(h, run.status, False, run.violation, why)
+        if att.violation:
+            now = RunAt(h, att.status, False, att.violation, att.reason)
             if failed is not None and same_way(failed, now, comp.design):
-                stopped = (f"design failure: dt = {failed.dt:g} and dt = {h:g} leave the {run.violation['kind']} "
-                           f"funnel of agent {run.violation['agent']} at t = {failed.violation['t']:.4g} and "
-                           f"{run.violation['t']:.4g}")
+                stopped = (f"design failure: dt = {failed.dt:g} and dt = {h:g} leave the {now.violation['kind']} "
+                           f"funnel of agent {now.violation['agent']} at t = {failed.violation['t']:.4g} and "
+                           f"{now.violation['t']:.4g}")
                 break
             failed = now
         h = h / 2
     else:
         stopped = f"still failing after {max_halvings} halvings (dt {attempts[-1].dt:g})"
     recommended = attempts[-1].dt if attempts[-1].holds else None
-    return StepSizeCertificate(guard, tuple(attempts), recommended, pair[2] if pair else "not run", tolerance,
+    return StepSizeCertificate(guard, tuple(attempts), recommended, pair[0][2] if pair else "not run", tolerance,
                                room_share, None if recommended is not None else stopped)
 
 
