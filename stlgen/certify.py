@@ -28,7 +28,7 @@ from .codegen import generate
 from .diagnose import RunAt, same_way
 from .pipeline import Compiled
 from .simulate import SimulationResult, run_compiled
-from .step_size import StepSizeGuard, guard_step_size
+from .step_size import StepSizeGuard, StiffnessBound, along_run, guard_step_size
 from .verify import verify
 
 #: order p of each integrator: error(dt) ~ 2^p / (2^p - 1) |z(dt) - z(dt/2)| (16/15 for RK4)
@@ -49,9 +49,11 @@ class Attempt:
     state_difference: float | None  # max |x(dt) - x(dt/2)| at common samples
     holds: bool
     reason: str
+    local_limit: StiffnessBound | None = None  # the smallest stable step along the run (step_size.along_run)
 
     def as_dict(self) -> dict:
-        return dataclasses.asdict(self) | {"pair_status": list(self.pair_status)}
+        return dataclasses.asdict(self) | {"pair_status": list(self.pair_status),
+                                           "local_limit": self.local_limit.as_dict() if self.local_limit else None}
 
 
 @dataclass(frozen=True)
@@ -69,8 +71,10 @@ class StepSizeCertificate:
         if self.recommended_dt is None:
             return f"no step size seen to hold ({self.stopped}); tried {tried}"
         last = self.attempts[-1]
+        local = (f"; local RK4 limit along the run {last.local_limit.limit:.2g} s ({last.local_limit.reason})"
+                 if last.local_limit else "")
         return (f"recommended dt = {self.recommended_dt:g}: seen to hold at dt and dt/2, error estimate "
-                f"{last.error_estimate:.2g} in funnel units (room {last.room:.2g}); tried {tried}")
+                f"{last.error_estimate:.2g} in funnel units (room {last.room:.2g}){local}; tried {tried}")
 
     def as_dict(self) -> dict:
         return {"recommended_dt": self.recommended_dt, "message": self.message(), "guard": self.guard.as_dict(),
@@ -122,13 +126,15 @@ def _holds(design, result) -> tuple[bool, str]:
     return (False, f"task of agent {failed[0]} not satisfied") if failed else (True, "holds")
 
 
-def _attempt(comp: Compiled, comparison, h: float, every: int, kw: dict, tolerance: float,
+def _attempt(comp: Compiled, guard: StepSizeGuard, comparison, h: float, every: int, kw: dict, tolerance: float,
              room_share: float) -> Attempt:
     """One candidate dt: the spec's run, then (if it holds) the comparison pair and its error estimate."""
     run = run_compiled(comp.design, comp.built, dt=h, save_every=every, **kw)
+    local = min(along_run(comp.design, guard, run), key=lambda b: b.limit, default=None)
     seen, why = _holds(comp.design, run)
     if not seen:
-        return Attempt(h, run.status, False, run.violation, ("not run", "not run"), None, None, None, False, why)
+        return Attempt(h, run.status, False, run.violation, ("not run", "not run"), None, None, None, False, why,
+                       local)
     design, built, _ = comparison(h)
     coarse = run if built is comp.built else run_compiled(design, built, dt=h, save_every=every, **kw)
     fine = run_compiled(design, built, dt=h / 2, save_every=2 * every, **kw)
@@ -137,12 +143,12 @@ def _attempt(comp: Compiled, comparison, h: float, every: int, kw: dict, toleran
         ok, reason = _holds(design, r)
         if not ok:
             return Attempt(h, run.status, True, None, statuses, None, None, None, False,
-                           f"comparison run at {label}: {reason}")
+                           f"comparison run at {label}: {reason}", local)
     estimate, room, dx = compare_runs(coarse, fine)
     limit = min(tolerance, room_share * room)
     holds = estimate <= limit
     why = "holds" if holds else f"dt and dt/2 differ by {estimate:.2g} in funnel units (allowed {limit:.2g})"
-    return Attempt(h, run.status, True, None, statuses, estimate, room, dx, holds, why)
+    return Attempt(h, run.status, True, None, statuses, estimate, room, dx, holds, why, local)
 
 
 def certify_step_size(comp: Compiled, *, dt: float | None = None, t_end: float | None = None,
@@ -173,7 +179,7 @@ def certify_step_size(comp: Compiled, *, dt: float | None = None, t_end: float |
                        f"~{2 * last:.3g} s")
             break
         every = max(1, int(round(sim.dt * sim.save_every / h)))
-        att = _attempt(comp, comparison, h, every, dict(t_end=horizon, method=method, seed=seed), tolerance,
+        att = _attempt(comp, guard, comparison, h, every, dict(t_end=horizon, method=method, seed=seed), tolerance,
                        room_share)
         attempts.append(att)
         last = time.perf_counter() - started

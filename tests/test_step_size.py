@@ -95,6 +95,8 @@ def test_the_recommended_dt_of_a_stiff_funnel_passes(stiff, cache):
     assert last.holds and last.pair_status == ("ok", "ok")
     assert last.error_estimate <= min(cert.tolerance, cert.room_share * last.room)
     assert "held over" in cert.comparison  # the spec's per-step draws were replaced by held ones for the pair
+    # along the accepted run the local stability limit (slopes at the errors reached) stays above the step
+    assert last.local_limit.kind == "task_run" and cert.recommended_dt < last.local_limit.limit < 1e-4
     result = run_compiled(stiff.design, stiff.built, dt=cert.recommended_dt)
     assert holds(stiff, result)
     data = json.loads(json.dumps(cert.as_dict()))
@@ -184,3 +186,21 @@ def test_cli_dt_auto_runs_at_the_certified_step_and_design_reports_it(tmp_path, 
     assert rep["classification"]["kind"] == "step_size" and rep["classification"]["holds_at"] < 1e-4
     bad = run_cli("simulate", spec, "--out", tmp_path / "bad", "--dt", "fast", cache=cache)
     assert bad.returncode == 2 and "neither a number of seconds nor 'auto'" in bad.stderr
+
+
+@pytest.mark.parametrize("gain", ["derivative", "printed"])
+def test_the_slopes_are_the_derivatives_of_J_eps(gain):
+    import numpy as np
+
+    from stlgen.step_size import OBSERVER_CENTRE_SLOPE, observer_slope, task_slope
+
+    h = 1e-6
+    e = np.array([-0.95, -0.7, -0.5, -0.3, -0.05])
+    task = lambda e: -1 / (e * (1 + e)) * np.log(-(1 + e) / e)  # noqa: E731  J eps of the control funnel
+    assert task_slope(e) == pytest.approx((task(e + h) - task(e - h)) / (2 * h), rel=1e-6)
+    assert task_slope(-0.5) == pytest.approx(TASK_CENTRE_SLOPE)
+    J = (lambda e: 2 / (1 - e * e)) if gain == "derivative" else (lambda e: np.log(2 / (1 - e * e)))
+    obs = lambda e: J(e) * np.log((1 + e) / (1 - e))  # noqa: E731
+    e = np.array([-0.9, -0.4, 0.0, 0.3, 0.8])
+    assert observer_slope(e, gain) == pytest.approx((obs(e + h) - obs(e - h)) / (2 * h), rel=1e-6, abs=1e-6)
+    assert observer_slope(0.0, gain) == pytest.approx(OBSERVER_CENTRE_SLOPE[gain])
