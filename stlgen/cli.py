@@ -178,7 +178,8 @@ def _step_size_report(problem, d, certify_dt: bool, budget: float) -> dict:
         guard = guard_step_size(build_laws(d), problem.simulation.dt, method=problem.simulation.method)
         return {"recommended_dt": None, "certified": False, "guard": guard.as_dict(), "stopped": None,
                 "message": "not certified (--no-certify-dt): no simulation was run"}
-    cert = certify_step_size(compile_problem(problem), budget_s=budget)
+    cert = certify_step_size(compile_problem(problem), budget_s=budget,
+                             echo=lambda line: click.echo(f"step size: {line}", err=True))
     return {"certified": True, **cert.as_dict()}
 
 
@@ -266,7 +267,7 @@ def simulate(spec, backend, out_dir, t_end, dt, seed, save_every, method, profil
     tm = Timings()
     comp = compile_problem(problem, timings=tm, do_build=(backend == "c" or dt == "auto"), profile=profile)
     run_dt, cert = tm.measure("step size", resolve_dt, comp, dt, t_end=t_end, method=method, seed=seed,
-                              profile=profile)
+                              profile=profile, echo=lambda line: click.echo(f"dt auto: {line}", err=True))
     if cert is not None:
         click.echo(f"dt auto: {cert.message()}", err=True)
         if run_dt is None:

@@ -227,7 +227,7 @@ def _observer_bounds(design: Design, grid: np.ndarray, real_axis: float) -> list
 
 
 def guard_step_size(laws: SystemLaws, dt: float, *, t_end: float | None = None, method: str = "rk4",
-                    max_states: int = 600) -> StepSizeGuard:
+                    max_states: int = 300) -> StepSizeGuard:
     """The a-priori guard for a run of ``laws`` at step ``dt`` over [0, t_end] (default: the spec's horizon).
     Above ``max_states`` closed-loop states the dense Jacobian at t = 0 is skipped (its eigenvalues cost O(n^3));
     the funnels' bounds do not depend on the size."""
