@@ -63,11 +63,18 @@ def _coupled(design: Design | None, i: str, j: str) -> bool:
     return bool(tasks[0] and j in tasks[0].formula.body.agents) or bool(tasks[1] and i in tasks[1].formula.body.agents)
 
 
+#: a failure within this many steps of the coarser run resolves nothing: it never counts as the same failure
+RESOLVED_STEPS = 50
+
+
 def same_way(a: RunAt, b: RunAt, design: Design | None = None) -> bool:
-    """Both left a funnel of the same kind, at times within 2 % (or 20 of the coarser steps): the same agent (and
-    estimated agent), or, given the design, two task funnels of agents one of whose tasks involves the other."""
+    """Both left a funnel of the same kind, at times within 2 % (or 20 of the coarser steps) and after at least
+    :data:`RESOLVED_STEPS` coarse steps: the same agent (and estimated agent), or, given the design, two task
+    funnels of agents one of whose tasks involves the other."""
     va, vb = a.violation, b.violation
     if not va or not vb or va.get("kind") != vb.get("kind") or va.get("estimated") != vb.get("estimated"):
+        return False
+    if min(va["t"], vb["t"]) < RESOLVED_STEPS * max(a.dt, b.dt):
         return False
     if va.get("agent") != vb.get("agent") and not (va["kind"] == "task" and _coupled(design, va["agent"], vb["agent"])):
         return False

@@ -204,3 +204,17 @@ def test_the_slopes_are_the_derivatives_of_J_eps(gain):
     e = np.array([-0.9, -0.4, 0.0, 0.3, 0.8])
     assert observer_slope(e, gain) == pytest.approx((obs(e + h) - obs(e - h)) / (2 * h), rel=1e-6, abs=1e-6)
     assert observer_slope(0.0, gain) == pytest.approx(OBSERVER_CENTRE_SLOPE[gain])
+
+
+def test_same_way_needs_the_same_funnel_resolved_in_time():
+    from stlgen.diagnose import RunAt, same_way
+
+    def failed(dt, t, agent="1", kind="task", estimated=None):
+        return RunAt(dt, "funnel_violation", False, {"t": t, "agent": agent, "kind": kind, "estimated": estimated}, "")
+
+    assert same_way(failed(1e-4, 0.660), failed(5e-5, 0.6656))
+    assert not same_way(failed(1e-4, 0.94), failed(5e-5, 1.09))              # moves with the step
+    assert not same_way(failed(1e-4, 0.66), failed(5e-5, 0.66, agent="2"))   # another agent, no design given
+    assert not same_way(failed(1e-4, 0.66, "1", "observer", "4"), failed(5e-5, 0.66, "1", "observer", "5"))
+    assert not same_way(failed(1e-2, 0.02, "3", "observer", "5"), failed(5e-3, 0.0175, "3", "observer", "5"))
+    assert not same_way(failed(1e-4, 0.66), RunAt(5e-5, "ok", True, None, "holds"))
