@@ -129,8 +129,7 @@ def check(spec: str, as_json: bool) -> None:
 @click.option("--dt-budget", type=float, default=120.0, show_default=True,
               help="seconds the step-size search may spend simulating")
 def design_cmd(spec: str, as_json: bool, plot_dir: str | None, certify_dt: bool, dt_budget: float) -> None:
-    """Design observer funnels, error bounds, tightenings and control funnels; report Assumptions 1-9 and the
-    recommended step size."""
+    """Design observer funnels, error bounds, tightenings and control funnels; report Assumptions 1-9."""
     from .analysis import analyse, require_assumptions
     from .design import design
 
@@ -158,8 +157,7 @@ def design_cmd(spec: str, as_json: bool, plot_dir: str | None, certify_dt: bool,
         from .design import _HINTS
 
         click.echo(f"Assumption {c.number} fails: {c.title}: {c.detail}"
-                   + (f" (margin {c.margin:.4g} at t = {c.time:.4g})"
-                      if c.margin is not None and c.time is not None else "")
+                   + (f" (margin {c.margin:.4g} at t = {c.time:.4g})" if c.margin is not None and c.time is not None else "")
                    + (f"; hint: {_HINTS[c.number]}" if c.number in _HINTS else ""), err=True)
         sys.exit(EXIT_ASSUMPTION)
     if step and step["recommended_dt"] is None and step["certified"]:
