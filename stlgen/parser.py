@@ -11,7 +11,7 @@ Each predicate is given its *form* by pattern matching on the parse tree, after 
 
 - ``norm(x[i] - V) <= c``, ``norm(x[i] - V)^2 <= c``, ``dot(x[i] - V, x[i] - V) <= c``  -> :class:`~stlgen.stl.Ball`
 - ``norm(x[i] - x[j] - V)^q <= c`` (also ``+ V``)                                     -> :class:`~stlgen.stl.Relative`
-- anything affine in the states (checked with CasADi: the Jacobian does not depend on them) -> :class:`~stlgen.stl.Linear`
+- anything affine in the states (CasADi: the Jacobian does not depend on them)        -> :class:`~stlgen.stl.Linear`
 - everything else                                                                     -> :class:`~stlgen.stl.General`
 
 A norm bounded from below, ``norm(...) >= c``, is the negation of the ball ``norm(...) < c``; strict and non-strict
@@ -265,16 +265,16 @@ def parse_formula(
     owner = str(owner)
     what = f"task of agent {owner}"
     tree = _parse(text, "formula_text", what)
-    builder = _FormulaBuilder(text, agents, owner, lipschitz, what)
-    return builder.formula(tree)
+    return _FormulaBuilder(_TaskScope(text, agents, owner, lipschitz, what)).formula(tree)
 
 
-def parse_predicate(text: str, agents: Mapping[str, Agent], owner: str = "", lipschitz: float | None = None) -> stl.Literal:
+def parse_predicate(
+    text: str, agents: Mapping[str, Agent], owner: str = "", lipschitz: float | None = None
+) -> stl.Literal:
     """One literal (a predicate or a negated predicate) written on its own, e.g. ``norm(x[1] - x[2])^2 <= 4``."""
     what = f"predicate of agent {owner}" if owner else "predicate"
     tree = _parse(text, "formula_text", what)
-    builder = _FormulaBuilder(text, agents, str(owner), lipschitz, what)
-    literals = builder.literals(tree)
+    literals = _FormulaBuilder(_TaskScope(text, agents, str(owner), lipschitz, what)).literals(tree)
     if len(literals) != 1:
         raise SpecError(f"{what} {_short(text)!r}: expected one predicate, found {len(literals)}")
     return literals[0]
@@ -284,8 +284,8 @@ def _temporal_name(node: Tree) -> str:
     return "G" if node.data == "always" else "F"
 
 
-class _FormulaBuilder:
-    """Walks one task's parse tree: temporal structure, the conjunction, and each predicate's form."""
+class _TaskScope:
+    """What the readers of one task share: its text, the agents it may name, and one CasADi symbol per agent state."""
 
     def __init__(self, text: str, agents: Mapping[str, Agent], owner: str, lipschitz: float | None, what: str):
         self.text = text
@@ -296,12 +296,28 @@ class _FormulaBuilder:
         self.lipschitz = lipschitz
         self.what = what
         self.symbols: dict[str, ca.SX] = {}
-        self.count = 0
+        self.count = 0  # predicates read so far (names the General predicates' CasADi functions)
 
     def fail(self, message: str) -> SpecError:
         return SpecError(f"{self.what}: {message}")
 
-    # -- temporal structure ------------------------------------------------------------------------------
+    def state(self, agent: str) -> ca.SX:
+        if agent not in self.symbols:
+            self.symbols[agent] = ca.SX.sym(f"x_{_c_name(agent)}", self.agents[agent].n)
+        return self.symbols[agent]
+
+
+class _FormulaBuilder:
+    """The temporal structure of one task (eq. (temporal formula)) and its conjunction of literals
+    (eq. (non-temporal formula)); each predicate's form comes from :class:`_PredicateReader`."""
+
+    def __init__(self, scope: _TaskScope):
+        self.scope = scope
+        self.text = scope.text
+        self.what = scope.what
+        self.fail = scope.fail
+        self.predicates = _PredicateReader(scope)
+
     def interval(self, node: Tree, op: str) -> tuple[float, float]:
         values = []
         for b in node.children:
@@ -329,8 +345,8 @@ class _FormulaBuilder:
             return stl.EventuallyAlways(a, b, c, d, body)
         if isinstance(inner, Tree) and inner.data in _TEMPORAL_RULES:
             raise self.fail(
-                f"{_temporal_name(inner)}[...] directly inside {op}[{a:g},{b:g}]: the only nesting of temporal operators"
-                f" is F[a,b] G[c,d] ({_FRAGMENT})"
+                f"{_temporal_name(inner)}[...] directly inside {op}[{a:g},{b:g}]: the only nesting of temporal"
+                f" operators is F[a,b] G[c,d] ({_FRAGMENT})"
             )
         body = self.conjunction(inner, outer=f"{op}[{a:g},{b:g}]")
         return stl.Always(a, b, body) if op == "G" else stl.Eventually(a, b, body)
@@ -364,7 +380,7 @@ class _FormulaBuilder:
                 f" of the task, as G[a,b] psi, F[a,b] psi or F[a,b] G[c,d] psi ({_FRAGMENT})"
             )
         elif kind == "comparison":
-            form, flip = self.predicate(node)
+            form, flip = self.predicates.form(node)
             pred = stl.Predicate(form)
             out.append(stl.Negation(pred) if negated != flip else pred)
         else:
@@ -373,54 +389,79 @@ class _FormulaBuilder:
                 " norm(x[1] - [0, 2]) <= 7"
             )
 
-    # -- one predicate -----------------------------------------------------------------------------------
-    def predicate(self, node: Tree) -> tuple[stl.PredicateForm, bool]:
+
+class _PredicateReader:
+    """The form of one predicate ``lhs OP rhs`` (Section 2.1): a norm pattern (:class:`_NormPattern`), else
+    :class:`~stlgen.stl.Linear` if affine in the states, else :class:`~stlgen.stl.General`."""
+
+    def __init__(self, scope: _TaskScope):
+        self.scope = scope
+
+    def form(self, node: Tree) -> tuple[stl.PredicateForm, bool]:
         """The form of ``lhs OP rhs`` and whether it is negated (``norm(...) >= c`` is ``not norm(...) < c``)."""
+        scope = self.scope
         left, op, right = node.children
-        ptext = " ".join(_source(self.text, node).split())
-        ev = _VectorEvaluator(self, ptext)
+        ptext = " ".join(_source(scope.text, node).split())
+        ev = _VectorEvaluator(scope, ptext)
         lhs, rhs = ev.eval(left), ev.eval(right)  # in written order: agents are listed as they first appear
         if str(op) in (">=", ">"):
             left, right, lhs, rhs = right, left, rhs, lhs
         # now the predicate reads  left <= right
         for side, value in ((left, lhs), (right, rhs)):
             if value.shape != (1, 1):
-                raise ev.fail(f"{_source(self.text, side).strip()!r} has {value.shape[0]} components; a predicate compares scalars")
-        self.count += 1
+                raise ev.fail(
+                    f"{_source(scope.text, side).strip()!r} has {value.shape[0]} components;"
+                    " a predicate compares scalars"
+                )
+        scope.count += 1
+        norms = _NormPattern(scope, ev)
         if _is_constant(rhs):
-            form = self.norm_form(left, ev, _constant_number(rhs, ev, "bound"))
+            form = norms.match(left, _constant_number(rhs, ev, "bound"))
             if form is not None:
                 return form, False
         if _is_constant(lhs):
-            form = self.norm_form(right, ev, _constant_number(lhs, ev, "bound"))
+            form = norms.match(right, _constant_number(lhs, ev, "bound"))
             if form is not None:
                 return form, True
-        p = rhs - lhs
-        involved = [a for a in ev.referenced if ca.depends_on(p, self.symbols[a])]
+        return self.linear_or_general(rhs - lhs, ev, ptext), False
+
+    def linear_or_general(self, p: ca.SX, ev: "_VectorEvaluator", ptext: str) -> stl.PredicateForm:
+        """``P = p(x) >= 0`` as Linear (``b - sum_j a_j . x_j``) if its Jacobian is constant, else General."""
+        scope = self.scope
+        involved = [a for a in ev.referenced if ca.depends_on(p, scope.symbols[a])]
         if not involved:
             raise ev.fail("involves no agent state; a predicate must depend on x[...]")
-        stacked = ca.vertcat(*[self.symbols[a] for a in involved])
+        stacked = ca.vertcat(*[scope.symbols[a] for a in involved])
         jac = ca.jacobian(p, stacked)
         if not ca.depends_on(jac, stacked):
-            # affine: P = b - sum_j a_j . x_j
             grad = ca.evalf(jac).full().ravel()
             b = float(ca.evalf(ca.substitute(p, stacked, ca.DM.zeros(stacked.shape[0]))))
             coefs = []
             k = 0
             for a in involved:
-                n = self.symbols[a].shape[0]
+                n = scope.symbols[a].shape[0]
                 coefs.append((a, tuple(float(-g) + 0.0 for g in grad[k : k + n])))
                 k += n
             values = [b] + [v for _, c in coefs for v in c]
             if not all(math.isfinite(v) for v in values):
                 raise ev.fail("coefficients are not finite numbers")
-            return stl.Linear(tuple(coefs), b), False
-        name = f"task_{_c_name(self.owner)}_predicate{self.count}"
-        fn = ca.Function(name, [self.symbols[a] for a in involved], [p])
-        return stl.General(tuple(involved), fn, ptext, lipschitz=self.lipschitz), False
+            return stl.Linear(tuple(coefs), b)
+        name = f"task_{_c_name(scope.owner)}_predicate{scope.count}"
+        fn = ca.Function(name, [scope.symbols[a] for a in involved], [p])
+        return stl.General(tuple(involved), fn, ptext, lipschitz=scope.lipschitz)
 
-    def norm_form(self, node, ev: "_VectorEvaluator", bound: float) -> stl.PredicateForm | None:
+
+class _NormPattern:
+    """Recognises the ball and relative-position predicates: ``norm(d)``, ``norm(d)^2`` or ``dot(d, d)`` bounded by
+    a constant, with d = +-x[i] (-+ x[j]) + constant (:class:`~stlgen.stl.Ball`, :class:`~stlgen.stl.Relative`)."""
+
+    def __init__(self, scope: _TaskScope, ev: "_VectorEvaluator"):
+        self.agents = scope.agents
+        self.ev = ev
+
+    def match(self, node, bound: float) -> stl.PredicateForm | None:
         """Ball / Relative if ``node`` is norm(d), norm(d)^2 or dot(d, d) with d = +-x[i] (-+ x[j]) + constant."""
+        ev = self.ev
         node = _strip_pos(node)
         squared = None
         arg = None
@@ -436,19 +477,20 @@ class _FormulaBuilder:
             squared, arg = e == 2.0, _strip_pos(node.children[0]).children[1].children[0]
         elif _is_call(node, "dot", 2):
             first, second = node.children[1].children
-            d1, d2 = self.difference(first, ev), self.difference(second, ev)
+            d1, d2 = self.difference(first), self.difference(second)
             if d1 is None or d2 is None or d1[0] != d2[0] or not _same_vector(d1[1], d2[1]):
                 return None
-            return self._form_of_difference(d1, bound, True, ev)
+            return self._form_of_difference(d1, bound, True)
         if arg is None:
             return None
-        d = self.difference(arg, ev)
+        d = self.difference(arg)
         if d is None:
             return None
-        return self._form_of_difference(d, bound, squared, ev)
+        return self._form_of_difference(d, bound, squared)
 
-    def difference(self, node, ev: "_VectorEvaluator"):
+    def difference(self, node):
         """``node`` as (((sign, agent), ...), constant vector) if it is a signed sum of whole states and constants."""
+        ev = self.ev
         terms: list[tuple[int, str]] = []
         constants: list[ca.SX] = []
 
@@ -482,7 +524,8 @@ class _FormulaBuilder:
             total = c if total is None else total + c
         return tuple(terms), total
 
-    def _form_of_difference(self, d, bound: float, squared: bool, ev: "_VectorEvaluator") -> stl.PredicateForm:
+    def _form_of_difference(self, d, bound: float, squared: bool) -> stl.PredicateForm:
+        ev = self.ev
         terms, constant = d
         sign, agent = terms[0]
         n = self.agents[agent].n
@@ -499,11 +542,6 @@ class _FormulaBuilder:
         if self.agents[other].n != n:  # pragma: no cover - the evaluation already failed on the subtraction
             raise ev.fail(f"x[{agent}] has dimension {n}, x[{other}] has {self.agents[other].n}")
         return stl.Relative(agent, other, vector, bound, squared)
-
-    def state(self, agent: str) -> ca.SX:
-        if agent not in self.symbols:
-            self.symbols[agent] = ca.SX.sym(f"x_{_c_name(agent)}", self.agents[agent].n)
-        return self.symbols[agent]
 
 
 def _c_name(text: str) -> str:
@@ -551,8 +589,8 @@ def _same_vector(a: ca.SX | None, b: ca.SX | None) -> bool:
 class _VectorEvaluator:
     """Evaluates the expressions of one predicate to CasADi column vectors (a scalar is 1 x 1)."""
 
-    def __init__(self, builder: _FormulaBuilder, ptext: str):
-        self.b = builder
+    def __init__(self, scope: _TaskScope, ptext: str):
+        self.b = scope
         self.ptext = ptext
         self.referenced: list[str] = []
 
@@ -621,7 +659,7 @@ class _VectorEvaluator:
             return self.b.state(agent)[names.index(name)]
         if kind == "vector":
             items = [self.eval(a) for a in ch[0].children]
-            for item, a in zip(items, ch[0].children):
+            for item, a in zip(items, ch[0].children, strict=True):
                 if item.shape != (1, 1):
                     raise self.fail(f"vector entry {self.src(a)!r} is not a scalar")
             return ca.vertcat(*items)
@@ -649,7 +687,7 @@ class _VectorEvaluator:
         if kind == "pos":
             return self.eval(ch[0])
         if kind == "call":
-            return self.call(node)
+            return _vector_call(self, node)
         raise self.fail(f"{self.src(node)!r} is not an expression")  # pragma: no cover
 
     def integer(self, node, size: int, whole) -> int:
@@ -663,31 +701,33 @@ class _VectorEvaluator:
             raise self.fail(f"{self.src(whole)!r}: component index {int(k)} is out of range (0..{size - 1}, 0-based)")
         return int(k)
 
-    def call(self, node) -> ca.SX:
-        name = str(node.children[0])
-        arg_nodes = node.children[1].children
-        args = [self.eval(a) for a in arg_nodes]
-        if name == "norm":
-            if len(args) != 1:
-                raise self.fail(f"norm takes 1 argument, got {len(args)}")
-            return stl.guarded_norm(args[0])
-        if name == "dot":
-            if len(args) != 2:
-                raise self.fail(f"dot takes 2 arguments, got {len(args)}")
-            if args[0].shape != args[1].shape:
-                raise self.fail(
-                    f"dot of {self.src(arg_nodes[0])!r} ({args[0].shape[0]} components) and"
-                    f" {self.src(arg_nodes[1])!r} ({args[1].shape[0]} components)"
-                )
-            return ca.dot(args[0], args[1])
-        if name not in SCALAR_FUNCTIONS:
-            raise self.fail(
-                f"unknown function {name!r}; functions: {', '.join(VECTOR_FUNCTIONS + tuple(SCALAR_FUNCTIONS))}"
+
+def _vector_call(ev: _VectorEvaluator, node) -> ca.SX:
+    """A function call in a predicate: norm and dot of vectors, or a scalar function (applied entrywise)."""
+    name = str(node.children[0])
+    arg_nodes = node.children[1].children
+    args = [ev.eval(a) for a in arg_nodes]
+    if name == "norm":
+        if len(args) != 1:
+            raise ev.fail(f"norm takes 1 argument, got {len(args)}")
+        return stl.guarded_norm(args[0])
+    if name == "dot":
+        if len(args) != 2:
+            raise ev.fail(f"dot takes 2 arguments, got {len(args)}")
+        if args[0].shape != args[1].shape:
+            raise ev.fail(
+                f"dot of {ev.src(arg_nodes[0])!r} ({args[0].shape[0]} components) and"
+                f" {ev.src(arg_nodes[1])!r} ({args[1].shape[0]} components)"
             )
-        arity, fn = SCALAR_FUNCTIONS[name]
-        if len(args) != arity:
-            raise self.fail(f"{name} takes {arity} argument{'s' if arity > 1 else ''}, got {len(args)}")
-        if arity == 2 and args[0].shape != args[1].shape and (1, 1) not in (args[0].shape, args[1].shape):
-            raise self.fail(f"{self.src(node)!r}: arguments of different sizes")
-        return fn(*args)
+        return ca.dot(args[0], args[1])
+    if name not in SCALAR_FUNCTIONS:
+        raise ev.fail(
+            f"unknown function {name!r}; functions: {', '.join(VECTOR_FUNCTIONS + tuple(SCALAR_FUNCTIONS))}"
+        )
+    arity, fn = SCALAR_FUNCTIONS[name]
+    if len(args) != arity:
+        raise ev.fail(f"{name} takes {arity} argument{'s' if arity > 1 else ''}, got {len(args)}")
+    if arity == 2 and args[0].shape != args[1].shape and (1, 1) not in (args[0].shape, args[1].shape):
+        raise ev.fail(f"{ev.src(node)!r}: arguments of different sizes")
+    return fn(*args)
 

@@ -19,9 +19,6 @@ from typing import Callable, Mapping
 
 import casadi as ca
 import yaml
-
-#: libyaml's composer where PyYAML was built with it (same nodes and marks, an order of magnitude faster)
-_LOADER = getattr(yaml, "CSafeLoader", yaml.SafeLoader)
 from yaml.constructor import SafeConstructor
 from yaml.nodes import MappingNode, Node, ScalarNode, SequenceNode
 
@@ -43,6 +40,9 @@ from .model import (
 from .parser import CONSTANTS, SCALAR_FUNCTIONS, VECTOR_FUNCTIONS, parse_expression, parse_formula
 
 __all__ = ["load_spec", "load_spec_text", "TOP_KEYS"]
+
+#: libyaml's composer where PyYAML was built with it (same nodes and marks, an order of magnitude faster)
+_LOADER = getattr(yaml, "CSafeLoader", yaml.SafeLoader)
 
 TOP_KEYS = ("name", "models", "agents", "communication", "initial_estimates", "disturbance", "simulation", "design")
 MODEL_KEYS = ("state", "input", "f", "g")
@@ -123,20 +123,19 @@ class _Dynamics:
 Entries = dict  # key -> (key node, value node), in file order
 
 
-class _Reader:
-    def __init__(self, filename: str, text: str):
+class _Nodes:
+    """YAML nodes with their lines: errors located at a node, mappings with checked keys, lists, scalars."""
+
+    def __init__(self, filename: str):
         self.file = filename
-        self.text = text
         self.constructor = SafeConstructor()
 
-    # -- errors --------------------------------------------------------------------------------------------
     def error(self, node: Node | None, message: str) -> SpecError:
         return SpecError(message, file=self.file, line=_line(node))
 
     def relocate(self, err: SpecError, node: Node | None) -> SpecError:
         return err.located(self.file, _line(node))
 
-    # -- generic node readers ------------------------------------------------------------------------------
     @staticmethod
     def kind(node: Node) -> str:
         if isinstance(node, MappingNode):
@@ -190,6 +189,19 @@ class _Reader:
         if not isinstance(node, SequenceNode):
             raise self.error(node, f"{what}: expected a list, got {self.kind(node)}")
         return list(node.value)
+
+    def locate_by_key(self, err: SpecError, entries: Entries, fallback: Node | None) -> SpecError:
+        """Give a dataclass validation error the line of the key its message names (else of ``fallback``)."""
+        best = None
+        for key, (key_node, _value) in entries.items():
+            m = re.search(rf"(?<![A-Za-z0-9_]){re.escape(key)}(?![A-Za-z0-9_])", err.bare_message)
+            if m and (best is None or m.start() < best[0]):
+                best = (m.start(), key_node)
+        return self.relocate(err, best[1] if best else fallback)
+
+
+class _Values(_Nodes):
+    """Typed values of single nodes: numbers with range checks, vectors, texts, agent ids, expressions."""
 
     def number(
         self,
@@ -256,16 +268,33 @@ class _Reader:
             raise self.error(node, f"{what}: agent {aid!r} does not exist (agents: {', '.join(agents)})")
         return aid
 
-    def locate_by_key(self, err: SpecError, entries: Entries, fallback: Node | None) -> SpecError:
-        """Give a dataclass validation error the line of the key its message names (else of ``fallback``)."""
-        best = None
-        for key, (key_node, _value) in entries.items():
-            m = re.search(rf"(?<![A-Za-z0-9_]){re.escape(key)}(?![A-Za-z0-9_])", err.bare_message)
-            if m and (best is None or m.start() < best[0]):
-                best = (m.start(), key_node)
-        return self.relocate(err, best[1] if best else fallback)
+    def expression(self, node: Node, what: str, symbols: Mapping[str, ca.SX]) -> ca.SX:
+        value = self.scalar(node, what)
+        if isinstance(value, (int, float)) and not isinstance(value, bool):
+            try:
+                number = float(value)
+            except OverflowError:
+                raise self.error(node, f"{what}: {node.value} is too large") from None
+            if not math.isfinite(number):
+                raise self.error(node, f"{what}: expected a finite number, got {_short(str(node.value))!r}")
+            return ca.SX(number)
+        if not isinstance(value, str):
+            raise self.error(
+                node, f"{what}: expected an expression (text) or a number, got {_short(str(node.value))!r}"
+            )
+        try:
+            return parse_expression(value, symbols, what=what)
+        except SpecError as err:
+            raise self.relocate(err, node) from None
 
-    # -- the document --------------------------------------------------------------------------------------
+
+class _Reader(_Values):
+    """The whole document: composes the YAML and reads each top-level section with its reader."""
+
+    def __init__(self, filename: str, text: str):
+        super().__init__(filename)
+        self.text = text
+
     def compose(self) -> Node:
         try:
             root = yaml.compose(self.text, Loader=_LOADER)
@@ -289,14 +318,16 @@ class _Reader:
         root_node = self.compose()
         root = self.mapping(root_node, "spec", TOP_KEYS, required=("name", "agents"))
         name = self.name(root["name"][1])
-        models = self.models(root["models"][1]) if "models" in root else {}
-        agents, task_nodes = self.agents(root["agents"][1], models)
-        tasks = self.tasks(task_nodes, agents)
-        communication = self.communication(root["communication"][1], agents) if "communication" in root else ()
-        estimates, default = self.initial_estimates(root.get("initial_estimates", (None, None))[1], agents)
-        disturbance = self.disturbance(root.get("disturbance", (None, None))[1], agents)
-        simulation = self.simulation(root.get("simulation", (None, None))[1])
-        design = self.design(root.get("design", (None, None))[1], agents, tasks)
+        agent_reader = _AgentReader(self.file)
+        models = agent_reader.models(root["models"][1]) if "models" in root else {}
+        agents, task_nodes = agent_reader.agents(root["agents"][1], models)
+        tasks = agent_reader.tasks(task_nodes, agents)
+        graph = _GraphReader(self.file)
+        communication = graph.communication(root["communication"][1], agents) if "communication" in root else ()
+        estimates, default = graph.initial_estimates(root.get("initial_estimates", (None, None))[1], agents)
+        disturbance = _DisturbanceReader(self.file).disturbance(root.get("disturbance", (None, None))[1], agents)
+        simulation = _SimulationReader(self.file).simulation(root.get("simulation", (None, None))[1])
+        design = _DesignReader(self.file).design(root.get("design", (None, None))[1], agents, tasks)
         try:
             return Problem(
                 name=name,
@@ -322,10 +353,13 @@ class _Reader:
             raise self.error(node, "name: empty")
         return value
 
-    # -- dynamics ------------------------------------------------------------------------------------------
+
+class _DynamicsReader(_Values):
+    """``models`` and inline dynamics: x_i' = f_i(x_i) + g_i(x_i) u_i (eq. (agent's dynamic))."""
+
     def models(self, node: Node) -> dict[str, _Dynamics]:
         out = {}
-        for model_name, (key_node, value_node) in self.mapping(node, "models").items():
+        for model_name, (_key_node, value_node) in self.mapping(node, "models").items():
             what = f"model {model_name!r}"
             entries = self.mapping(value_node, what, MODEL_KEYS, required=MODEL_KEYS)
             out[model_name] = self.dynamics(entries, what, model_name)
@@ -370,26 +404,10 @@ class _Reader:
             g.append(tuple(self.expression(item, f"{what}: g[{r}][{c}]", symbols) for c, item in enumerate(row)))
         return _Dynamics(model_name, tuple(names), x, f, tuple(g))
 
-    def expression(self, node: Node, what: str, symbols: Mapping[str, ca.SX]) -> ca.SX:
-        value = self.scalar(node, what)
-        if isinstance(value, (int, float)) and not isinstance(value, bool):
-            try:
-                number = float(value)
-            except OverflowError:
-                raise self.error(node, f"{what}: {node.value} is too large") from None
-            if not math.isfinite(number):
-                raise self.error(node, f"{what}: expected a finite number, got {_short(str(node.value))!r}")
-            return ca.SX(number)
-        if not isinstance(value, str):
-            raise self.error(
-                node, f"{what}: expected an expression (text) or a number, got {_short(str(node.value))!r}"
-            )
-        try:
-            return parse_expression(value, symbols, what=what)
-        except SpecError as err:
-            raise self.relocate(err, node) from None
 
-    # -- agents and tasks ----------------------------------------------------------------------------------
+class _AgentReader(_DynamicsReader):
+    """``agents``: each agent's dynamics, initial state and STL task (Section 2.1)."""
+
     def agents(self, node: Node, models: Mapping[str, _Dynamics]) -> tuple[dict[str, Agent], dict]:
         items = self.sequence(node, "agents")
         if not items:
@@ -407,26 +425,7 @@ class _Reader:
             what = f"agent {aid}"
             if "initial_state" not in entries:
                 raise self.error(item, f"{what}: missing key 'initial_state'")
-            inline = [k for k in MODEL_KEYS if k in entries]
-            if "model" in entries:
-                if inline:
-                    raise self.error(
-                        entries[inline[0]][0], f"{what}: give either model or state/input/f/g, not both"
-                    )
-                model_node = entries["model"][1]
-                model_name = self.scalar(model_node, f"{what}: model")
-                model_name = "" if model_name is None else str(model_name)
-                if model_name not in models:
-                    known = ", ".join(models) or "none defined"
-                    raise self.error(model_node, f"{what}: unknown model {model_name!r} (models: {known})")
-                dyn = models[model_name]
-            else:
-                missing = [k for k in MODEL_KEYS if k not in entries]
-                if missing:
-                    raise self.error(
-                        item, f"{what}: give a model, or the dynamics inline (missing {', '.join(missing)})"
-                    )
-                dyn = self.dynamics(entries, what, "")
+            dyn = self.agent_dynamics(entries, item, what, models)
             x0_node = entries["initial_state"][1]
             x0 = self.vector(x0_node, f"{what}: initial_state")
             if len(x0) != dyn.n:
@@ -460,6 +459,24 @@ class _Reader:
                     task_nodes[aid] = (task_node, lipschitz)
         return agents, task_nodes
 
+    def agent_dynamics(self, entries: Entries, item: Node, what: str, models: Mapping[str, _Dynamics]) -> _Dynamics:
+        """The agent's named model, or its dynamics given inline (state/input/f/g), never both."""
+        inline = [k for k in MODEL_KEYS if k in entries]
+        if "model" in entries:
+            if inline:
+                raise self.error(entries[inline[0]][0], f"{what}: give either model or state/input/f/g, not both")
+            model_node = entries["model"][1]
+            model_name = self.scalar(model_node, f"{what}: model")
+            model_name = "" if model_name is None else str(model_name)
+            if model_name not in models:
+                known = ", ".join(models) or "none defined"
+                raise self.error(model_node, f"{what}: unknown model {model_name!r} (models: {known})")
+            return models[model_name]
+        missing = [k for k in MODEL_KEYS if k not in entries]
+        if missing:
+            raise self.error(item, f"{what}: give a model, or the dynamics inline (missing {', '.join(missing)})")
+        return self.dynamics(entries, what, "")
+
     def tasks(self, task_nodes: Mapping, agents: Mapping[str, Agent]) -> dict[str, tuple[Task, Node]]:
         out = {}
         for aid, (node, lipschitz) in task_nodes.items():
@@ -477,7 +494,10 @@ class _Reader:
             out[aid] = (Task(agent=aid, formula=formula, text=text.strip()), node)
         return out
 
-    # -- communication graph -------------------------------------------------------------------------------
+
+class _GraphReader(_Values):
+    """``communication`` (the graph G_C, Assumption 2) and ``initial_estimates`` (Assumption 9)."""
+
     def communication(self, node: Node, agents: Mapping[str, Agent]) -> tuple[tuple[str, str], ...]:
         if isinstance(node, ScalarNode) and self.scalar(node, "communication") is None:
             return ()
@@ -507,7 +527,6 @@ class _Reader:
             edges.append((u, v))
         return tuple(edges)
 
-    # -- initial estimates ---------------------------------------------------------------------------------
     def initial_estimates(self, node: Node | None, agents: Mapping[str, Agent]):
         entries = self.mapping(node, "initial_estimates", ESTIMATE_KEYS)
         default = "own"
@@ -535,7 +554,10 @@ class _Reader:
                 estimates[(i, r)] = value
         return estimates, default
 
-    # -- disturbance ---------------------------------------------------------------------------------------
+
+class _DisturbanceReader(_Values):
+    """``disturbance``: the w_i(t) of eq. (agent's dynamic) by kind."""
+
     def disturbance(self, node: Node | None, agents: Mapping[str, Agent]) -> Disturbance:
         if node is None:
             return Disturbance()
@@ -562,7 +584,9 @@ class _Reader:
                 entries["seed"][1], "disturbance: seed", integer=True, check=(lambda v: 0 <= v < 2**63, "in [0, 2^63)")
             )
         if "hold" in entries:
-            args["hold"] = self.number(entries["hold"][1], "disturbance: hold", null=True, check=(lambda v: v > 0, "> 0"))
+            args["hold"] = self.number(
+                entries["hold"][1], "disturbance: hold", null=True, check=(lambda v: v > 0, "> 0")
+            )
         if "frequency" in entries:
             args["frequency"] = self.number(entries["frequency"][1], "disturbance: frequency")
         if "expressions" in entries:
@@ -587,7 +611,10 @@ class _Reader:
             out[aid] = ca.Function(f"w_{_c_name(aid)}", [t], [ca.vertcat(*w)], ["t"], ["w"])
         return out
 
-    # -- simulation ----------------------------------------------------------------------------------------
+
+class _SimulationReader(_Values):
+    """``simulation``: horizon, step size, saving and integrator."""
+
     def simulation(self, node: Node | None) -> SimulationSettings:
         if node is None:
             return SimulationSettings()
@@ -608,7 +635,10 @@ class _Reader:
         except SpecError as err:
             raise self.locate_by_key(err, entries, node) from None
 
-    # -- design --------------------------------------------------------------------------------------------
+
+class _DesignReader(_Values):
+    """``design``: observer funnels (Section 3) and task funnels (Section 4) chosen by hand."""
+
     def design(self, node: Node | None, agents: Mapping[str, Agent], tasks: Mapping) -> DesignOptions:
         if node is None:
             return DesignOptions()
