@@ -55,28 +55,41 @@ def main() -> None:
 
 
 def _print_analysis(problem, an) -> None:
-    click.echo(f"problem {problem.name}: {len(problem.agents)} agents, {len(problem.communication)} communication edges")
+    click.echo(f"problem {problem.name}: {len(problem.agents)} agents, "
+               f"{len(problem.communication)} communication edges")
     for n, c in enumerate(an.clusters):
         click.echo(f"cluster C{n + 1}: {{{', '.join(c)}}}")
     edges = ", ".join(f"C{u + 1} -> C{v + 1}" for u, v in sorted(an.cluster_graph.edges)) or "none"
     click.echo(f"cluster-induced graph G': {edges}")
     click.echo(f"k = {an.k}")
+    click.echo(f"per agent: N^C communication neighbours, N^T task neighbours, N^{an.k}-hop agents 2 to {an.k} hops"
+               " away, estimated in task = N^T minus N^C, observes = the agents whose state it estimates")
+
+    def agent_set(ids) -> str:
+        return "{" + ", ".join(ids) + "}"
+
     for i in an.agents:
-        click.echo(f"agent {i}: N^C = {{{', '.join(an.comm_neighbors[i])}}}  N^T = {{{', '.join(an.task_neighbors[i])}}}"
-                   f"  N^{an.k}-hop = {{{', '.join(an.khop_neighbors[i])}}}"
-                   + (f"  estimates: {{{', '.join(an.estimates[i])}}}" if an.estimates[i] != an.khop_neighbors[i] else "")
-                   + (f"  estimated in task: {{{', '.join(an.estimated_in_task[i])}}}" if an.estimated_in_task[i] else ""))
+        click.echo(f"agent {i}: N^C = {agent_set(an.comm_neighbors[i])}  N^T = {agent_set(an.task_neighbors[i])}"
+                   f"  N^{an.k}-hop = {agent_set(an.khop_neighbors[i])}"
+                   f"  estimated in task = {agent_set(an.estimated_in_task[i])}"
+                   f"  observes = {agent_set(an.estimates[i])}")
     for r, c in an.observers.items():
-        click.echo(f"estimated agent {r}: estimators {{{', '.join(c.estimators)}}}, lambda_min(M_{r}) = {c.lambda_min:.6g}")
+        click.echo(f"estimated agent {r}: estimators {agent_set(c.estimators)}, lambda_min(M_{r}) = {c.lambda_min:.6g}")
 
 
-def _print_assumptions(checks) -> None:
+def _when(time: float | None, t_end: float | None) -> str:
+    """`` at t = ...`` of a check's deciding time, saying so when it lies beyond the simulated horizon."""
+    if time is None:
+        return ""
+    if t_end is not None and time > t_end:
+        return f" at t = {time:.4g} (asymptotic: beyond the horizon t_end = {t_end:g}, the check covers t -> inf)"
+    return f" at t = {time:.4g}"
+
+
+def _print_assumptions(checks, t_end: float | None = None) -> None:
     for c in checks:
         mark = {True: "ok  ", False: "FAIL", None: "assumed"}[c.holds]
-        extra = ""
-        if c.margin is not None:
-            extra += f" [margin {c.margin:.4g}"
-            extra += f" at t = {c.time:.4g}]" if c.time is not None else "]"
+        extra = f" [margin {c.margin:.4g}{_when(c.time, t_end)}]" if c.margin is not None else ""
         click.echo(f"  Assumption {c.number} {mark} {c.title}: {c.detail}{extra}")
 
 
@@ -130,7 +143,8 @@ def design_cmd(spec: str, as_json: bool, plot_dir: str | None) -> None:
         from .design import _HINTS
 
         click.echo(f"Assumption {c.number} fails: {c.title}: {c.detail}"
-                   + (f" (margin {c.margin:.4g} at t = {c.time:.4g})" if c.margin is not None and c.time is not None else "")
+                   + (f" (margin {c.margin:.4g}{_when(c.time, problem.simulation.t_end)})"
+                      if c.margin is not None and c.time is not None else "")
                    + (f"; hint: {_HINTS[c.number]}" if c.number in _HINTS else ""), err=True)
         sys.exit(EXIT_ASSUMPTION)
 
@@ -138,21 +152,23 @@ def design_cmd(spec: str, as_json: bool, plot_dir: str | None) -> None:
 def _print_design(d) -> None:
     click.echo(f"smooth min eta = {d.smoothness:g}, observer gain J = {d.gain}")
     for (i, r), f in d.observer_funnels.items():
-        click.echo(f"observer {i} of {r}: rho(t) = ({f.rho0:.4g} - {f.rho_inf:.4g}) exp(-{f.decay:g} t) + {f.rho_inf:.4g}"
+        click.echo(f"observer {i} of {r}: rho(t) = ({f.rho0:.4g} - {f.rho_inf:.4g}) exp(-{f.decay:g} t)"
+                   f" + {f.rho_inf:.4g}"
                    f"   (max |xi(0)| = {f.initial_consensus_error:.4g})")
     for r, b in d.error_bounds.items():
         click.echo(f"error bound delta_{r}: {float(b.value(0.0)):.4g} at t = 0 -> {float(b.value(1e9)):.4g}")
     for a, td in d.tasks.items():
         click.echo(f"task of agent {a}: {td.formula_text}")
         click.echo(f"  rho_max = {td.rho_max:.4g} (rho_opt = {td.rho_opt:.4g}), t* = {td.t_star:g}, window = "
-                   f"[{td.window[0]:g}, {td.window[1]:g}], margin r = {td.margin:.4g}, rho_hat(0) = {td.initial_robustness:.4g}")
+                   f"[{td.window[0]:g}, {td.window[1]:g}], margin r = {td.margin:.4g}, "
+                   f"rho_hat(0) = {td.initial_robustness:.4g}")
         for c in td.conjuncts:
             est = f"estimated ({', '.join(c.estimated_agents)})" if c.estimated else "communicated"
             click.echo(f"  [{c.index + 1}] {c.text}: {est}; gamma = ({c.funnel.gamma0:.4g} - {c.funnel.gamma_inf:.4g}) "
                        f"exp(-{c.funnel.decay:.4g} t) + {c.funnel.gamma_inf:.4g}; rho^t {c.tightening.kind}, "
                        f"worst delta in window {c.worst_delta:.4g}, worst rho^t in window {c.worst_tightening:.4g}")
     click.echo("assumptions:")
-    _print_assumptions(d.assumptions)
+    _print_assumptions(d.assumptions, d.problem.simulation.t_end)
 
 
 @main.command()
@@ -234,8 +250,12 @@ def simulate(spec, backend, out_dir, t_end, dt, seed, save_every, method, profil
     if result.violation:
         click.echo(result.violation["message"], err=True)
     for tv in ver.tasks:
-        click.echo(f"  task of agent {tv.agent}: {'satisfied' if tv.satisfied else 'NOT satisfied'}"
-                   + (f", min robustness {tv.min_robustness:.4g}" if tv.min_robustness is not None else f" ({tv.reason})"))
+        if tv.min_robustness is None:
+            outcome = f"NOT satisfied ({tv.reason})" if tv.reached else str(tv.reason)
+            click.echo(f"  task of agent {tv.agent}: {outcome}")
+        else:
+            click.echo(f"  task of agent {tv.agent}: {'satisfied' if tv.satisfied else 'NOT satisfied'}, "
+                       f"min robustness {tv.min_robustness:.4g}")
     click.echo(f"wrote {traj} and {rep}")
     sys.exit(0 if result.ok else EXIT_FAILED)
 

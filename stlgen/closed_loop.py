@@ -42,7 +42,7 @@ def stacked_rhs(laws: SystemLaws) -> ca.Function:
             for r in an.estimates[i]:
                 inp = an.estimator_inputs[(i, r)]
                 own.append(xhat(i, r))
-                peers += [xhat(l, r) for l in inp.peers]
+                peers += [xhat(j, r) for j in inp.peers]
                 relays += [x(r) for _l in inp.relays]
             out = al.observer.function(t, ca.vertcat(*own), ca.vertcat(*peers) if peers else ca.SX(0, 1),
                                        ca.vertcat(*relays) if relays else ca.SX(0, 1), al.observer_params)
@@ -174,11 +174,17 @@ def check_step_size(laws: SystemLaws, dt: float, *, max_states: int = 3000, warn
         stiffness, limit = (float(np.max(np.abs(eig))) if eig.size else 0.0), float(rk4_stability_limit(eig))
     check = StepSizeCheck(stiffness, limit, obs, obs_limit, dt)
     if warn and not check.ok:
-        warnings.warn(
-            f"dt = {dt:g} exceeds RK4's stability limit: {limit:.3g} for the closed-loop Jacobian at t = 0 "
-            f"(stiffness {check.stiffness:.3g} 1/s), {obs_limit:.3g} for the observers on their floor "
-            f"(stiffness {obs:.3g} 1/s); suggested dt <= {check.suggested_dt:.3g}", stacklevel=2)
+        warnings.warn(step_size_message(check), stacklevel=2)
     return check
+
+
+def step_size_message(check: StepSizeCheck) -> str | None:
+    """The step-size warning of ``stlgen simulate`` and ``stlgen montecarlo``, or None when ``check.ok``."""
+    if check.ok:
+        return None
+    return (f"dt = {check.dt:g} exceeds RK4's stability limit: {check.limit:.3g} for the closed-loop Jacobian at "
+            f"t = 0 (stiffness {check.stiffness:.3g} 1/s), {check.observer_limit:.3g} for the observers on their floor "
+            f"(stiffness {check.observer_stiffness:.3g} 1/s); suggested dt <= {check.suggested_dt:.3g}")
 
 
 def casadi_rk4(laws: SystemLaws, dt: float, steps: int) -> ca.Function:

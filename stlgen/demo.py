@@ -52,10 +52,11 @@ def run_demo(out_dir: str | Path, *, spec: str | Path | None = None, echo=print)
          f"{result.wall_time_s * 1e3:.1f} ms ({result.wall_time_s / max(result.steps_done, 1) * 1e6:.2f} us/step)")
     if result.violation:
         echo("  " + result.violation["message"])
-    echo(f"observer: max ||x~||/delta = {ver.observer_max_ratio:.4f} ({'< 1, bound held' if ver.observer_ok else 'VIOLATED'})")
+    held = "< 1, bound held" if ver.observer_ok else "VIOLATED"
+    echo(f"observer: max ||x~||/delta = {ver.observer_max_ratio:.4f} ({held})")
     for tv in ver.tasks:
         if tv.min_robustness is None:
-            echo(f"task of agent {tv.agent}: NOT satisfied ({tv.reason})")
+            echo(f"task of agent {tv.agent}: " + (f"NOT satisfied ({tv.reason})" if tv.reached else str(tv.reason)))
             continue
         conj = ", ".join(f"{c.min_robustness:.3f}{'*' if c.estimated else ''}" for c in tv.conjuncts)
         echo(f"task of agent {tv.agent}: {'satisfied' if tv.satisfied else 'NOT satisfied'}, robustness "
@@ -63,6 +64,7 @@ def run_demo(out_dir: str | Path, *, spec: str | Path | None = None, echo=print)
              f"{conj}")
     echo("  (* = conjunct uses estimated states)")
     echo("timings: " + ", ".join(f"{k} {v:.3f} s" for k, v in tm.stages.items()))
-    echo(f"wrote {out / 'report.json'}, {out / 'trajectory.npz'}, {len(figs)} figures, generated C in {out / 'generated'}")
+    echo(f"wrote {out / 'report.json'}, {out / 'trajectory.npz'}, {len(figs)} figures, "
+         f"generated C in {out / 'generated'}")
     (out / "timings.json").write_text(json.dumps(tm.stages, indent=2) + "\n")
     return ver.satisfied

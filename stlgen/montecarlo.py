@@ -296,7 +296,8 @@ def _summary(rows, tasks, *, runs, base_seed, vary_initial, meta) -> dict:
                            "reason": r.get("violation")} for r in sorted(rejected, key=lambda r: r["run"])],
         "base_seed": base_seed,
         "vary_initial": vary_initial,
-        "all_satisfied": len(rows) == runs and bool(simulated) and satisfied == len(simulated),
+        # a rejected draw is a run that did not satisfy its tasks (it broke an assumption and never ran)
+        "all_satisfied": len(rows) == runs and not rejected and bool(simulated) and satisfied == len(simulated),
     }
 
 
@@ -370,7 +371,8 @@ def _local(job: _Job, seeds, jobs: int | None, progress):
 def _require_dask():
     """dask.distributed's Client and as_completed, imported lazily (an optional dependency)."""
     try:
-        from distributed import Client, as_completed as dask_completed
+        from distributed import Client
+        from distributed import as_completed as dask_completed
     except ImportError as exc:
         raise DaskMissingError(
             "a dask scheduler was given but dask.distributed is not installed: pip install 'stlgen[dask]' "
@@ -405,8 +407,8 @@ def run_montecarlo(spec, *, runs: int, jobs: int | None = None, out_dir, base_se
                    progress: bool | None = None) -> dict:
     """Run ``runs`` closed-loop simulations of the spec file ``spec``; write ``runs.csv``, ``summary.json``,
     ``histogram.png`` (and ``runs/run_<k>.json`` with the drawn initial values when ``vary_initial > 0``) into
-    ``out_dir``; return the summary (``all_satisfied``: every simulated run satisfied every task, no run failed
-    to run; rejected draws are counted apart, they are outside the theorem's hypotheses).
+    ``out_dir``; return the summary (``all_satisfied``: every draw was simulated and satisfied every task; a
+    draw rejected because it breaks an assumption, outside the theorem's hypotheses, makes it False).
 
     ``jobs``: local worker processes (default: CPU count; 1 runs in this process). ``scheduler``: a
     dask.distributed scheduler address (or cluster / Client) instead of local processes. ``dt``, ``t_end``:
@@ -428,6 +430,7 @@ def run_montecarlo(spec, *, runs: int, jobs: int | None = None, out_dir, base_se
     problem = load_spec_text(text, str(spec_path))
     tm = Timings()
     comp = compile_problem(problem, timings=tm, profile=profile, cache_dir=cache_dir)
+    _warn_step_size(comp.laws, problem.simulation.dt if dt is None else dt)
     tasks = [t.agent for t in problem.tasks]
     seeds = [run_seed(base_seed, k) for k in range(runs)]
     if jobs is None:
@@ -467,18 +470,30 @@ def run_montecarlo(spec, *, runs: int, jobs: int | None = None, out_dir, base_se
 
     rate = summary["satisfaction_rate"]
     echo(f"montecarlo {problem.name}: {runs} runs in {elapsed:.2f} s ({summary['backend']}), "
-         f"{summary['satisfied']}/{summary['simulated']} satisfied"
+         + (f"{summary['satisfied']}/{summary['simulated']} satisfied" if not summary["rejected"] else
+            f"{summary['satisfied']}/{runs} draws satisfied, {summary['rejected']} rejected (an assumption fails,"
+            f" not run), {summary['satisfied']}/{summary['simulated']} simulated runs satisfied")
          + (f" ({100 * rate:.1f} %)" if rate is not None else "")
-         + (f", {summary['rejected']} draws rejected" if summary["rejected"] else "")
          + (f", {summary['errors']} errors" if summary["errors"] else ""))
     echo("  per task: " + ", ".join(f"{a} {100 * r:.1f} %" if r is not None else f"{a} -"
                                     for a, r in summary["task_satisfaction_rate"].items()))
+    for f in summary["rejected_runs"][:3]:
+        echo(f"  run {f['run']} (seed {f['seed']}): rejected: {f['reason']}")
     for f in summary["failing_runs"][:5]:
         echo(f"  run {f['run']} (seed {f['seed']}): {f['status']}: {f['reason']}")
     if len(summary["failing_runs"]) > 5:
         echo(f"  ... {len(summary['failing_runs']) - 5} more failing runs in summary.json")
     echo(f"wrote {out / 'runs.csv'}, {out / 'summary.json'}, {out / 'histogram.png'}")
     return summary
+
+
+def _warn_step_size(laws, dt: float) -> None:
+    """The step-size warning ``stlgen simulate`` prints, on stderr (:func:`stlgen.closed_loop.check_step_size`)."""
+    from .closed_loop import check_step_size, step_size_message
+
+    message = step_size_message(check_step_size(laws, dt, warn=False))
+    if message:
+        print(f"warning: {message}", file=sys.stderr)
 
 
 def replay(spec, record: Mapping | str | os.PathLike, *, dt: float | None = None, t_end: float | None = None,

@@ -29,6 +29,13 @@ class TaskVerdict:
     satisfied: bool
     conjuncts: tuple[ConjunctVerdict, ...]
     reason: str | None = None
+    #: the run's stop reason (t, agent, kind, value, message) when the run stopped before the window ended
+    stopped_by: dict | None = None
+
+    @property
+    def reached(self) -> bool:
+        """False when the run stopped (a funnel was violated) before the task's window was over."""
+        return self.stopped_by is None
 
 
 @dataclass(frozen=True)
@@ -51,6 +58,7 @@ class Verification:
                     "t_min": tv.t_min,
                     "satisfied": tv.satisfied,
                     "reason": tv.reason,
+                    "reached": tv.reached,
                     "conjuncts": [
                         {"predicate": c.predicate, "min_robustness": c.min_robustness, "t_min": c.t_min,
                          "estimated": c.estimated}
@@ -78,8 +86,11 @@ def verify(design: Design, result: SimulationResult) -> Verification:
         try:
             ev = semantics.evaluate(task.formula, result.t, result.x)
         except ValueError as exc:
-            verdicts.append(TaskVerdict(task.agent, text, semantics.stl.window(task.formula), None, None, False, (),
-                                        reason=str(exc)))
+            window = semantics.stl.window(task.formula)
+            stopped = _stopped_before(window, result)
+            reason = _not_reached(window, stopped) if stopped else str(exc)
+            verdicts.append(TaskVerdict(task.agent, text, window, None, None, False, (), reason=reason,
+                                        stopped_by=stopped))
             continue
         conj = tuple(ConjunctVerdict(c.predicate, float(c.min_robustness), float(c.t_min),
                                      bool(estimated.get(c.predicate, False))) for c in ev.conjuncts)
@@ -93,3 +104,20 @@ def verify(design: Design, result: SimulationResult) -> Verification:
     satisfied = result.ok and observer_ok and all(v.satisfied for v in verdicts)
     return Verification(satisfied=satisfied, tasks=tuple(verdicts), observer_max_ratio=worst,
                         observer_worst=worst_key, observer_ok=observer_ok, run_ok=result.ok)
+
+
+def _stopped_before(window: tuple[float, float], result: SimulationResult) -> dict | None:
+    """The run's violation if the run stopped before ``window`` ended (so the task was never decided), else None."""
+    if result.ok:
+        return None
+    stop = result.violation or {"t": float(result.t[-1]) if result.t.size else 0.0, "agent": None,
+                                "kind": result.status, "value": None,
+                                "message": f"simulation stopped with status {result.status}"}
+    return stop if float(stop["t"]) < window[1] else None
+
+
+def _not_reached(window: tuple[float, float], stop: dict) -> str:
+    """A task the run never reached: say so, and point to the violation (its message names time, agent, kind
+    and value, see :func:`stlgen.simulate.describe_violation`)."""
+    when = "began" if float(stop["t"]) < window[0] else "ended"
+    return f"not reached: the run stopped before the window [{window[0]:g}, {window[1]:g}] {when} ({stop['message']})"

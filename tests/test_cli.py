@@ -7,7 +7,6 @@ import sys
 
 import numpy as np
 import pytest
-
 from helpers import EXAMPLE, ROOT
 
 
@@ -29,7 +28,12 @@ def test_check_reports_the_case_study_analysis():
     out = proc.stdout
     assert "cluster C1: {1, 2, 3}" in out and "cluster C2: {4, 5}" in out
     assert "k = 3" in out
-    assert "agent 2: N^C = {1, 2, 3}  N^T = {2, 3, 4, 5}  N^3-hop = {4, 5}" in out
+    assert "agent 2: N^C = {1, 2, 3}  N^T = {2, 3, 4, 5}  N^3-hop = {4, 5}  estimated in task = {4, 5}" in out
+    # every agent line carries the same labels, empty sets included
+    agent_lines = [line for line in out.splitlines() if line.startswith("agent ")]
+    assert len(agent_lines) == 5
+    assert all("  estimated in task = {" in line and "  observes = {" in line for line in agent_lines)
+    assert "agent 4: N^C = {3, 4, 5}  N^T = {4, 5}  N^3-hop = {1, 2}  estimated in task = {}  observes = {}" in out
     assert "lambda_min(M_5) = 0.267949" in out
     proc = run("check", EXAMPLE, "--json")
     data = json.loads(proc.stdout)
@@ -56,7 +60,8 @@ def test_failed_assumption_is_exit_3_with_its_number(tmp_path):
     proc = run("check", cyc)
     assert proc.returncode == 3 and "Assumption 2" in proc.stderr and "2 \u2192 4 \u2192 2" in proc.stderr
     slow = tmp_path / "slow.yaml"
-    slow.write_text(EXAMPLE.read_text().replace("observer: {decay: 10, floor: 0.02}", "observer: {decay: 0.5, floor: 0.02}"))
+    slow.write_text(EXAMPLE.read_text().replace("observer: {decay: 10, floor: 0.02}",
+                                                "observer: {decay: 0.5, floor: 0.02}"))
     proc = run("design", slow)
     assert proc.returncode == 3
     assert "Assumption 5" in proc.stderr or "Assumption 7" in proc.stderr
@@ -70,7 +75,8 @@ def test_design_json_marks_estimated_conjuncts(tmp_path):
     conj = data["tasks"]["2"]["conjuncts"]
     assert [c["estimated"] for c in conj] == [False, True, True]
     assert conj[1]["worst_tightening"] > 0 and conj[2]["worst_tightening"] > 0
-    assert all(not c["estimated"] and c["worst_tightening"] == 0 for a in "1345" for c in data["tasks"][a]["conjuncts"])
+    assert all(not c["estimated"] and c["worst_tightening"] == 0
+               for a in "1345" for c in data["tasks"][a]["conjuncts"])
     assert all(a["holds"] is not False for a in data["assumptions"])
     assert sorted(p.name for p in (tmp_path / "plots").iterdir()) == [f"design_{a}.png" for a in "12345"]
 
@@ -80,7 +86,8 @@ def test_simulate_writes_trajectory_and_report(tmp_path, cache):
     proc = run("simulate", EXAMPLE, "--out", out, "--t-end", "2.05", env=cache)
     assert proc.returncode == 0, proc.stderr
     rep = json.loads((out / "report.json").read_text())
-    for key in ("backend", "dt", "t_end", "steps", "wall_time_s", "status", "violation", "observer", "satisfied", "tasks"):
+    for key in ("backend", "dt", "t_end", "steps", "wall_time_s", "status", "violation", "observer", "satisfied",
+                "tasks"):
         assert key in rep
     assert rep["status"] == "ok" and rep["violation"] is None and rep["satisfied"] is True
     assert rep["observer"]["max_error_ratio"] < 1
@@ -117,3 +124,46 @@ def test_generate_writes_the_files_atomically(tmp_path):
     names = {p.name for p in out.iterdir()}
     assert {"manifest.json", "zaccherini2025_sim.c", "agent_2.h"} <= names
     assert not [p for p in tmp_path.iterdir() if p.name.startswith(".gen.tmp")]
+
+
+def test_design_says_which_checks_are_asymptotic():
+    proc = run("design", EXAMPLE)
+    assert proc.returncode == 0, proc.stderr
+    lines = [line for line in proc.stdout.splitlines() if "Assumption" in line and "[margin" in line]
+    gamma = [line for line in lines if "Gamma_psi(t) = smooth min" in line]
+    assert len(gamma) == 5
+    # the Gamma_psi check's worst time lies beyond the 2.5 s horizon: it is said to be asymptotic
+    assert all("asymptotic: beyond the horizon t_end = 2.5" in line for line in gamma)
+    for line in lines:
+        t = float(line.rsplit("at t = ", 1)[1].split()[0].rstrip("]"))
+        assert ("asymptotic" in line) == (t > 2.5), line
+
+
+def test_a_task_the_run_never_reached_says_so_and_names_the_violation(tmp_path, cache):
+    out = tmp_path / "stopped"
+    proc = run("simulate", EXAMPLE, "--out", out, "--dt", "0.1", env=cache)
+    assert proc.returncode == 1
+    rep = json.loads((out / "report.json").read_text())
+    v = rep["violation"]
+    assert v["kind"] == "observer" and v["t"] < 1.0
+    task_lines = [line for line in proc.stdout.splitlines() if line.strip().startswith("task of agent")]
+    assert len(task_lines) == 5
+    for line in task_lines:
+        assert "not reached: the run stopped before the window [1, 2] began" in line, line
+        assert v["message"] in line and f"agent {v['agent']}" in line
+        assert "runs past the end" not in line
+    for task in rep["tasks"].values():
+        assert task["reached"] is False and task["reason"].startswith("not reached") and v["message"] in task["reason"]
+
+
+def test_montecarlo_counts_rejected_draws_and_warns_about_the_step(tmp_path, cache):
+    out = tmp_path / "mc"
+    proc = run("montecarlo", EXAMPLE, "--runs", "6", "--jobs", "1", "--vary-initial", "0.5", "--out", out, env=cache)
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["rejected"] > 0 and summary["simulated"] == summary["satisfied"]  # simulated ones all satisfied
+    assert summary["all_satisfied"] is False and proc.returncode == 1
+    assert f"{summary['satisfied']}/6 draws satisfied, {summary['rejected']} rejected" in proc.stdout
+    assert proc.stdout.count(": rejected: Assumption") == min(3, summary["rejected"])
+    proc = run("montecarlo", EXAMPLE, "--runs", "1", "--jobs", "1", "--dt", "0.01", "--t-end", "0.1",
+               "--out", tmp_path / "coarse", env=cache)
+    assert "warning: dt = 0.01 exceeds RK4's stability limit" in proc.stderr

@@ -4,14 +4,13 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from helpers import EXAMPLE
 
 from stlgen.pipeline import compile_problem
 from stlgen.semantics import literal_values
 from stlgen.simulate import run_compiled
 from stlgen.spec import load_spec
 from stlgen.verify import verify
-
-from helpers import EXAMPLE
 
 
 @pytest.fixture(scope="module")
@@ -36,7 +35,7 @@ def test_monitor_matches_rtamt_on_the_simulated_trajectory(run):
     rtamt = pytest.importorskip("rtamt")
     comp, result, ver = run
     dt_s = float(result.t[1] - result.t[0])
-    for task, tv in zip(comp.problem.tasks, ver.tasks):
+    for task, tv in zip(comp.problem.tasks, ver.tasks, strict=True):
         lits = task.formula.body.literals
         spec = rtamt.StlDiscreteTimeSpecification()
         data = {"time": list(range(result.t.size))}
@@ -63,3 +62,21 @@ def test_verify_reports_an_unsatisfied_task(run):
     ver = verify(comp.design, dataclasses.replace(result, x=x))
     bad = {tv.agent: tv for tv in ver.tasks if not tv.satisfied}
     assert "3" in bad and bad["3"].min_robustness < 0 and not ver.satisfied
+
+
+def test_a_task_never_reached_points_to_the_violation(run):
+    comp, _, _ = run
+    result = run_compiled(comp.design, comp.built, dt=0.1)  # too coarse: an observer funnel is left at once
+    assert not result.ok and result.violation["t"] < 1.0
+    ver = verify(comp.design, result)
+    assert not ver.satisfied and not ver.run_ok
+    for tv in ver.tasks:
+        assert not tv.reached and not tv.satisfied and tv.min_robustness is None
+        assert tv.stopped_by == result.violation
+        assert tv.reason.startswith("not reached: the run stopped before the window [1, 2] began")
+        assert result.violation["message"] in tv.reason  # time, agent, kind and value of the violation
+    # a run that ends normally before the window is over is no violation: the window is just not covered
+    short = run_compiled(comp.design, comp.built, t_end=1.5, save_every=100)
+    assert short.ok
+    for tv in verify(comp.design, short).tasks:
+        assert tv.reached and "runs past the end of the trajectory" in tv.reason
