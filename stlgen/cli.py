@@ -16,6 +16,7 @@ from . import __version__
 from .errors import AssumptionError, BuildError, SimulationError, SpecError
 
 EXIT_FAILED, EXIT_SPEC, EXIT_ASSUMPTION, EXIT_BUILD = 1, 2, 3, 4
+_PROFILE_HELP = "compile flags: strict (-O2, IEEE math, the tested one) or fast (-O3 -march=native -ffast-math)"
 
 
 def _fail(exc: Exception) -> None:
@@ -38,6 +39,34 @@ def _load(spec: str):
     from .spec import load_spec
 
     return load_spec(spec)
+
+
+#: what each pipeline stage does, as its progress line says
+_STAGES = {
+    "load": "reading the spec",
+    "check": "analysis: clusters, k, k-hop observers",
+    "design": "design: observer funnels, error bounds, tightenings, control funnels",
+    "laws": "control and observer laws (CasADi)",
+    "generate": "generating C",
+    "build": "compiling C (or reusing the build cache)",
+    "simulate": "simulating",
+    "verify": "verifying the tasks on the true states",
+    "figures": "drawing figures",
+}
+
+
+def _stage(name: str) -> None:
+    """Progress: one line on stderr as each stage starts (stdout stays the result, e.g. JSON)."""
+    if name.startswith("figures: "):
+        click.echo(f"stlgen: drawing {name.split(': ', 1)[1]} ...", err=True)
+    else:
+        click.echo(f"stlgen: {_STAGES.get(name, name)} ...", err=True)
+
+
+def _timings():
+    from .pipeline import Timings
+
+    return Timings(progress=_stage)
 
 
 class _Group(click.Group):
@@ -95,13 +124,14 @@ def _print_assumptions(checks, t_end: float | None = None) -> None:
 
 @main.command()
 @click.argument("spec", type=click.Path(dir_okay=False))
-@click.option("--json", "as_json", is_flag=True, help="print the analysis as JSON")
+@click.option("--json", "as_json", is_flag=True, show_default=True, help="print the analysis as JSON")
 def check(spec: str, as_json: bool) -> None:
     """Parse and analyse SPEC: clusters, k, k-hop sets, lambda_min(M_r), Assumptions 1-3."""
     from .analysis import analyse
 
-    problem = _load(spec)
-    an = analyse(problem)
+    tm = _timings()
+    problem = tm.measure("load", _load, spec)
+    an = tm.measure("check", analyse, problem)
     failed = [c for c in an.assumptions if c.holds is False]
     if as_json:
         click.echo(json.dumps({"problem": problem.name, **an.as_dict()}, indent=2))
@@ -116,18 +146,19 @@ def check(spec: str, as_json: bool) -> None:
 
 @main.command(name="design")
 @click.argument("spec", type=click.Path(dir_okay=False))
-@click.option("--json", "as_json", is_flag=True, help="print the design as JSON")
-@click.option("--plot", "plot_dir", type=click.Path(file_okay=False), default=None,
-              help="draw gamma, rho^t, Gamma and delta per agent into this folder (PNG)")
+@click.option("--json", "as_json", is_flag=True, show_default=True, help="print the design as JSON")
+@click.option("--plot", "plot_dir", type=click.Path(file_okay=False), default=None, show_default="no plots",
+              help="draw gamma, rho^t, Gamma and delta per agent into this folder (PNG and SVG)")
 def design_cmd(spec: str, as_json: bool, plot_dir: str | None) -> None:
     """Design observer funnels, error bounds, tightenings and control funnels; report Assumptions 1-8."""
     from .analysis import analyse, require_assumptions
     from .design import design
 
-    problem = _load(spec)
-    an = analyse(problem)
+    tm = _timings()
+    problem = tm.measure("load", _load, spec)
+    an = tm.measure("check", analyse, problem)
     require_assumptions(an)
-    d = design(problem, an, strict=False)
+    d = tm.measure("design", design, problem, an, strict=False)
     if as_json:
         click.echo(json.dumps({"problem": problem.name, **d.as_dict()}, indent=2))
     else:
@@ -135,7 +166,7 @@ def design_cmd(spec: str, as_json: bool, plot_dir: str | None) -> None:
     if plot_dir:
         from .figures import design_figures
 
-        for p in design_figures(d, plot_dir):
+        for p in tm.measure("figures", design_figures, d, plot_dir, progress=lambda n: _stage(f"figures: {n}")):
             click.echo(f"wrote {p}", err=True)
     failed = [c for c in d.assumptions if c.holds is False]
     if failed:
@@ -173,17 +204,19 @@ def _print_design(d) -> None:
 
 @main.command()
 @click.argument("spec", type=click.Path(dir_okay=False))
-@click.option("--out", "out_dir", type=click.Path(file_okay=False), default=None,
-              help="output folder (default: generated/<name>)")
-@click.option("--update", is_flag=True, help="refresh the checked-in golden files under generated/<name>/")
-@click.option("--embedded/--no-embedded", default=None, help="write the per-agent embedded files (default: N <= 200)")
+@click.option("--out", "out_dir", type=click.Path(file_okay=False), default=None, show_default="generated/<name>",
+              help="output folder")
+@click.option("--update", is_flag=True, show_default=True,
+              help="refresh the checked-in golden files under generated/<name>/")
+@click.option("--embedded/--no-embedded", default=None, show_default="when N <= 200",
+              help="write the per-agent embedded files")
 def generate(spec: str, out_dir: str | None, update: bool, embedded: bool | None) -> None:
     """Generate the C code of SPEC (kernels, per-agent files, simulation, manifest) without compiling it."""
     from .codegen import write
-    from .pipeline import Timings, compile_problem
+    from .pipeline import compile_problem
 
-    problem = _load(spec)
-    tm = Timings()
+    tm = _timings()
+    problem = tm.measure("load", _load, spec)
     comp = compile_problem(problem, timings=tm, do_build=False, embedded=embedded)
     target = Path(out_dir) if out_dir and not update else Path("generated") / comp.code.cname
     write(comp.code, target)
@@ -193,14 +226,16 @@ def generate(spec: str, out_dir: str | None, update: bool, embedded: bool | None
 
 @main.command(name="build")
 @click.argument("spec", type=click.Path(dir_okay=False))
-@click.option("--profile", type=click.Choice(["strict", "fast"]), default="strict")
-@click.option("--cache", "cache_dir", type=click.Path(file_okay=False), default=None)
+@click.option("--profile", type=click.Choice(["strict", "fast"]), default="strict", show_default=True,
+              help=_PROFILE_HELP)
+@click.option("--cache", "cache_dir", type=click.Path(file_okay=False), default=None,
+              show_default="$STLGEN_CACHE, else ~/.cache/stlgen", help="build cache folder")
 def build_cmd(spec: str, profile: str, cache_dir: str | None) -> None:
     """Generate and compile SPEC's simulation; print the cache path and timings."""
-    from .pipeline import Timings, compile_problem
+    from .pipeline import compile_problem
 
-    problem = _load(spec)
-    tm = Timings()
+    tm = _timings()
+    problem = tm.measure("load", _load, spec)
     comp = compile_problem(problem, timings=tm, profile=profile, cache_dir=cache_dir)
     b = comp.built
     click.echo(f"module {b.module.__name__}")
@@ -210,23 +245,29 @@ def build_cmd(spec: str, profile: str, cache_dir: str | None) -> None:
 
 @main.command()
 @click.argument("spec", type=click.Path(dir_okay=False))
-@click.option("--backend", type=click.Choice(["c", "reference"]), default="c")
-@click.option("--out", "out_dir", type=click.Path(file_okay=False), required=True)
-@click.option("--t-end", type=float, default=None)
-@click.option("--dt", type=float, default=None)
-@click.option("--seed", type=int, default=None)
-@click.option("--save-every", type=int, default=None)
-@click.option("--method", type=click.Choice(["rk4", "rk2", "euler"]), default=None)
-@click.option("--profile", type=click.Choice(["strict", "fast"]), default="strict")
+@click.option("--backend", type=click.Choice(["c", "reference"]), default="c", show_default=True,
+              help="c: the compiled loop; reference: the independent sympy/numpy simulation (slow)")
+@click.option("--out", "out_dir", type=click.Path(file_okay=False), required=True, show_default=True,
+              help="folder for trajectory.npz and report.json")
+@click.option("--t-end", type=float, default=None, show_default="spec's simulation.t_end",
+              help="simulated horizon in seconds")
+@click.option("--dt", type=float, default=None, show_default="spec's simulation.dt", help="fixed step size in seconds")
+@click.option("--seed", type=int, default=None, show_default="spec's disturbance.seed", help="disturbance seed")
+@click.option("--save-every", type=int, default=None, show_default="spec's simulation.save_every",
+              help="keep every n-th step in trajectory.npz")
+@click.option("--method", type=click.Choice(["rk4", "rk2", "euler"]), default=None,
+              show_default="spec's simulation.method", help="fixed-step integrator")
+@click.option("--profile", type=click.Choice(["strict", "fast"]), default="strict", show_default=True,
+              help=_PROFILE_HELP)
 def simulate(spec, backend, out_dir, t_end, dt, seed, save_every, method, profile) -> None:
     """Simulate SPEC with the compiled C loop or the independent reference; write trajectory.npz, report.json."""
     from .closed_loop import check_step_size
-    from .pipeline import Timings, compile_problem
+    from .pipeline import compile_problem
     from .simulate import run_compiled, save
     from .verify import verify
 
-    problem = _load(spec)
-    tm = Timings()
+    tm = _timings()
+    problem = tm.measure("load", _load, spec)
     comp = compile_problem(problem, timings=tm, do_build=(backend == "c"), profile=profile)
     step = dt if dt is not None else problem.simulation.dt
     with warnings.catch_warnings(record=True) as caught:
@@ -241,7 +282,7 @@ def simulate(spec, backend, out_dir, t_end, dt, seed, save_every, method, profil
         from .reference import run_reference
 
         result = tm.measure("simulate", run_reference, comp.design, progress=True, **kwargs)
-    ver = verify(comp.design, result)
+    ver = tm.measure("verify", verify, comp.design, result)
     report = {**result.report(), **ver.as_dict(), "timings_s": tm.stages,
               "step_size_guard": guard.as_dict()}
     traj, rep = save(result, out_dir, report)
@@ -261,29 +302,36 @@ def simulate(spec, backend, out_dir, t_end, dt, seed, save_every, method, profil
 
 
 @main.command()
-@click.option("--out", "out_dir", type=click.Path(file_okay=False), default="stlgen-demo")
+@click.option("--out", "out_dir", type=click.Path(file_okay=False), default="stlgen-demo", show_default=True,
+              help="folder for the report, trajectory, figures and generated C")
 @click.option("--spec", type=click.Path(dir_okay=False), default=None,
+              show_default="the paper's case study, examples/zaccherini2025.yaml",
               help="run another spec instead of the paper's case study")
 def demo(out_dir: str, spec: str | None) -> None:
     """The paper's case study end to end: check, design, generate, build, simulate, verify, figures."""
     from .demo import run_demo
 
-    ok = run_demo(out_dir, spec=spec, echo=click.echo)
+    ok = run_demo(out_dir, spec=spec, echo=click.echo, progress=_stage)
     sys.exit(0 if ok else EXIT_FAILED)
 
 
 @main.command()
 @click.argument("spec", type=click.Path(dir_okay=False))
-@click.option("--runs", type=int, default=100)
-@click.option("--jobs", type=int, default=None, help="local worker processes (default: CPU count)")
-@click.option("--out", "out_dir", type=click.Path(file_okay=False), required=True)
-@click.option("--seed", type=int, default=0, help="base seed; run k uses a seed derived from it and k")
-@click.option("--vary-initial", type=float, default=0.0,
+@click.option("--runs", type=int, default=100, show_default=True, help="number of simulations")
+@click.option("--jobs", type=int, default=None, show_default="CPU count", help="local worker processes")
+@click.option("--out", "out_dir", type=click.Path(file_okay=False), required=True, show_default=True,
+              help="folder for runs.csv, summary.json and histogram.png")
+@click.option("--seed", type=int, default=0, show_default=True,
+              help="base seed; run k uses a seed derived from it and k")
+@click.option("--vary-initial", type=float, default=0.0, show_default=True,
               help="also perturb initial states and estimates by up to this much (each draw re-checked)")
-@click.option("--scheduler", default=None, help="dask.distributed scheduler address (default: local processes)")
-@click.option("--t-end", type=float, default=None)
-@click.option("--dt", type=float, default=None)
-@click.option("--profile", type=click.Choice(["strict", "fast"]), default="strict")
+@click.option("--scheduler", default=None, show_default="local processes",
+              help="dask.distributed scheduler address")
+@click.option("--t-end", type=float, default=None, show_default="spec's simulation.t_end",
+              help="simulated horizon in seconds")
+@click.option("--dt", type=float, default=None, show_default="spec's simulation.dt", help="fixed step size in seconds")
+@click.option("--profile", type=click.Choice(["strict", "fast"]), default="strict", show_default=True,
+              help=_PROFILE_HELP)
 def montecarlo(spec, runs, jobs, out_dir, seed, vary_initial, scheduler, t_end, dt, profile) -> None:
     """Monte Carlo over disturbance seeds (and optionally initial states): CSV, satisfaction rates, histogram."""
     from .montecarlo import run_montecarlo
@@ -295,11 +343,14 @@ def montecarlo(spec, runs, jobs, out_dir, seed, vary_initial, scheduler, t_end, 
 
 @main.command()
 @click.argument("kind", type=click.Choice(["chain", "ring", "grid"]))
-@click.option("--agents", type=int, required=True)
-@click.option("--out", "out_file", type=click.Path(dir_okay=False), required=True)
-@click.option("--hops", type=int, default=2, help="task neighbours up to this many communication hops away")
-@click.option("--heterogeneous/--homogeneous", default=False)
-@click.option("--seed", type=int, default=0)
+@click.option("--agents", type=int, required=True, show_default=True, help="number of agents N")
+@click.option("--out", "out_file", type=click.Path(dir_okay=False), required=True, show_default=True,
+              help="YAML file to write")
+@click.option("--hops", type=int, default=2, show_default=True,
+              help="task neighbours up to this many communication hops away")
+@click.option("--heterogeneous/--homogeneous", default=False, show_default=True,
+              help="mix in integrator, damped linear and 3-D models, or only the paper's model")
+@click.option("--seed", type=int, default=0, show_default=True, help="seed of the targets and initial states")
 def scenario(kind, agents, out_file, hops, heterogeneous, seed) -> None:
     """Write a scalable scenario spec (YAML) for benchmarks and tests."""
     from .scenarios import write_scenario

@@ -6,6 +6,7 @@ import json
 import time
 from importlib import resources
 from pathlib import Path
+from typing import Callable
 
 from .codegen import write
 from .pipeline import Timings, compile_problem
@@ -21,15 +22,17 @@ def example_path() -> Path:
     return Path(str(resources.files("stlgen.examples").joinpath("zaccherini2025.yaml")))
 
 
-def run_demo(out_dir: str | Path, *, spec: str | Path | None = None, echo=print) -> bool:
-    """Run the whole pipeline; True iff every task is satisfied and the observer bound held."""
+def run_demo(out_dir: str | Path, *, spec: str | Path | None = None, echo=print,
+             progress: Callable[[str], None] | None = None) -> bool:
+    """Run the whole pipeline; True iff every task is satisfied and the observer bound held. ``progress`` is told
+    each stage's name as it starts, then ``figures: <name>`` for each figure."""
     from .closed_loop import check_step_size
     from .figures import funnel_figures, paper_figures
     from .spec import load_spec
 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    tm = Timings()
+    tm = Timings(progress=progress)
     spec_path = Path(spec) if spec is not None else example_path()
     problem = tm.measure("load", load_spec, spec_path)
     comp = compile_problem(problem, timings=tm)
@@ -42,8 +45,9 @@ def run_demo(out_dir: str | Path, *, spec: str | Path | None = None, echo=print)
               "step_size_guard": guard.as_dict()}
     save(result, out, report)
     start = time.perf_counter()
-    figs = paper_figures(comp.design, result, ver, out / "figures")
-    figs += funnel_figures(comp.design, result, out / "figures")
+    figure_progress = None if progress is None else (lambda name: progress(f"figures: {name}"))
+    figs = paper_figures(comp.design, result, ver, out / "figures", progress=figure_progress)
+    figs += funnel_figures(comp.design, result, out / "figures", progress=figure_progress)
     tm.stages["figures"] = time.perf_counter() - start
 
     echo(f"stlgen demo: {problem.name} ({len(problem.agents)} agents, k = {comp.analysis.k}, "

@@ -26,7 +26,7 @@ import re
 import tempfile
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Mapping, Sequence
+from typing import Callable, Mapping, Sequence
 
 import numpy as np
 
@@ -400,6 +400,11 @@ def _save(fig, path: Path) -> Path:
     return path
 
 
+def _tell(progress: Callable[[str], None] | None, name: str) -> None:
+    if progress is not None:
+        progress(name)
+
+
 def _save_both(fig, out: Path, stem: str) -> list[Path]:
     return [_save(fig, out / f"{stem}.png"), _save(fig, out / f"{stem}.pdf")]
 
@@ -522,11 +527,13 @@ def _draw_true(ax, s: TrueRobustnessSeries, result, verdict=None) -> None:
     ax.legend(fontsize=7, loc="lower right")
 
 
-def paper_figures(design: Design, result, verification, out_dir, focus: str | None = None) -> list[Path]:
+def paper_figures(design: Design, result, verification, out_dir, focus: str | None = None,
+                  progress: Callable[[str], None] | None = None) -> list[Path]:
     """Fig. 2 of the paper for any spec: ``fig_a_trajectories``, ``fig_b_estimation_errors``,
     ``fig_c_estimated_robustness``, ``fig_d_true_robustness`` and the 2 x 2 ``fig2``, each as PNG and PDF.
 
-    ``focus`` (default :func:`focus_agent`) is the agent shown in (b)-(d) and whose estimates (a) draws."""
+    ``focus`` (default :func:`focus_agent`) is the agent shown in (b)-(d) and whose estimates (a) draws;
+    ``progress`` is told each figure's name before it is drawn."""
     out = Path(out_dir)
     focus = focus_agent(design) if focus is None else str(focus)
     if design.problem.task_of(focus) is None:
@@ -545,9 +552,11 @@ def paper_figures(design: Design, result, verification, out_dir, focus: str | No
         ("fig_c_estimated_robustness", SIZE_PANEL, lambda ax: _draw_estimated(ax, sc, result)),
         ("fig_d_true_robustness", SIZE_PANEL, lambda ax: _draw_true(ax, sd, result, verdict)),
     ):
+        _tell(progress, stem)
         fig = _new_figure(size)
         draw(fig.add_subplot(1, 1, 1))
         paths += _save_both(fig, out, stem)
+    _tell(progress, "fig2")
     fig = _new_figure(SIZE_FIG2)
     axes = fig.subplots(2, 2)
     _draw_trajectories(axes[0, 0], design, sa)
@@ -562,13 +571,14 @@ def paper_figures(design: Design, result, verification, out_dir, focus: str | No
     return paths
 
 
-def funnel_figures(design: Design, result, out_dir) -> list[Path]:
+def funnel_figures(design: Design, result, out_dir, progress: Callable[[str], None] | None = None) -> list[Path]:
     """One figure per tasked agent, ``funnel_<agent>.png``: rho_hat^psi(t) inside its funnel
     (rho^max - Gamma_psi(t), rho^max), and below it e^psi(t) in (-1, 0)."""
     out = Path(out_dir)
     names = _safe_names(list(design.tasks))
     paths = []
     for agent in design.tasks:
+        _tell(progress, f"funnel_{names[agent]}")
         s = funnel_series(design, result, agent)
         fig = _new_figure(SIZE_FUNNEL)
         top, bottom = fig.subplots(2, 1, sharex=True, height_ratios=[2, 1])
@@ -599,13 +609,14 @@ def funnel_figures(design: Design, result, out_dir) -> list[Path]:
     return paths
 
 
-def design_figures(design: Design, out_dir) -> list[Path]:
+def design_figures(design: Design, out_dir, progress: Callable[[str], None] | None = None) -> list[Path]:
     """One figure per tasked agent, ``design_<agent>.png``, over [0, t_end]: per conjunct gamma_j(t), rho^t_j(t) and
     Gamma_j(t) = gamma_j - rho^t_j (with Gamma_psi), and below it delta_r(t) of the agents the task estimates."""
     out = Path(out_dir)
     names = _safe_names(list(design.tasks))
     paths = []
     for agent in design.tasks:
+        _tell(progress, f"design_{names[agent]}")
         s = design_series(design, agent)
         fig = _new_figure(SIZE_DESIGN, left=0.09, right=0.7, top=0.92)
         top, bottom = fig.subplots(2, 1, sharex=True, height_ratios=[3, 2])

@@ -5,6 +5,7 @@ from __future__ import annotations
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Callable
 
 from .analysis import Analysis, analyse
 from .build import BuiltModule, build
@@ -16,11 +17,15 @@ from .model import Problem
 
 @dataclass
 class Timings:
-    """Seconds per stage, in the order they ran."""
+    """Seconds per stage, in the order they ran; ``progress`` (if given) is told the name of each stage as it
+    starts (the command line prints it, so a long stage is never silent)."""
 
     stages: dict = field(default_factory=dict)
+    progress: Callable[[str], None] | None = None
 
     def measure(self, name, fn, *args, **kwargs):
+        if self.progress is not None:
+            self.progress(name)
         start = time.perf_counter()
         value = fn(*args, **kwargs)
         self.stages[name] = self.stages.get(name, 0.0) + time.perf_counter() - start

@@ -79,6 +79,8 @@ def test_design_json_marks_estimated_conjuncts(tmp_path):
                for a in "1345" for c in data["tasks"][a]["conjuncts"])
     assert all(a["holds"] is not False for a in data["assumptions"])
     assert sorted(p.name for p in (tmp_path / "plots").iterdir()) == [f"design_{a}.png" for a in "12345"]
+    # progress on stderr, figure by figure
+    assert [f"stlgen: drawing design_{a} ..." in proc.stderr for a in "12345"] == [True] * 5
 
 
 def test_simulate_writes_trajectory_and_report(tmp_path, cache):
@@ -167,3 +169,45 @@ def test_montecarlo_counts_rejected_draws_and_warns_about_the_step(tmp_path, cac
     proc = run("montecarlo", EXAMPLE, "--runs", "1", "--jobs", "1", "--dt", "0.01", "--t-end", "0.1",
                "--out", tmp_path / "coarse", env=cache)
     assert "warning: dt = 0.01 exceeds RK4's stability limit" in proc.stderr
+
+
+def _commands(command, path=()):
+    """Every command of the click tree under ``command``, with its path of names (groups included)."""
+    import click
+
+    yield path, command
+    if isinstance(command, click.Group):
+        for name, sub in command.commands.items():
+            yield from _commands(sub, (*path, name))
+
+
+def test_every_option_of_every_command_has_help_and_shows_its_default():
+    import click
+
+    from stlgen.cli import main
+
+    commands = list(_commands(main))
+    assert {p[-1] for p, _ in commands if p} >= {"check", "design", "generate", "build", "simulate", "demo",
+                                                 "montecarlo", "scenario"}
+    missing = []
+    for path, command in commands:
+        for param in command.params:
+            if not isinstance(param, click.Option) or param.name in ("help", "version"):
+                continue
+            where = f"stlgen {' '.join(path)} {param.opts[0]}"
+            if not (param.help and param.help.strip()) or "\n" in param.help.strip():
+                missing.append(f"{where}: no one-line help")
+            if not param.show_default:
+                missing.append(f"{where}: show_default not set")
+        if path and not (command.help or "").strip():
+            missing.append(f"stlgen {' '.join(path)}: no command help")
+    assert not missing, "\n".join(missing)
+
+
+def test_commands_report_progress_on_stderr(tmp_path, cache):
+    proc = run("build", EXAMPLE, env=cache)
+    assert proc.returncode == 0, proc.stderr
+    stages = [line for line in proc.stderr.splitlines() if line.startswith("stlgen: ")]
+    assert stages[0] == "stlgen: reading the spec ..."
+    assert "stlgen: compiling C (or reusing the build cache) ..." in stages
+    assert proc.stdout.startswith("module ")  # the result stays on stdout
