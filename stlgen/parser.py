@@ -59,7 +59,19 @@ CONSTANTS: dict[str, float] = {"pi": math.pi}
 #: functions of vectors, only in formulas
 VECTOR_FUNCTIONS = ("norm", "dot")
 
-_FRAGMENT = "outside the paper's fragment (eqs. (non-temporal formula), (temporal formula))"
+#: the paper's fragment (Section 2.1, eqs. (non-temporal formula), (temporal formula)), as error messages name it
+_FRAGMENT = "the supported fragment (G, F, F\u2218G over conjunctions)"
+#: operators of full STL (and of past-time STL) that the fragment does not have, by their usual spellings
+_INFIX_OPERATORS = {
+    "U": "until", "until": "until", "R": "release", "release": "release", "W": "weak until", "S": "since",
+    "since": "since", "implies": "implication", "iff": "equivalence", "xor": "exclusive or",
+}
+_PREFIX_OPERATORS = {
+    "X": "next", "next": "next", "H": "historically", "historically": "historically", "O": "once", "once": "once",
+    "Y": "previous", "previous": "previous", "P": "once (past eventually)",
+}
+_SYMBOL_OPERATORS = (("<->", "equivalence"), ("<=>", "equivalence"), ("->", "implication"), ("=>", "implication"))
+_PREFIX_BEFORE = re.compile(r"(?<![\w.\[\]'\"])([A-Za-z]+)\s*(\[\s*[-+]?[\d.eE+-]*\s*)?$")
 _TEMPORAL_RULES = ("always", "eventually")
 
 
@@ -115,16 +127,44 @@ def _syntax_error(text: str, err: UnexpectedInput, what: str, start: str) -> Spe
         expected = _describe_terminals(err.expected or (), start)
     else:  # pragma: no cover - lark has no other kinds
         found, expected = "input", ""
+    inside = _TEMPORAL_INSIDE.search(text) if start == "formula_text" else None
+    if inside is not None and inside.start(2) <= _error_position(err, len(text)):
+        # a temporal operator after a connective: the grammar reads it as a name, the real cause is the fragment
+        return SpecError(
+            f"{what}: {_short(text)!r}: {inside.group(2)}[...] after {inside.group(1)!r} (column {inside.start(2) + 1})"
+            f" is not in {_FRAGMENT}: a temporal operator may only stand at the front of the task, as G[a,b] psi,"
+            " F[a,b] psi or F[a,b] G[c,d] psi"
+        )
     where = f" at column {column}" if isinstance(column, int) and column > 0 else ""
     msg = f"{what}: cannot parse {_short(text)!r}: unexpected {found}{where}"
     if expected:
         msg += f" (expected {expected})"
-    if start == "formula_text" and _TEMPORAL_INSIDE.search(text):
-        msg += (
-            "; a temporal operator may only stand at the front of the task, as G[a,b] psi, F[a,b] psi or"
-            f" F[a,b] G[c,d] psi ({_FRAGMENT})"
-        )
     return SpecError(msg)
+
+
+def _error_position(err: UnexpectedInput, end: int) -> int:
+    """The offset in the text at which lark gave up (the offending token's start, else the end of the text)."""
+    if isinstance(err, UnexpectedToken) and err.token.type != "$END":
+        return err.token.start_pos
+    pos = getattr(err, "pos_in_stream", None)
+    return pos if isinstance(pos, int) and 0 <= pos <= end else end
+
+
+def _unsupported_operator(text: str, err: UnexpectedInput) -> str | None:
+    """The STL operator outside the fragment that made the parse fail (until, release, next, implication, ...),
+    read from the text at and just before the error position; None if the error is of another kind."""
+    pos = _error_position(err, len(text))
+    word = re.match(r"[A-Za-z]+", text[pos:])
+    if word and word.group(0) in _INFIX_OPERATORS:
+        return _INFIX_OPERATORS[word.group(0)]
+    for start in (pos, pos - 1, pos - 2):  # "->" fails on its '>', "<->" on its '<' or '-'
+        for symbol, name in _SYMBOL_OPERATORS:
+            if start >= 0 and text.startswith(symbol, start):
+                return name
+    before = _PREFIX_BEFORE.search(text[:pos])
+    if before and before.group(1) in _PREFIX_OPERATORS:
+        return _PREFIX_OPERATORS[before.group(1)]
+    return None
 
 
 def _parse(text: object, start: str, what: str) -> Tree:
@@ -135,6 +175,12 @@ def _parse(text: object, start: str, what: str) -> Tree:
     try:
         return _lark().parse(text, start=start)
     except UnexpectedInput as err:
+        operator = _unsupported_operator(text, err) if start == "formula_text" else None
+        if operator is not None:
+            raise SpecError(
+                f"{what}: {_short(text)!r}: {operator} is not in {_FRAGMENT}; a task is G[a,b] psi, F[a,b] psi or"
+                " F[a,b] G[c,d] psi, psi a conjunction of predicates and negated predicates"
+            ) from None
         raise _syntax_error(text, err, what, start) from None
     except LarkError as err:  # pragma: no cover - defensive: any other lark failure is still a spec error
         raise SpecError(f"{what}: cannot parse {_short(text)!r}: {err}") from None
@@ -345,8 +391,8 @@ class _FormulaBuilder:
             return stl.EventuallyAlways(a, b, c, d, body)
         if isinstance(inner, Tree) and inner.data in _TEMPORAL_RULES:
             raise self.fail(
-                f"{_temporal_name(inner)}[...] directly inside {op}[{a:g},{b:g}]: the only nesting of temporal"
-                f" operators is F[a,b] G[c,d] ({_FRAGMENT})"
+                f"{op}\u2218{_temporal_name(inner)} ({_temporal_name(inner)}[...] directly inside {op}[{a:g},{b:g}])"
+                f" is not in {_FRAGMENT}: the only nesting of temporal operators is F[a,b] G[c,d]"
             )
         body = self.conjunction(inner, outer=f"{op}[{a:g},{b:g}]")
         return stl.Always(a, b, body) if op == "G" else stl.Eventually(a, b, body)
@@ -364,20 +410,20 @@ class _FormulaBuilder:
         if kind == "conjunction":
             if negated:
                 raise self.fail(
-                    f"negation of the conjunction {_short(_source(self.text, node))!r}: only a predicate may be negated"
-                    f" ({_FRAGMENT})"
+                    f"negation of the conjunction {_short(_source(self.text, node))!r} is not in {_FRAGMENT}: only a"
+                    " predicate may be negated"
                 )
             for child in node.children:
                 self._collect(child, False, out, outer)
         elif kind == "negation":
             self._collect(node.children[0], not negated, out, outer)
         elif kind == "disjunction":
-            raise self.fail(f"disjunction in {_short(_source(self.text, node))!r} is {_FRAGMENT}")
+            raise self.fail(f"disjunction (in {_short(_source(self.text, node))!r}) is not in {_FRAGMENT}")
         elif kind in _TEMPORAL_RULES:
             where = f" inside {outer}" if outer else ""
             raise self.fail(
-                f"temporal operator {_temporal_name(node)}[...]{where}: temporal operators may only stand at the front"
-                f" of the task, as G[a,b] psi, F[a,b] psi or F[a,b] G[c,d] psi ({_FRAGMENT})"
+                f"temporal operator {_temporal_name(node)}[...]{where} is not in {_FRAGMENT}: temporal operators may"
+                " only stand at the front of the task, as G[a,b] psi, F[a,b] psi or F[a,b] G[c,d] psi"
             )
         elif kind == "comparison":
             form, flip = self.predicates.form(node)

@@ -56,7 +56,8 @@ def _eval(text, **values):
 @pytest.mark.parametrize(
     "text, expected",
     [
-        ("p1 + 2*p2 + 0.6*atan(p1) + 0.3*tanh(0.8*p2)", 0.7 + 2 * -1.3 + 0.6 * np.arctan(0.7) + 0.3 * np.tanh(0.8 * -1.3)),
+        ("p1 + 2*p2 + 0.6*atan(p1) + 0.3*tanh(0.8*p2)",
+         0.7 + 2 * -1.3 + 0.6 * np.arctan(0.7) + 0.3 * np.tanh(0.8 * -1.3)),
         (
             "3*p1 + 4*p2 + 0.5*sin(0.7*p1 + 0.2*p2) + 0.4*atan(0.5*p2)",
             3 * 0.7 + 4 * -1.3 + 0.5 * np.sin(0.7 * 0.7 + 0.2 * -1.3) + 0.4 * np.arctan(0.5 * -1.3),
@@ -379,3 +380,48 @@ def test_deeply_nested_text(agents):
 def test_not_a_string(agents):
     with pytest.raises(SpecError, match="expected a string"):
         parse_formula(42, agents, "1")  # type: ignore[arg-type]
+
+
+@pytest.mark.parametrize(
+    "text, operator",
+    [
+        ("G[0,1] (norm(x[1]) <= 1 U[0,1] x[1][0] <= 0)", "until"),
+        ("norm(x[1]) <= 1 U x[1][0] <= 0", "until"),
+        ("G[0,1] x[1][0] <= 1 until[0,2] x[1][1] <= 0", "until"),
+        ("G[0,1] (x[1][0] <= 1 R[0,2] x[1][1] <= 0)", "release"),
+        ("G[0,1] x[1][0] <= 1 S[0,2] x[1][1] <= 0", "since"),
+        ("G[0,1] x[1][0] <= 1 -> x[1][1] <= 0", "implication"),
+        ("G[0,1] (x[1][0] <= 1 => x[1][1] <= 0)", "implication"),
+        ("G[0,1] x[1][0] <= 1 implies x[1][1] <= 0", "implication"),
+        ("G[0,1] (x[1][0] <= 1 <-> x[1][1] <= 0)", "equivalence"),
+        ("X[0,1] x[1][0] <= 1", "next"),
+        ("G[0,1] next x[1][0] <= 1", "next"),
+        ("H[0,1] x[1][0] <= 1", "historically"),
+        ("G[0,1] once[0,1] x[1][0] <= 1", "once"),
+    ],
+)
+def test_operators_outside_the_fragment_are_named(agents, text, operator):
+    with pytest.raises(SpecError) as err:
+        parse_formula(text, agents, "1")
+    msg = str(err.value)
+    assert f"{operator} is not in the supported fragment (G, F, F\u2218G over conjunctions)" in msg
+    assert "expected" not in msg and "cannot parse" not in msg  # no token list
+
+
+@pytest.mark.parametrize(
+    "text, needle",
+    [
+        ("G[0,1] x[1][0] <= 0 & F[0,1] x[1][1] <= 0", "F[...] after '&' (column 23) is not in the supported fragment"),
+        ("G[0,1] F[1,2] x[1][0] <= 1", "G\u2218F (F[...] directly inside G[0,1]) is not in the supported fragment"),
+        ("G[0,1] x[1][0] <= 1 | x[1][1] <= 0", "disjunction (in 'x[1][0] <= 1 | x[1][1] <= 0') is not in the"),
+    ],
+)
+def test_nesting_and_disjunction_name_the_fragment(agents, text, needle):
+    with pytest.raises(SpecError) as err:
+        parse_formula(text, agents, "1")
+    assert needle in str(err.value) and "expected" not in str(err.value)
+
+
+def test_plain_syntax_errors_keep_the_token_list(agents):
+    with pytest.raises(SpecError, match=r"cannot parse .* unexpected end of text .* \(expected .*a number"):
+        parse_formula("G[0,1] x[1][0] <=", agents, "1")
