@@ -103,7 +103,7 @@ def one(n: int, kind: str, horizon: float, ref_steps: int, peer_steps: int) -> d
             out["casadi_s_per_step"] = (time.perf_counter() - t0) / peer_steps
             out["casadi_over_compiled"] = out["casadi_s_per_step"] / out["compiled_s_per_step"]
         else:
-            out["casadi_skipped"] = "one SX function for all agents is out of reach at this N (see DESIGN.md)"
+            out["casadi_skipped"] = "one SX function for all agents is out of reach at this N (see docs/numerics.md)"
     self_rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
     child_rss = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
     out["peak_rss_mb"] = self_rss / 1024

@@ -57,8 +57,8 @@ communication: [[1, 2], [1, 3], [2, 3], [3, 4], [4, 5]]
 # by default (design: observer_scope: task) stlgen runs the observers of agents 4 and 5 only, by all their 3-hop
 # estimators (1, 2 for agent 4; 1, 2, 3 for agent 5), which the consensus couples; `observer_scope: all` runs all
 # ten. Each estimate starts 0.5 away from the truth (in a different direction). The observer's initial
-# funnel rho_r^i(0) is set from these (Assumption 8). The k-hop PPSO's gain is 1/rho: with rho(0) much larger than
-# ~1.5 at decay 10 no double-precision run can follow the funnel (DESIGN.md, "Observer speed"), so initial
+# funnel rho_r^i(0) is set from these (Assumption 9). The k-hop PPSO's gain is 1/rho: at decay 10 a run follows
+# rho(0) = 3.9 (estimates 1.0 off) but not 5.9 (1.5 off), see docs/numerics.md, "Observer speed", so initial
 # estimates that start far from the truth need a slower observer.
 initial_estimates:
   default: own
@@ -78,7 +78,8 @@ initial_estimates:
 # each integration step (hold: null), so they depend on dt.
 disturbance: {kind: uniform, bound: 6, seed: 1, hold: null}
 
-# Fig. 2 shows t in [0, 2.5]. The closed loop is stiff: fixed-step RK4 needs dt <= 3e-4 (DESIGN.md).
+# Fig. 2 shows t in [0, 2.5]. The closed loop is stiff: fixed-step RK4 passes at dt = 2e-4 and leaves an observer
+# funnel at 2.5e-4 (docs/numerics.md, "Step size").
 simulation: {t_end: 2.5, dt: 1.0e-4, save_every: 10, method: rk4}
 
 design:

@@ -179,7 +179,7 @@ def analyse(problem: Problem) -> Analysis:
                 pass
     k = max(hops.values()) if hops else 1
 
-    # N_i^{k-hop}: agents at communication distance 2..k (DESIGN.md: the shortest-distance reading); the BFS stops
+    # N_i^{k-hop}: agents at communication distance 2..k (docs/numerics.md: shortest distances); the BFS stops
     # at depth k, so the cost is N times the size of a k-neighbourhood, not N^2.
     khop = {}
     for i in agents:

@@ -156,7 +156,7 @@ def observer_floor_stiffness(design) -> float:
 
 
 def check_step_size(laws: SystemLaws, dt: float, *, max_states: int = 3000, warn: bool = True) -> StepSizeCheck:
-    """Step-size guard (DESIGN.md, "Step size"): eigenvalues of the closed-loop Jacobian at t = 0 against RK4's
+    """Step-size guard (docs/numerics.md, "Step size"): eigenvalues of the closed-loop Jacobian at t = 0 against RK4's
     stability region, and the observer's stiffness on its floor (the funnels narrow with time, so t = 0 alone
     is optimistic). Above ``max_states`` states only the observer part is checked (stiffness at t = 0 is NaN).
     """

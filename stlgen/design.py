@@ -346,7 +346,7 @@ def _observer_design(problem: Problem, analysis: Analysis):
         )
     # Numerical feasibility (not one of the paper's assumptions): the PPSO corrects at most about
     # lambda_max(M_r) J(e) eps(e) / rho per unit time; with |e| kept below 0.99 that must beat the funnel's own
-    # shrinking l (rho0 - rho_inf) at t = 0, or no double-precision run can follow it (DESIGN.md, observer speed).
+    # shrinking l (rho0 - rho_inf) at t = 0, or no double-precision run can follow it (docs/numerics.md).
     speed_ratio, speed_pair = math.inf, None
     e_max = 0.99
     j_eps = math.log(2.0 / (1.0 - e_max**2)) * math.log((1.0 + e_max) / (1.0 - e_max))
@@ -539,7 +539,7 @@ def _task_design(problem, analysis, task, bounds, grid, explicit: TaskDesign):
         if math.isfinite(rho_opt):
             rho_max = problem.design.rho_max_fraction * rho_opt
             if rho_max <= need:
-                # raise rho^max toward rho^opt (DESIGN.md: rho^max > rho(0) can fail)
+                # raise rho^max toward rho^opt (docs/numerics.md: rho^max > rho(0) can fail)
                 rho_max = need + 0.5 * (rho_opt - need) if need < rho_opt else rho_opt
         else:
             rho_max = need + max(1.0, abs(need))
@@ -588,7 +588,7 @@ def _task_design(problem, analysis, task, bounds, grid, explicit: TaskDesign):
 
         decay = decay_for(g0)
         # gamma_j must stay above rho^t_j (+ ln(p)/eta) at every t, also while delta saturates the tightening
-        # (DESIGN.md, "Tightening beyond the radius"): widen gamma0 (the decay follows) until it does.
+        # (docs/numerics.md, "Tightening beyond the radius"): widen gamma0 (the decay follows) until it does.
         if given is None or given.gamma0 is None:
             for _ in range(80):
                 if not math.isfinite(decay):

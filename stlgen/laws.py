@@ -138,7 +138,7 @@ def observer_parameters(design: Design, i: str) -> np.ndarray:
 
 
 def observer_gain(e, gain: str):
-    """J(e): the paper's printed ln(2/(1-e^2)) or the derivative of eps, 2/(1-e^2) (DESIGN.md, "Observer gain")."""
+    """J(e): the paper's printed ln(2/(1-e^2)) or the derivative of eps, 2/(1-e^2) (docs/numerics.md)."""
     if gain == "derivative":
         return 2.0 / (1.0 - e * e)
     return ca.log(2.0 / (1.0 - e * e))

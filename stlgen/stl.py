@@ -23,7 +23,7 @@ import casadi as ca
 from .errors import SpecError
 
 #: guard added under the square root of non-squared norms, sqrt(v.v + NORM_GUARD**2): the gradient of
-#: ||v|| does not exist at v = 0 (DESIGN.md, "Norm predicates"). The guarded value is never larger than the
+#: ||v|| does not exist at v = 0 (docs/numerics.md, "Norm predicates"). The guarded value is never larger than the
 #: exact norm plus NORM_GUARD, so the robustness is conservative by at most 1e-9.
 NORM_GUARD = 1e-9
 
@@ -275,7 +275,7 @@ def window(formula: Formula) -> tuple[float, float]:
 # Symbolic robustness (CasADi)
 # ----------------------------------------------------------------------------------------------------------
 def guarded_norm(v: ca.SX) -> ca.SX:
-    """sqrt(v.v + NORM_GUARD^2): a norm with a gradient everywhere (DESIGN.md, "Norm predicates")."""
+    """sqrt(v.v + NORM_GUARD^2): a norm with a gradient everywhere (docs/numerics.md, "Norm predicates")."""
     return ca.sqrt(ca.dot(v, v) + NORM_GUARD**2)
 
 

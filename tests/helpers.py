@@ -58,7 +58,7 @@ def initial_estimates(agents, khop, scale=0.5):
 
 
 def case_study(scale=0.5, **changes) -> Problem:
-    """The paper's case study through the Python API (graph per DESIGN.md: 1-2, 1-3, 2-3, 3-4, 4-5)."""
+    """The paper's case study through the Python API (graph per docs/numerics.md: 1-2, 1-3, 2-3, 3-4, 4-5)."""
     from stlgen.analysis import analyse
 
     agents = tuple(paper_agent(a, X0[a]) for a in "12345")
