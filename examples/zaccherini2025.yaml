@@ -89,4 +89,4 @@ design:
   observer: {decay: 10, floor: 0.02}
   # control funnels gamma(t) (eq. (prescribed performance on the tasks)) are auto-tuned; to fix them, e.g.
   # tasks:
-  #   2: {rho_max: 10, t_star: 1, margin: 0.5, conjuncts: [{gamma0: 200, gamma_inf: 9, decay: 4}, {}, {}]}
+  #   2: {rho_max: 10, t_star: 1, margin: 0.5, conjuncts: [{gamma0: 200, gamma_inf: 5, decay: 5}, {}, {}]}

@@ -405,7 +405,9 @@ def predicate(expression: ca.SX, states: Mapping[str, ca.SX], text: str | None =
               lipschitz: float | None = None, optimum: float | None = None) -> Predicate:
     """``expression >= 0`` for any CasADi expression of agents' state symbols (``states``: agent id -> the symbol
     the expression uses for that agent's state). Only the agents whose symbols appear are involved. ``lipschitz``
-    bounds ||dP/dx_j|| (needed when a task estimates one of them, Assumption 4); ``optimum`` is rho^opt if known.
+    bounds ||dP/dx_j|| (needed when a task estimates one of them, Assumption 5); ``optimum`` is rho^opt if known.
+    ``text`` names the predicate in reports (default: the expression); it reads ``text >= 0`` unless it has its
+    own comparison.
     """
     expr = ca.SX(expression)
     if expr.numel() != 1:
@@ -419,7 +421,10 @@ def predicate(expression: ca.SX, states: Mapping[str, ca.SX], text: str | None =
         extra = ", ".join(sorted(str(s) for s in used - allowed))
         raise SpecError(f"predicate {text or expr} uses symbols that are no agent's state: {extra}")
     function = ca.Function("predicate", [states[a] for a in agents], [expr])
-    return Predicate(General(agents, function, text or str(expr), lipschitz, optimum))
+    shown = text or str(expr)
+    if not any(op in shown for op in ("<", ">")):
+        shown = f"{shown} >= 0"
+    return Predicate(General(agents, function, shown, lipschitz, optimum))
 
 
 def always(a: float, b: float, *literals: Literal) -> Always:
