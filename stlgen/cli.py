@@ -148,7 +148,7 @@ def check(spec: str, as_json: bool) -> None:
 @click.argument("spec", type=click.Path(dir_okay=False))
 @click.option("--json", "as_json", is_flag=True, show_default=True, help="print the design as JSON")
 @click.option("--plot", "plot_dir", type=click.Path(file_okay=False), default=None, show_default="no plots",
-              help="draw gamma, rho^t, Gamma and delta per agent into this folder (PNG and SVG)")
+              help="draw gamma, rho^t, Gamma and delta per agent into this folder (PNG and PDF)")
 def design_cmd(spec: str, as_json: bool, plot_dir: str | None) -> None:
     """Design observer funnels, error bounds, tightenings and control funnels; report Assumptions 1-8."""
     from .analysis import analyse, require_assumptions

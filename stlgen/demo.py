@@ -27,7 +27,7 @@ def run_demo(out_dir: str | Path, *, spec: str | Path | None = None, echo=print,
     """Run the whole pipeline; True iff every task is satisfied and the observer bound held. ``progress`` is told
     each stage's name as it starts, then ``figures: <name>`` for each figure."""
     from .closed_loop import check_step_size
-    from .figures import funnel_figures, paper_figures
+    from .figures import closed_loop_figures, funnel_figures, paper_figures
     from .spec import load_spec
 
     out = Path(out_dir)
@@ -47,6 +47,7 @@ def run_demo(out_dir: str | Path, *, spec: str | Path | None = None, echo=print,
     start = time.perf_counter()
     figure_progress = None if progress is None else (lambda name: progress(f"figures: {name}"))
     figs = paper_figures(comp.design, result, ver, out / "figures", progress=figure_progress)
+    figs += closed_loop_figures(comp.design, result, out / "figures", progress=figure_progress)
     figs += funnel_figures(comp.design, result, out / "figures", progress=figure_progress)
     tm.stages["figures"] = time.perf_counter() - start
 

@@ -78,7 +78,8 @@ def test_design_json_marks_estimated_conjuncts(tmp_path):
     assert all(not c["estimated"] and c["worst_tightening"] == 0
                for a in "1345" for c in data["tasks"][a]["conjuncts"])
     assert all(a["holds"] is not False for a in data["assumptions"])
-    assert sorted(p.name for p in (tmp_path / "plots").iterdir()) == [f"design_{a}.png" for a in "12345"]
+    assert sorted(p.name for p in (tmp_path / "plots").iterdir()) == [f"design_{a}.{x}" for a in "12345"
+                                                                     for x in ("pdf", "png")]
     # progress on stderr, figure by figure
     assert [f"stlgen: drawing design_{a} ..." in proc.stderr for a in "12345"] == [True] * 5
 

@@ -42,6 +42,7 @@ def drawn(case, tmp_path_factory):
     design, result, ver = case
     out = tmp_path_factory.mktemp("figures")
     paths = figures.paper_figures(design, result, ver, out)
+    paths += figures.closed_loop_figures(design, result, out)
     paths += figures.funnel_figures(design, result, out)
     paths += figures.design_figures(design, out)
     return out, paths
@@ -70,8 +71,9 @@ def test_focus_falls_back_to_the_first_tasked_agent():
 def test_every_file_is_written_and_non_trivial(drawn, case):
     out, paths = drawn
     design, _, _ = case
-    expected = [out / f"{s}.{ext}" for s in PAPER_STEMS for ext in ("png", "pdf")]
-    expected += [out / f"funnel_{a}.png" for a in design.tasks] + [out / f"design_{a}.png" for a in design.tasks]
+    stems = list(PAPER_STEMS) + ["funnel_errors", "observer_ratios"]
+    stems += [f"funnel_{a}" for a in design.tasks] + [f"design_{a}" for a in design.tasks]
+    expected = [out / f"{s}.{ext}" for s in stems for ext in ("png", "pdf")]  # raster and vector
     assert sorted(paths) == sorted(expected)
     for p in expected:
         data = p.read_bytes()
@@ -180,4 +182,110 @@ def test_safe_file_names():
 def test_cli_design_plot(tmp_path):
     res = CliRunner().invoke(cli.main, ["design", str(EXAMPLE), "--plot", str(tmp_path)])
     assert res.exit_code == 0, res.output
-    assert sorted(p.name for p in tmp_path.iterdir()) == [f"design_{a}.png" for a in "12345"]
+    assert sorted(p.name for p in tmp_path.iterdir()) == [f"design_{a}.{x}" for a in "12345" for x in ("pdf", "png")]
+
+
+def test_closed_loop_series_e_and_observer_ratio(case):
+    design, result, _ = case
+    e = figures.funnel_error_series(design, result)
+    assert sorted(e.e) == sorted(design.tasks) and e.stop is None
+    for a, v in e.e.items():
+        assert np.array_equal(v, result.e[a]) and np.all((-1 < v) & (v < 0))
+    agent, margin = e.worst()
+    assert 0 < margin < 0.5 and margin == pytest.approx(min(np.min(np.minimum(v + 1, -v)) for v in e.e.values()))
+    o = figures.observer_ratio_series(design, result)
+    assert sorted(o.ratio) == sorted(result.xhat)
+    for (i, r), ratio in o.ratio.items():  # x_tilde = x_hat - x, from the trajectory itself
+        expected = np.linalg.norm(result.xhat[(i, r)] - result.x[r], axis=1) / result.delta[(i, r)]
+        assert np.allclose(ratio, expected)
+    assert 0.1 < o.maximum() < 1 and o.maximum() == pytest.approx(result.max_error_ratio())
+
+
+@pytest.fixture(scope="module")
+def figure_objects(case, tmp_path_factory):
+    """Every figure object the four entry points draw (save_all captured), by file stem."""
+    from stlgen import plotting
+
+    design, result, ver = case
+    captured = {}
+    original = plotting.save_all
+
+    def keep(fig, out, stem):
+        captured[stem] = fig
+        return original(fig, out, stem)
+
+    out = tmp_path_factory.mktemp("objects")
+    plotting.save_all = keep
+    try:
+        figures.paper_figures(design, result, ver, out)
+        figures.closed_loop_figures(design, result, out)
+        figures.funnel_figures(design, result, out)
+        figures.design_figures(design, out)
+    finally:
+        plotting.save_all = original
+    return captured
+
+
+def test_every_axis_is_labelled_with_a_unit(figure_objects):
+    units = ("[s]", "units of the state", "units of the predicates", "dimensionless")
+    for stem, fig in figure_objects.items():
+        for ax in fig.axes:
+            if ax.get_label() == "<colorbar>":
+                continue
+            assert any(u in ax.get_ylabel() for u in units), (stem, ax.get_ylabel())
+            if ax.get_xlabel():
+                assert any(u in ax.get_xlabel() for u in units), (stem, ax.get_xlabel())
+
+
+def test_the_lower_funnel_edge_is_not_clipped(case, figure_objects):
+    design, result, _ = case
+    for agent in design.tasks:
+        s = figures.funnel_series(design, result, agent)
+        top = figure_objects[f"funnel_{agent}"].axes[0]
+        low, high = top.get_ylim()
+        assert low < s.lower[0] < high and low <= np.min(s.lower) and high >= s.rho_max  # at t = 0 too
+        assert top.child_axes, "the task window is zoomed in an inset"
+    c = figures.estimated_robustness_series(design, result)
+    ax = figure_objects["fig_c_estimated_robustness"].axes[0]
+    assert ax.get_ylim()[0] < c.lower[0]
+
+
+def test_colours_are_sized_to_n_and_target_labels_do_not_collide(tmp_path):
+    from stlgen import plotting
+
+    for n in (5, 9, 20, 40):
+        ids = [str(k + 1) for k in range(n)]
+        colours = plotting.agent_colours(ids)
+        assert len(set(colours.values())) == n  # no two agents share a colour (x_1 and x_9 did)
+    fig = plotting.new_figure((5, 5))
+    ax = fig.add_subplot(1, 1, 1)
+    ax.set_xlim(-5, 5)
+    ax.set_ylim(-5, 5)
+    anchors = [(0.0, 0.0), (0.05, 0.0), (0.0, 0.05), (0.1, 0.1), (2.0, 2.0)]  # four nearly on top of each other
+    plotting.place_labels(ax, [(f"target of {k}", a, "k") for k, a in enumerate(anchors)])
+    renderer = fig.canvas.get_renderer()
+    boxes = [t.get_window_extent(renderer) for t in ax.texts]
+    assert len(boxes) == len(anchors)
+    for k, a in enumerate(boxes):
+        for b in boxes[k + 1:]:
+            assert not a.overlaps(b), (a, b)
+
+
+def test_a_nine_agent_ring_gets_nine_colours_and_merged_target_labels(tmp_path):
+    from stlgen.scenarios import scenario_problem
+
+    problem = scenario_problem("ring", 9)
+    comp = compile_problem(problem, cache_dir=tmp_path / "cache")
+    result = run_compiled(comp.design, comp.built, t_end=0.3, save_every=50)
+    s = figures.trajectory_series(comp.design, result)
+    fig = figures.plot.new_figure(figures.SIZE_TRAJECTORIES)
+    ax = fig.add_subplot(1, 1, 1)
+    colours = figures.plot.agent_colours(comp.design.problem.agent_ids)
+    figures._draw_trajectories(ax, comp.design, s, colours, fig)
+    line_colours = {line.get_color() if isinstance(line.get_color(), str) else tuple(line.get_color())
+                    for line in ax.lines if line.get_label().startswith("$x_")}
+    assert len(line_colours) == 9
+    labels = [t.get_text() for t in ax.texts]
+    centres = {(tuple(c), r) for _a, c, r, _n in s.targets}
+    assert len(labels) == len(centres)  # one label per distinct target disc, naming every agent that shares it
+    assert sum(len(lab.split(", ")) for lab in labels) == len(s.targets)
