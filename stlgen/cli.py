@@ -286,7 +286,10 @@ def simulate(spec, backend, out_dir, t_end, dt, seed, save_every, method, profil
     report = {**result.report(), **ver.as_dict(), "timings_s": tm.stages,
               "step_size_guard": guard.as_dict()}
     traj, rep = save(result, out_dir, report)
-    click.echo(f"{backend}: {result.status}, {result.steps_done} steps in {result.wall_time_s:.3f} s; "
+    v = result.violation
+    value = f"{v['value']:.4g}" if v and isinstance(v["value"], float) else (v or {}).get("value")
+    stop = f" at t = {v['t']:.6g} ({v['kind']}, agent {v['agent']}, value {value})" if v else ""
+    click.echo(f"{backend}: {result.status}{stop}, {result.steps_done} steps in {result.wall_time_s:.3f} s; "
                f"observer max ||x~||/delta = {result.max_error_ratio():.4f}")
     if result.violation:
         click.echo(result.violation["message"], err=True)

@@ -149,6 +149,7 @@ def test_a_task_the_run_never_reached_says_so_and_names_the_violation(tmp_path, 
     rep = json.loads((out / "report.json").read_text())
     v = rep["violation"]
     assert v["kind"] == "observer" and v["t"] < 1.0
+    assert proc.stdout.startswith(f"c: funnel_violation at t = {v['t']:.6g} (observer, agent {v['agent']}, value ")
     task_lines = [line for line in proc.stdout.splitlines() if line.strip().startswith("task of agent")]
     assert len(task_lines) == 5
     for line in task_lines:
