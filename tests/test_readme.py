@@ -151,3 +151,23 @@ def test_the_repository_stands_on_its_own():
     for name in ("README.md", "pyproject.toml"):
         found += [f"{name}: {line}" for line in (ROOT / name).read_text().splitlines() if outside.search(line)]
     assert not found, "\n".join(found)
+
+
+def test_the_api_example_counterexample_stops_as_the_readme_says(tmp_path):
+    """The README's note: with 4 - xa[0]^2 - 0.1 ||xa - xc||^2 the design is accepted and the run stops at
+    t = 1.33 with agent a's funnel left; verify reports both tasks as not reached, quoting the violation."""
+    (code,) = [b for b in blocks("python") if "stl.predicate(" in b]
+    assert "`4 - xa[0]^2 - 0.1 ||xa - xc||^2` instead" in README and "stops at t = 1.33" in README
+    changed = code.replace("9 - xa[0]**2 - 0.05 * ca.sumsqr", "4 - xa[0]**2 - 0.1 * ca.sumsqr")
+    assert changed != code
+    script = tmp_path / "counterexample.py"
+    script.write_text(changed, encoding="utf-8")
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    env.setdefault("STLGEN_CACHE", str(tmp_path / "cache"))
+    proc = subprocess.run([sys.executable, str(script)], capture_output=True, text=True, cwd=tmp_path, env=env)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    lines = proc.stdout.splitlines()
+    assert lines[-1] == "False"
+    for agent in ("a", "c"):
+        (line,) = [x for x in lines if x.startswith(f"{agent} False not reached: the run stopped")]
+        assert "t = 1.33" in line and "funnel of agent a's task violated" in line
