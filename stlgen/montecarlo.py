@@ -371,8 +371,7 @@ def _local(job: _Job, seeds, jobs: int | None, progress):
 def _require_dask():
     """dask.distributed's Client and as_completed, imported lazily (an optional dependency)."""
     try:
-        from distributed import Client
-        from distributed import as_completed as dask_completed
+        from distributed import Client, as_completed as dask_completed
     except ImportError as exc:
         raise DaskMissingError(
             "a dask scheduler was given but dask.distributed is not installed: pip install 'stlgen[dask]' "
