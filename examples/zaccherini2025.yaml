@@ -57,8 +57,8 @@ communication: [[1, 2], [1, 3], [2, 3], [3, 4], [4, 5]]
 # by default (design: observer_scope: task) stlgen runs the observers of agents 4 and 5 only, by all their 3-hop
 # estimators (1, 2 for agent 4; 1, 2, 3 for agent 5), which the consensus couples; `observer_scope: all` runs all
 # ten. Each estimate starts 0.5 away from the truth (in a different direction). The observer's initial
-# funnel rho_r^i(0) is set from these (Assumption 8). The k-hop PPSO's gain is 1/rho: with rho(0) much larger than
-# ~1.5 at decay 10 no double-precision run can follow the funnel (DESIGN.md, "Observer speed"), so initial
+# funnel rho_r^i(0) is set from these (Assumption 9). The k-hop PPSO's gain is 1/rho: at decay 10 a run follows
+# rho(0) = 3.9 (estimates 1.0 off) but not 5.9 (1.5 off), see docs/numerics.md, "Observer speed", so initial
 # estimates that start far from the truth need a slower observer.
 initial_estimates:
   default: own
@@ -88,4 +88,4 @@ design:
   observer: {decay: 10, floor: 0.03}
   # control funnels gamma(t) (eq. (prescribed performance on the tasks)) are auto-tuned; to fix them, e.g.
   # tasks:
-  #   2: {rho_max: 10, t_star: 1, margin: 0.5, conjuncts: [{gamma0: 200, gamma_inf: 9, decay: 4}, {}, {}]}
+  #   2: {rho_max: 10, t_star: 1, margin: 0.5, conjuncts: [{gamma0: 200, gamma_inf: 5, decay: 5}, {}, {}]}

@@ -15,6 +15,7 @@ from . import __version__
 from .errors import AssumptionError, BuildError, SimulationError, SpecError
 
 EXIT_FAILED, EXIT_SPEC, EXIT_ASSUMPTION, EXIT_BUILD = 1, 2, 3, 4
+_PROFILE_HELP = "compile flags: strict (-O2, IEEE math, the tested one) or fast (-O3 -march=native -ffast-math)"
 
 
 def _fail(exc: Exception) -> None:
@@ -58,6 +59,34 @@ def _load(spec: str):
     return load_spec(spec)
 
 
+#: what each pipeline stage does, as its progress line says
+_STAGES = {
+    "load": "reading the spec",
+    "check": "analysis: clusters, k, k-hop observers",
+    "design": "design: observer funnels, error bounds, tightenings, control funnels",
+    "laws": "control and observer laws (CasADi)",
+    "generate": "generating C",
+    "build": "compiling C (or reusing the build cache)",
+    "simulate": "simulating",
+    "verify": "verifying the tasks on the true states",
+    "figures": "drawing figures",
+}
+
+
+def _stage(name: str) -> None:
+    """Progress: one line on stderr as each stage starts (stdout stays the result, e.g. JSON)."""
+    if name.startswith("figures: "):
+        click.echo(f"stlgen: drawing {name.split(': ', 1)[1]} ...", err=True)
+    else:
+        click.echo(f"stlgen: {_STAGES.get(name, name)} ...", err=True)
+
+
+def _timings():
+    from .pipeline import Timings
+
+    return Timings(progress=_stage)
+
+
 class _Group(click.Group):
     def invoke(self, ctx):
         try:
@@ -73,40 +102,54 @@ def main() -> None:
 
 
 def _print_analysis(problem, an) -> None:
-    click.echo(f"problem {problem.name}: {len(problem.agents)} agents, {len(problem.communication)} communication edges")
+    click.echo(f"problem {problem.name}: {len(problem.agents)} agents, "
+               f"{len(problem.communication)} communication edges")
     for n, c in enumerate(an.clusters):
         click.echo(f"cluster C{n + 1}: {{{', '.join(c)}}}")
     edges = ", ".join(f"C{u + 1} -> C{v + 1}" for u, v in sorted(an.cluster_graph.edges)) or "none"
     click.echo(f"cluster-induced graph G': {edges}")
     click.echo(f"k = {an.k}")
+    click.echo(f"per agent: N^C communication neighbours, N^T task neighbours, N^{an.k}-hop agents 2 to {an.k} hops"
+               " away, estimated in task = N^T minus N^C, observes = the agents whose state it estimates")
+
+    def agent_set(ids) -> str:
+        return "{" + ", ".join(ids) + "}"
+
     for i in an.agents:
-        click.echo(f"agent {i}: N^C = {{{', '.join(an.comm_neighbors[i])}}}  N^T = {{{', '.join(an.task_neighbors[i])}}}"
-                   f"  N^{an.k}-hop = {{{', '.join(an.khop_neighbors[i])}}}"
-                   + (f"  estimates: {{{', '.join(an.estimates[i])}}}" if an.estimates[i] != an.khop_neighbors[i] else "")
-                   + (f"  estimated in task: {{{', '.join(an.estimated_in_task[i])}}}" if an.estimated_in_task[i] else ""))
+        click.echo(f"agent {i}: N^C = {agent_set(an.comm_neighbors[i])}  N^T = {agent_set(an.task_neighbors[i])}"
+                   f"  N^{an.k}-hop = {agent_set(an.khop_neighbors[i])}"
+                   f"  estimated in task = {agent_set(an.estimated_in_task[i])}"
+                   f"  observes = {agent_set(an.estimates[i])}")
     for r, c in an.observers.items():
-        click.echo(f"estimated agent {r}: estimators {{{', '.join(c.estimators)}}}, lambda_min(M_{r}) = {c.lambda_min:.6g}")
+        click.echo(f"estimated agent {r}: estimators {agent_set(c.estimators)}, lambda_min(M_{r}) = {c.lambda_min:.6g}")
 
 
-def _print_assumptions(checks) -> None:
+def _when(time: float | None, t_end: float | None) -> str:
+    """`` at t = ...`` of a check's deciding time, saying so when it lies beyond the simulated horizon."""
+    if time is None:
+        return ""
+    if t_end is not None and time > t_end:
+        return f" at t = {time:.4g} (asymptotic: beyond the horizon t_end = {t_end:g}, the check covers t -> inf)"
+    return f" at t = {time:.4g}"
+
+
+def _print_assumptions(checks, t_end: float | None = None) -> None:
     for c in checks:
         mark = {True: "ok  ", False: "FAIL", None: "assumed"}[c.holds]
-        extra = ""
-        if c.margin is not None:
-            extra += f" [margin {c.margin:.4g}"
-            extra += f" at t = {c.time:.4g}]" if c.time is not None else "]"
+        extra = f" [margin {c.margin:.4g}{_when(c.time, t_end)}]" if c.margin is not None else ""
         click.echo(f"  Assumption {c.number} {mark} {c.title}: {c.detail}{extra}")
 
 
 @main.command()
 @click.argument("spec", type=click.Path(dir_okay=False))
-@click.option("--json", "as_json", is_flag=True, help="print the analysis as JSON")
+@click.option("--json", "as_json", is_flag=True, show_default=True, help="print the analysis as JSON")
 def check(spec: str, as_json: bool) -> None:
     """Parse and analyse SPEC: clusters, k, k-hop sets, lambda_min(M_r), Assumptions 1-3."""
     from .analysis import analyse
 
-    problem = _load(spec)
-    an = analyse(problem)
+    tm = _timings()
+    problem = tm.measure("load", _load, spec)
+    an = tm.measure("check", analyse, problem)
     failed = [c for c in an.assumptions if c.holds is False]
     if as_json:
         click.echo(json.dumps({"problem": problem.name, **an.as_dict()}, indent=2))
@@ -121,9 +164,9 @@ def check(spec: str, as_json: bool) -> None:
 
 @main.command(name="design")
 @click.argument("spec", type=click.Path(dir_okay=False))
-@click.option("--json", "as_json", is_flag=True, help="print the design as JSON")
-@click.option("--plot", "plot_dir", type=click.Path(file_okay=False), default=None,
-              help="draw gamma, rho^t, Gamma and delta per agent into this folder (PNG)")
+@click.option("--json", "as_json", is_flag=True, show_default=True, help="print the design as JSON")
+@click.option("--plot", "plot_dir", type=click.Path(file_okay=False), default=None, show_default="no plots",
+              help="draw gamma, rho^t, Gamma and delta per agent into this folder (PNG and PDF)")
 @click.option("--certify-dt/--no-certify-dt", default=True, show_default=True,
               help="build and simulate to find a dt at which the closed loop holds and agrees with dt/2")
 @click.option("--dt-budget", type=float, default=120.0, show_default=True,
@@ -133,10 +176,11 @@ def design_cmd(spec: str, as_json: bool, plot_dir: str | None, certify_dt: bool,
     from .analysis import analyse, require_assumptions
     from .design import design
 
-    problem = _load(spec)
-    an = analyse(problem)
+    tm = _timings()
+    problem = tm.measure("load", _load, spec)
+    an = tm.measure("check", analyse, problem)
     require_assumptions(an)
-    d = design(problem, an, strict=False)
+    d = tm.measure("design", design, problem, an, strict=False)
     step = _step_size_report(problem, d, certify_dt, dt_budget) if d.ok else None
     if as_json:
         extra = {"recommended_dt": step["recommended_dt"], "step_size": step} if step else {}
@@ -149,7 +193,7 @@ def design_cmd(spec: str, as_json: bool, plot_dir: str | None, certify_dt: bool,
     if plot_dir:
         from .figures import design_figures
 
-        for p in design_figures(d, plot_dir):
+        for p in tm.measure("figures", design_figures, d, plot_dir, progress=lambda n: _stage(f"figures: {n}")):
             click.echo(f"wrote {p}", err=True)
     from .design import HINTS, failure_message, root_cause
 
@@ -160,7 +204,7 @@ def design_cmd(spec: str, as_json: bool, plot_dir: str | None, certify_dt: bool,
                    + (f"; hint: {hint}" if hint else ""))
         sys.exit(EXIT_ASSUMPTION)
     if step and step["recommended_dt"] is None and step["certified"]:
-        click.echo(f"no step size was seen to hold: {step['stopped']}", err=True)
+        click.echo(f"design failure: no step size was seen to hold: {step['stopped']}")
         sys.exit(EXIT_FAILED)
 
 
@@ -183,32 +227,36 @@ def _step_size_report(problem, d, certify_dt: bool, budget: float) -> dict:
 def _print_design(d) -> None:
     click.echo(f"smooth min eta = {d.smoothness:g}, observer gain J = {d.gain}")
     for (i, r), f in d.observer_funnels.items():
-        click.echo(f"observer {i} of {r}: rho(t) = ({f.rho0:.4g} - {f.rho_inf:.4g}) exp(-{f.decay:g} t) + {f.rho_inf:.4g}"
+        click.echo(f"observer {i} of {r}: rho(t) = ({f.rho0:.4g} - {f.rho_inf:.4g}) exp(-{f.decay:g} t)"
+                   f" + {f.rho_inf:.4g}"
                    f"   (max |xi(0)| = {f.initial_consensus_error:.4g})")
     for r, b in d.error_bounds.items():
         click.echo(f"error bound delta_{r}: {float(b.value(0.0)):.4g} at t = 0 -> {float(b.value(1e9)):.4g}")
     for a, td in d.tasks.items():
         click.echo(f"task of agent {a}: {td.formula_text}")
         click.echo(f"  rho_max = {td.rho_max:.4g} (rho_opt = {td.rho_opt:.4g}), t* = {td.t_star:g}, window = "
-                   f"[{td.window[0]:g}, {td.window[1]:g}], margin r = {td.margin:.4g}, rho_hat(0) = {td.initial_robustness:.4g}")
+                   f"[{td.window[0]:g}, {td.window[1]:g}], margin r = {td.margin:.4g}, "
+                   f"rho_hat(0) = {td.initial_robustness:.4g}")
         for c in td.conjuncts:
             est = f"estimated ({', '.join(c.estimated_agents)})" if c.estimated else "communicated"
             click.echo(f"  [{c.index + 1}] {c.text}: {est}; gamma = ({c.funnel.gamma0:.4g} - {c.funnel.gamma_inf:.4g}) "
                        f"exp(-{c.funnel.decay:.4g} t) + {c.funnel.gamma_inf:.4g}; rho^t {c.tightening.kind}, "
                        f"worst delta in window {c.worst_delta:.4g}, worst rho^t in window {c.worst_tightening:.4g}")
     click.echo("assumptions:")
-    _print_assumptions(d.assumptions)
+    _print_assumptions(d.assumptions, d.problem.simulation.t_end)
 
 
 @main.command()
 @click.argument("spec", type=click.Path(dir_okay=False))
-@click.option("--out", "out_dir", type=click.Path(file_okay=False), default=None,
-              help="output folder (default: generated/<name>)")
-@click.option("--update", is_flag=True, help="refresh the checked-in golden files under generated/<name>/")
-@click.option("--embedded/--no-embedded", default=None, help="write the per-agent embedded files (default: N <= 200)")
+@click.option("--out", "out_dir", type=click.Path(file_okay=False), default=None, show_default="generated/<name>",
+              help="output folder")
+@click.option("--update", is_flag=True, show_default=True,
+              help="refresh the checked-in golden files under generated/<name>/")
+@click.option("--embedded/--no-embedded", default=None, show_default="when N <= 200",
+              help="write the per-agent embedded files")
 @click.option("--precision", type=click.Choice(["double", "single"]), default="double", show_default=True,
               help="real type of the kernels and agents' files (single: float end to end)")
-@click.option("--firmware", "firmware_dir", type=click.Path(file_okay=False), default=None,
+@click.option("--firmware", "firmware_dir", type=click.Path(file_okay=False), default=None, show_default="none",
               help="also write a Cortex-M4F firmware project (main.c, Makefile, the agents' files) into this folder")
 @click.option("--resources/--no-resources", default=True, show_default=True,
               help="measure flash, RAM and stack per agent with arm-none-eabi-gcc (skipped if it is absent)")
@@ -216,12 +264,12 @@ def generate(spec: str, out_dir: str | None, update: bool, embedded: bool | None
              firmware_dir: str | None, resources: bool) -> None:
     """Generate the C code of SPEC (kernels, per-agent files, simulation, manifest) without compiling it."""
     from .codegen import write
-    from .pipeline import Timings, compile_problem
+    from .pipeline import compile_problem
 
     if update and precision != "double":
         raise SpecError("--update refreshes the golden double-precision files; use --out for single precision")
-    problem = _load(spec)
-    tm = Timings()
+    tm = _timings()
+    problem = tm.measure("load", _load, spec)
     comp = compile_problem(problem, timings=tm, do_build=False, embedded=embedded, precision=precision)
     code = comp.code
     if resources and code.agent_prefixes and not update:
@@ -244,16 +292,18 @@ def generate(spec: str, out_dir: str | None, update: bool, embedded: bool | None
 
 @main.command(name="build")
 @click.argument("spec", type=click.Path(dir_okay=False))
-@click.option("--profile", type=click.Choice(["strict", "fast"]), default="strict")
-@click.option("--cache", "cache_dir", type=click.Path(file_okay=False), default=None)
+@click.option("--profile", type=click.Choice(["strict", "fast"]), default="strict", show_default=True,
+              help=_PROFILE_HELP)
+@click.option("--cache", "cache_dir", type=click.Path(file_okay=False), default=None,
+              show_default="$STLGEN_CACHE, else ~/.cache/stlgen", help="build cache folder")
 @click.option("--precision", type=click.Choice(["double", "single"]), default="double", show_default=True,
               help="real type of the generated code (single builds the deployment harness)")
 def build_cmd(spec: str, profile: str, cache_dir: str | None, precision: str) -> None:
     """Generate and compile SPEC's simulation; print the cache path and timings."""
-    from .pipeline import Timings, compile_problem
+    from .pipeline import compile_problem
 
-    problem = _load(spec)
-    tm = Timings()
+    tm = _timings()
+    problem = tm.measure("load", _load, spec)
     comp = compile_problem(problem, timings=tm, profile=profile, cache_dir=cache_dir, precision=precision)
     b = comp.built
     click.echo(f"module {b.module.__name__}")
@@ -263,16 +313,22 @@ def build_cmd(spec: str, profile: str, cache_dir: str | None, precision: str) ->
 
 @main.command()
 @click.argument("spec", type=click.Path(dir_okay=False))
-@click.option("--backend", type=click.Choice(["c", "reference"]), default="c")
-@click.option("--out", "out_dir", type=click.Path(file_okay=False), required=True)
-@click.option("--t-end", type=float, default=None)
-@click.option("--dt", type=_StepSize(), default=None, show_default=True,
-              help="fixed step in seconds (default: the spec's), or 'auto': the step `stlgen design` recommends, "
-                   "seen to hold at dt and at dt/2")
-@click.option("--seed", type=int, default=None)
-@click.option("--save-every", type=int, default=None)
-@click.option("--method", type=click.Choice(["rk4", "rk2", "euler"]), default=None)
-@click.option("--profile", type=click.Choice(["strict", "fast"]), default="strict")
+@click.option("--backend", type=click.Choice(["c", "reference"]), default="c", show_default=True,
+              help="c: the compiled loop; reference: the independent sympy/numpy simulation (slow)")
+@click.option("--out", "out_dir", type=click.Path(file_okay=False), required=True, show_default=True,
+              help="folder for trajectory.npz and report.json")
+@click.option("--t-end", type=float, default=None, show_default="spec's simulation.t_end",
+              help="simulated horizon in seconds")
+@click.option("--dt", type=_StepSize(), default=None, show_default="spec's simulation.dt",
+              help="fixed step in seconds, or 'auto': the step `stlgen design` recommends, seen to hold at dt and "
+                   "at dt/2")
+@click.option("--seed", type=int, default=None, show_default="spec's disturbance.seed", help="disturbance seed")
+@click.option("--save-every", type=int, default=None, show_default="spec's simulation.save_every",
+              help="keep every n-th step in trajectory.npz")
+@click.option("--method", type=click.Choice(["rk4", "rk2", "euler"]), default=None,
+              show_default="spec's simulation.method", help="fixed-step integrator")
+@click.option("--profile", type=click.Choice(["strict", "fast"]), default="strict", show_default=True,
+              help=_PROFILE_HELP)
 @click.option("--precision", type=click.Choice(["double", "single"]), default="double", show_default=True,
               help="real type of the agents' code (single runs the deployment harness)")
 @click.option("--exchange-period", type=float, default=None, show_default=True,
@@ -285,13 +341,13 @@ def simulate(spec, backend, out_dir, t_end, dt, seed, save_every, method, profil
     """Simulate SPEC with the compiled C loop or the independent reference; write trajectory.npz, report.json."""
     from .certify import resolve_dt
     from .diagnose import classify_violation
-    from .pipeline import Timings, compile_problem
+    from .pipeline import compile_problem
     from .simulate import run_compiled, run_deployment, save
     from .step_size import guard_step_size
     from .verify import verify
 
-    problem = _load(spec)
-    tm = Timings()
+    tm = _timings()
+    problem = tm.measure("load", _load, spec)
     deploy = backend == "c" and (precision == "single" or exchange_period is not None)
     if backend == "reference" and (precision == "single" or exchange_period is not None):
         raise SpecError("--precision single and --exchange-period run the compiled agents: use --backend c")
@@ -326,7 +382,7 @@ def simulate(spec, backend, out_dir, t_end, dt, seed, save_every, method, profil
     if classify:
         verdict = tm.measure("classify", classify_violation, comp.design, result,
                              lambda step: run(step, progress=False), guard_dt=guard.suggested_dt)
-    ver = verify(comp.design, result)
+    ver = tm.measure("verify", verify, comp.design, result)
     report = {**result.report(), **ver.as_dict(), "timings_s": tm.stages, "step_size_guard": guard.as_dict(),
               "step_size": cert.as_dict() if cert else None, "classification": verdict.as_dict() if verdict else None}
     if deploy and precision == "single":
@@ -336,15 +392,21 @@ def simulate(spec, backend, out_dir, t_end, dt, seed, save_every, method, profil
         click.echo("single vs double (same deployment): " + ", ".join(
             f"{k} {v:.3g}" for k, v in report["deviation_from_double"].items() if isinstance(v, float)))
     traj, rep = save(result, out_dir, report)
-    click.echo(f"{backend}: {result.status}, {result.steps_done} steps of dt = {result.dt:g} in "
+    v = result.violation
+    value = f"{v['value']:.4g}" if v and isinstance(v["value"], float) else (v or {}).get("value")
+    stop = f" at t = {v['t']:.6g} ({v['kind']}, agent {v['agent']}, value {value})" if v else ""
+    click.echo(f"{backend}: {result.status}{stop}, {result.steps_done} steps of dt = {result.dt:g} in "
                f"{result.wall_time_s:.3f} s; observer max ||x~||/delta = {result.max_error_ratio():.4f}"
                + (f"; {verdict.message}" if verdict else ""))
     if result.violation:
         click.echo(result.violation["message"], err=True)
     for tv in ver.tasks:
-        click.echo(f"  task of agent {tv.agent}: {'satisfied' if tv.satisfied else 'NOT satisfied'}"
-                   + (f", min robustness {tv.min_robustness:.4g}" if tv.min_robustness is not None
-                      else f" ({tv.reason})"))
+        if tv.min_robustness is None:
+            outcome = f"NOT satisfied ({tv.reason})" if tv.reached else str(tv.reason)
+            click.echo(f"  task of agent {tv.agent}: {outcome}")
+        else:
+            click.echo(f"  task of agent {tv.agent}: {'satisfied' if tv.satisfied else 'NOT satisfied'}, "
+                       f"min robustness {tv.min_robustness:.4g}")
     click.echo(f"wrote {traj} and {rep}")
     sys.exit(0 if result.ok else EXIT_FAILED)
 
@@ -368,33 +430,40 @@ def _deviation_from_double(problem, result, ver, kwargs, exchange_period, profil
 
 
 @main.command()
-@click.option("--out", "out_dir", type=click.Path(file_okay=False), default="stlgen-demo")
+@click.option("--out", "out_dir", type=click.Path(file_okay=False), default="stlgen-demo", show_default=True,
+              help="folder for the report, trajectory, figures and generated C")
 @click.option("--spec", type=click.Path(dir_okay=False), default=None,
+              show_default="the paper's case study, examples/zaccherini2025.yaml",
               help="run another spec instead of the paper's case study")
 def demo(out_dir: str, spec: str | None) -> None:
     """The paper's case study end to end: check, design, generate, build, simulate, verify, figures."""
     from .demo import run_demo
 
-    ok = run_demo(out_dir, spec=spec, echo=click.echo)
+    ok = run_demo(out_dir, spec=spec, echo=click.echo, progress=_stage)
     sys.exit(0 if ok else EXIT_FAILED)
 
 
 @main.command()
 @click.argument("spec", type=click.Path(dir_okay=False))
-@click.option("--runs", type=int, default=100)
-@click.option("--jobs", type=int, default=None, help="local worker processes (default: CPU count)")
-@click.option("--out", "out_dir", type=click.Path(file_okay=False), required=True)
-@click.option("--seed", type=int, default=0, help="base seed; run k uses a seed derived from it and k")
-@click.option("--vary-initial", type=float, default=0.0,
+@click.option("--runs", type=int, default=100, show_default=True, help="number of simulations")
+@click.option("--jobs", type=int, default=None, show_default="CPU count", help="local worker processes")
+@click.option("--out", "out_dir", type=click.Path(file_okay=False), required=True, show_default=True,
+              help="folder for runs.csv, summary.json and histogram.png")
+@click.option("--seed", type=int, default=0, show_default=True,
+              help="base seed; run k uses a seed derived from it and k")
+@click.option("--vary-initial", type=float, default=0.0, show_default=True,
               help="also perturb initial states and estimates by up to this much (each draw re-checked)")
-@click.option("--scheduler", default=None, help="dask.distributed scheduler address (default: local processes)")
-@click.option("--t-end", type=float, default=None)
-@click.option("--dt", type=float, default=None)
-@click.option("--profile", type=click.Choice(["strict", "fast"]), default="strict")
+@click.option("--scheduler", default=None, show_default="local processes",
+              help="dask.distributed scheduler address")
+@click.option("--t-end", type=float, default=None, show_default="spec's simulation.t_end",
+              help="simulated horizon in seconds")
+@click.option("--dt", type=float, default=None, show_default="spec's simulation.dt", help="fixed step size in seconds")
+@click.option("--profile", type=click.Choice(["strict", "fast"]), default="strict", show_default=True,
+              help=_PROFILE_HELP)
 @click.option("--precision", type=click.Choice(["double", "single"]), default="double", show_default=True,
               help="real type of the agents' code (single runs the deployment harness)")
-@click.option("--exchange-period", type=float, default=None, show_default=True,
-              help="run the deployment with messages exchanged every T s (default: dt in single precision)")
+@click.option("--exchange-period", type=float, default=None, show_default="dt in single precision",
+              help="run the deployment with messages exchanged every T s")
 def montecarlo(spec, runs, jobs, out_dir, seed, vary_initial, scheduler, t_end, dt, profile, precision,
                exchange_period) -> None:
     """Monte Carlo over disturbance seeds (and optionally initial states): CSV, satisfaction rates, histogram."""
@@ -408,11 +477,14 @@ def montecarlo(spec, runs, jobs, out_dir, seed, vary_initial, scheduler, t_end, 
 
 @main.command()
 @click.argument("kind", type=click.Choice(["chain", "ring", "grid"]))
-@click.option("--agents", type=int, required=True)
-@click.option("--out", "out_file", type=click.Path(dir_okay=False), required=True)
-@click.option("--hops", type=int, default=2, help="task neighbours up to this many communication hops away")
-@click.option("--heterogeneous/--homogeneous", default=False)
-@click.option("--seed", type=int, default=0)
+@click.option("--agents", type=int, required=True, show_default=True, help="number of agents N")
+@click.option("--out", "out_file", type=click.Path(dir_okay=False), required=True, show_default=True,
+              help="YAML file to write")
+@click.option("--hops", type=int, default=2, show_default=True,
+              help="task neighbours up to this many communication hops away")
+@click.option("--heterogeneous/--homogeneous", default=False, show_default=True,
+              help="mix in integrator, damped linear and 3-D models, or only the paper's model")
+@click.option("--seed", type=int, default=0, show_default=True, help="seed of the targets and initial states")
 def scenario(kind, agents, out_file, hops, heterogeneous, seed) -> None:
     """Write a scalable scenario spec (YAML) for benchmarks and tests."""
     from .scenarios import write_scenario

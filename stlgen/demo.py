@@ -6,6 +6,7 @@ import json
 import time
 from importlib import resources
 from pathlib import Path
+from typing import Callable
 
 from .codegen import write
 from .pipeline import Timings, compile_problem
@@ -21,16 +22,18 @@ def example_path() -> Path:
     return Path(str(resources.files("stlgen.examples").joinpath("zaccherini2025.yaml")))
 
 
-def run_demo(out_dir: str | Path, *, spec: str | Path | None = None, echo=print) -> bool:
-    """Run the whole pipeline; True iff every task is satisfied and the observer bound held."""
+def run_demo(out_dir: str | Path, *, spec: str | Path | None = None, echo=print,
+             progress: Callable[[str], None] | None = None) -> bool:
+    """Run the whole pipeline; True iff every task is satisfied and the observer bound held. ``progress`` is told
+    each stage's name as it starts, then ``figures: <name>`` for each figure."""
     from .certify import certify_step_size
     from .diagnose import classify_violation
-    from .figures import funnel_figures, paper_figures
+    from .figures import closed_loop_figures, funnel_figures, paper_figures
     from .spec import load_spec
 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    tm = Timings()
+    tm = Timings(progress=progress)
     spec_path = Path(spec) if spec is not None else example_path()
     problem = tm.measure("load", load_spec, spec_path)
     comp = compile_problem(problem, timings=tm)
@@ -46,8 +49,10 @@ def run_demo(out_dir: str | Path, *, spec: str | Path | None = None, echo=print)
               "recommended_dt": cert.recommended_dt, "classification": verdict.as_dict() if verdict else None}
     save(result, out, report)
     start = time.perf_counter()
-    figs = paper_figures(comp.design, result, ver, out / "figures")
-    figs += funnel_figures(comp.design, result, out / "figures")
+    figure_progress = None if progress is None else (lambda name: progress(f"figures: {name}"))
+    figs = paper_figures(comp.design, result, ver, out / "figures", progress=figure_progress)
+    figs += closed_loop_figures(comp.design, result, out / "figures", progress=figure_progress)
+    figs += funnel_figures(comp.design, result, out / "figures", progress=figure_progress)
     tm.stages["figures"] = time.perf_counter() - start
 
     echo(f"stlgen demo: {problem.name} ({len(problem.agents)} agents, k = {comp.analysis.k}, "
@@ -58,11 +63,11 @@ def run_demo(out_dir: str | Path, *, spec: str | Path | None = None, echo=print)
          + (f"; {verdict.message}" if verdict else ""))
     if result.violation:
         echo("  " + result.violation["message"])
-    echo(f"observer: max ||x~||/delta = {ver.observer_max_ratio:.4f} "
-         f"({'< 1, bound held' if ver.observer_ok else 'VIOLATED'})")
+    held = "< 1, bound held" if ver.observer_ok else "VIOLATED"
+    echo(f"observer: max ||x~||/delta = {ver.observer_max_ratio:.4f} ({held})")
     for tv in ver.tasks:
         if tv.min_robustness is None:
-            echo(f"task of agent {tv.agent}: NOT satisfied ({tv.reason})")
+            echo(f"task of agent {tv.agent}: " + (f"NOT satisfied ({tv.reason})" if tv.reached else str(tv.reason)))
             continue
         conj = ", ".join(f"{c.min_robustness:.3f}{'*' if c.estimated else ''}" for c in tv.conjuncts)
         echo(f"task of agent {tv.agent}: {'satisfied' if tv.satisfied else 'NOT satisfied'}, robustness "

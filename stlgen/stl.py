@@ -23,7 +23,7 @@ import casadi as ca
 from .errors import SpecError
 
 #: guard added under the square root of non-squared norms, sqrt(v.v + NORM_GUARD**2): the gradient of
-#: ||v|| does not exist at v = 0 (DESIGN.md, "Norm predicates"). The guarded value is never larger than the
+#: ||v|| does not exist at v = 0 (docs/numerics.md, "Norm predicates"). The guarded value is never larger than the
 #: exact norm plus NORM_GUARD, so the robustness is conservative by at most 1e-9.
 NORM_GUARD = 1e-9
 
@@ -275,7 +275,7 @@ def window(formula: Formula) -> tuple[float, float]:
 # Symbolic robustness (CasADi)
 # ----------------------------------------------------------------------------------------------------------
 def guarded_norm(v: ca.SX) -> ca.SX:
-    """sqrt(v.v + NORM_GUARD^2): a norm with a gradient everywhere (DESIGN.md, "Norm predicates")."""
+    """sqrt(v.v + NORM_GUARD^2): a norm with a gradient everywhere (docs/numerics.md, "Norm predicates")."""
     return ca.sqrt(ca.dot(v, v) + NORM_GUARD**2)
 
 
@@ -405,7 +405,9 @@ def predicate(expression: ca.SX, states: Mapping[str, ca.SX], text: str | None =
               lipschitz: float | None = None, optimum: float | None = None) -> Predicate:
     """``expression >= 0`` for any CasADi expression of agents' state symbols (``states``: agent id -> the symbol
     the expression uses for that agent's state). Only the agents whose symbols appear are involved. ``lipschitz``
-    bounds ||dP/dx_j|| (needed when a task estimates one of them, Assumption 4); ``optimum`` is rho^opt if known.
+    bounds ||dP/dx_j|| (needed when a task estimates one of them, Assumption 5); ``optimum`` is rho^opt if known.
+    ``text`` names the predicate in reports (default: the expression); it reads ``text >= 0`` unless it has its
+    own comparison.
     """
     expr = ca.SX(expression)
     if expr.numel() != 1:
@@ -419,7 +421,10 @@ def predicate(expression: ca.SX, states: Mapping[str, ca.SX], text: str | None =
         extra = ", ".join(sorted(str(s) for s in used - allowed))
         raise SpecError(f"predicate {text or expr} uses symbols that are no agent's state: {extra}")
     function = ca.Function("predicate", [states[a] for a in agents], [expr])
-    return Predicate(General(agents, function, text or str(expr), lipschitz, optimum))
+    shown = text or str(expr)
+    if not any(op in shown for op in ("<", ">")):
+        shown = f"{shown} >= 0"
+    return Predicate(General(agents, function, shown, lipschitz, optimum))
 
 
 def always(a: float, b: float, *literals: Literal) -> Always:
