@@ -131,16 +131,18 @@ def test_generate_writes_the_files_atomically(tmp_path):
 
 
 def test_design_says_which_checks_are_asymptotic():
-    proc = run("design", EXAMPLE)
+    proc = run("design", EXAMPLE, "--no-certify-dt")
     assert proc.returncode == 0, proc.stderr
     lines = [line for line in proc.stdout.splitlines() if "Assumption" in line and "[margin" in line]
     gamma = [line for line in lines if "Gamma_psi(t) = smooth min" in line]
-    assert len(gamma) == 5
-    # the Gamma_psi check's worst time lies beyond the 2.5 s horizon: it is said to be asymptotic
-    assert all("asymptotic: beyond the horizon t_end = 2.5" in line for line in gamma)
+    # Assumption 6 is checked on the horizon and, in a line of its own that says so, beyond it
+    assert len(gamma) == 10
+    assert sum("on [0, 2.5]" in line for line in gamma) == 5
+    assert sum("asymptotically" in line and "beyond the horizon" in line for line in gamma) == 5
     for line in lines:
-        t = float(line.rsplit("at t = ", 1)[1].split()[0].rstrip("]"))
-        assert ("asymptotic" in line) == (t > 2.5), line
+        if "at t = " in line.rsplit("[margin", 1)[1]:
+            t = float(line.rsplit("at t = ", 1)[1].split()[0].rstrip("]"))
+            assert ("asymptotic" in line) == (t > 2.5), line
 
 
 def test_a_task_the_run_never_reached_says_so_and_names_the_violation(tmp_path, cache):
@@ -163,7 +165,7 @@ def test_a_task_the_run_never_reached_says_so_and_names_the_violation(tmp_path, 
 
 def test_montecarlo_counts_rejected_draws_and_warns_about_the_step(tmp_path, cache):
     out = tmp_path / "mc"
-    proc = run("montecarlo", EXAMPLE, "--runs", "6", "--jobs", "1", "--vary-initial", "0.5", "--out", out, env=cache)
+    proc = run("montecarlo", EXAMPLE, "--runs", "6", "--jobs", "1", "--vary-initial", "8", "--out", out, env=cache)
     summary = json.loads((out / "summary.json").read_text())
     assert summary["rejected"] > 0 and summary["simulated"] == summary["satisfied"]  # simulated ones all satisfied
     assert summary["all_satisfied"] is False and proc.returncode == 1

@@ -153,11 +153,11 @@ def test_the_repository_stands_on_its_own():
     assert not found, "\n".join(found)
 
 
-def test_the_api_example_counterexample_stops_as_the_readme_says(tmp_path):
-    """The README's note: with 4 - xa[0]^2 - 0.1 ||xa - xc||^2 the design is accepted and the run stops at
-    t = 1.33 with agent a's funnel left; verify reports both tasks as not reached, quoting the violation."""
+def test_the_api_example_counterexample_is_refused_as_the_readme_says(tmp_path):
+    """The README's note: with 4 - xa[0]^2 - 0.1 ||xa - xc||^2 the design is refused by Assumption 8 (it used to be
+    accepted, and the run left agent a's funnel at t = 1.33)."""
     (code,) = [b for b in blocks("python") if "stl.predicate(" in b]
-    assert "`4 - xa[0]^2 - 0.1 ||xa - xc||^2` instead" in README and "stops at t = 1.33" in README
+    assert "`4 - xa[0]^2 - 0.1 ||xa - xc||^2` instead" in README and "refuses the design (Assumption 8" in README
     changed = code.replace("9 - xa[0]**2 - 0.05 * ca.sumsqr", "4 - xa[0]**2 - 0.1 * ca.sumsqr")
     assert changed != code
     script = tmp_path / "counterexample.py"
@@ -165,9 +165,5 @@ def test_the_api_example_counterexample_stops_as_the_readme_says(tmp_path):
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
     env.setdefault("STLGEN_CACHE", str(tmp_path / "cache"))
     proc = subprocess.run([sys.executable, str(script)], capture_output=True, text=True, cwd=tmp_path, env=env)
-    assert proc.returncode == 0, proc.stderr[-3000:]
-    lines = proc.stdout.splitlines()
-    assert lines[-1] == "False"
-    for agent in ("a", "c"):
-        (line,) = [x for x in lines if x.startswith(f"{agent} False not reached: the run stopped")]
-        assert "t = 1.33" in line and "funnel of agent a's task violated" in line
+    assert proc.returncode != 0
+    assert "AssumptionError: Assumption 8: task of agent a" in proc.stderr
