@@ -176,13 +176,13 @@ def optimum(problem, literals, eta: float, starts=(), seed: int = 0) -> tuple[fl
 
     rng = np.random.default_rng(seed)
     x0s = [np.concatenate([np.asarray(problem.agent(a).initial_state, float) for a in agents]), *starts]
-    x0s += [x0s[0] + rng.normal(scale=1.0 + np.abs(x0s[0])) for _ in range(6)]
-    best = -math.inf
-    for x0 in x0s:
-        res = minimize(negative, x0, method="BFGS", options={"gtol": 1e-10, "maxiter": 2000})
-        polish = minimize(negative, res.x, method="Nelder-Mead", options={"xatol": 1e-10, "fatol": 1e-12,
-                                                                            "maxiter": 4000})
-        best = max(best, -res.fun, -polish.fun)
-        if best > UNBOUNDED:
-            return math.inf, "multistart BFGS + Nelder-Mead (unbounded)"
-    return best, "multistart BFGS + Nelder-Mead"
+    x0s += [x0s[0] + rng.normal(scale=1.0 + np.abs(x0s[0])) for _ in range(4)]
+    found = [minimize(negative, x0, method="BFGS", options={"gtol": 1e-10, "maxiter": 2000}) for x0 in x0s]
+    best = min(found, key=lambda res: res.fun)
+    if -best.fun > UNBOUNDED:
+        return math.inf, "multistart BFGS + Nelder-Mead (unbounded)"
+    polish = minimize(negative, best.x, method="Nelder-Mead", options={"xatol": 1e-10, "fatol": 1e-12,
+                                                                         "maxiter": 4000})
+    value = max(-best.fun, -polish.fun)
+    return (math.inf, "multistart BFGS + Nelder-Mead (unbounded)") if value > UNBOUNDED else (
+        value, "multistart BFGS + Nelder-Mead")

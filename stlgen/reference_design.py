@@ -21,7 +21,6 @@ theorem needs, each with its number in the paper:
 """
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -187,7 +186,7 @@ def check_task(design, owner: str, deltas, samples: int = 2001) -> list[RuleChec
                         f"design rho_opt = {td.rho_opt:.6g}, independent {opt:.6g} ({how})"))
 
     gammas, rts = [], []
-    for j, (lit, cd) in enumerate(zip(literals, td.conjuncts), start=1):
+    for j, (lit, cd) in enumerate(zip(literals, td.conjuncts, strict=True), start=1):
         weights = rb.tightening_weights(lit, estimated)
         used = [a for a, _w in weights or ()]
         if weights is None or any(a not in bounds_all for a in used):
@@ -258,5 +257,5 @@ def assert_design_sound(design, samples: int = 2001) -> DesignCheck:
         raise DesignCheckError("the design breaks the paper's rules:\n" + "\n".join(
             f"  {name}; task {c.task}, conjunct {c.conjunct}, margin {c.margin:.4g}"
             + (f" at t = {c.time:.4g}" if c.time is not None else "") + f": {c.detail}"
-            for name, c in zip(lines, report.failures)))
+            for name, c in zip(lines, report.failures, strict=True)))
     return report
