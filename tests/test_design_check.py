@@ -181,7 +181,7 @@ problem_params = st.fixed_dictionaries({
 def test_generated_problems_obey_every_rule():
     seen = Counter()
 
-    @settings(max_examples=40, deadline=None, database=None, suppress_health_check=list(HealthCheck))
+    @settings(max_examples=40, deadline=None, database=None, derandomize=True, suppress_health_check=list(HealthCheck))
     @given(problem_params)
     def run(par):
         base = operator_problem(par["operator"])

@@ -25,7 +25,7 @@ from stlgen.reference_bounds import literal_value
 from stlgen.semantics import smooth_min
 from stlgen.stl import smooth_min_sx
 
-SETTINGS = settings(max_examples=300, deadline=None, database=None, suppress_health_check=list(HealthCheck))
+SETTINGS = settings(max_examples=300, deadline=None, database=None, derandomize=True, suppress_health_check=list(HealthCheck))
 coordinate = st.floats(-5.0, 5.0, allow_nan=False)
 point = st.tuples(coordinate, coordinate).map(np.array)
 
@@ -83,7 +83,7 @@ def _on_the_boundary(rho_hat_at, rho_t, direction):
 
 def _run(property_fn, examples=300):
     counts = Counter()
-    settings(max_examples=examples, deadline=None, database=None,
+    settings(max_examples=examples, deadline=None, database=None, derandomize=True,
              suppress_health_check=list(HealthCheck))(given(st.data())(lambda data: property_fn(data, counts)))()
     return counts
 
@@ -241,7 +241,7 @@ def test_smooth_min_is_a_tight_lower_bound(values, eta):
 def test_smooth_min_positive_implies_all_positive_counted():
     counts = Counter()
 
-    @settings(max_examples=300, deadline=None, database=None)
+    @settings(max_examples=300, deadline=None, database=None, derandomize=True)
     @given(st.lists(st.floats(-1, 3), min_size=2, max_size=5), st.floats(0.5, 10.0))
     def prop(values, eta):
         if float(smooth_min(np.array(values), eta)) > 0:
@@ -281,7 +281,7 @@ def test_gamma_positive_at_its_worst_time_for_generated_designs():
 
     counts = Counter()
 
-    @settings(max_examples=25, deadline=None, database=None, suppress_health_check=list(HealthCheck))
+    @settings(max_examples=25, deadline=None, database=None, derandomize=True, suppress_health_check=list(HealthCheck))
     @given(st.sampled_from(["G", "F", "FG"]), st.floats(3.0, 10.0), st.floats(0.002, 0.02), st.sampled_from([1, 2, 5]))
     def prop(operator, decay, floor, eta):
         p = operator_problem(operator)
