@@ -39,8 +39,8 @@ D, A, L, S, ST, V = ("stlgen/design.py", "stlgen/analysis.py", "stlgen/laws.py",
 
 MUTANTS: tuple[Mutant, ...] = (
     # --- the seven of issue 13's table -------------------------------------------------------------------------
-    _m("input_sign", L, "u = -ca.mtimes(agent.input_matrix(x).T, total)", "u = ca.mtimes(agent.input_matrix(x).T, total)",
-       LAWS, "u = +g^T sum of terms (sign of the control law)"),
+    _m("input_sign", L, "u = -ca.mtimes(agent.input_matrix(x).T, total)",
+       "u = ca.mtimes(agent.input_matrix(x).T, total)", LAWS, "u = +g^T sum of terms (sign of the control law)"),
     _m("smooth_min_mean", ST, "total = np.sum(np.exp(-eta * (v - shift)), axis=axis, keepdims=True)",
        "total = np.mean(np.exp(-eta * (v - shift)), axis=axis, keepdims=True)", SEMANTICS,
        "smooth min with the mean: no longer a lower bound"),
