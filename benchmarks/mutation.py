@@ -63,7 +63,7 @@ def _first_failure(junit: Path) -> tuple[str, bool]:
             if node is not None:
                 message = (node.get("message") or "").splitlines()[0][:200] if node.get("message") else ""
                 text = (node.text or "") + message
-                assertion = tag == "failure" and bool(re.search(r"AssertionError|DesignCheckError|^\s*assert |"
+                assertion = bool(re.search(r"AssertionError|DesignCheckError|^\s*assert |"
                                                                 r"\bassert\b|Failed: DID NOT RAISE", text, re.M))
                 return f"{case.get('classname')}::{case.get('name')}: {message}", assertion
     return "pytest failed without a failed test case", False

@@ -16,6 +16,7 @@ from stlgen import stl
 from stlgen.analysis import analyse
 from stlgen.design import design
 from stlgen.errors import AssumptionError
+from stlgen.model import ConjunctFunnel, ObserverOptions, TaskDesign
 from stlgen.reference_design import DesignCheckError, assert_design_sound, check_design
 from stlgen.scenarios import scenario_problem
 
@@ -201,6 +202,10 @@ def test_generated_problems_obey_every_rule():
             seen["designed"] += 1
             seen["estimated"] += par["other"] == "c"
             assert report.ok, (par, report.failures)
+        else:
+            seen["rejected"] += 1
+        if any(c.assumption in (6, 8, 9) for c in report.failures):   # then the design's report fails too
+            assert not d.ok, (par, report.failures)
 
     run()
     assert seen["problems"] == 40 and seen["designed"] >= 15 and seen["estimated"] >= 5, seen
@@ -216,3 +221,35 @@ def test_bounded_conjunction_of_half_spaces_gets_a_finite_rho_opt():
     report = check_design(d, samples=801)
     assert np.isfinite(d.tasks["a"].rho_opt) and d.tasks["a"].rho_opt < 4.0
     assert report.ok, report.failures
+
+
+def _paper_number(d, check) -> int:
+    """The paper's number of one of the design's checks (the code numbered them one lower before the renumbering:
+    calibrated on the check of the tightening, the paper's Assumption 5)."""
+    (tight,) = {c.number for c in d.assumptions if "tightening" in c.title and "exists" in c.title}
+    return check.number + (5 - tight)
+
+
+VERDICT_CASES = {
+    # name: (design options, the paper's assumption that fails, a word of the design's check that must fail)
+    "observer start (9)": (dict(observer=ObserverOptions(decay=5.0, floor=0.02, rho0=0.1)), 9, "xi(0)"),
+    "window tightening (8)": (dict(observer=ObserverOptions(decay=5.0, floor=0.3)), 8, "T_wdw"),
+    "Gamma positive (6)": (dict(tasks={"a": TaskDesign(conjuncts=(ConjunctFunnel(), ConjunctFunnel(gamma_inf=0.05)))}),
+                           6, "Gamma_psi(t)"),
+    "task start (9)": (dict(tasks={"a": TaskDesign(conjuncts=(ConjunctFunnel(gamma0=2.0, gamma_inf=1.0),) * 2)}), 9,
+                       "Gamma_psi(0)"),
+}
+
+
+@pytest.mark.parametrize("case", sorted(VERDICT_CASES))
+def test_design_verdicts_agree_with_the_independent_check(case):
+    options, number, word = VERDICT_CASES[case]
+    base = operator_problem("G")
+    p = dataclasses.replace(base, design=dataclasses.replace(base.design, **options))
+    d = design(p, analyse(p), strict=False)
+    report = check_design(d, samples=801)
+    assert number in {c.assumption for c in report.failures}
+    failing = [c for c in d.assumptions if c.holds is False]
+    assert not d.ok and any(_paper_number(d, c) == number and word in c.title for c in failing), failing
+    with pytest.raises(AssumptionError):
+        design(p, analyse(p))
