@@ -15,6 +15,10 @@ and layout helpers (offsets, orderings). The laws themselves are written here ag
   e = (rho_hat - rho_max)/Gamma_psi, eps = ln(-(e + 1)/e), J = -1/(e(e + 1)), term_j = d rho_hat/dx_j J eps / Gamma_psi;
 - input u_i = -g_i(x_i)^T sum of the received terms; plant x' = f(x) + g(x) u + w.
 
+One module per concept: :mod:`stlgen.reference_sympy` (CasADi -> sympy, predicates, exact lambdify),
+:mod:`stlgen.reference_observer`, :mod:`stlgen.reference_task`, :mod:`stlgen.reference_agent` (input and plant);
+this module assembles them (:class:`ReferenceLaws`) and integrates (:func:`run_reference`).
+
 :func:`run_reference` integrates with the same fixed-step methods, the same disturbance draws, the same funnel checks
 at every stage and the same sample layout as ``<name>_simulate`` in ``templates/sim.c.j2``, and returns the same
 :class:`stlgen.simulate.SimulationResult` as :func:`stlgen.simulate.run_compiled` (backend ``"reference"``).
@@ -25,465 +29,98 @@ import math
 import sys
 import time
 from dataclasses import dataclass
-from typing import Callable, Mapping, Sequence
 
-import casadi as ca
 import numpy as np
-import sympy as sp
-from sympy.printing.numpy import NumPyPrinter
 
 from .closed_loop import initial_state
 from .design import Design
 from .disturbance import DisturbanceSource
-from .laws import make_layout, observer_layout, task_roles
+from .laws import make_layout, task_roles
+from .reference_agent import AgentLaws, agent_laws
+from .reference_observer import ObserverLaw, observer_law
+from .reference_sympy import casadi_to_sympy, literal_sympy, predicate_sympy
+from .reference_task import TaskLaw, task_law
 from .simulate import STATUS, SimulationResult, _wrap, describe_violation, run_settings
-from .stl import NORM_GUARD, Ball, General, Linear, Negation, Relative
 
 __all__ = ["casadi_to_sympy", "predicate_sympy", "literal_sympy", "ReferenceLaws", "run_reference"]
 
 
-# ----------------------------------------------------------------------------------------------------------
-# CasADi Function -> sympy, by walking the instruction list
-# ----------------------------------------------------------------------------------------------------------
-def _indicator(rel) -> sp.Expr:
-    return sp.Piecewise((sp.Integer(1), rel), (sp.Integer(0), True))
-
-
-def _truthy(a) -> sp.Basic:
-    return sp.Ne(a, 0)
-
-
-_UNARY: dict[int, Callable] = {
-    ca.OP_ASSIGN: lambda a: a,
-    ca.OP_NEG: lambda a: -a,
-    ca.OP_SQ: lambda a: a**2,
-    ca.OP_TWICE: lambda a: 2 * a,
-    ca.OP_INV: lambda a: 1 / a,
-    ca.OP_SQRT: sp.sqrt,
-    ca.OP_EXP: sp.exp,
-    ca.OP_LOG: sp.log,
-    ca.OP_SIN: sp.sin,
-    ca.OP_COS: sp.cos,
-    ca.OP_TAN: sp.tan,
-    ca.OP_ASIN: sp.asin,
-    ca.OP_ACOS: sp.acos,
-    ca.OP_ATAN: sp.atan,
-    ca.OP_SINH: sp.sinh,
-    ca.OP_COSH: sp.cosh,
-    ca.OP_TANH: sp.tanh,
-    ca.OP_ASINH: sp.asinh,
-    ca.OP_ACOSH: sp.acosh,
-    ca.OP_ATANH: sp.atanh,
-    ca.OP_FABS: sp.Abs,
-    ca.OP_SIGN: sp.sign,
-    ca.OP_FLOOR: sp.floor,
-    ca.OP_CEIL: sp.ceiling,
-    ca.OP_ERF: sp.erf,
-    ca.OP_EXPM1: lambda a: sp.exp(a) - 1,
-    ca.OP_LOG1P: lambda a: sp.log(1 + a),
-    ca.OP_NOT: lambda a: _indicator(sp.Eq(a, 0)),
-}
-
-_BINARY: dict[int, Callable] = {
-    ca.OP_ADD: lambda a, b: a + b,
-    ca.OP_SUB: lambda a, b: a - b,
-    ca.OP_MUL: lambda a, b: a * b,
-    ca.OP_DIV: lambda a, b: a / b,
-    ca.OP_POW: lambda a, b: a**b,
-    ca.OP_CONSTPOW: lambda a, b: a**b,
-    ca.OP_FMIN: sp.Min,
-    ca.OP_FMAX: sp.Max,
-    ca.OP_ATAN2: sp.atan2,
-    ca.OP_HYPOT: lambda a, b: sp.sqrt(a**2 + b**2),
-    ca.OP_COPYSIGN: lambda a, b: sp.Abs(a) * sp.Piecewise((-1, b < 0), (1, True)),
-    ca.OP_LT: lambda a, b: _indicator(sp.Lt(a, b)),
-    ca.OP_LE: lambda a, b: _indicator(sp.Le(a, b)),
-    ca.OP_EQ: lambda a, b: _indicator(sp.Eq(a, b)),
-    ca.OP_NE: lambda a, b: _indicator(sp.Ne(a, b)),
-    ca.OP_AND: lambda a, b: _indicator(sp.And(_truthy(a), _truthy(b))),
-    ca.OP_OR: lambda a, b: _indicator(sp.Or(_truthy(a), _truthy(b))),
-    ca.OP_IF_ELSE_ZERO: lambda c, a: sp.Piecewise((a, _truthy(c)), (sp.Integer(0), True)),
-}
-
-_OP_NAMES = {getattr(ca, n): n for n in dir(ca) if n.startswith("OP_")}
-
-
-def _constant(value: float) -> sp.Expr:
-    if math.isfinite(value) and value == int(value) and abs(value) < 2**53:
-        return sp.Integer(int(value))
-    if math.isnan(value):
-        return sp.nan
-    if math.isinf(value):
-        return sp.oo if value > 0 else -sp.oo
-    return sp.Float(value)  # 53-bit: exactly the double (printed exactly by _ExactPrinter)
-
-
-def casadi_to_sympy(f: ca.Function, inputs: Sequence[Sequence[sp.Expr]]) -> list[sp.Matrix]:
-    """The outputs of the CasADi function ``f`` as dense sympy matrices, for the given inputs.
-
-    ``inputs[k]`` holds the entries of input k in column-major (CasADi) order. ``f`` is read instruction by
-    instruction (``f.instruction_id/input/output/constant``); an MX function is expanded to SX first. An opcode
-    without a sympy counterpart raises :class:`NotImplementedError` naming it.
-    """
-    if not f.is_a("SXFunction"):
-        try:
-            f = f.expand()
-        except Exception as exc:  # pragma: no cover - CasADi decides what expands
-            raise NotImplementedError(f"cannot expand CasADi function {f.name()!r} to SX: {exc}") from exc
-    if len(inputs) != f.n_in():
-        raise ValueError(f"{f.name()}: {f.n_in()} inputs expected, got {len(inputs)}")
-    in_entries = []
-    for k in range(f.n_in()):
-        spk = f.sparsity_in(k)
-        vals = list(inputs[k])
-        if len(vals) != spk.numel():
-            raise ValueError(f"{f.name()}: input {k} has {spk.numel()} entries, got {len(vals)}")
-        rows, cols = spk.row(), spk.get_col()
-        in_entries.append([vals[r + c * spk.size1()] for r, c in zip(rows, cols)])
-    outs = []
-    out_pos = []
-    for k in range(f.n_out()):
-        spk = f.sparsity_out(k)
-        outs.append(sp.zeros(spk.size1(), spk.size2()))
-        out_pos.append(list(zip(spk.row(), spk.get_col())))
-    work: dict[int, sp.Expr] = {}
-    for k in range(f.n_instructions()):
-        op = f.instruction_id(k)
-        o = f.instruction_output(k)
-        i = f.instruction_input(k)
-        if op == ca.OP_INPUT:
-            work[o[0]] = in_entries[i[0]][i[1]]
-        elif op == ca.OP_OUTPUT:
-            r, c = out_pos[o[0]][o[1]]
-            outs[o[0]][r, c] = work[i[0]]
-        elif op == ca.OP_CONST:
-            work[o[0]] = _constant(float(f.instruction_constant(k)))
-        elif op in _UNARY:
-            work[o[0]] = _UNARY[op](work[i[0]])
-        elif op in _BINARY:
-            work[o[0]] = _BINARY[op](work[i[0]], work[i[1]])
-        else:
-            name = _OP_NAMES.get(op, f"opcode {op}")
-            raise NotImplementedError(
-                f"CasADi function {f.name()!r}: instruction {k} uses {name}, which the sympy reference does not "
-                "translate")
-    return outs
-
-
-# ----------------------------------------------------------------------------------------------------------
-# Predicates in sympy, from their numbers
-# ----------------------------------------------------------------------------------------------------------
-def _num(v: float) -> sp.Expr:
-    return _constant(float(v))
-
-
-def _norm_power(v: Sequence[sp.Expr], squared: bool) -> sp.Expr:
-    vv = sp.Add(*[c**2 for c in v])
-    return vv if squared else sp.sqrt(vv + _num(NORM_GUARD) ** 2)
-
-
-def predicate_sympy(form, states: Mapping[str, Sequence[sp.Expr]]) -> sp.Expr:
-    """P(x) of a predicate form (Ball, Relative, Linear, General) over sympy states (agent id -> entries)."""
-    if isinstance(form, Ball):
-        x = states[form.agent]
-        v = [x[k] - _num(c) for k, c in enumerate(form.center)]
-        return _num(form.bound) - _norm_power(v, form.squared)
-    if isinstance(form, Relative):
-        x, y = states[form.agent], states[form.other]
-        v = [x[k] - y[k] - _num(c) for k, c in enumerate(form.offset)]
-        return _num(form.bound) - _norm_power(v, form.squared)
-    if isinstance(form, Linear):
-        total = sp.Integer(0)
-        for agent, coef in form.coefficients:
-            x = states[agent]
-            total += sp.Add(*[_num(a) * x[k] for k, a in enumerate(coef)])
-        return _num(form.offset) - total
-    if isinstance(form, General):
-        (out, *_rest) = casadi_to_sympy(form.function, [list(states[a]) for a in form.agents])
-        if out.shape != (1, 1):
-            raise ValueError(f"general predicate {form.text!r} returns shape {out.shape}, expected a scalar")
-        return out[0, 0]
-    raise TypeError(f"unknown predicate form {form!r}")
-
-
-def literal_sympy(literal, states) -> sp.Expr:
-    """rho of a literal: P for a predicate, -P for its negation."""
-    if isinstance(literal, Negation):
-        return -predicate_sympy(literal.predicate.form, states)
-    return predicate_sympy(literal.form, states)
-
-
-# ----------------------------------------------------------------------------------------------------------
-# lambdify with exact constants
-# ----------------------------------------------------------------------------------------------------------
-class _ExactPrinter(NumPyPrinter):
-    """NumPy printer that writes every float constant with ``repr`` (17 significant digits where needed), so the
-    generated function uses exactly the double the problem or the design gave (sympy prints 15 digits)."""
-
-    def _print_Float(self, expr):
-        return repr(float(expr))
-
-
-def _lambdify(args, exprs):
-    printer = _ExactPrinter({"fully_qualified_modules": False, "inline": True, "allow_unknown_functions": True,
-                             "user_functions": {}})
-    return sp.lambdify(args, list(exprs), modules="numpy", printer=printer, cse=True)
-
-
-# ----------------------------------------------------------------------------------------------------------
-# Per-agent reference laws
-# ----------------------------------------------------------------------------------------------------------
 class _Violation(Exception):
     def __init__(self, status: int, t: float, agent: int, index: int, value: float):
         super().__init__(status, t, agent, index, value)
         self.status, self.t, self.agent, self.index, self.value = status, t, agent, index, float(value)
 
 
-def _gather(idx: Sequence[int]) -> Callable[[list], list]:
-    idx = list(idx)
-    if not idx:
-        return lambda zl: []
-    return lambda zl: [zl[k] for k in idx]
-
-
 @dataclass
 class _AgentRef:
+    """One agent's laws and where its parts live in the stacked state and the terms buffer."""
+
     agent: str
     index: int
     n: int
     m: int
-    # observer
-    obs_fn: Callable | None = None
-    n_hat: int = 0
-    obs_gather: Callable | None = None
-    xhat_offset: int = 0
-    # task
-    task_fn: Callable | None = None
-    task_index: int = -1
-    p: int = 0
-    n_comm: int = 0
-    rho_max: float = 0.0
-    eta: float = 1.0
-    task_gather: Callable | None = None
+    x_offset: int
+    u_offset: int
+    laws: AgentLaws
+    observer: ObserverLaw | None = None
+    task: TaskLaw | None = None
     term_dest: tuple = ()   # (offset in the terms buffer, offset in this task's terms, size) per receiver
     terms_in_start: int = 0  # this agent's received terms in the buffer
     terms_in_stop: int = 0
-    # input and plant
-    input_fn: Callable | None = None
-    n_sources: int = 0
-    plant_fn: Callable | None = None
-    x_offset: int = 0
-    u_offset: int = 0
+
+    @property
+    def n_hat(self) -> int:
+        return 0 if self.observer is None else self.observer.n_hat
+
+
+def _route_terms(design: Design, lay, agents: dict[str, _AgentRef], n_of) -> int:
+    """Routing of the task terms (as the C's TERM_DEST): one buffer grouped by receiver, in term_sources order;
+    the term of task agent i for receiver b goes to slot term_sources[b].index(i) of b's group. Sets each agent's
+    slots and returns the buffer's size."""
+    an = design.analysis
+    start, pos = {}, 0
+    for b in lay.agents:
+        start[b] = pos
+        ref = agents[b]
+        ref.terms_in_start, ref.terms_in_stop = pos, pos + len(an.term_sources[b]) * n_of[b]
+        pos = ref.terms_in_stop
+    for i in lay.tasks:
+        comm, _est = task_roles(design, i)
+        dest, src = [], 0
+        for b in comm:
+            dest.append((start[b] + an.term_sources[b].index(i) * n_of[b], src, n_of[b]))
+            src += n_of[b]
+        agents[i].term_dest = tuple(dest)
+    return pos
 
 
 class ReferenceLaws:
-    """The sympy-derived laws of every agent, with the argument layouts of the CasADi kernels of
-    :mod:`stlgen.laws` (``build_observer``, ``build_task``, ``build_input``, ``build_plant``), minus the parameter
-    vector: the designed numbers are constants here."""
+    """The sympy-derived laws of every agent (:mod:`stlgen.reference_observer`, :mod:`stlgen.reference_task`,
+    :mod:`stlgen.reference_agent`), with the argument layouts of the CasADi kernels of :mod:`stlgen.laws`
+    (``build_observer``, ``build_task``, ``build_input``, ``build_plant``), minus the parameter vector: the designed
+    numbers are constants here."""
 
     def __init__(self, design: Design):
         self.design = design
         problem, an = design.problem, design.analysis
         self.layout = lay = make_layout(design)
-        self.agents: dict[str, _AgentRef] = {}
         n_of = {a.id: a.n for a in problem.agents}
         idx_of = {a: k for k, a in enumerate(lay.agents)}
+        self.agents: dict[str, _AgentRef] = {}
         for a in problem.agents:
-            i = a.id
-            k = idx_of[i]
-            ref = _AgentRef(agent=i, index=k, n=a.n, m=a.m, x_offset=lay.x_offset[i], u_offset=lay.u_offset[i])
-            x = [sp.Symbol(f"x{k}_{c}", real=True) for c in range(a.n)]
-            f_expr, = casadi_to_sympy(a.drift, [x])
-            g_expr, = casadi_to_sympy(a.input_matrix, [x])
-            if f_expr.shape != (a.n, 1) or g_expr.shape != (a.n, a.m):
-                raise ValueError(f"agent {i}: drift {f_expr.shape} / input matrix {g_expr.shape} have the wrong shape")
-            # input u = -g^T sum terms (eq. (agent's input))
-            ref.n_sources = len(an.term_sources[i])
-            terms = [sp.Symbol(f"terms{k}_{s}_{c}", real=True) for s in range(ref.n_sources) for c in range(a.n)]
-            total = sp.Matrix([sp.Add(*[terms[s * a.n + c] for s in range(ref.n_sources)]) for c in range(a.n)])
-            u_expr = -(g_expr.T * total)
-            ref.input_fn = _lambdify([*x, *terms], list(u_expr))
-            # plant x' = f + g u + w
-            u = [sp.Symbol(f"u{k}_{c}", real=True) for c in range(a.m)]
-            w = [sp.Symbol(f"w{k}_{c}", real=True) for c in range(a.n)]
-            xdot = f_expr + g_expr * sp.Matrix(u) + sp.Matrix(w)
-            ref.plant_fn = _lambdify([*x, *u, *w], list(xdot))
-            if an.estimates[i]:
-                self._build_observer(ref, design, lay, n_of)
-            if i in design.tasks:
-                ref.task_index = lay.tasks.index(i)
-                self._build_task(ref, design, lay, n_of)
-            self.agents[i] = ref
-        # routing of the task terms (as the C's TERM_DEST): one buffer grouped by receiver, in term_sources order;
-        # the term of task agent i for receiver b goes to slot term_sources[b].index(i) of b's group
-        start, pos = {}, 0
-        for b in lay.agents:
-            start[b] = pos
-            ref = self.agents[b]
-            ref.terms_in_start, ref.terms_in_stop = pos, pos + len(an.term_sources[b]) * n_of[b]
-            pos = ref.terms_in_stop
-        self._n_terms = pos
-        for i in lay.tasks:
-            comm, _est = task_roles(design, i)
-            dest, src = [], 0
-            for b in comm:
-                dest.append((start[b] + an.term_sources[b].index(i) * n_of[b], src, n_of[b]))
-                src += n_of[b]
-            self.agents[i].term_dest = tuple(dest)
+            i, k = a.id, idx_of[a.id]
+            self.agents[i] = _AgentRef(
+                agent=i, index=k, n=a.n, m=a.m, x_offset=lay.x_offset[i], u_offset=lay.u_offset[i],
+                laws=agent_laws(a, k, len(an.term_sources[i])),
+                observer=observer_law(design, i, lay) if an.estimates[i] else None,
+                task=task_law(design, i, lay, n_of) if i in design.tasks else None)
+        self._n_terms = _route_terms(design, lay, self.agents, n_of)
         self._order = [self.agents[a] for a in lay.agents]
-        self._observers = [r for r in self._order if r.obs_fn is not None]
+        self._observers = [r for r in self._order if r.observer is not None]
         self._n_z, self._n_x, self._n_u, self._n_obs = lay.n_z, lay.n_x, lay.n_u, lay.n_obs
         self._tasks = [self.agents[a] for a in lay.tasks]
         self._state_agent = [idx_of[a] for a in lay.agents for _ in range(n_of[a])]
         self._estimate_agent = [idx_of[a] for a in lay.agents for r in an.estimates[a] for _ in range(n_of[r])]
-
-    # ---------------------------------------------------------------------------------- construction
-    @staticmethod
-    def _build_observer(ref: _AgentRef, design: Design, lay, n_of) -> None:
-        i = ref.agent
-        an = design.analysis
-        t = sp.Symbol("t", real=True)
-        layout = observer_layout(design, i)
-        ref.n_hat = sum(n for _, n, _, _ in layout)
-        xhat = [sp.Symbol(f"xhat_{c}", real=True) for c in range(ref.n_hat)]
-        peers = [sp.Symbol(f"peer_{c}", real=True) for c in range(sum(n * q for _, n, q, _ in layout))]
-        relays = [sp.Symbol(f"relay_{c}", real=True) for c in range(sum(n * q for _, n, _, q in layout))]
-        dots, errs = [], []
-        oh = op = oq = 0
-        for r, n, n_peers, n_relays in layout:
-            fun = design.observer_funnels[(i, r)]
-            if fun.funnel is not None:  # a user-given prescribed performance function of t
-                rho = casadi_to_sympy(fun.funnel, [[t]])[0][0]
-            else:
-                rho = (_num(fun.rho0) - _num(fun.rho_inf)) * sp.exp(-_num(fun.decay) * t) + _num(fun.rho_inf)
-            for c in range(n):
-                own = xhat[oh + c]
-                xi = sp.Add(*[own - peers[op + l * n + c] for l in range(n_peers)],
-                            *[own - relays[oq + q * n + c] for q in range(n_relays)])
-                e = xi / rho
-                eps = sp.log((1 + e) / (1 - e))
-                jac = 2 / (1 - e**2) if design.gain == "derivative" else sp.log(2 / (1 - e**2))
-                dots.append(-jac * eps / rho)
-                errs.append(e)
-            oh += n
-            op += n * n_peers
-            oq += n * n_relays
-        # z indices of the arguments, in the kernel's order: own estimates, peers' estimates, relayed states
-        inputs = an.estimator_inputs
-        own_idx, peer_idx, relay_idx = [], [], []
-        for r, n, _np, _nq in layout:
-            o = lay.estimates[(i, r)]
-            own_idx += range(o, o + n)
-            for l in inputs[(i, r)].peers:
-                o = lay.estimates[(l, r)]
-                peer_idx += range(o, o + n)
-            for _l in inputs[(i, r)].relays:
-                o = lay.x_offset[r]
-                relay_idx += range(o, o + n)
-        gather = own_idx + peer_idx + relay_idx
-        ref.obs_gather = _gather(gather)
-        ref.xhat_offset = lay.xhat_offset[i]
-        ref.obs_fn = _lambdify([t, *xhat, *peers, *relays], [*dots, *errs])
-
-    @staticmethod
-    def _build_task(ref: _AgentRef, design: Design, lay, n_of) -> None:
-        i = ref.agent
-        problem = design.problem
-        td = design.tasks[i]
-        task = problem.task_of(i)
-        comm, est = task_roles(design, i)
-        t = sp.Symbol("t", real=True)
-        states: dict[str, list] = {}
-        for a in comm:
-            states[a] = [sp.Symbol(f"x_{a}_{c}", real=True) for c in range(n_of[a])]
-        for a in est:
-            states[a] = [sp.Symbol(f"xhat_{a}_{c}", real=True) for c in range(n_of[a])]
-        # the symbols get safe names for lambdify (agent ids may be any text)
-        safe = {}
-        for a in (*comm, *est):
-            for c, s in enumerate(states[a]):
-                safe[s] = sp.Symbol(f"s{len(safe)}", real=True)
-        comm_syms = [s for a in comm for s in states[a]]
-        rhos, gammas = [], []
-        for lit, cd in zip(task.formula.body.literals, td.conjuncts):
-            rhos.append(literal_sympy(lit, states))
-            f = cd.funnel
-            gamma = (_num(f.gamma0) - _num(f.gamma_inf)) * sp.exp(-_num(f.decay) * t) + _num(f.gamma_inf)
-            tight = cd.tightening
-            if tight.kind == "none":
-                rt = sp.Integer(0)
-            else:
-                d = sp.Integer(0)
-                for r, wgt in tight.weights:
-                    b = design.error_bounds[r]
-                    if b.funnel is not None:
-                        delta = _num(b.scale) * casadi_to_sympy(b.funnel, [[t]])[0][0]
-                    else:
-                        ex = sp.exp(-_num(b.decay) * t)
-                        delta = _num(b.scale) * sp.sqrt(_num(b.quadratic) * ex**2 + _num(b.linear) * ex
-                                                        + _num(b.constant))
-                    d += _num(wgt) * delta
-                radius = _num(tight.radius)
-                if tight.kind == "radius_squared":
-                    rt = radius**2 - sp.Max(radius - d, 0) ** 2
-                elif tight.kind == "radius_squared_outside":
-                    rt = 2 * radius * d + d**2
-                elif tight.kind == "lipschitz":
-                    rt = d
-                else:
-                    raise NotImplementedError(f"tightening kind {tight.kind!r}")
-            gammas.append(gamma - rt)
-        grads = [sp.diff(rho, s) for rho in rhos for s in comm_syms]
-        exprs = [sp.sympify(e).xreplace(safe) for e in (*rhos, *gammas, *grads)]
-        args = [t] + [safe[s] for a in (*comm, *est) for s in states[a]]
-        ref.task_fn = _lambdify(args, exprs)
-        ref.p = len(rhos)
-        ref.n_comm = len(comm_syms)
-        ref.rho_max = float(td.rho_max)
-        ref.eta = float(td.smoothness)
-        idx = []
-        for a in comm:
-            idx += range(lay.x_offset[a], lay.x_offset[a] + n_of[a])
-        for a in est:
-            o = lay.estimates[(i, a)]
-            idx += range(o, o + n_of[a])
-        ref.task_gather = _gather(idx)
-
-    # ---------------------------------------------------------------------------------- evaluation (scalars)
-    @staticmethod
-    def _combine(ref: _AgentRef, out, check_t: float | None):
-        """Smooth minima with the max-shift, funnel error, transformed error and the terms (Section 4).
-
-        ``out`` = (rho_1..rho_p, Gamma_1..Gamma_p, d rho_j / d x_comm row by row) from the lambdified task function.
-        """
-        p, nc = ref.p, ref.n_comm
-        if p == 1:
-            rho_hat, g_psi = out[0], out[1]
-            grad = out[2:2 + nc]
-        else:
-            eta = ref.eta
-            rho = np.array(out[:p], dtype=float)
-            gam = np.array(out[p:2 * p], dtype=float)
-            m = rho.min()
-            s = np.exp(-eta * (rho - m))          # max-shifted: every exponent <= 0
-            total = s.sum()
-            rho_hat = float(m - np.log(total) / eta)
-            # d smoothmin / d rho_j = softmax weights s_j / sum s
-            grad = ((s / total) @ np.array(out[2 * p:2 * p + p * nc], dtype=float).reshape(p, nc)).tolist()
-            mg = gam.min()
-            g_psi = float(mg - np.log(np.exp(-eta * (gam - mg)).sum()) / eta)
-        e = (rho_hat - ref.rho_max) / g_psi
-        if -1.0 < e < 0.0:
-            eps = math.log(-(e + 1.0) / e)
-            jac = -1.0 / (e * (e + 1.0))
-        else:
-            if check_t is not None:
-                raise _Violation(1, check_t, ref.index, -1, e)
-            ee = np.float64(e)  # outside the funnel: NaN / inf as numpy gives them (callers silence warnings)
-            eps = np.log(-(ee + 1.0) / ee)
-            jac = -1.0 / (ee * (ee + 1.0))
-        scale = jac * eps / g_psi
-        return [v * scale for v in grad], e, rho_hat, g_psi
 
     def _evaluate(self, t: float, zl: list, wl: list, check: bool):
         """(dz, u, diag, obs) as lists; with ``check`` the funnel tests of the C simulation raise _Violation
@@ -492,9 +129,9 @@ class ReferenceLaws:
         obs = [0.0] * self._n_obs
         n_x = self._n_x
         for ref in self._observers:
-            out = ref.obs_fn(t, *ref.obs_gather(zl))
-            nh = ref.n_hat
-            o = ref.xhat_offset
+            law = ref.observer
+            out = law.function(t, *law.gather(zl))
+            nh, o = law.n_hat, law.xhat_offset
             dz[o:o + nh] = out[:nh]
             errs = out[nh:]
             obs[o - n_x:o - n_x + nh] = errs
@@ -504,10 +141,11 @@ class ReferenceLaws:
                         raise _Violation(2, t, ref.index, c, e)
         terms = [0.0] * self._n_terms
         diag = []
-        combine = self._combine
         for ref in self._tasks:
-            out = ref.task_fn(t, *ref.task_gather(zl))
-            tt, e, rho_hat, g_psi = combine(ref, out, t if check else None)
+            law = ref.task
+            tt, e, rho_hat, g_psi = law.combine(law.function(t, *law.gather(zl)))
+            if check and not -1.0 < e < 0.0:
+                raise _Violation(1, t, ref.index, -1, e)
             diag += (e, rho_hat, g_psi)
             for dst, src, n in ref.term_dest:
                 terms[dst:dst + n] = tt[src:src + n]
@@ -515,9 +153,9 @@ class ReferenceLaws:
         for ref in self._order:
             xo, n = ref.x_offset, ref.n
             x = zl[xo:xo + n]
-            u = ref.input_fn(*x, *terms[ref.terms_in_start:ref.terms_in_stop])
+            u = ref.laws.input(*x, *terms[ref.terms_in_start:ref.terms_in_stop])
             u_all[ref.u_offset:ref.u_offset + ref.m] = u
-            dz[xo:xo + n] = ref.plant_fn(*x, *u, *wl[xo:xo + n])
+            dz[xo:xo + n] = ref.laws.plant(*x, *u, *wl[xo:xo + n])
         if check and not math.isfinite(sum(dz)):
             for k, v in enumerate(dz):
                 if not math.isfinite(v):
@@ -526,42 +164,37 @@ class ReferenceLaws:
         return dz, u_all, diag, obs
 
     # ---------------------------------------------------------------------------------- public, per agent
-    def _ref(self, i) -> _AgentRef:
-        return self.agents[str(i)]
-
     def observer(self, i, t, xhat, peer_estimates, relayed_states):
         """Agent i's observer (``build_observer`` layout) -> (xhat_dot, observer_error)."""
-        ref = self._ref(i)
-        if ref.obs_fn is None:
+        law = self.agents[str(i)].observer
+        if law is None:
             return np.zeros(0), np.zeros(0)
         args = [*np.ravel(xhat), *np.ravel(peer_estimates), *np.ravel(relayed_states)]
         with np.errstate(all="ignore"):
-            out = ref.obs_fn(float(t), *[float(v) for v in args])
-        out = np.array(out, dtype=float)
-        return out[:ref.n_hat], out[ref.n_hat:]
+            out = np.array(law.function(float(t), *[float(v) for v in args]), dtype=float)
+        return out[:law.n_hat], out[law.n_hat:]
 
     def task_terms(self, i, t, x_own, x_neighbors, xhat_task):
         """Agent i's task terms (``build_task`` layout) -> (terms, e, rho_hat, Gamma_psi)."""
-        ref = self._ref(i)
-        if ref.task_fn is None:
+        law = self.agents[str(i)].task
+        if law is None:
             raise KeyError(f"agent {i} has no task")
         args = [*np.ravel(x_own), *np.ravel(x_neighbors), *np.ravel(xhat_task)]
         with np.errstate(all="ignore"):
-            out = ref.task_fn(float(t), *[float(v) for v in args])
-            terms, e, rho_hat, g_psi = self._combine(ref, [float(v) for v in out], None)
+            out = law.function(float(t), *[float(v) for v in args])
+            terms, e, rho_hat, g_psi = law.combine([float(v) for v in out])
         return np.array(terms, dtype=float), float(e), float(rho_hat), float(g_psi)
 
     def input(self, i, x_own, terms_in):
-        """u_i = -g_i(x_i)^T sum of the received terms (``build_input`` layout)."""
-        ref = self._ref(i)
-        return np.array(ref.input_fn(*[float(v) for v in np.ravel(x_own)],
-                                     *[float(v) for v in np.ravel(terms_in)]), dtype=float)
+        """u_i of eq. (agent's input) from the received terms (``build_input`` layout)."""
+        laws = self.agents[str(i)].laws
+        return np.array(laws.input(*[float(v) for v in np.ravel(x_own)],
+                                   *[float(v) for v in np.ravel(terms_in)]), dtype=float)
 
     def plant(self, i, x, u, w):
         """x' = f(x) + g(x) u + w (``build_plant`` layout)."""
-        ref = self._ref(i)
         vals = [*np.ravel(x), *np.ravel(u), *np.ravel(w)]
-        return np.array(ref.plant_fn(*[float(v) for v in vals]), dtype=float)
+        return np.array(self.agents[str(i)].laws.plant(*[float(v) for v in vals]), dtype=float)
 
     def rhs(self, t, z, w):
         """The stacked closed loop: (dz, u, diag, obs), diag = (e, rho_hat, Gamma_psi) per task (Layout order),

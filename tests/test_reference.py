@@ -16,6 +16,11 @@ import numpy as np
 import pytest
 import sympy as sp
 
+import stlgen.reference as reference
+import stlgen.reference_agent as reference_agent
+import stlgen.reference_observer as reference_observer
+import stlgen.reference_sympy as reference_sympy
+import stlgen.reference_task as reference_task
 from stlgen import stl
 from stlgen.analysis import analyse
 from stlgen.build import build
@@ -24,10 +29,9 @@ from stlgen.codegen import generate
 from stlgen.design import design as make_design
 from stlgen.disturbance import DisturbanceSource
 from stlgen.laws import build_laws, make_layout, observer_layout, task_roles
-from stlgen.model import (DesignOptions, Disturbance, ObserverOptions, Problem, Task, make_agent)
-from stlgen.simulate import run_compiled
-import stlgen.reference as reference
+from stlgen.model import DesignOptions, Disturbance, ObserverOptions, Problem, Task, make_agent
 from stlgen.reference import ReferenceLaws, casadi_to_sympy, literal_sympy, run_reference
+from stlgen.simulate import run_compiled
 
 RTOL = 1e-10
 
@@ -156,8 +160,8 @@ def _observer_args(d, lay, i, z):
         n = d.problem.agent(r).n
         inp = an.estimator_inputs[(i, r)]
         own += list(z[lay.estimates[(i, r)]:lay.estimates[(i, r)] + n])
-        for l in inp.peers:
-            peers += list(z[lay.estimates[(l, r)]:lay.estimates[(l, r)] + n])
+        for peer in inp.peers:
+            peers += list(z[lay.estimates[(peer, r)]:lay.estimates[(peer, r)] + n])
         for _l in inp.relays:
             relays += list(z[lay.x_offset[r]:lay.x_offset[r] + n])
     return np.array(own), np.array(peers), np.array(relays)
@@ -477,10 +481,10 @@ def test_predicates_match_stl_expressions():
 
 
 def test_reference_does_not_use_the_casadi_laws():
-    """Independence: reference.py imports layout helpers from laws, never the expression builders."""
-    tree = ast.parse(inspect.getsource(reference))
+    """Independence: the reference modules import layout helpers from laws, never the expression builders."""
     imported = {}
-    for node in ast.walk(tree):
+    modules = (reference, reference_agent, reference_observer, reference_sympy, reference_task)
+    for node in (n for mod in modules for n in ast.walk(ast.parse(inspect.getsource(mod)))):
         if isinstance(node, ast.ImportFrom):
             imported.setdefault(node.module, set()).update(n.name for n in node.names)
         elif isinstance(node, ast.Import):

@@ -1,0 +1,43 @@
+"""The reference input law and plant of one agent, derived with sympy from the problem's dynamics.
+
+- input, eq. (agent's input): u_i = -g_i(x_i)^T sum of the task terms agent i receives;
+- plant, eq. (agent's dynamic): x_i' = f_i(x_i) + g_i(x_i) u_i + w_i.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Callable
+
+import sympy as sp
+
+from .reference_sympy import casadi_to_sympy, lambdify_exact
+
+__all__ = ["AgentLaws", "agent_laws"]
+
+
+@dataclass(frozen=True)
+class AgentLaws:
+    """``input(x, terms) -> u`` (the ``stlgen.laws.build_input`` layout: the received terms, n entries per
+    source) and ``plant(x, u, w) -> x'`` (``build_plant``)."""
+
+    input: Callable
+    plant: Callable
+    n_sources: int
+
+
+def agent_laws(agent, k: int, n_sources: int) -> AgentLaws:
+    """The laws of ``agent`` (index ``k`` in the layout, used for symbol names) receiving ``n_sources`` terms."""
+    n, m = agent.n, agent.m
+    x = [sp.Symbol(f"x{k}_{c}", real=True) for c in range(n)]
+    f_expr, = casadi_to_sympy(agent.drift, [x])
+    g_expr, = casadi_to_sympy(agent.input_matrix, [x])
+    if f_expr.shape != (n, 1) or g_expr.shape != (n, m):
+        raise ValueError(f"agent {agent.id}: drift {f_expr.shape} / input matrix {g_expr.shape} have the wrong shape")
+    terms = [sp.Symbol(f"terms{k}_{s}_{c}", real=True) for s in range(n_sources) for c in range(n)]
+    total = sp.Matrix([sp.Add(*[terms[s * n + c] for s in range(n_sources)]) for c in range(n)])
+    u_expr = -(g_expr.T * total)
+    u = [sp.Symbol(f"u{k}_{c}", real=True) for c in range(m)]
+    w = [sp.Symbol(f"w{k}_{c}", real=True) for c in range(n)]
+    xdot = f_expr + g_expr * sp.Matrix(u) + sp.Matrix(w)
+    return AgentLaws(input=lambdify_exact([*x, *terms], list(u_expr)),
+                     plant=lambdify_exact([*x, *u, *w], list(xdot)), n_sources=n_sources)
