@@ -334,7 +334,7 @@ def generate(laws: SystemLaws, *, embedded: bool | None = None) -> GeneratedCode
 
     dist = problem.disturbance
     dctx = {"kind": dist.kind, "bound": float(dist.bound), "hold": dist.hold, "frequency": float(dist.frequency),
-            "kernel": None}
+            "kernel": None, "values": [list(row) for row in dist.values]}
     kernel_headers = sorted({f"{kc.file_stem}.h" for kc in kcodes.values()})
     if dist.kind == "expression":
         dk = _disturbance_kernel(problem)
@@ -354,6 +354,9 @@ def generate(laws: SystemLaws, *, embedded: bool | None = None) -> GeneratedCode
                    f"component), held over {'each step' if dist.hold is None else f'intervals of {dist.hold:g} s'}.",
         "sinusoidal": f"{dist.bound:g} sin({dist.frequency:g} t + k) on component k.",
         "expression": "the spec's expressions of t, evaluated at every stage.",
+        "uniform_interpolated": f"uniform draws in [-{dist.bound:g}, {dist.bound:g}] at knots every "
+                                f"{(dist.hold or 0):g} s (SplitMix64 of seed, knot, component), linear in t between.",
+        "table": f"{len(dist.values)} given knots every {(dist.hold or 0):g} s, linear in t between, held after.",
     }[dist.kind]
 
     sim_h = f"{cname}_sim.h"

@@ -4,6 +4,13 @@ The uniform disturbance uses SplitMix64 (Steele, Lea & Flood 2014) as a counter-
 hold interval h is ``splitmix64(splitmix64(splitmix64(seed) ^ h) ^ k)``, its top 53 bits scaled to [0, 1) and
 mapped to [-bound, bound]. With no hold interval h is the step index, so the draws depend on dt; with a hold
 interval they do not.
+
+The continuous kinds (Assumption 1 (iii) as stated: w continuous and bounded) interpolate knot values linearly
+in t, at every Runge-Kutta stage time: with u = t / hold, h = floor(u), s = u - h,
+w = (1 - s) w_h + s w_{h+1}, a convex combination, so |w| <= bound holds. ``uniform_interpolated`` takes w_h from
+the uniform draws of hold interval h (so its knots are the held draws of ``uniform`` with the same seed and hold);
+``table`` takes them from the given values, holding the last knot after the end. The C simulation evaluates the
+same expressions in the same order (no fused multiply-add under -std=c99), so both backends agree bitwise.
 """
 from __future__ import annotations
 
@@ -56,6 +63,7 @@ class DisturbanceSource:
         self.n = sum(a.n for a in self.agents)
         self._cache: tuple[int, np.ndarray] | None = None
         self._expr = None
+        self._table = np.array(disturbance.values, dtype=float) if disturbance.values else np.zeros((0, self.n))
         if disturbance.kind == "expression":
             import casadi as ca
 
@@ -75,6 +83,23 @@ class DisturbanceSource:
             if self._cache is None or self._cache[0] != h:
                 self._cache = (h, uniform_draw(self.seed, h, self.n, self.d.bound))
             return self._cache[1]
+        if kind in ("uniform_interpolated", "table"):
+            return self._interpolated(t)
         if kind == "sinusoidal":
             return self.d.bound * np.sin(self.d.frequency * t + np.arange(self.n, dtype=float))
         return np.array(self._expr(t)).reshape(-1)
+
+    def _knot(self, h: int) -> np.ndarray:
+        if self.d.kind == "table":
+            return self._table[min(h, len(self._table) - 1)]
+        return uniform_draw(self.seed, h, self.n, self.d.bound)
+
+    def _interpolated(self, t: float) -> np.ndarray:
+        u = t / self.d.hold
+        knot = math.floor(u)
+        s = u - knot
+        h = int(knot)
+        if self._cache is None or self._cache[0] != h:
+            self._cache = (h, np.stack([self._knot(h), self._knot(h + 1)]))
+        a, b = self._cache[1]
+        return (1.0 - s) * a + s * b

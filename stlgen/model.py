@@ -91,7 +91,7 @@ class Task:
     text: str = ""
 
 
-DISTURBANCE_KINDS = ("none", "uniform", "sinusoidal", "expression")
+DISTURBANCE_KINDS = ("none", "uniform", "sinusoidal", "expression", "uniform_interpolated", "table")
 
 
 @dataclass(frozen=True, eq=False)
@@ -104,6 +104,11 @@ class Disturbance:
       draws independent of dt.
     - ``sinusoidal``: bound * sin(frequency * t + phase_k) with phase_k = k (component index k over all agents).
     - ``expression``: per agent a CasADi function t -> w_i (n_i x 1).
+    - ``uniform_interpolated``: the ``uniform`` draws at knots t = h * hold (h = 0, 1, ...), linearly interpolated
+      in t between knots: continuous and bounded, as Assumption 1 (iii) states (``hold`` required).
+    - ``table``: given knot values (``values[h]``, one entry per component over all agents in agent order) at
+      t = h * hold, linearly interpolated and held after the last knot; every |value| <= bound (used by
+      :mod:`stlgen.adversarial` for disturbances along a task's gradient).
     """
 
     kind: str = "none"
@@ -112,16 +117,33 @@ class Disturbance:
     hold: float | None = None
     frequency: float = 1.0
     expressions: Mapping[str, ca.Function] = field(default_factory=dict)
+    values: tuple[tuple[float, ...], ...] = ()
 
     def __post_init__(self) -> None:
         if self.kind not in DISTURBANCE_KINDS:
             raise SpecError(f"disturbance kind {self.kind!r} is not one of {', '.join(DISTURBANCE_KINDS)}")
+        if self.kind in ("uniform_interpolated", "table") and self.hold is None:
+            raise SpecError(f"disturbance kind {self.kind!r} needs a knot spacing 'hold' > 0")
+        if self.kind == "table":
+            _check_table(self.values, self.bound)
         if not (self.bound >= 0 and math.isfinite(self.bound)):
             raise SpecError(f"disturbance bound {self.bound!r} must be a finite number >= 0")
         if self.hold is not None and not self.hold > 0:
             raise SpecError(f"disturbance hold interval {self.hold!r} must be > 0")
         if not 0 <= self.seed < 2**63:
             raise SpecError(f"disturbance seed {self.seed!r} must be in [0, 2^63)")
+
+
+def _check_table(values, bound: float) -> None:
+    """Knot values of a ``table`` disturbance: at least one knot, equal lengths, finite, within the bound."""
+    if not values:
+        raise SpecError("disturbance kind 'table' needs at least one knot in 'values'")
+    for h, row in enumerate(values):
+        if len(row) != len(values[0]):
+            raise SpecError(f"disturbance table: knot {h} has {len(row)} entries, knot 0 has {len(values[0])}")
+        for k, v in enumerate(row):
+            if not (math.isfinite(v) and abs(v) <= bound):
+                raise SpecError(f"disturbance table: knot {h} entry {k} = {v!r} is not within the bound {bound:g}")
 
 
 INTEGRATORS = ("rk4", "rk2", "euler")
@@ -346,6 +368,10 @@ def validate_problem(p: Problem) -> None:
     for aid, expr in p.disturbance.expressions.items():
         if aid not in ids:
             raise SpecError(f"disturbance expression for unknown agent {aid!r}")
+    n_w = sum(a.n for a in p.agents)
+    if p.disturbance.kind == "table" and len(p.disturbance.values[0]) != n_w:
+        raise SpecError(f"disturbance table: knots have {len(p.disturbance.values[0])} entries, the agents' states "
+                        f"have {n_w} components in all")
 
 
 def check_literal_dimensions(lit, ids: Mapping[str, Agent], owner: str) -> None:

@@ -49,13 +49,15 @@ MODEL_KEYS = ("state", "input", "f", "g")
 AGENT_KEYS = ("id", "model", "state", "input", "f", "g", "initial_state", "task", "lipschitz")
 ESTIMATE_KEYS = ("default", "explicit")
 EXPLICIT_ESTIMATE_KEYS = ("estimator", "estimated", "value")
-DISTURBANCE_KEYS = ("kind", "bound", "seed", "hold", "frequency", "expressions")
+DISTURBANCE_KEYS = ("kind", "bound", "seed", "hold", "frequency", "expressions", "values")
 #: the disturbance keys that mean something for each kind (besides ``kind``)
 DISTURBANCE_KEYS_BY_KIND = {
     "none": (),
     "uniform": ("bound", "seed", "hold"),
     "sinusoidal": ("bound", "frequency"),
     "expression": ("bound", "expressions"),
+    "uniform_interpolated": ("bound", "seed", "hold"),
+    "table": ("bound", "hold", "values"),
 }
 SIMULATION_KEYS = ("t_end", "dt", "save_every", "method")
 DESIGN_KEYS = (
@@ -550,7 +552,8 @@ class _Reader:
                 raise self.error(
                     key_node, f"disturbance: key {key!r} does not apply to kind {kind!r} (its keys: {keys})"
                 )
-        required = {"uniform": ("bound",), "sinusoidal": ("bound",), "expression": ("expressions",)}.get(kind, ())
+        required = {"uniform": ("bound",), "sinusoidal": ("bound",), "expression": ("expressions",),
+                    "uniform_interpolated": ("bound", "hold"), "table": ("bound", "hold", "values")}.get(kind, ())
         for key in required:
             if key not in entries:
                 raise self.error(node, f"disturbance: kind {kind!r} needs the key {key!r}")
@@ -567,6 +570,8 @@ class _Reader:
             args["frequency"] = self.number(entries["frequency"][1], "disturbance: frequency")
         if "expressions" in entries:
             args["expressions"] = self.disturbance_expressions(entries["expressions"][1], agents)
+        if "values" in entries:
+            args["values"] = self.disturbance_table(entries["values"][1], agents)
         try:
             return Disturbance(**args)
         except SpecError as err:
@@ -586,6 +591,31 @@ class _Reader:
             w = [self.expression(item, f"{what}[{k}]", {"t": t}) for k, item in enumerate(items)]
             out[aid] = ca.Function(f"w_{_c_name(aid)}", [t], [ca.vertcat(*w)], ["t"], ["w"])
         return out
+
+    def disturbance_table(self, node: Node, agents: Mapping[str, Agent]) -> tuple[tuple[float, ...], ...]:
+        """``values: {agent: [[w at knot 0], [w at knot 1], ...]}`` -> knots over all agents in agent order
+        (an agent not listed gets zeros; every agent listed has the same number of knots)."""
+        per_agent: dict[str, list] = {}
+        for aid, (key_node, value_node) in self.mapping(node, "disturbance: values").items():
+            what = f"disturbance: values of agent {aid}"
+            if aid not in agents:
+                raise self.error(key_node, f"{what}: agent {aid!r} does not exist (agents: {', '.join(agents)})")
+            rows = []
+            for h, row_node in enumerate(self.sequence(value_node, what)):
+                row = [self.number(v, f"{what}, knot {h}") for v in self.sequence(row_node, f"{what}, knot {h}")]
+                if len(row) != agents[aid].n:
+                    raise self.error(row_node, f"{what}, knot {h}: {len(row)} entries, the state of agent {aid} "
+                                               f"has {agents[aid].n}")
+                rows.append(row)
+            per_agent[aid] = rows
+        counts = {len(rows) for rows in per_agent.values()}
+        if len(counts) != 1:
+            raise self.error(node, "disturbance: values: every agent needs the same number of knots (got "
+                                   + ", ".join(f"{a}: {len(r)}" for a, r in per_agent.items()) + ")")
+        (n_knots,) = counts
+        return tuple(tuple(v for aid, a in agents.items()
+                           for v in (per_agent[aid][h] if aid in per_agent else [0.0] * a.n))
+                     for h in range(n_knots))
 
     # -- simulation ----------------------------------------------------------------------------------------
     def simulation(self, node: Node | None) -> SimulationSettings:

@@ -6,18 +6,20 @@ import dataclasses
 import casadi as ca
 import numpy as np
 import pytest
+from helpers import case_study
 
 from stlgen.analysis import analyse
 from stlgen.build import build
 from stlgen.codegen import generate
 from stlgen.design import design
 from stlgen.disturbance import DisturbanceSource
+from stlgen.errors import SpecError
 from stlgen.laws import build_laws
 from stlgen.model import Disturbance
 from stlgen.reference import run_reference
 from stlgen.simulate import run_compiled
 
-from helpers import case_study
+EXAMPLE = "examples/zaccherini2025.yaml"
 
 
 def _expression_disturbance():
@@ -28,11 +30,18 @@ def _expression_disturbance():
     })
 
 
+def _table_disturbance():
+    rng = np.random.default_rng(3)
+    return Disturbance("table", 6.0, hold=0.003, values=tuple(map(tuple, rng.uniform(-6, 6, (7, 10)))))
+
+
 @pytest.mark.parametrize("dist", [
     Disturbance("sinusoidal", 2.0, frequency=7.0),
     Disturbance("uniform", 6.0, seed=11, hold=0.0025),
     _expression_disturbance(),
-], ids=["sinusoidal", "uniform-hold", "expression"])
+    Disturbance("uniform_interpolated", 6.0, seed=11, hold=0.0025),
+    _table_disturbance(),
+], ids=["sinusoidal", "uniform-hold", "expression", "uniform-interpolated", "table"])
 def test_c_and_python_apply_the_same_disturbance(dist, tmp_path):
     p = dataclasses.replace(case_study(), disturbance=dist)
     d = design(p, analyse(p))
@@ -41,8 +50,8 @@ def test_c_and_python_apply_the_same_disturbance(dist, tmp_path):
     fn = getattr(lib, f"{built.code.cname}_disturbance")
     src = DisturbanceSource(dist, p.agents)
     dt = 1e-4
-    for step in (0, 1, 24, 25, 26, 999, 12345):
-        for t in (step * dt, step * dt + dt / 2):
+    for step in (0, 1, 24, 25, 26, 29, 30, 999, 12345):
+        for t in (step * dt, step * dt + 0.5 * dt, step * dt + dt):
             w = np.zeros(10)
             fn(t, step, dt, dist.seed, ffi.cast("double *", ffi.from_buffer(w)))
             assert np.array_equal(w, src(t, step, dt)), (step, t)
@@ -56,3 +65,51 @@ def test_c_and_python_apply_the_same_disturbance(dist, tmp_path):
     for a in res_c.x:
         assert np.max(np.abs(res_c.x[a] - res_r.x[a])) < 1e-10
         assert np.array_equal(res_c.w[a], res_r.w[a])
+
+
+def test_interpolated_uniform_is_continuous_bounded_and_passes_through_the_held_draws():
+    """Assumption 1 (iii) literally: w continuous in t and |w| <= bound; at the knots it equals the held draws."""
+    hold, bound, dt = 0.01, 6.0, 1e-4
+    cont = DisturbanceSource(Disturbance("uniform_interpolated", bound, seed=5, hold=hold), case_study().agents)
+    held = DisturbanceSource(Disturbance("uniform", bound, seed=5, hold=hold), case_study().agents)
+    ts = np.arange(0, 20001) * (dt / 2)   # stage times of 10000 RK4 steps
+    w = np.array([cont(t, 0, dt) for t in ts])
+    assert np.max(np.abs(w)) <= bound
+    # Lipschitz in t with the constant the knots give: |w(t+d) - w(t)| <= 2 bound d / hold
+    assert np.max(np.abs(np.diff(w, axis=0))) <= 2 * bound * (dt / 2) / hold * (1 + 1e-9)
+    assert np.max(np.abs(np.diff(w, axis=0))) > 0.1 * bound * (dt / 2) / hold   # and not constant
+    for h in (0, 1, 7, 50):
+        step = h * 100 + 50   # mid-interval h of the held draws (hold = 100 steps)
+        np.testing.assert_allclose(cont(h * hold, 0, dt), held(step * dt, step, dt), rtol=0, atol=1e-12)
+
+
+def test_table_holds_its_last_knot_and_rejects_values_beyond_the_bound():
+    d = _table_disturbance()
+    src = DisturbanceSource(d, case_study().agents)
+    np.testing.assert_allclose(src(1.0, 0, 1e-4), d.values[-1], rtol=0, atol=1e-14)
+    np.testing.assert_allclose(src(1.5 * d.hold, 0, 1e-4), 0.5 * (np.array(d.values[1]) + d.values[2]), atol=1e-12)
+    with pytest.raises(SpecError, match="knot 1 entry 0"):
+        Disturbance("table", 1.0, hold=0.1, values=((0.0,), (1.5,)))
+    with pytest.raises(SpecError, match="needs a knot spacing"):
+        Disturbance("uniform_interpolated", 1.0)
+
+
+def _spec_with(disturbance: str):
+    from stlgen.spec import load_spec_text
+
+    text = open(EXAMPLE).read()
+    line = "disturbance: {kind: uniform, bound: 6, seed: 1, hold: null}\n"
+    assert line in text
+    return load_spec_text(text.replace(line, disturbance))
+
+
+def test_spec_reads_the_continuous_kinds():
+    p = _spec_with("disturbance:\n  kind: uniform_interpolated\n  bound: 6\n  seed: 2\n  hold: 0.05\n")
+    assert (p.disturbance.kind, p.disturbance.hold, p.disturbance.seed) == ("uniform_interpolated", 0.05, 2)
+    p = _spec_with("disturbance:\n  kind: table\n  bound: 6\n  hold: 0.5\n  values:\n    '2': [[1, 2], [3, -6]]\n")
+    assert len(p.disturbance.values) == 2 and p.disturbance.values[1][2:4] == (3.0, -6.0)
+    assert sum(map(abs, p.disturbance.values[1])) == 9.0
+    with pytest.raises(SpecError, match="agent 2, knot 1: 1 entries"):
+        _spec_with("disturbance:\n  kind: table\n  bound: 6\n  hold: 0.5\n  values:\n    '2': [[1, 2], [3]]\n")
+    with pytest.raises(SpecError, match="needs the key 'hold'"):
+        _spec_with("disturbance:\n  kind: uniform_interpolated\n  bound: 6\n")
