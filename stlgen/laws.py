@@ -26,6 +26,7 @@ import casadi as ca
 import numpy as np
 
 from .design import AgentTaskDesign, Design
+from .remark import check_controllers
 from .stl import literal_expression, literal_numbers, literal_shape, numbers_symbols, smooth_min_sx
 
 
@@ -330,15 +331,23 @@ def _model_key(agent) -> str:
     return _key(f.serialize(), g.serialize())
 
 
-def build_input(agent, n_sources: int) -> Kernel:
+def build_input(agent, n_sources: int, remark_sign: int | None = None) -> Kernel:
+    """u_i from the sum of the received task terms: eq. (agent's input), u = -g_i(x_i)^T sum; or, with
+    ``remark_sign`` s_i (agents with ``controller: remark``, hypothesis checked by :mod:`stlgen.remark`), the
+    controller of the remark after the proof of Theorem 1, u = -s_i sum (g_i square, symmetric, of sign s_i)."""
     x = ca.SX.sym("x_own", agent.n)
     terms = ca.SX.sym("terms_in", agent.n * n_sources)
     total = ca.SX.zeros(agent.n)
     for k in range(n_sources):
         total += terms[k * agent.n:(k + 1) * agent.n]
-    u = -ca.mtimes(agent.input_matrix(x).T, total)
+    if remark_sign is None:
+        u = -ca.mtimes(agent.input_matrix(x).T, total)
+        key = _key("input", _model_key(agent), n_sources)
+    else:
+        u = -float(remark_sign) * total
+        key = _key("input", "remark", agent.n, n_sources, int(remark_sign))
     f = ca.Function("input", [x, terms], [u], ["x_own", "terms_in"], ["u"], {"cse": True})
-    return Kernel("input", _key("input", _model_key(agent), n_sources), f, 0)
+    return Kernel("input", key, f, 0)
 
 
 def build_plant(agent) -> Kernel:
@@ -365,6 +374,7 @@ def build_laws(design: Design) -> SystemLaws:
     problem, an = design.problem, design.analysis
     agents = []
     model_keys: dict[tuple[int, int], str] = {}
+    remark_signs = check_controllers(problem) if any(a.controller == "remark" for a in problem.agents) else {}
     for a in problem.agents:
         i = a.id
         obs = None
@@ -383,7 +393,11 @@ def build_laws(design: Design) -> SystemLaws:
         if dyn not in model_keys:
             model_keys[dyn] = _model_key(a)
         mk = model_keys[dyn]
-        inp = shared(("input", mk, n_src), lambda: build_input(a, n_src))
+        if a.controller == "remark":
+            sign = remark_signs[i].sign
+            inp = shared(("input", "remark", a.n, n_src, sign), lambda: build_input(a, n_src, sign))
+        else:
+            inp = shared(("input", mk, n_src), lambda: build_input(a, n_src))
         plant = shared(("plant", mk), lambda: build_plant(a))
         agents.append(AgentLaws(
             agent=i, observer=obs, observer_params=observer_parameters(design, i) if obs else np.zeros(0),

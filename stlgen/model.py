@@ -21,6 +21,8 @@ class Agent:
 
     ``drift`` is a CasADi function x_i -> f_i(x_i) (n_i x 1) and ``input_matrix`` x_i -> g_i(x_i) (n_i x m_i).
     ``model`` names the dynamics; agents with the same model share the same drift and input matrix.
+    ``controller``: ``gradient`` (eq. (agent's input), u = -g^T sum ...) or ``remark`` (the remark after the proof
+    of Theorem 1, for square symmetric g of known sign: u = -s sum ...; see :mod:`stlgen.remark`).
     """
 
     id: str
@@ -30,6 +32,7 @@ class Agent:
     input_matrix: ca.Function
     initial_state: tuple[float, ...]
     model: str = ""
+    controller: str = "gradient"
 
     @property
     def n(self) -> int:
@@ -48,6 +51,7 @@ def make_agent(
     initial_state: Sequence[float],
     state_names: Sequence[str] | None = None,
     model: str = "",
+    controller: str = "gradient",
 ) -> Agent:
     """Build an :class:`Agent` from CasADi expressions f(x), g(x) of the state symbol ``x`` (n x 1)."""
     aid = str(id)
@@ -79,6 +83,7 @@ def make_agent(
         input_matrix=ca.Function("input_matrix", [x], [g_expr], ["x"], ["g"]),
         initial_state=x0,
         model=model,
+        controller=controller,
     )
 
 
@@ -368,6 +373,10 @@ def validate_problem(p: Problem) -> None:
     for aid, expr in p.disturbance.expressions.items():
         if aid not in ids:
             raise SpecError(f"disturbance expression for unknown agent {aid!r}")
+    if any(a.controller != "gradient" for a in p.agents):
+        from .remark import check_controllers  # the remark's hypothesis (square, symmetric, definite g_i)
+
+        check_controllers(p)
     n_w = sum(a.n for a in p.agents)
     if p.disturbance.kind == "table" and len(p.disturbance.values[0]) != n_w:
         raise SpecError(f"disturbance table: knots have {len(p.disturbance.values[0])} entries, the agents' states "

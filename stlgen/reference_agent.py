@@ -1,6 +1,9 @@
 """The reference input law and plant of one agent, derived with sympy from the problem's dynamics.
 
-- input, eq. (agent's input): u_i = -g_i(x_i)^T sum of the task terms agent i receives;
+- input, eq. (agent's input): u_i = -g_i(x_i)^T sum of the task terms agent i receives; for an agent with
+  ``controller: remark`` (the remark after the proof of Theorem 1: g_i square, symmetric, of known sign)
+  u_i = -s_i sum of the terms, with s_i derived here again: g_i - g_i^T must simplify to 0 and s_i is the sign
+  of the eigenvalues of g_i at the agent's initial state (:mod:`stlgen.remark` checks the whole hypothesis);
 - plant, eq. (agent's dynamic): x_i' = f_i(x_i) + g_i(x_i) u_i + w_i.
 """
 from __future__ import annotations
@@ -8,6 +11,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Callable
 
+import numpy as np
 import sympy as sp
 
 from .reference_sympy import casadi_to_sympy, lambdify_exact
@@ -25,6 +29,17 @@ class AgentLaws:
     n_sources: int
 
 
+def _remark_sign(agent, g: sp.Matrix, x) -> int:
+    """s_i of the remark: +1 if g_i is positive definite, -1 if negative definite (at the initial state)."""
+    if g.shape[0] != g.shape[1] or sp.simplify(g - g.T) != sp.zeros(*g.shape):
+        raise ValueError(f"agent {agent.id}: controller 'remark' needs a square symmetric g, got {g}")
+    g0 = np.array(g.subs(dict(zip(x, agent.initial_state, strict=True))).evalf(), dtype=float)
+    lam = np.linalg.eigvalsh(g0)
+    if not (lam[0] > 0 or lam[-1] < 0):
+        raise ValueError(f"agent {agent.id}: controller 'remark' needs a definite g, eigenvalues {lam.tolist()}")
+    return 1 if lam[0] > 0 else -1
+
+
 def agent_laws(agent, k: int, n_sources: int) -> AgentLaws:
     """The laws of ``agent`` (index ``k`` in the layout, used for symbol names) receiving ``n_sources`` terms."""
     n, m = agent.n, agent.m
@@ -35,7 +50,7 @@ def agent_laws(agent, k: int, n_sources: int) -> AgentLaws:
         raise ValueError(f"agent {agent.id}: drift {f_expr.shape} / input matrix {g_expr.shape} have the wrong shape")
     terms = [sp.Symbol(f"terms{k}_{s}_{c}", real=True) for s in range(n_sources) for c in range(n)]
     total = sp.Matrix([sp.Add(*[terms[s * n + c] for s in range(n_sources)]) for c in range(n)])
-    u_expr = -(g_expr.T * total)
+    u_expr = -(g_expr.T * total) if agent.controller != "remark" else -_remark_sign(agent, g_expr, x) * total
     u = [sp.Symbol(f"u{k}_{c}", real=True) for c in range(m)]
     w = [sp.Symbol(f"w{k}_{c}", real=True) for c in range(n)]
     xdot = f_expr + g_expr * sp.Matrix(u) + sp.Matrix(w)

@@ -46,7 +46,9 @@ __all__ = ["load_spec", "load_spec_text", "TOP_KEYS"]
 
 TOP_KEYS = ("name", "models", "agents", "communication", "initial_estimates", "disturbance", "simulation", "design")
 MODEL_KEYS = ("state", "input", "f", "g")
-AGENT_KEYS = ("id", "model", "state", "input", "f", "g", "initial_state", "task", "lipschitz")
+AGENT_KEYS = ("id", "model", "state", "input", "f", "g", "initial_state", "task", "lipschitz", "controller")
+#: optional keys of a model (besides MODEL_KEYS): the input law its agents use unless they say otherwise
+MODEL_OPTIONAL_KEYS = ("controller",)
 ESTIMATE_KEYS = ("default", "explicit")
 EXPLICIT_ESTIMATE_KEYS = ("estimator", "estimated", "value")
 DISTURBANCE_KEYS = ("kind", "bound", "seed", "hold", "frequency", "expressions", "values")
@@ -116,6 +118,7 @@ class _Dynamics:
     x: ca.SX
     f: tuple[ca.SX, ...]
     g: tuple[tuple[ca.SX, ...], ...]
+    controller: str = "gradient"
 
     @property
     def n(self) -> int:
@@ -329,8 +332,10 @@ class _Reader:
         out = {}
         for model_name, (key_node, value_node) in self.mapping(node, "models").items():
             what = f"model {model_name!r}"
-            entries = self.mapping(value_node, what, MODEL_KEYS, required=MODEL_KEYS)
+            entries = self.mapping(value_node, what, MODEL_KEYS + MODEL_OPTIONAL_KEYS, required=MODEL_KEYS)
             out[model_name] = self.dynamics(entries, what, model_name)
+            if "controller" in entries:
+                out[model_name] = dataclasses.replace(out[model_name], controller=self.controller(entries, what))
         return out
 
     def dynamics(self, entries: Entries, what: str, model_name: str) -> _Dynamics:
@@ -371,6 +376,12 @@ class _Reader:
                 raise self.error(row_node, f"{what}: g[{r}] has {len(row)} entries, the input has {m}")
             g.append(tuple(self.expression(item, f"{what}: g[{r}][{c}]", symbols) for c, item in enumerate(row)))
         return _Dynamics(model_name, tuple(names), x, f, tuple(g))
+
+    def controller(self, entries: Entries, what: str) -> str:
+        """``controller: gradient`` (eq. (agent's input)) or ``remark`` (the remark after the proof of Theorem 1)."""
+        from .remark import CONTROLLERS
+
+        return self.string(entries["controller"][1], f"{what}: controller", CONTROLLERS)
 
     def expression(self, node: Node, what: str, symbols: Mapping[str, ca.SX]) -> ca.SX:
         value = self.scalar(node, what)
@@ -438,15 +449,17 @@ class _Reader:
                     f"{what}: initial_state has {len(x0)} components, {source} ({', '.join(dyn.state_names)})"
                     f" has {dyn.n}",
                 )
+            controller = self.controller(entries, what) if "controller" in entries else dyn.controller
             try:
                 shared = built_models.get(id(dyn))
                 if shared is None:
                     agents[aid] = make_agent(aid, list(dyn.f), [list(r) for r in dyn.g], dyn.x, x0,
-                                             dyn.state_names, model=dyn.name)
+                                             dyn.state_names, model=dyn.name, controller=controller)
                     if dyn.name:
                         built_models[id(dyn)] = agents[aid]
                 else:  # agents of one named model share its CasADi functions (and so one structure key)
-                    agents[aid] = dataclasses.replace(shared, id=aid, initial_state=tuple(float(v) for v in x0))
+                    agents[aid] = dataclasses.replace(shared, id=aid, initial_state=tuple(float(v) for v in x0),
+                                                      controller=controller)
             except SpecError as err:
                 raise self.relocate(err, item) from None
             id_lines[aid] = _line(id_node)
