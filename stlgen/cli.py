@@ -264,9 +264,27 @@ def demo(out_dir: str, spec: str | None) -> None:
 @click.option("--t-end", type=float, default=None)
 @click.option("--dt", type=float, default=None)
 @click.option("--profile", type=click.Choice(["strict", "fast"]), default="strict")
-def montecarlo(spec, runs, jobs, out_dir, seed, vary_initial, scheduler, t_end, dt, profile) -> None:
+@click.option("--worst-case", is_flag=True, default=False, show_default=True,
+              help="instead of random seeds, run every disturbance family at the bound (stlgen.adversarial)")
+@click.option("--family", "families", multiple=True, show_default=True,
+              type=click.Choice(["constant", "bang_bang", "sinusoid", "gradient"]),
+              help="run only this worst-case family (repeatable; implies --worst-case)")
+@click.option("--bound", type=float, default=None, show_default=True,
+              help="worst-case families: the bound |w_k| <= bound (default: the spec's disturbance bound)")
+def montecarlo(spec, runs, jobs, out_dir, seed, vary_initial, scheduler, t_end, dt, profile, worst_case, families,
+               bound) -> None:
     """Monte Carlo over disturbance seeds (and optionally initial states): CSV, satisfaction rates, histogram."""
     from .montecarlo import run_montecarlo
+
+    if worst_case or families:
+        from .worst_case import cli_worst_case
+
+        try:
+            ok = cli_worst_case(spec, families=families, out_dir=out_dir, jobs=jobs, dt=dt, t_end=t_end,
+                                profile=profile, bound=bound, echo=click.echo)
+        except (SpecError, AssumptionError, BuildError, SimulationError, ValueError) as exc:
+            _fail(SpecError(str(exc)) if isinstance(exc, ValueError) else exc)
+        sys.exit(0 if ok else EXIT_FAILED)
 
     summary = run_montecarlo(spec, runs=runs, jobs=jobs, out_dir=out_dir, base_seed=seed, vary_initial=vary_initial,
                              scheduler=scheduler, echo=click.echo, t_end=t_end, dt=dt, profile=profile)

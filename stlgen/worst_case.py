@@ -1,0 +1,138 @@
+"""Run the worst-case disturbance families of :mod:`stlgen.adversarial` on a problem and report, per member,
+satisfied / robustness / the reason of a failure (``stlgen montecarlo SPEC --worst-case`` or ``--family NAME``).
+
+Every member is a different disturbance, so each one is compiled (the design is recomputed by the same pipeline
+and cached C builds are reused). The nominal run (no disturbance) that the ``gradient`` family follows is part of
+the report. Outputs ``worst_case.csv`` and ``worst_case.json`` are written atomically.
+"""
+from __future__ import annotations
+
+import csv
+import io
+import json
+import os
+import tempfile
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import asdict, dataclass, replace
+from pathlib import Path
+
+from .adversarial import FAMILIES, Member, member_spec, worst_case_members
+from .model import Disturbance, Problem
+
+__all__ = ["MemberOutcome", "run_worst_case", "write_report", "cli_worst_case"]
+
+
+@dataclass(frozen=True)
+class MemberOutcome:
+    family: str
+    name: str
+    status: str                        # "ok" or the simulator's status (funnel_violation, ...)
+    satisfied: bool                    # the run completed, every task satisfied, observer bounds held
+    min_robustness: float | None       # min over tasks of the exact robustness with true states
+    worst_task: str | None
+    reason: str | None
+
+
+def _run_member(problem: Problem, member: Member, dt, t_end, profile, cache_dir) -> MemberOutcome:
+    from .pipeline import compile_problem
+    from .simulate import run_compiled
+    from .verify import verify
+
+    compiled = compile_problem(replace(problem, disturbance=member.disturbance), profile=profile, cache_dir=cache_dir)
+    result = run_compiled(compiled.design, compiled.built, dt=dt, t_end=t_end)
+    ver = verify(compiled.design, result)
+    scored = [tv for tv in ver.tasks if tv.min_robustness is not None]
+    worst = min(scored, key=lambda tv: tv.min_robustness) if scored else None
+    reason = None
+    if result.violation:
+        reason = result.violation["message"]
+    elif not ver.observer_ok:
+        i, r = ver.observer_worst
+        reason = f"observer bound violated: ||x~_{r}^{i}|| / delta = {ver.observer_max_ratio:.4g}"
+    else:
+        failed = [tv for tv in ver.tasks if not tv.satisfied]
+        if failed:
+            reason = f"task of agent {failed[0].agent} not satisfied: " + (
+                f"min robustness {failed[0].min_robustness:.4g} at t = {failed[0].t_min:.4g}"
+                if failed[0].min_robustness is not None else str(failed[0].reason))
+    return MemberOutcome(member.family, member.name, result.status, bool(ver.satisfied),
+                         None if worst is None else float(worst.min_robustness),
+                         None if worst is None else worst.agent, reason)
+
+
+def _job(args) -> MemberOutcome:
+    return _run_member(*args)
+
+
+def run_worst_case(problem: Problem, *, families=FAMILIES, bound: float | None = None, dt: float | None = None,
+                   t_end: float | None = None, jobs: int = 1, profile: str = "strict",
+                   cache_dir=None) -> tuple[MemberOutcome, list[tuple[Member, MemberOutcome]]]:
+    """(nominal outcome, (member, outcome) for every member of ``families``) for ``problem`` at the spec's
+    disturbance bound (or ``bound``)."""
+    from .pipeline import compile_problem
+    from .simulate import run_compiled
+
+    nominal_member = Member("nominal", "nominal (w = 0)", Disturbance())
+    compiled = compile_problem(replace(problem, disturbance=Disturbance()), profile=profile, cache_dir=cache_dir)
+    nominal_run = run_compiled(compiled.design, compiled.built, dt=dt, t_end=t_end)
+    nominal = _run_member(problem, nominal_member, dt, t_end, profile, cache_dir)
+    members = worst_case_members(problem, compiled.design, nominal_run, families, bound, dt)
+    args = [(problem, m, dt, t_end, profile, cache_dir) for m in members]
+    if jobs and jobs > 1:
+        with ProcessPoolExecutor(max_workers=jobs) as pool:
+            outcomes = list(pool.map(_job, args))
+    else:
+        outcomes = [_job(a) for a in args]
+    return nominal, list(zip(members, outcomes, strict=True))
+
+
+def _atomic_write(path: Path, text: str) -> None:
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.")
+    try:
+        with os.fdopen(fd, "w") as fh:
+            fh.write(text)
+        os.replace(tmp, path)
+    except BaseException:
+        os.unlink(tmp)
+        raise
+
+
+def write_report(out_dir, problem: Problem, members_and_outcomes, nominal: MemberOutcome) -> dict:
+    """``worst_case.csv`` (one row per member) and ``worst_case.json`` (summary, rows, replayable specs)."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    rows = [asdict(o) for _m, o in members_and_outcomes]
+    buf = io.StringIO()
+    writer = csv.DictWriter(buf, fieldnames=list(asdict(nominal)))
+    writer.writeheader()
+    writer.writerows(rows)
+    _atomic_write(out / "worst_case.csv", buf.getvalue())
+    per_family: dict[str, dict] = {}
+    for o in (o for _m, o in members_and_outcomes):
+        f = per_family.setdefault(o.family, {"members": 0, "satisfied": 0})
+        f["members"] += 1
+        f["satisfied"] += int(o.satisfied)
+    summary = {"problem": problem.name, "bound": members_and_outcomes[0][0].disturbance.bound
+               if members_and_outcomes else None, "nominal": asdict(nominal), "families": per_family,
+               "all_satisfied": all(o.satisfied for _m, o in members_and_outcomes),
+               "members": [dict(asdict(o), disturbance=member_spec(m, problem)) for m, o in members_and_outcomes]}
+    _atomic_write(out / "worst_case.json", json.dumps(summary, indent=2) + "\n")
+    return summary
+
+
+def cli_worst_case(spec: str, *, families, out_dir, jobs, dt, t_end, profile, bound, echo) -> bool:
+    """The hook ``stlgen montecarlo --worst-case / --family`` calls: run, print one line per member, write the
+    report; True if every member is satisfied."""
+    from .spec import load_spec
+
+    problem = load_spec(spec)
+    nominal, pairs = run_worst_case(problem, families=tuple(families) or FAMILIES, bound=bound, dt=dt,
+                                    t_end=t_end, jobs=jobs or 1, profile=profile)
+    echo(f"{'member':<44} {'satisfied':>9} {'min rho':>9}  reason")
+    for o in (nominal, *(o for _m, o in pairs)):
+        rho = "" if o.min_robustness is None else f"{o.min_robustness:9.4f}"
+        echo(f"{o.name:<44} {str(o.satisfied):>9} {rho:>9}  {o.reason or ''}")
+    summary = write_report(out_dir, problem, pairs, nominal)
+    fams = ", ".join(f"{f} {v['satisfied']}/{v['members']}" for f, v in summary["families"].items())
+    echo(f"satisfied: {fams}; report in {Path(out_dir) / 'worst_case.json'}")
+    return summary["all_satisfied"]
