@@ -116,7 +116,8 @@ def design_cmd(spec: str, as_json: bool, plot_dir: str | None) -> None:
     require_assumptions(an)
     d = design(problem, an, strict=False)
     if as_json:
-        click.echo(json.dumps({"problem": problem.name, **d.as_dict()}, indent=2))
+        click.echo(json.dumps({"problem": problem.name, **d.as_dict(), "trivially_true_tasks": {
+            t.agent: t.text or t.formula.text for t in problem.trivial_tasks}}, indent=2))
     else:
         _print_design(d)
     if plot_dir:
@@ -151,6 +152,9 @@ def _print_design(d) -> None:
             click.echo(f"  [{c.index + 1}] {c.text}: {est}; gamma = ({c.funnel.gamma0:.4g} - {c.funnel.gamma_inf:.4g}) "
                        f"exp(-{c.funnel.decay:.4g} t) + {c.funnel.gamma_inf:.4g}; rho^t {c.tightening.kind}, "
                        f"worst delta in window {c.worst_delta:.4g}, worst rho^t in window {c.worst_tightening:.4g}")
+    for t in d.problem.trivial_tasks:
+        click.echo(f"task of agent {t.agent}: {t.text or t.formula.text}: trivially true (psi = true, robustness +inf):"
+                   " no funnel, no controller term")
     click.echo("assumptions:")
     _print_assumptions(d.assumptions)
 

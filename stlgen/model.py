@@ -284,8 +284,16 @@ class Problem:
     initial_estimates: Mapping[tuple[str, str], tuple[float, ...]] = field(default_factory=dict)
     default_estimate: str = "own"
     source: str | None = None
+    #: tasks whose formula is only ``true`` (eq. (definition of non temporal formula)): trivially satisfied, no
+    #: funnel and no controller term; moved here from ``tasks`` on construction, so the analysis and the design
+    #: never see them (the design report and the verification list them)
+    trivial_tasks: tuple[Task, ...] = ()
 
     def __post_init__(self) -> None:
+        if any(t.formula.body.trivial for t in self.tasks):
+            object.__setattr__(self, "trivial_tasks",
+                               tuple(self.trivial_tasks) + tuple(t for t in self.tasks if t.formula.body.trivial))
+            object.__setattr__(self, "tasks", tuple(t for t in self.tasks if not t.formula.body.trivial))
         validate_problem(self)
 
     @functools.cached_property
@@ -363,6 +371,11 @@ def validate_problem(p: Problem) -> None:
                 f"task of agent {t.agent}: no predicate uses x[{t.agent}]; a task must depend on its own agent's state"
                 " (Assumption 6 (i))"
             )
+    for t in p.trivial_tasks:
+        if t.agent not in ids or t.agent in tasked:
+            raise SpecError(f"trivially true task {t.text or t.formula.text!r} of agent {t.agent!r}: "
+                            + ("the agent does not exist" if t.agent not in ids else "the agent has another task"))
+        tasked.add(t.agent)
     for (i, r), est in p.initial_estimates.items():
         if i not in ids or r not in ids:
             raise SpecError(f"initial estimate ({i}, {r}) names an unknown agent")

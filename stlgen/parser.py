@@ -336,10 +336,16 @@ class _FormulaBuilder:
         return stl.Always(a, b, body) if op == "G" else stl.Eventually(a, b, body)
 
     def conjunction(self, node, outer: str) -> stl.Conjunction:
-        return stl.Conjunction(tuple(self.literals(node, outer)))
+        return stl.conjunction(*self._collect_all(node, outer))
 
     def literals(self, node, outer: str = "") -> list[stl.Literal]:
-        out: list[stl.Literal] = []
+        found = self._collect_all(node, outer)
+        if any(isinstance(lit, stl.Top) for lit in found):
+            raise self.fail("the literal true is not a predicate (it may only be a conjunct of a task)")
+        return found
+
+    def _collect_all(self, node, outer: str) -> list:
+        out: list = []
         self._collect(node, False, out, outer)
         return out
 
@@ -355,6 +361,11 @@ class _FormulaBuilder:
                 self._collect(child, False, out, outer)
         elif kind == "negation":
             self._collect(node.children[0], not negated, out, outer)
+        elif kind == "top":  # the literal true (eq. (definition of non temporal formula)): robustness +inf
+            if negated:
+                raise self.fail(f"negation of true in {_short(self.text)!r}: only a predicate may be negated "
+                                f"({_FRAGMENT})")
+            out.append(stl.TRUE)
         elif kind == "disjunction":
             raise self.fail(f"disjunction in {_short(_source(self.text, node))!r} is {_FRAGMENT}")
         elif kind in _TEMPORAL_RULES:

@@ -170,7 +170,10 @@ def literal_values(literal: Literal, states: Mapping[str, np.ndarray]) -> np.nda
 
 
 def _conjunct_values(body: Conjunction, states: Mapping[str, np.ndarray]) -> np.ndarray:
-    """p x T array: one row per conjunct of psi."""
+    """p x T array: one row per conjunct of psi (psi = true: one row of +inf, the robustness of true)."""
+    if body.trivial:
+        samples = next(iter(states.values()), np.zeros((0, 0)))
+        return np.full((1, np.asarray(samples).shape[0]), np.inf)
     return np.vstack([literal_values(lit, states) for lit in body.literals])
 
 

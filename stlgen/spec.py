@@ -483,7 +483,7 @@ class _Reader:
                 formula = parse_formula(text, agents, aid, lipschitz)
             except SpecError as err:
                 raise self.relocate(err, node) from None
-            if aid not in formula.body.agents:
+            if not formula.body.trivial and aid not in formula.body.agents:
                 raise self.error(
                     node,
                     f"task of agent {aid}: no predicate uses x[{aid}]; a task must depend on its own agent's state"

@@ -1,7 +1,12 @@
 """STL syntax tree for the paper's fragment (Section 2.1, eqs. (non-temporal formula), (temporal formula)).
 
-    psi ::= mu | not mu | psi_1 and psi_2
+    psi ::= true | mu | not mu | psi_1 and psi_2
     phi ::= G[a,b] psi | F[a,b] psi | F[a,b] G[c,d] psi
+
+The literal ``true`` (the paper's top) has robustness +inf, so as a conjunct it changes no minimum: a conjunction
+keeps only its predicates and remembers that ``true`` was written (``top``). A formula whose body is only
+``true`` is trivially satisfied; :class:`stlgen.model.Problem` keeps such tasks apart (``trivial_tasks``): they
+need no funnel and no controller term.
 
 A predicate ``mu`` is ``P(x) >= 0`` for a continuously differentiable ``P`` of the states of one or more
 agents. Predicates carry their *form* (ball, relative ball, linear, general): the form decides the robustness
@@ -175,14 +180,34 @@ Literal = Union[Predicate, Negation]
 
 
 @dataclass(frozen=True)
+class Top:
+    """The literal ``true`` of eq. (definition of non temporal formula): robustness +inf."""
+
+    @property
+    def text(self) -> str:
+        return "true"
+
+
+#: the literal ``true``, for the helpers :func:`always`, :func:`eventually`, :func:`eventually_always`
+TRUE = Top()
+
+
+@dataclass(frozen=True)
 class Conjunction:
-    """``psi = psi_1 and ... and psi_p``; each conjunct a (possibly negated) predicate."""
+    """``psi = psi_1 and ... and psi_p``; each conjunct a (possibly negated) predicate. ``top``: the formula also
+    had the conjunct ``true`` (dropped: min(+inf, v) = v); with ``top`` the predicates may be none (psi = true)."""
 
     literals: tuple[Literal, ...]
+    top: bool = False
+
+    @property
+    def trivial(self) -> bool:
+        """psi = true: robustness +inf, satisfied by every trajectory."""
+        return not self.literals
 
     def __post_init__(self) -> None:
-        if not self.literals:
-            raise SpecError("a conjunction needs at least one predicate")
+        if not self.literals and not self.top:
+            raise SpecError("a conjunction needs at least one predicate (or the literal true)")
         for lit in self.literals:
             if not isinstance(lit, (Predicate, Negation)):
                 raise SpecError(f"conjunct {lit!r} is not a predicate or a negated predicate")
@@ -198,7 +223,7 @@ class Conjunction:
 
     @property
     def text(self) -> str:
-        return " & ".join(f"({lit.text})" for lit in self.literals)
+        return " & ".join(["true"] * self.top + [f"({lit.text})" for lit in self.literals])
 
 
 def _check_interval(a: float, b: float, what: str) -> None:
@@ -422,16 +447,22 @@ def predicate(expression: ca.SX, states: Mapping[str, ca.SX], text: str | None =
     return Predicate(General(agents, function, text or str(expr), lipschitz, optimum))
 
 
-def always(a: float, b: float, *literals: Literal) -> Always:
-    return Always(float(a), float(b), Conjunction(tuple(literals)))
+def conjunction(*literals: "Literal | Top") -> Conjunction:
+    """psi from literals; :data:`TRUE` among them is dropped and remembered (``top``)."""
+    return Conjunction(tuple(lit for lit in literals if not isinstance(lit, Top)),
+                       top=any(isinstance(lit, Top) for lit in literals))
 
 
-def eventually(a: float, b: float, *literals: Literal) -> Eventually:
-    return Eventually(float(a), float(b), Conjunction(tuple(literals)))
+def always(a: float, b: float, *literals: "Literal | Top") -> Always:
+    return Always(float(a), float(b), conjunction(*literals))
 
 
-def eventually_always(a: float, b: float, c: float, d: float, *literals: Literal) -> EventuallyAlways:
-    return EventuallyAlways(float(a), float(b), float(c), float(d), Conjunction(tuple(literals)))
+def eventually(a: float, b: float, *literals: "Literal | Top") -> Eventually:
+    return Eventually(float(a), float(b), conjunction(*literals))
+
+
+def eventually_always(a: float, b: float, c: float, d: float, *literals: "Literal | Top") -> EventuallyAlways:
+    return EventuallyAlways(float(a), float(b), float(c), float(d), conjunction(*literals))
 
 
 def negate(predicate: Predicate) -> Negation:

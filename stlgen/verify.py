@@ -85,6 +85,9 @@ def verify(design: Design, result: SimulationResult) -> Verification:
                                      bool(estimated.get(c.predicate, False))) for c in ev.conjuncts)
         verdicts.append(TaskVerdict(task.agent, text, tuple(ev.window), float(ev.robustness), float(ev.t_min),
                                     bool(ev.satisfied), conj))
+    for task in problem.trivial_tasks:  # psi = true: robustness +inf on any trajectory, no funnel was designed
+        verdicts.append(TaskVerdict(task.agent, task.text or task.formula.text, semantics.stl.window(task.formula),
+                                    None, None, True, (), reason="trivially true (psi = true, robustness +inf)"))
     worst, worst_key = 0.0, None
     for key, ratio in result.estimation_error_ratio().items():
         if ratio.size and float(np.max(ratio)) >= worst:
