@@ -10,7 +10,9 @@ The hypothesis is checked here, once per agent that selects the remark's control
 - square: m_i = n_i (exact);
 - symmetric: g_i(x) - g_i(x)^T simplifies to 0 in sympy (exact); if sympy cannot decide, numerically on the
   region below, and the check says ``numerical``;
-- definite of one sign: exactly when g_i is constant (its eigenvalues); otherwise numerically, the eigenvalues
+- definite of one sign: exactly when g_i is constant (its eigenvalues) or when sympy proves g_i or -g_i positive
+  definite for every real x (``Matrix.is_positive_definite``; the margin is then the one at the initial state);
+  otherwise numerically, the eigenvalues
   of g_i at the agent's initial state and at :data:`SAMPLES` points of a stated box (the bounding box of every
   agent's initial state and every centre in the tasks, widened by half its size plus 1 on each side).
 
@@ -42,7 +44,7 @@ class RemarkCheck:
     agent: str
     sign: int                 # s_i: +1 (g_i positive definite) or -1 (negative definite)
     exact: bool               # symmetric and definite decided exactly (constant g_i or symbolic identity)
-    min_abs_eigenvalue: float  # over the points checked: the margin of definiteness
+    min_abs_eigenvalue: float  # over the points checked (at the initial state when proven): the margin
     region: tuple[tuple[float, float], ...] | None  # the box sampled (None when exact)
 
 
@@ -71,6 +73,14 @@ def _samples(x0, box) -> np.ndarray:
     return np.vstack([np.array(x0, dtype=float), lo + (draws + 1.0) * 0.5 * (hi - lo)])
 
 
+def _definite(g: sp.Matrix) -> bool:
+    """True only if sympy proves g positive definite for every real x."""
+    try:
+        return g.is_positive_definite is True
+    except (TypeError, ValueError, NotImplementedError):  # pragma: no cover - sympy decides what it can
+        return False
+
+
 def check_remark(problem, agent) -> RemarkCheck:
     """The remark's hypothesis for ``agent`` (its sign s_i), or :class:`RemarkHypothesisError`."""
     from .reference_sympy import casadi_to_sympy
@@ -83,6 +93,12 @@ def check_remark(problem, agent) -> RemarkCheck:
     asym = sp.simplify(g - g.T)
     symmetric_exact = asym == sp.zeros(agent.n, agent.n)
     constant = not g.free_symbols
+    if symmetric_exact and not constant:  # sympy decides definiteness for some forms (e.g. sums of squares)
+        for sign, mat in ((1, g), (-1, -g)):
+            if _definite(mat):
+                lam = np.linalg.eigvalsh(np.array(g.subs(dict(zip(x, agent.initial_state, strict=True))),
+                                                  dtype=float))
+                return RemarkCheck(agent.id, sign, True, float(np.min(np.abs(lam))), None)
     box = None if (constant and symmetric_exact) else _region(problem, agent.n)
     points = np.array([agent.initial_state], dtype=float) if box is None else _samples(agent.initial_state, box)
     fn = sp.lambdify(x, g, modules="numpy")

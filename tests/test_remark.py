@@ -57,6 +57,10 @@ def test_the_hypothesis_gives_the_sign_and_says_how_it_was_checked():
     for x0 in X0.values():
         assert all(lo <= v <= hi for v, (lo, hi) in zip(x0, c1.region, strict=True))
     assert 0 < c1.min_abs_eigenvalue < 1.0 + 1e-9
+    # definiteness that sympy can prove for every x is exact
+    proven = _agent("2", lambda x: [[-(2 + x[0] ** 2), 0.0], [0.0, -(1 + x[1] ** 2)]])
+    c2 = check_remark(p, proven)
+    assert (c2.sign, c2.exact, c2.region) == (-1, True, None) and c2.min_abs_eigenvalue == 5.0  # 1 + (-2)^2
 
 
 @pytest.mark.parametrize("g, message", [
