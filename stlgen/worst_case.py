@@ -31,6 +31,7 @@ class MemberOutcome:
     min_robustness: float | None       # min over tasks of the exact robustness with true states
     worst_task: str | None
     reason: str | None
+    robustness: tuple[tuple[str, float | None], ...] = ()  # (agent, min robustness of its task) per task
 
 
 def _run_member(problem: Problem, member: Member, dt, t_end, profile, cache_dir) -> MemberOutcome:
@@ -57,7 +58,9 @@ def _run_member(problem: Problem, member: Member, dt, t_end, profile, cache_dir)
                 if failed[0].min_robustness is not None else str(failed[0].reason))
     return MemberOutcome(member.family, member.name, result.status, bool(ver.satisfied),
                          None if worst is None else float(worst.min_robustness),
-                         None if worst is None else worst.agent, reason)
+                         None if worst is None else worst.agent, reason,
+                         tuple((tv.agent, None if tv.min_robustness is None else float(tv.min_robustness))
+                               for tv in ver.tasks))
 
 
 def _job(args) -> MemberOutcome:
@@ -101,9 +104,14 @@ def write_report(out_dir, problem: Problem, members_and_outcomes, nominal: Membe
     """``worst_case.csv`` (one row per member) and ``worst_case.json`` (summary, rows, replayable specs)."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    rows = [asdict(o) for _m, o in members_and_outcomes]
+    def row(o: MemberOutcome) -> dict:
+        out = {k: v for k, v in asdict(o).items() if k != "robustness"}
+        out.update({f"robustness_{a}": v for a, v in o.robustness})
+        return out
+
+    rows = [row(o) for _m, o in members_and_outcomes]
     buf = io.StringIO()
-    writer = csv.DictWriter(buf, fieldnames=list(asdict(nominal)))
+    writer = csv.DictWriter(buf, fieldnames=list(row(nominal)), restval="")
     writer.writeheader()
     writer.writerows(rows)
     _atomic_write(out / "worst_case.csv", buf.getvalue())
@@ -113,9 +121,9 @@ def write_report(out_dir, problem: Problem, members_and_outcomes, nominal: Membe
         f["members"] += 1
         f["satisfied"] += int(o.satisfied)
     summary = {"problem": problem.name, "bound": members_and_outcomes[0][0].disturbance.bound
-               if members_and_outcomes else None, "nominal": asdict(nominal), "families": per_family,
+               if members_and_outcomes else None, "nominal": row(nominal), "families": per_family,
                "all_satisfied": all(o.satisfied for _m, o in members_and_outcomes),
-               "members": [dict(asdict(o), disturbance=member_spec(m, problem)) for m, o in members_and_outcomes]}
+               "members": [dict(row(o), disturbance=member_spec(m, problem)) for m, o in members_and_outcomes]}
     _atomic_write(out / "worst_case.json", json.dumps(summary, indent=2) + "\n")
     return summary
 
@@ -128,10 +136,10 @@ def cli_worst_case(spec: str, *, families, out_dir, jobs, dt, t_end, profile, bo
     problem = load_spec(spec)
     nominal, pairs = run_worst_case(problem, families=tuple(families) or FAMILIES, bound=bound, dt=dt,
                                     t_end=t_end, jobs=jobs or 1, profile=profile)
-    echo(f"{'member':<44} {'satisfied':>9} {'min rho':>9}  reason")
+    echo(f"{'member':<36} {'satisfied':>9} {'min rho':>9} {'task':>5}  reason")
     for o in (nominal, *(o for _m, o in pairs)):
         rho = "" if o.min_robustness is None else f"{o.min_robustness:9.4f}"
-        echo(f"{o.name:<44} {str(o.satisfied):>9} {rho:>9}  {o.reason or ''}")
+        echo(f"{o.name:<36} {str(o.satisfied):>9} {rho:>9} {o.worst_task or '':>5}  {o.reason or ''}")
     summary = write_report(out_dir, problem, pairs, nominal)
     fams = ", ".join(f"{f} {v['satisfied']}/{v['members']}" for f, v in summary["families"].items())
     echo(f"satisfied: {fams}; report in {Path(out_dir) / 'worst_case.json'}")

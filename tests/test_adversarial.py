@@ -95,6 +95,7 @@ def test_worst_case_run_reports_every_member(tmp_path):
     assert nominal.satisfied is False and nominal.reason.startswith("task of agent")  # the window [1, 2] not reached
     assert [m.name for m, _o in pairs] == [m.name for m in sinusoid_family(p)]
     assert all(o.status == "ok" and o.min_robustness is None for _m, o in pairs)
+    assert [a for a, _r in pairs[0][1].robustness] == ["1", "2", "3", "4", "5"]
     with pytest.raises(ValueError, match="unknown disturbance family 'squares'"):
         worst_case_members(p, None, None, families=("squares",))
 
@@ -112,6 +113,10 @@ def test_cli_worst_case_writes_the_table_and_exit_code(tmp_path):
         summary["members"]) + 1
     for m in failed:
         assert m["reason"]
+    ok = [m for m in summary["members"] if m["satisfied"]]
+    for m in ok:   # a satisfied member has a positive robustness for every task
+        assert all(m[f"robustness_{a}"] > 0 for a in "12345") and m["min_robustness"] == min(
+            m[f"robustness_{a}"] for a in "12345")
 
 
 @pytest.mark.xfail(strict=False, reason="the lead's tuning (issue 14 items 3 and 5: room at the funnel's upper "
