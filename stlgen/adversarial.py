@@ -22,7 +22,7 @@ says what it is, and ``stlgen simulate`` replays it from a spec with the same ``
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 
 import casadi as ca
 import numpy as np
@@ -183,7 +183,3 @@ def member_spec(member: Member, problem: Problem) -> dict | None:
             pos += a.n
         return {"kind": "table", "bound": d.bound, "hold": d.hold, "values": values}
     return None
-
-
-def with_disturbance(problem: Problem, member: Member) -> Problem:
-    return replace(problem, disturbance=member.disturbance)

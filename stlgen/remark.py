@@ -50,7 +50,7 @@ class RemarkCheck:
 
 def _region(problem, n: int) -> tuple[tuple[float, float], ...]:
     """Bounding box of the initial states and task centres of dimension n, widened by half its size plus 1."""
-    from .stl import Ball, Relative, form_of
+    from .stl import Ball, form_of
 
     points = [a.initial_state for a in problem.agents if a.n == n]
     for task in problem.tasks:
@@ -58,8 +58,6 @@ def _region(problem, n: int) -> tuple[tuple[float, float], ...]:
             form = form_of(lit)
             if isinstance(form, Ball) and len(form.center) == n:
                 points.append(form.center)
-            elif isinstance(form, Relative) and len(form.offset) == n:
-                points.append(form.offset)
     arr = np.array(points, dtype=float)
     lo, hi = arr.min(axis=0), arr.max(axis=0)
     pad = 0.5 * (hi - lo) + 1.0

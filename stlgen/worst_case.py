@@ -35,13 +35,23 @@ class MemberOutcome:
 
 
 def _run_member(problem: Problem, member: Member, dt, t_end, profile, cache_dir) -> MemberOutcome:
+    return _simulate(problem, member, dt, t_end, profile, cache_dir)[0]
+
+
+def _simulate(problem: Problem, member: Member, dt, t_end, profile, cache_dir):
+    """(outcome, compiled, result) of ``problem`` under ``member``'s disturbance."""
     from .pipeline import compile_problem
     from .simulate import run_compiled
-    from .verify import verify
 
     compiled = compile_problem(replace(problem, disturbance=member.disturbance), profile=profile, cache_dir=cache_dir)
     result = run_compiled(compiled.design, compiled.built, dt=dt, t_end=t_end)
-    ver = verify(compiled.design, result)
+    return _outcome(member, compiled.design, result), compiled, result
+
+
+def _outcome(member: Member, design, result) -> MemberOutcome:
+    from .verify import verify
+
+    ver = verify(design, result)
     scored = [tv for tv in ver.tasks if tv.min_robustness is not None]
     worst = min(scored, key=lambda tv: tv.min_robustness) if scored else None
     reason = None
@@ -72,13 +82,8 @@ def run_worst_case(problem: Problem, *, families=FAMILIES, bound: float | None =
                    cache_dir=None) -> tuple[MemberOutcome, list[tuple[Member, MemberOutcome]]]:
     """(nominal outcome, (member, outcome) for every member of ``families``) for ``problem`` at the spec's
     disturbance bound (or ``bound``)."""
-    from .pipeline import compile_problem
-    from .simulate import run_compiled
-
     nominal_member = Member("nominal", "nominal (w = 0)", Disturbance())
-    compiled = compile_problem(replace(problem, disturbance=Disturbance()), profile=profile, cache_dir=cache_dir)
-    nominal_run = run_compiled(compiled.design, compiled.built, dt=dt, t_end=t_end)
-    nominal = _run_member(problem, nominal_member, dt, t_end, profile, cache_dir)
+    nominal, compiled, nominal_run = _simulate(problem, nominal_member, dt, t_end, profile, cache_dir)
     members = worst_case_members(problem, compiled.design, nominal_run, families, bound, dt)
     args = [(problem, m, dt, t_end, profile, cache_dir) for m in members]
     if jobs and jobs > 1:
@@ -135,7 +140,7 @@ def cli_worst_case(spec: str, *, families, out_dir, jobs, dt, t_end, profile, bo
 
     problem = load_spec(spec)
     nominal, pairs = run_worst_case(problem, families=tuple(families) or FAMILIES, bound=bound, dt=dt,
-                                    t_end=t_end, jobs=jobs or 1, profile=profile)
+                                    t_end=t_end, jobs=jobs or os.cpu_count() or 1, profile=profile)
     echo(f"{'member':<36} {'satisfied':>9} {'min rho':>9} {'task':>5}  reason")
     for o in (nominal, *(o for _m, o in pairs)):
         rho = "" if o.min_robustness is None else f"{o.min_robustness:9.4f}"
