@@ -106,3 +106,15 @@ def test_design_reports_the_trivial_task(tmp_path):
     assert "task of agent 3: G[1,2] true: trivially true" in res.output
     res = CliRunner().invoke(main, ["design", str(spec), "--json"])
     assert '"3": "G[1,2] true"' in res.output
+
+
+def test_a_problem_whose_tasks_are_all_true_designs_runs_and_is_satisfied():
+    import re
+
+    p = load_spec_text(re.sub(r'task: "G\[1,2\].*"', 'task: "G[1,2] true"', EXAMPLE.read_text()))
+    assert p.tasks == () and len(p.trivial_tasks) == 5
+    compiled = compile_problem(p)
+    assert compiled.design.tasks == {}
+    result = run_compiled(compiled.design, compiled.built, t_end=0.5)
+    ver = verify(compiled.design, result)
+    assert result.ok and ver.satisfied and all(tv.reason.startswith("trivially true") for tv in ver.tasks)
