@@ -283,6 +283,10 @@ def montecarlo(spec, runs, jobs, out_dir, seed, vary_initial, scheduler, t_end, 
     if worst_case or families:
         from .worst_case import cli_worst_case
 
+        if vary_initial or scheduler:
+            raise click.UsageError("--worst-case / --family run on local processes with the spec's initial states "
+                                   "(no --vary-initial, no --scheduler)")
+
         try:
             ok = cli_worst_case(spec, families=families, out_dir=out_dir, jobs=jobs, dt=dt, t_end=t_end,
                                 profile=profile, bound=bound, echo=click.echo)

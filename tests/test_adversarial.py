@@ -113,6 +113,9 @@ def test_cli_worst_case_writes_the_table_and_exit_code(tmp_path):
         summary["members"]) + 1
     for m in failed:
         assert m["reason"]
+    bad = CliRunner().invoke(main, ["montecarlo", str(EXAMPLE), "--out", str(out), "--worst-case",
+                                    "--vary-initial", "0.1"])
+    assert bad.exit_code == 2 and "no --vary-initial" in bad.output
     ok = [m for m in summary["members"] if m["satisfied"]]
     for m in ok:   # a satisfied member has a positive robustness for every task
         assert all(m[f"robustness_{a}"] > 0 for a in "12345") and m["min_robustness"] == min(
