@@ -16,8 +16,10 @@ says what it is, and ``stlgen simulate`` replays it from a spec with the same ``
   a of the task, the smooth robustness (Section 2.1) with true states evaluated on the undisturbed ("nominal")
   closed-loop trajectory at knots every ``hold`` seconds (a ``table``, continuous): ``down`` pushes the task to
   the lower edge of its funnel, ``up`` to the upper edge (a disturbance that helps too much also leaves the
-  funnel, eq. (prescribed performance)). A feedback disturbance w(x, t) would need the state in the
-  simulator's disturbance call; it is not offered.
+  funnel, eq. (prescribed performance)). :func:`stlgen.worst_case.run_worst_case` then recomputes each of
+  them along the trajectory it produced (``pass 2``, ...), a fixed-point step towards the feedback disturbance
+  w(x, t) = -+ bound sign(d rho/d x (x(t))), which itself would need the state in the simulator's disturbance call
+  and is not offered.
 """
 from __future__ import annotations
 
@@ -32,7 +34,7 @@ from .model import Disturbance, Problem
 from .stl import literal_expression, smooth_min_sx
 
 __all__ = ["FAMILIES", "Member", "constant_family", "bang_bang_family", "sinusoid_family", "gradient_family",
-           "worst_case_members", "member_spec"]
+           "gradient_member", "worst_case_members", "member_spec"]
 
 FAMILIES = ("constant", "bang_bang", "sinusoid", "gradient")
 #: switching rates (Hz) of the bang-bang family
@@ -48,6 +50,9 @@ class Member:
     family: str
     name: str
     disturbance: Disturbance
+    task: str | None = None    # gradient members: the task's agent, the sense and the pass
+    sense: str | None = None
+    stage: int = 1
 
 
 def _bound(problem: Problem, bound: float | None) -> float:
@@ -124,31 +129,44 @@ def _task_gradient(problem: Problem, design, agent: str) -> tuple[tuple[str, ...
     return agents, ca.Function("grad", xs, [ca.gradient(rho, x) for x in xs])
 
 
-def gradient_family(problem: Problem, design, nominal, bound: float | None = None,
-                    hold: float = 0.01) -> list[Member]:
-    """Along -+ sign(d rho^{psi_j} / d x) on the ``nominal`` (undisturbed) run, for every task, both senses."""
-    b = _bound(problem, bound)
-    knots = np.arange(int(math.ceil(nominal.t[-1] / hold)) + 1) * hold
+def _gradient_signs(problem: Problem, design, task_agent: str, t: np.ndarray, x, knots: np.ndarray) -> np.ndarray:
+    """sign(d rho^{psi_j} / d x) at the knots along the trajectory (t, x), all components (agent order); 0 for
+    agents outside the task."""
+    agents, grad = _task_gradient(problem, design, task_agent)
     offsets, pos = {}, 0
     for a in problem.agents:
         offsets[a.id] = pos
         pos += a.n
-    members = []
-    for task in problem.tasks:
-        agents, grad = _task_gradient(problem, design, task.agent)
-        traj = {a: np.column_stack([np.interp(knots, nominal.t, nominal.x[a][:, c])
-                                    for c in range(problem.agent(a).n)]) for a in agents}
-        signs = np.zeros((knots.size, pos))
-        for h in range(knots.size):
-            g = grad(*[traj[a][h] for a in agents])
-            g = g if isinstance(g, (list, tuple)) else [g]
-            for a, ga in zip(agents, g, strict=True):
-                signs[h, offsets[a]:offsets[a] + problem.agent(a).n] = np.sign(np.array(ga, dtype=float).ravel())
-        for sense, factor in (("down", -1.0), ("up", 1.0)):
-            values = tuple(tuple(float(v) for v in row) for row in factor * b * signs)
-            members.append(Member("gradient", f"gradient[task {task.agent}, {sense}]",
-                                  Disturbance("table", b, hold=hold, values=values)))
-    return members
+    traj = {a: np.column_stack([np.interp(knots, t, x[a][:, c]) for c in range(problem.agent(a).n)])
+            for a in agents}
+    signs = np.zeros((knots.size, pos))
+    for h in range(knots.size):
+        g = grad(*[traj[a][h] for a in agents])
+        g = g if isinstance(g, (list, tuple)) else [g]
+        for a, ga in zip(agents, g, strict=True):
+            signs[h, offsets[a]:offsets[a] + problem.agent(a).n] = np.sign(np.array(ga, dtype=float).ravel())
+    return signs
+
+
+def gradient_member(problem: Problem, design, task_agent: str, sense: str, run, bound: float | None = None,
+                    hold: float = 0.01, stage: int = 1) -> Member:
+    """w = -+ bound sign(d rho^{psi_j} / d x) along the trajectory of ``run`` (``sense`` ``down``: -, ``up``: +).
+    ``stage`` > 1 marks a member recomputed along the trajectory that the previous stage's member produced."""
+    b = _bound(problem, bound)
+    knots = np.arange(int(math.ceil(run.t[-1] / hold)) + 1) * hold
+    factor = {"down": -1.0, "up": 1.0}[sense]
+    signs = _gradient_signs(problem, design, task_agent, run.t, run.x, knots)
+    values = tuple(tuple(float(v) for v in row) for row in factor * b * signs)
+    suffix = f", pass {stage}" if stage > 1 else ""
+    return Member("gradient", f"gradient[task {task_agent}, {sense}{suffix}]",
+                  Disturbance("table", b, hold=hold, values=values), task_agent, sense, stage)
+
+
+def gradient_family(problem: Problem, design, nominal, bound: float | None = None,
+                    hold: float = 0.01) -> list[Member]:
+    """Along -+ sign(d rho^{psi_j} / d x) on the ``nominal`` (undisturbed) run, for every task, both senses."""
+    return [gradient_member(problem, design, task.agent, sense, nominal, bound, hold)
+            for task in problem.tasks for sense in ("down", "up")]
 
 
 def worst_case_members(problem: Problem, design, nominal, families=FAMILIES, bound: float | None = None,

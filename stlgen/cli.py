@@ -275,8 +275,10 @@ def demo(out_dir: str, spec: str | None) -> None:
               help="run only this worst-case family (repeatable; implies --worst-case)")
 @click.option("--bound", type=float, default=None, show_default=True,
               help="worst-case families: the bound |w_k| <= bound (default: the spec's disturbance bound)")
+@click.option("--gradient-passes", type=click.IntRange(min=1), default=2, show_default=True,
+              help="worst-case gradient family: recompute each member along its own trajectory this many times")
 def montecarlo(spec, runs, jobs, out_dir, seed, vary_initial, scheduler, t_end, dt, profile, worst_case, families,
-               bound) -> None:
+               bound, gradient_passes) -> None:
     """Monte Carlo over disturbance seeds (and optionally initial states): CSV, satisfaction rates, histogram."""
     from .montecarlo import run_montecarlo
 
@@ -289,7 +291,7 @@ def montecarlo(spec, runs, jobs, out_dir, seed, vary_initial, scheduler, t_end, 
 
         try:
             ok = cli_worst_case(spec, families=families, out_dir=out_dir, jobs=jobs, dt=dt, t_end=t_end,
-                                profile=profile, bound=bound, echo=click.echo)
+                                profile=profile, bound=bound, echo=click.echo, gradient_passes=gradient_passes)
         except (SpecError, AssumptionError, BuildError, SimulationError, ValueError) as exc:
             _fail(SpecError(str(exc)) if isinstance(exc, ValueError) else exc)
         sys.exit(0 if ok else EXIT_FAILED)

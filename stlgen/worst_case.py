@@ -16,7 +16,7 @@ from concurrent.futures import ProcessPoolExecutor
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
-from .adversarial import FAMILIES, Member, member_spec, worst_case_members
+from .adversarial import FAMILIES, Member, gradient_member, member_spec, worst_case_members
 from .model import Disturbance, Problem
 
 __all__ = ["MemberOutcome", "run_worst_case", "write_report", "cli_worst_case"]
@@ -32,10 +32,6 @@ class MemberOutcome:
     worst_task: str | None
     reason: str | None
     robustness: tuple[tuple[str, float | None], ...] = ()  # (agent, min robustness of its task) per task
-
-
-def _run_member(problem: Problem, member: Member, dt, t_end, profile, cache_dir) -> MemberOutcome:
-    return _simulate(problem, member, dt, t_end, profile, cache_dir)[0]
 
 
 def _simulate(problem: Problem, member: Member, dt, t_end, profile, cache_dir):
@@ -73,25 +69,43 @@ def _outcome(member: Member, design, result) -> MemberOutcome:
                                for tv in ver.tasks))
 
 
-def _job(args) -> MemberOutcome:
-    return _run_member(*args)
+@dataclass(frozen=True)
+class _Trajectory:
+    t: object
+    x: object
+
+
+def _job(args) -> tuple[MemberOutcome, _Trajectory | None]:
+    outcome, _compiled, result = _simulate(*args)
+    return outcome, (_Trajectory(result.t, dict(result.x)) if result.ok else None)
+
+
+def _run_all(jobs: int, args: list) -> list:
+    if jobs and jobs > 1 and len(args) > 1:
+        with ProcessPoolExecutor(max_workers=min(jobs, len(args))) as pool:
+            return list(pool.map(_job, args))
+    return [_job(a) for a in args]
 
 
 def run_worst_case(problem: Problem, *, families=FAMILIES, bound: float | None = None, dt: float | None = None,
-                   t_end: float | None = None, jobs: int = 1, profile: str = "strict",
-                   cache_dir=None) -> tuple[MemberOutcome, list[tuple[Member, MemberOutcome]]]:
+                   t_end: float | None = None, jobs: int = 1, profile: str = "strict", cache_dir=None,
+                   gradient_passes: int = 2) -> tuple[MemberOutcome, list[tuple[Member, MemberOutcome]]]:
     """(nominal outcome, (member, outcome) for every member of ``families``) for ``problem`` at the spec's
-    disturbance bound (or ``bound``)."""
+    disturbance bound (or ``bound``). Each ``gradient`` member that ran to the end is recomputed along its own
+    trajectory and run again, up to ``gradient_passes`` passes in all."""
     nominal_member = Member("nominal", "nominal (w = 0)", Disturbance())
     nominal, compiled, nominal_run = _simulate(problem, nominal_member, dt, t_end, profile, cache_dir)
     members = worst_case_members(problem, compiled.design, nominal_run, families, bound, dt)
-    args = [(problem, m, dt, t_end, profile, cache_dir) for m in members]
-    if jobs and jobs > 1:
-        with ProcessPoolExecutor(max_workers=jobs) as pool:
-            outcomes = list(pool.map(_job, args))
-    else:
-        outcomes = [_job(a) for a in args]
-    return nominal, list(zip(members, outcomes, strict=True))
+    pairs: list[tuple[Member, MemberOutcome]] = []
+    for _stage in range(max(1, gradient_passes)):
+        results = _run_all(jobs, [(problem, m, dt, t_end, profile, cache_dir) for m in members])
+        pairs += [(m, o) for m, (o, _traj) in zip(members, results, strict=True)]
+        members = [gradient_member(problem, compiled.design, m.task, m.sense, traj, bound, stage=m.stage + 1)
+                   for m, (_o, traj) in zip(members, results, strict=True)
+                   if m.family == "gradient" and traj is not None]
+        if not members:
+            break
+    return nominal, pairs
 
 
 def _atomic_write(path: Path, text: str) -> None:
@@ -133,14 +147,16 @@ def write_report(out_dir, problem: Problem, members_and_outcomes, nominal: Membe
     return summary
 
 
-def cli_worst_case(spec: str, *, families, out_dir, jobs, dt, t_end, profile, bound, echo) -> bool:
+def cli_worst_case(spec: str, *, families, out_dir, jobs, dt, t_end, profile, bound, echo,
+                   gradient_passes: int = 2) -> bool:
     """The hook ``stlgen montecarlo --worst-case / --family`` calls: run, print one line per member, write the
     report; True if every member is satisfied."""
     from .spec import load_spec
 
     problem = load_spec(spec)
     nominal, pairs = run_worst_case(problem, families=tuple(families) or FAMILIES, bound=bound, dt=dt,
-                                    t_end=t_end, jobs=jobs or os.cpu_count() or 1, profile=profile)
+                                    t_end=t_end, jobs=jobs or os.cpu_count() or 1, profile=profile,
+                                    gradient_passes=gradient_passes)
     echo(f"{'member':<36} {'satisfied':>9} {'min rho':>9} {'task':>5}  reason")
     for o in (nominal, *(o for _m, o in pairs)):
         rho = "" if o.min_robustness is None else f"{o.min_robustness:9.4f}"

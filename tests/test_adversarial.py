@@ -100,6 +100,19 @@ def test_worst_case_run_reports_every_member(tmp_path):
         worst_case_members(p, None, None, families=("squares",))
 
 
+def test_gradient_members_are_recomputed_along_their_own_trajectory(tmp_path):
+    p = case_study()
+    _nominal, pairs = run_worst_case(p, families=("gradient",), t_end=0.3, cache_dir=tmp_path, gradient_passes=2)
+    names = [m.name for m, _o in pairs]
+    assert names[:2] == ["gradient[task 1, down]", "gradient[task 1, up]"] and len(names) == 20
+    assert names[10:12] == ["gradient[task 1, down, pass 2]", "gradient[task 1, up, pass 2]"]
+    first = {(m.task, m.sense): m.disturbance.values for m, _o in pairs if m.stage == 1}
+    second = {(m.task, m.sense): m.disturbance.values for m, _o in pairs if m.stage == 2}
+    assert first.keys() == second.keys() and any(first[k] != second[k] for k in first)
+    # the first knot is the same (same initial state), the trajectories then differ
+    assert all(first[k][0] == second[k][0] for k in first)
+
+
 def test_cli_worst_case_writes_the_table_and_exit_code(tmp_path):
     out = tmp_path / "wc"
     res = CliRunner().invoke(main, ["montecarlo", str(EXAMPLE), "--out", str(out), "--family", "sinusoid",
