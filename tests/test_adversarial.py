@@ -135,9 +135,10 @@ def test_cli_worst_case_writes_the_table_and_exit_code(tmp_path):
             m[f"robustness_{a}"] for a in "12345")
 
 
-@pytest.mark.xfail(strict=False, reason="the lead's tuning (issue 14 items 3 and 5: room at the funnel's upper "
-                                        "edge, rho_max) is not in yet: constant[----------] and constant[+++++----+] "
-                                        "leave agent 2's funnel through its upper edge")
+@pytest.mark.xfail(strict=False, reason="the tuning of issue 14 (room at the funnel's upper edge, rho_max, or a "
+                                        "recommended dt) is not in yet: at dt 1e-4 constant[----------], "
+                                        "constant[+++++----+] and gradient[task 2, up, pass 2] leave a funnel "
+                                        "(all pass at dt 6.25e-6)")
 def test_case_study_holds_for_every_worst_case_disturbance(tmp_path):
     """Theorem 1 on the paper's case study for every member of every family at the bound |w_k| <= 6."""
     p = load_spec(EXAMPLE)
