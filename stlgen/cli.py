@@ -5,6 +5,7 @@ Exit codes: 0 success; 1 the run or the verification failed (funnel violated, ta
 """
 from __future__ import annotations
 
+import dataclasses
 import json
 import sys
 import warnings
@@ -116,8 +117,11 @@ def design_cmd(spec: str, as_json: bool, plot_dir: str | None) -> None:
     require_assumptions(an)
     d = design(problem, an, strict=False)
     if as_json:
+        from .remark import check_controllers
+
         click.echo(json.dumps({"problem": problem.name, **d.as_dict(), "trivially_true_tasks": {
-            t.agent: t.text or t.formula.text for t in problem.trivial_tasks}}, indent=2))
+            t.agent: t.text or t.formula.text for t in problem.trivial_tasks}, "remark_controllers": {
+            a: dataclasses.asdict(c) for a, c in check_controllers(problem).items()}}, indent=2))
     else:
         _print_design(d)
     if plot_dir:
@@ -155,6 +159,12 @@ def _print_design(d) -> None:
     for t in d.problem.trivial_tasks:
         click.echo(f"task of agent {t.agent}: {t.text or t.formula.text}: trivially true (psi = true, robustness +inf):"
                    " no funnel, no controller term")
+    from .remark import check_controllers
+
+    for a, c in check_controllers(d.problem).items():
+        how = "exact" if c.exact else f"numerical over the initial state and the box {[list(b) for b in c.region]}"
+        click.echo(f"controller of agent {a}: remark (u = -s sum of the terms), s = {c.sign:+d}, g definite ({how}), "
+                   f"min |eigenvalue| = {c.min_abs_eigenvalue:.4g}")
     click.echo("assumptions:")
     _print_assumptions(d.assumptions)
 

@@ -134,3 +134,28 @@ def test_remark_closed_loop_c_equals_reference_and_satisfies_every_task(remark_d
     for a in short.x:
         assert np.max(np.abs(short.x[a] - res_r.x[a])) < 1e-10
         assert np.max(np.abs(short.u[a] - res_r.u[a])) < 1e-8
+
+
+def test_design_reports_the_remark_controllers(tmp_path):
+    import json
+
+    from click.testing import CliRunner
+
+    from stlgen.cli import main
+
+    rotation = '      - ["cos(0.5*p2)", "-sin(0.5*p2)"]\n      - ["sin(0.5*p2)", "cos(0.5*p2)"]\n'
+    text = EXAMPLE.read_text().replace(rotation, '      - ["2 + p1^2", "0.5"]\n      - ["0.5", "1"]\n'
+                                                 '    controller: remark\n')
+    assert "controller: remark" in text
+    spec = tmp_path / "remark.yaml"
+    spec.write_text(text)
+    res = CliRunner().invoke(main, ["design", str(spec)])
+    # det = 1.75 + p1^2 > 0 and trace > 0 for every x: sympy proves it, so the check is exact
+    assert "controller of agent 1: remark (u = -s sum of the terms), s = +1, g definite (exact)" in res.output
+    res = CliRunner().invoke(main, ["design", str(spec), "--json"])
+    report = json.loads(res.output[res.output.index("{"):])
+    assert sorted(report["remark_controllers"]) == ["1", "2", "3", "4", "5"]
+    c1 = report["remark_controllers"]["1"]
+    assert (c1["sign"], c1["exact"], c1["region"]) == (1, True, None)
+    # at x_1(0) = (-4, 5): eigenvalues of [[18, 0.5], [0.5, 1]]
+    assert abs(c1["min_abs_eigenvalue"] - min(np.linalg.eigvalsh([[18, 0.5], [0.5, 1]]))) < 1e-12
