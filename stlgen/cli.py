@@ -5,6 +5,7 @@ Exit codes: 0 success; 1 the run or the verification failed (funnel violated, ta
 """
 from __future__ import annotations
 
+import dataclasses
 import json
 import sys
 from pathlib import Path
@@ -183,8 +184,12 @@ def design_cmd(spec: str, as_json: bool, plot_dir: str | None, certify_dt: bool,
     d = tm.measure("design", design, problem, an, strict=False)
     step = _step_size_report(problem, d, certify_dt, dt_budget) if d.ok else None
     if as_json:
+        from .remark import check_controllers
+
         extra = {"recommended_dt": step["recommended_dt"], "step_size": step} if step else {}
-        click.echo(json.dumps({"problem": problem.name, **d.as_dict(), **extra}, indent=2))
+        click.echo(json.dumps({"problem": problem.name, **d.as_dict(), **extra, "trivially_true_tasks": {
+            t.agent: t.text or t.formula.text for t in problem.trivial_tasks}, "remark_controllers": {
+            a: dataclasses.asdict(c) for a, c in check_controllers(problem).items()}}, indent=2))
     else:
         _print_design(d)
         if step:
@@ -242,6 +247,15 @@ def _print_design(d) -> None:
             click.echo(f"  [{c.index + 1}] {c.text}: {est}; gamma = ({c.funnel.gamma0:.4g} - {c.funnel.gamma_inf:.4g}) "
                        f"exp(-{c.funnel.decay:.4g} t) + {c.funnel.gamma_inf:.4g}; rho^t {c.tightening.kind}, "
                        f"worst delta in window {c.worst_delta:.4g}, worst rho^t in window {c.worst_tightening:.4g}")
+    for t in d.problem.trivial_tasks:
+        click.echo(f"task of agent {t.agent}: {t.text or t.formula.text}: trivially true (psi = true, robustness +inf):"
+                   " no funnel, no controller term")
+    from .remark import check_controllers
+
+    for a, c in check_controllers(d.problem).items():
+        how = "exact" if c.exact else f"numerical over the initial state and the box {[list(b) for b in c.region]}"
+        click.echo(f"controller of agent {a}: remark (u = -s sum of the terms), s = {c.sign:+d}, g definite ({how}), "
+                   f"min |eigenvalue| = {c.min_abs_eigenvalue:.4g}")
     click.echo("assumptions:")
     _print_assumptions(d.assumptions, d.problem.simulation.t_end)
 
@@ -464,10 +478,33 @@ def demo(out_dir: str, spec: str | None) -> None:
               help="real type of the agents' code (single runs the deployment harness)")
 @click.option("--exchange-period", type=float, default=None, show_default="dt in single precision",
               help="run the deployment with messages exchanged every T s")
+@click.option("--worst-case", is_flag=True, default=False, show_default=True,
+              help="instead of random seeds, run every disturbance family at the bound (stlgen.adversarial)")
+@click.option("--family", "families", multiple=True, show_default=True,
+              type=click.Choice(["constant", "bang_bang", "sinusoid", "gradient"]),
+              help="run only this worst-case family (repeatable; implies --worst-case)")
+@click.option("--bound", type=float, default=None, show_default=True,
+              help="worst-case families: the bound |w_k| <= bound (default: the spec's disturbance bound)")
+@click.option("--gradient-passes", type=click.IntRange(min=1), default=2, show_default=True,
+              help="worst-case gradient family: recompute each member along its own trajectory this many times")
 def montecarlo(spec, runs, jobs, out_dir, seed, vary_initial, scheduler, t_end, dt, profile, precision,
-               exchange_period) -> None:
+               exchange_period, worst_case, families, bound, gradient_passes) -> None:
     """Monte Carlo over disturbance seeds (and optionally initial states): CSV, satisfaction rates, histogram."""
     from .montecarlo import run_montecarlo
+
+    if worst_case or families:
+        from .worst_case import cli_worst_case
+
+        if vary_initial or scheduler:
+            raise click.UsageError("--worst-case / --family run on local processes with the spec's initial states "
+                                   "(no --vary-initial, no --scheduler)")
+
+        try:
+            ok = cli_worst_case(spec, families=families, out_dir=out_dir, jobs=jobs, dt=dt, t_end=t_end,
+                                profile=profile, bound=bound, echo=click.echo, gradient_passes=gradient_passes)
+        except (SpecError, AssumptionError, BuildError, SimulationError, ValueError) as exc:
+            _fail(SpecError(str(exc)) if isinstance(exc, ValueError) else exc)
+        sys.exit(0 if ok else EXIT_FAILED)
 
     summary = run_montecarlo(spec, runs=runs, jobs=jobs, out_dir=out_dir, base_seed=seed, vary_initial=vary_initial,
                              scheduler=scheduler, echo=click.echo, t_end=t_end, dt=dt, profile=profile,

@@ -460,7 +460,7 @@ def _disturbance(problem, cname: str, env: jinja2.Environment, pre: str, files: 
     """The disturbance's template context and its description; an ``expression`` disturbance gets a kernel."""
     dist = problem.disturbance
     dctx = {"kind": dist.kind, "bound": float(dist.bound), "hold": dist.hold, "frequency": float(dist.frequency),
-            "kernel": None}
+            "kernel": None, "values": [list(row) for row in dist.values]}
     if dist.kind == "expression":
         dk = _disturbance_kernel(problem)
         kc = KernelCode(dk, f"{cname}_disturbance_kernel", "kernel_disturbance", ("all",))
@@ -473,6 +473,9 @@ def _disturbance(problem, cname: str, env: jinja2.Environment, pre: str, files: 
                    f"component), held over {'each step' if dist.hold is None else f'intervals of {dist.hold:g} s'}.",
         "sinusoidal": f"{dist.bound:g} sin({dist.frequency:g} t + k) on component k.",
         "expression": "the spec's expressions of t, evaluated at every stage.",
+        "uniform_interpolated": f"uniform draws in [-{dist.bound:g}, {dist.bound:g}] at knots every "
+                                f"{(dist.hold or 0):g} s (SplitMix64 of seed, knot, component), linear in t between.",
+        "table": f"{len(dist.values)} given knots every {(dist.hold or 0):g} s, linear in t between, held after.",
     }[dist.kind]
     return dctx, ddoc
 

@@ -21,6 +21,8 @@ class Agent:
 
     ``drift`` is a CasADi function x_i -> f_i(x_i) (n_i x 1) and ``input_matrix`` x_i -> g_i(x_i) (n_i x m_i).
     ``model`` names the dynamics; agents with the same model share the same drift and input matrix.
+    ``controller``: ``gradient`` (eq. (agent's input), u = -g^T sum ...) or ``remark`` (the remark after the proof
+    of Theorem 1, for square symmetric g of known sign: u = -s sum ...; see :mod:`stlgen.remark`).
     """
 
     id: str
@@ -30,6 +32,7 @@ class Agent:
     input_matrix: ca.Function
     initial_state: tuple[float, ...]
     model: str = ""
+    controller: str = "gradient"
 
     @property
     def n(self) -> int:
@@ -48,6 +51,7 @@ def make_agent(
     initial_state: Sequence[float],
     state_names: Sequence[str] | None = None,
     model: str = "",
+    controller: str = "gradient",
 ) -> Agent:
     """Build an :class:`Agent` from CasADi expressions f(x), g(x) of the state symbol ``x`` (n x 1)."""
     aid = str(id)
@@ -79,6 +83,7 @@ def make_agent(
         input_matrix=ca.Function("input_matrix", [x], [g_expr], ["x"], ["g"]),
         initial_state=x0,
         model=model,
+        controller=controller,
     )
 
 
@@ -91,7 +96,7 @@ class Task:
     text: str = ""
 
 
-DISTURBANCE_KINDS = ("none", "uniform", "sinusoidal", "expression")
+DISTURBANCE_KINDS = ("none", "uniform", "sinusoidal", "expression", "uniform_interpolated", "table")
 
 
 @dataclass(frozen=True, eq=False)
@@ -104,6 +109,11 @@ class Disturbance:
       draws independent of dt.
     - ``sinusoidal``: bound * sin(frequency * t + phase_k) with phase_k = k (component index k over all agents).
     - ``expression``: per agent a CasADi function t -> w_i (n_i x 1).
+    - ``uniform_interpolated``: the ``uniform`` draws at knots t = h * hold (h = 0, 1, ...), linearly interpolated
+      in t between knots: continuous and bounded, as Assumption 1 (iii) states (``hold`` required).
+    - ``table``: given knot values (``values[h]``, one entry per component over all agents in agent order) at
+      t = h * hold, linearly interpolated and held after the last knot; every |value| <= bound (used by
+      :mod:`stlgen.adversarial` for disturbances along a task's gradient).
     """
 
     kind: str = "none"
@@ -112,16 +122,33 @@ class Disturbance:
     hold: float | None = None
     frequency: float = 1.0
     expressions: Mapping[str, ca.Function] = field(default_factory=dict)
+    values: tuple[tuple[float, ...], ...] = ()
 
     def __post_init__(self) -> None:
         if self.kind not in DISTURBANCE_KINDS:
             raise SpecError(f"disturbance kind {self.kind!r} is not one of {', '.join(DISTURBANCE_KINDS)}")
+        if self.kind in ("uniform_interpolated", "table") and self.hold is None:
+            raise SpecError(f"disturbance kind {self.kind!r} needs a knot spacing 'hold' > 0")
+        if self.kind == "table":
+            _check_table(self.values, self.bound)
         if not (self.bound >= 0 and math.isfinite(self.bound)):
             raise SpecError(f"disturbance bound {self.bound!r} must be a finite number >= 0")
         if self.hold is not None and not self.hold > 0:
             raise SpecError(f"disturbance hold interval {self.hold!r} must be > 0")
         if not 0 <= self.seed < 2**63:
             raise SpecError(f"disturbance seed {self.seed!r} must be in [0, 2^63)")
+
+
+def _check_table(values, bound: float) -> None:
+    """Knot values of a ``table`` disturbance: at least one knot, equal lengths, finite, within the bound."""
+    if not values:
+        raise SpecError("disturbance kind 'table' needs at least one knot in 'values'")
+    for h, row in enumerate(values):
+        if len(row) != len(values[0]):
+            raise SpecError(f"disturbance table: knot {h} has {len(row)} entries, knot 0 has {len(values[0])}")
+        for k, v in enumerate(row):
+            if not (math.isfinite(v) and abs(v) <= bound):
+                raise SpecError(f"disturbance table: knot {h} entry {k} = {v!r} is not within the bound {bound:g}")
 
 
 INTEGRATORS = ("rk4", "rk2", "euler")
@@ -260,8 +287,16 @@ class Problem:
     initial_estimates: Mapping[tuple[str, str], tuple[float, ...]] = field(default_factory=dict)
     default_estimate: str = "own"
     source: str | None = None
+    #: tasks whose formula is only ``true`` (eq. (definition of non temporal formula)): trivially satisfied, no
+    #: funnel and no controller term; moved here from ``tasks`` on construction, so the analysis and the design
+    #: never see them (the design report and the verification list them)
+    trivial_tasks: tuple[Task, ...] = ()
 
     def __post_init__(self) -> None:
+        if any(t.formula.body.trivial for t in self.tasks):
+            object.__setattr__(self, "trivial_tasks",
+                               tuple(self.trivial_tasks) + tuple(t for t in self.tasks if t.formula.body.trivial))
+            object.__setattr__(self, "tasks", tuple(t for t in self.tasks if not t.formula.body.trivial))
         validate_problem(self)
 
     @functools.cached_property
@@ -339,6 +374,11 @@ def validate_problem(p: Problem) -> None:
                 f"task of agent {t.agent}: no predicate uses x[{t.agent}]; a task must depend on its own agent's state"
                 " (Assumption 7 (i))"
             )
+    for t in p.trivial_tasks:
+        if t.agent not in ids or t.agent in tasked:
+            raise SpecError(f"trivially true task {t.text or t.formula.text!r} of agent {t.agent!r}: "
+                            + ("the agent does not exist" if t.agent not in ids else "the agent has another task"))
+        tasked.add(t.agent)
     for (i, r), est in p.initial_estimates.items():
         if i not in ids or r not in ids:
             raise SpecError(f"initial estimate ({i}, {r}) names an unknown agent")
@@ -349,6 +389,14 @@ def validate_problem(p: Problem) -> None:
     for aid, expr in p.disturbance.expressions.items():
         if aid not in ids:
             raise SpecError(f"disturbance expression for unknown agent {aid!r}")
+    if any(a.controller != "gradient" for a in p.agents):
+        from .remark import check_controllers  # the remark's hypothesis (square, symmetric, definite g_i)
+
+        check_controllers(p)
+    n_w = sum(a.n for a in p.agents)
+    if p.disturbance.kind == "table" and len(p.disturbance.values[0]) != n_w:
+        raise SpecError(f"disturbance table: knots have {len(p.disturbance.values[0])} entries, the agents' states "
+                        f"have {n_w} components in all")
 
 
 def check_literal_dimensions(lit, ids: Mapping[str, Agent], owner: str) -> None:

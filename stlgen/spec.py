@@ -46,16 +46,20 @@ _LOADER = getattr(yaml, "CSafeLoader", yaml.SafeLoader)
 
 TOP_KEYS = ("name", "models", "agents", "communication", "initial_estimates", "disturbance", "simulation", "design")
 MODEL_KEYS = ("state", "input", "f", "g")
-AGENT_KEYS = ("id", "model", "state", "input", "f", "g", "initial_state", "task", "lipschitz")
+AGENT_KEYS = ("id", "model", "state", "input", "f", "g", "initial_state", "task", "lipschitz", "controller")
+#: optional keys of a model (besides MODEL_KEYS): the input law its agents use unless they say otherwise
+MODEL_OPTIONAL_KEYS = ("controller",)
 ESTIMATE_KEYS = ("default", "explicit")
 EXPLICIT_ESTIMATE_KEYS = ("estimator", "estimated", "value")
-DISTURBANCE_KEYS = ("kind", "bound", "seed", "hold", "frequency", "expressions")
+DISTURBANCE_KEYS = ("kind", "bound", "seed", "hold", "frequency", "expressions", "values")
 #: the disturbance keys that mean something for each kind (besides ``kind``)
 DISTURBANCE_KEYS_BY_KIND = {
     "none": (),
     "uniform": ("bound", "seed", "hold"),
     "sinusoidal": ("bound", "frequency"),
     "expression": ("bound", "expressions"),
+    "uniform_interpolated": ("bound", "seed", "hold"),
+    "table": ("bound", "hold", "values"),
 }
 SIMULATION_KEYS = ("t_end", "dt", "save_every", "method")
 DESIGN_KEYS = (
@@ -114,6 +118,7 @@ class _Dynamics:
     x: ca.SX
     f: tuple[ca.SX, ...]
     g: tuple[tuple[ca.SX, ...], ...]
+    controller: str = "gradient"
 
     @property
     def n(self) -> int:
@@ -361,8 +366,10 @@ class _DynamicsReader(_Values):
         out = {}
         for model_name, (_key_node, value_node) in self.mapping(node, "models").items():
             what = f"model {model_name!r}"
-            entries = self.mapping(value_node, what, MODEL_KEYS, required=MODEL_KEYS)
+            entries = self.mapping(value_node, what, MODEL_KEYS + MODEL_OPTIONAL_KEYS, required=MODEL_KEYS)
             out[model_name] = self.dynamics(entries, what, model_name)
+            if "controller" in entries:
+                out[model_name] = dataclasses.replace(out[model_name], controller=self.controller(entries, what))
         return out
 
     def dynamics(self, entries: Entries, what: str, model_name: str) -> _Dynamics:
@@ -404,6 +411,12 @@ class _DynamicsReader(_Values):
             g.append(tuple(self.expression(item, f"{what}: g[{r}][{c}]", symbols) for c, item in enumerate(row)))
         return _Dynamics(model_name, tuple(names), x, f, tuple(g))
 
+    def controller(self, entries: Entries, what: str) -> str:
+        """``controller: gradient`` (eq. (agent's input)) or ``remark`` (the remark after the proof of Theorem 1)."""
+        from .remark import CONTROLLERS
+
+        return self.string(entries["controller"][1], f"{what}: controller", CONTROLLERS)
+
 
 class _AgentReader(_DynamicsReader):
     """``agents``: each agent's dynamics, initial state and STL task (Section 2.1)."""
@@ -435,15 +448,17 @@ class _AgentReader(_DynamicsReader):
                     f"{what}: initial_state has {len(x0)} components, {source} ({', '.join(dyn.state_names)})"
                     f" has {dyn.n}",
                 )
+            controller = self.controller(entries, what) if "controller" in entries else dyn.controller
             try:
                 shared = built_models.get(id(dyn))
                 if shared is None:
                     agents[aid] = make_agent(aid, list(dyn.f), [list(r) for r in dyn.g], dyn.x, x0,
-                                             dyn.state_names, model=dyn.name)
+                                             dyn.state_names, model=dyn.name, controller=controller)
                     if dyn.name:
                         built_models[id(dyn)] = agents[aid]
                 else:  # agents of one named model share its CasADi functions (and so one structure key)
-                    agents[aid] = dataclasses.replace(shared, id=aid, initial_state=tuple(float(v) for v in x0))
+                    agents[aid] = dataclasses.replace(shared, id=aid, initial_state=tuple(float(v) for v in x0),
+                                                      controller=controller)
             except SpecError as err:
                 raise self.relocate(err, item) from None
             id_lines[aid] = _line(id_node)
@@ -485,7 +500,7 @@ class _AgentReader(_DynamicsReader):
                 formula = parse_formula(text, agents, aid, lipschitz)
             except SpecError as err:
                 raise self.relocate(err, node) from None
-            if aid not in formula.body.agents:
+            if not formula.body.trivial and aid not in formula.body.agents:
                 raise self.error(
                     node,
                     f"task of agent {aid}: no predicate uses x[{aid}]; a task must depend on its own agent's state"
@@ -572,7 +587,8 @@ class _DisturbanceReader(_Values):
                 raise self.error(
                     key_node, f"disturbance: key {key!r} does not apply to kind {kind!r} (its keys: {keys})"
                 )
-        required = {"uniform": ("bound",), "sinusoidal": ("bound",), "expression": ("expressions",)}.get(kind, ())
+        required = {"uniform": ("bound",), "sinusoidal": ("bound",), "expression": ("expressions",),
+                    "uniform_interpolated": ("bound", "hold"), "table": ("bound", "hold", "values")}.get(kind, ())
         for key in required:
             if key not in entries:
                 raise self.error(node, f"disturbance: kind {kind!r} needs the key {key!r}")
@@ -591,6 +607,8 @@ class _DisturbanceReader(_Values):
             args["frequency"] = self.number(entries["frequency"][1], "disturbance: frequency")
         if "expressions" in entries:
             args["expressions"] = self.disturbance_expressions(entries["expressions"][1], agents)
+        if "values" in entries:
+            args["values"] = self.disturbance_table(entries["values"][1], agents)
         try:
             return Disturbance(**args)
         except SpecError as err:
@@ -610,6 +628,31 @@ class _DisturbanceReader(_Values):
             w = [self.expression(item, f"{what}[{k}]", {"t": t}) for k, item in enumerate(items)]
             out[aid] = ca.Function(f"w_{_c_name(aid)}", [t], [ca.vertcat(*w)], ["t"], ["w"])
         return out
+
+    def disturbance_table(self, node: Node, agents: Mapping[str, Agent]) -> tuple[tuple[float, ...], ...]:
+        """``values: {agent: [[w at knot 0], [w at knot 1], ...]}`` -> knots over all agents in agent order
+        (an agent not listed gets zeros; every agent listed has the same number of knots)."""
+        per_agent: dict[str, list] = {}
+        for aid, (key_node, value_node) in self.mapping(node, "disturbance: values").items():
+            what = f"disturbance: values of agent {aid}"
+            if aid not in agents:
+                raise self.error(key_node, f"{what}: agent {aid!r} does not exist (agents: {', '.join(agents)})")
+            rows = []
+            for h, row_node in enumerate(self.sequence(value_node, what)):
+                row = [self.number(v, f"{what}, knot {h}") for v in self.sequence(row_node, f"{what}, knot {h}")]
+                if len(row) != agents[aid].n:
+                    raise self.error(row_node, f"{what}, knot {h}: {len(row)} entries, the state of agent {aid} "
+                                               f"has {agents[aid].n}")
+                rows.append(row)
+            per_agent[aid] = rows
+        counts = {len(rows) for rows in per_agent.values()}
+        if len(counts) != 1:
+            raise self.error(node, "disturbance: values: every agent needs the same number of knots (got "
+                                   + ", ".join(f"{a}: {len(r)}" for a, r in per_agent.items()) + ")")
+        (n_knots,) = counts
+        return tuple(tuple(v for aid, a in agents.items()
+                           for v in (per_agent[aid][h] if aid in per_agent else [0.0] * a.n))
+                     for h in range(n_knots))
 
 
 class _SimulationReader(_Values):
