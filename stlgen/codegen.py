@@ -10,7 +10,8 @@
 - ``manifest.json``: content hash, versions, compile flags, sizes.
 
 Nothing from a spec reaches the C text except through :func:`c_identifier` / :func:`c_comment` or as a number.
-``write(code, directory)`` writes atomically (temporary sibling directory, then rename).
+``write(code, directory)`` writes atomically and never deletes what stlgen did not write
+(:mod:`stlgen.generated_folder`).
 """
 from __future__ import annotations
 
@@ -20,8 +21,6 @@ import json
 import math
 import os
 import re
-import shutil
-import tempfile
 from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
@@ -33,12 +32,7 @@ import jinja2
 from . import __version__
 from .errors import SpecError
 from .laws import Kernel, Layout, SystemLaws, make_layout, task_roles
-
-C_KEYWORDS = frozenset(
-    "auto break case char const continue default do double else enum extern float for goto if inline int long "
-    "register restrict return short signed sizeof static struct switch typedef union unsigned void volatile while "
-    "_Bool _Complex _Imaginary main".split()
-)
+from .names import C_KEYWORDS, c_identifier, c_names, problem_c_name  # noqa: F401  (re-exported)
 
 #: compile flags of the strict IEEE profile (default; bit-reproducible, used by the parity tests)
 STRICT_FLAGS = ("-std=c99", "-O2", "-g0", "-fno-fast-math", "-fno-math-errno")
@@ -46,30 +40,6 @@ STRICT_FLAGS = ("-std=c99", "-O2", "-g0", "-fno-fast-math", "-fno-math-errno")
 FAST_FLAGS = ("-std=c99", "-O3", "-g0", "-march=native", "-ffast-math", "-fno-builtin-cos")
 #: what the golden files and the test suite compile with
 WARNING_FLAGS = ("-std=c99", "-Wall", "-Wextra", "-Werror", "-pedantic")
-
-
-def c_identifier(text: str, *, standalone: bool = True) -> str:
-    """A safe C identifier for ``text``: ASCII letters and digits kept, anything else escaped as xHH between
-    single underscores (runs of underscores folded, none at either end, as CasADi requires of function names).
-
-    ``standalone`` names (not preceded by a prefix) that start with a digit get an ``n`` in front; C keywords
-    get a ``kw_`` in front. Two texts can map to the same identifier (``a b`` and ``a_x20_b``): callers check
-    collisions.
-    """
-    out = []
-    for ch in str(text):
-        if ch.isascii() and ch.isalnum():
-            out.append(ch)
-        elif ch == "_":
-            out.append("_")
-        else:
-            out.append(f"_x{ord(ch):x}_")
-    s = re.sub(r"_+", "_", "".join(out)).strip("_") or "n"
-    if standalone and s[0].isdigit():
-        s = "n" + s
-    if s in C_KEYWORDS:
-        s = "kw_" + s
-    return s
 
 
 _COMMENT_SAFE = frozenset("abcdefghijklmnopqrstuvwxyzABCDEFGHIJKLMNOPQRSTUVWXYZ0123456789 _-.,:;()[]{}+=<>^!&|~#%@$'")
@@ -179,18 +149,10 @@ def _signature(f: ca.Function) -> str:
     return f"({ins}) -> ({outs})"
 
 
-def _agent_names(agents) -> dict[str, str]:
-    names: dict[str, str] = {}
-    taken: dict[str, str] = {}
-    for a in agents:
-        base = c_identifier(a, standalone=False)
-        cand, k = base, 1
-        while cand in taken:
-            k += 1
-            cand = f"{base}_{k}"
-        taken[cand] = a
-        names[a] = cand
-    return names
+def _agent_names(agents, cname: str) -> dict[str, str]:
+    """Agent id -> C name fragment (:func:`stlgen.names.c_names`); ``agent_<c>.c`` never meets ``<cname>_sim.c``."""
+    reserved = [cname[len("agent_"):] + "_sim"] if cname.casefold().startswith("agent_") else []
+    return c_names(agents, reserved=reserved)
 
 
 def generate(laws: SystemLaws, *, embedded: bool | None = None) -> GeneratedCode:
@@ -200,14 +162,14 @@ def generate(laws: SystemLaws, *, embedded: bool | None = None) -> GeneratedCode
     """
     design = laws.design
     problem, an = design.problem, design.analysis
-    cname = c_identifier(problem.name)
+    cname = problem_c_name(problem.name)
     macro = cname.upper()
     env = _environment()
     pre = preamble(problem.name)
     agents = problem.agent_ids
     if embedded is None:
         embedded = len(agents) <= 200
-    aname = _agent_names(agents)
+    aname = _agent_names(agents, cname)
     files: dict[str, str] = {}
 
     # kernels
@@ -489,24 +451,9 @@ def _agent_context(design, al, prefix: str, cid: str, kc_of) -> dict:
     }
 
 
-def write(code: GeneratedCode, directory: str | os.PathLike) -> Path:
-    """Write the generated files into ``directory`` atomically: all of them or, on failure, none."""
-    target = Path(directory)
-    target.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{target.name}.tmp-", dir=target.parent))
-    try:
-        for rel, text in code.files.items():
-            p = tmp / rel
-            p.parent.mkdir(parents=True, exist_ok=True)
-            p.write_text(text, encoding="utf-8")
-        old = None
-        if target.exists():
-            old = Path(tempfile.mkdtemp(prefix=f".{target.name}.old-", dir=target.parent))
-            os.rename(target, old / "previous")
-        os.rename(tmp, target)
-        if old is not None:
-            shutil.rmtree(old, ignore_errors=True)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
-    return target
+def write(code: GeneratedCode, directory: str | os.PathLike, *, force: bool = False) -> Path:
+    """Write the generated files into ``directory``: whole or not at all, replacing only stlgen's own files
+    (:mod:`stlgen.generated_folder` states the rules; ``force`` writes into a folder stlgen did not create)."""
+    from .generated_folder import write_generated
+
+    return write_generated(code.files, directory, force=force)

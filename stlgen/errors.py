@@ -57,3 +57,21 @@ class BuildError(StlgenError):
 
 class SimulationError(StlgenError):
     """A simulation could not run (bad arguments, missing build)."""
+
+
+class OutputError(StlgenError):
+    """An output folder or file cannot be written, or writing it would destroy what stlgen did not write
+    (CLI exit code 2)."""
+
+
+class ResultMismatchError(OutputError):
+    """The files of a result folder do not belong to one run (a run was interrupted between two writes, or a
+    file was changed afterwards): names the file whose content hash does not match the record."""
+
+
+class LimitError(SpecError):
+    """An input exceeds a documented resource limit (spec size, formula length or nesting, memory of a run)."""
+
+
+class NumericOverflowError(SpecError):
+    """An expression of the spec overflows double precision (a constant, a value or a derivative is +-inf)."""
