@@ -25,7 +25,7 @@ from types import ModuleType
 from .codegen import FAST_FLAGS, STRICT_FLAGS, GeneratedCode
 from .errors import BuildError
 
-PROFILES = {"strict": STRICT_FLAGS, "fast": FAST_FLAGS}
+PROFILES = {"strict": STRICT_FLAGS, "fast": FAST_FLAGS + ("-fno-finite-math-only",)}  # keep the NaN/Inf checks
 _LOADED: dict[str, ModuleType] = {}
 
 

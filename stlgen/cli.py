@@ -13,25 +13,35 @@ from pathlib import Path
 import click
 
 from . import __version__
-from .errors import AssumptionError, BuildError, SimulationError, SpecError
+from .errors import AssumptionError, BuildError, OutputError, SimulationError, SpecError
 
 EXIT_FAILED, EXIT_SPEC, EXIT_ASSUMPTION, EXIT_BUILD = 1, 2, 3, 4
+_OVERRIDES = {"dt": "--dt", "t_end": "--t-end", "save_every": "--save-every", "method": "--method", "seed": "--seed"}
 
 
 def _fail(exc: Exception) -> None:
-    if isinstance(exc, SpecError):
-        click.echo(f"SpecError: {exc}", err=True)
+    """Print ``exc`` as one line naming its kind and exit with its code (no traceback)."""
+    if isinstance(exc, (SpecError, OutputError)):
+        code = EXIT_SPEC
+    elif isinstance(exc, AssumptionError):
+        code = EXIT_ASSUMPTION
+    elif isinstance(exc, BuildError):
+        code = EXIT_BUILD
+    elif isinstance(exc, SimulationError):
+        code = EXIT_SPEC
+    elif isinstance(exc, OSError):
+        where = f": {exc.filename}" if exc.filename else ""
+        click.echo(f"OSError: {exc.strerror or exc}{where}", err=True)
         sys.exit(EXIT_SPEC)
-    if isinstance(exc, AssumptionError):
-        click.echo(f"{type(exc).__name__}: {exc}", err=True)
-        sys.exit(EXIT_ASSUMPTION)
-    if isinstance(exc, BuildError):
-        click.echo(f"BuildError: {exc}", err=True)
-        sys.exit(EXIT_BUILD)
-    if isinstance(exc, SimulationError):
-        click.echo(f"SimulationError: {exc}", err=True)
+    elif isinstance(exc, (MemoryError, RecursionError)):
+        click.echo(f"{type(exc).__name__}: the input needs more memory or depth than this machine gives "
+                   "(see the README's limits)", err=True)
         sys.exit(EXIT_SPEC)
-    raise exc
+    else:
+        click.echo(f"internal error: {type(exc).__name__}: {exc} (run with --debug for the traceback)", err=True)
+        sys.exit(EXIT_FAILED)
+    click.echo(f"{type(exc).__name__}: {exc}", err=True)
+    sys.exit(code)
 
 
 def _load(spec: str):
@@ -42,15 +52,25 @@ def _load(spec: str):
 
 class _Group(click.Group):
     def invoke(self, ctx):
-        try:
+        if ctx.params.get("debug"):
             return super().invoke(ctx)
-        except (SpecError, AssumptionError, BuildError, SimulationError) as exc:
+        import numpy as np
+
+        try:
+            with warnings.catch_warnings(), np.errstate(all="ignore"):
+                warnings.simplefilter("ignore", RuntimeWarning)  # numpy's; results are checked for finiteness
+                return super().invoke(ctx)
+        except (click.exceptions.Exit, click.ClickException, click.Abort, SystemExit, KeyboardInterrupt):
+            raise
+        except Exception as exc:
             _fail(exc)
 
 
 @click.group(cls=_Group)
 @click.version_option(__version__, prog_name="stlgen")
-def main() -> None:
+@click.option("--debug", is_flag=True, show_default=True,
+              help="show Python tracebacks and numpy warnings instead of one-line errors")
+def main(debug: bool) -> None:
     """stlgen: observer-based controllers for multi-agent systems under STL, compiled to C."""
 
 
@@ -111,6 +131,10 @@ def design_cmd(spec: str, as_json: bool, plot_dir: str | None) -> None:
     from .analysis import analyse, require_assumptions
     from .design import design
 
+    if plot_dir:
+        from .outputs import check_output_dir
+
+        check_output_dir(plot_dir, "--plot")
     problem = _load(spec)
     an = analyse(problem)
     require_assumptions(an)
@@ -161,18 +185,38 @@ def _print_design(d) -> None:
               help="output folder (default: generated/<name>)")
 @click.option("--update", is_flag=True, help="refresh the checked-in golden files under generated/<name>/")
 @click.option("--embedded/--no-embedded", default=None, help="write the per-agent embedded files (default: N <= 200)")
-def generate(spec: str, out_dir: str | None, update: bool, embedded: bool | None) -> None:
+@click.option("--force", is_flag=True, show_default=True,
+              help="write into a folder stlgen did not create, or over hand-edited generated files "
+                   "(files with other names are always kept)")
+def generate(spec: str, out_dir: str | None, update: bool, embedded: bool | None, force: bool) -> None:
     """Generate the C code of SPEC (kernels, per-agent files, simulation, manifest) without compiling it."""
     from .codegen import write
+    from .outputs import check_output_dir
     from .pipeline import Timings, compile_problem
 
+    if update and out_dir:
+        raise OutputError("--update refreshes the golden files generated/<name> of the source tree; "
+                          "it cannot be combined with --out")
+    if out_dir:
+        check_output_dir(out_dir)
     problem = _load(spec)
     tm = Timings()
     comp = compile_problem(problem, timings=tm, do_build=False, embedded=embedded)
-    target = Path(out_dir) if out_dir and not update else Path("generated") / comp.code.cname
-    write(comp.code, target)
+    target = Path(out_dir) if out_dir else _golden_root(update) / comp.code.cname
+    write(comp.code, target, force=force)
     click.echo(f"wrote {len(comp.code.files)} files to {target} (content hash {comp.code.content_hash[:16]})")
     click.echo("timings: " + ", ".join(f"{k} {v:.3f} s" for k, v in tm.stages.items()))
+
+
+def _golden_root(update: bool) -> Path:
+    """``generated/`` of the source tree for ``--update`` (wherever the command runs), else ``./generated``."""
+    if not update:
+        return Path("generated")
+    root = Path(__file__).resolve().parent.parent
+    if not ((root / "pyproject.toml").is_file() and (root / "generated").is_dir()):
+        raise OutputError(f"--update refreshes the golden files of a source checkout, and {root} is not one "
+                          "(no pyproject.toml and generated/ there); use --out DIR")
+    return root / "generated"
 
 
 @main.command(name="build")
@@ -203,13 +247,18 @@ def build_cmd(spec: str, profile: str, cache_dir: str | None) -> None:
 @click.option("--method", type=click.Choice(["rk4", "rk2", "euler"]), default=None)
 @click.option("--profile", type=click.Choice(["strict", "fast"]), default="strict")
 def simulate(spec, backend, out_dir, t_end, dt, seed, save_every, method, profile) -> None:
-    """Simulate SPEC with the compiled C loop or the independent reference; write trajectory.npz, report.json."""
+    """Simulate SPEC with the compiled C loop or the independent reference; write trajectory.npz, report.json.
+
+    Exits 1 unless the run completed and every task is satisfied."""
     from .closed_loop import check_step_size
+    from .outputs import check_output_dir
     from .pipeline import Timings, compile_problem
-    from .simulate import run_compiled, save
+    from .simulate import check_run, run_compiled, save
     from .verify import verify
 
+    check_output_dir(out_dir)
     problem = _load(spec)
+    check_run(problem, dt, t_end, save_every, method, seed, labels=_OVERRIDES)  # before anything is compiled
     tm = Timings()
     comp = compile_problem(problem, timings=tm, do_build=(backend == "c"), profile=profile)
     step = dt if dt is not None else problem.simulation.dt
@@ -237,28 +286,33 @@ def simulate(spec, backend, out_dir, t_end, dt, seed, save_every, method, profil
         click.echo(f"  task of agent {tv.agent}: {'satisfied' if tv.satisfied else 'NOT satisfied'}"
                    + (f", min robustness {tv.min_robustness:.4g}" if tv.min_robustness is not None else f" ({tv.reason})"))
     click.echo(f"wrote {traj} and {rep}")
-    sys.exit(0 if result.ok else EXIT_FAILED)
+    if result.ok and not ver.satisfied:
+        click.echo("not every task is satisfied", err=True)
+    sys.exit(0 if result.ok and ver.satisfied else EXIT_FAILED)
 
 
 @main.command()
 @click.option("--out", "out_dir", type=click.Path(file_okay=False), default="stlgen-demo")
 @click.option("--spec", type=click.Path(dir_okay=False), default=None,
               help="run another spec instead of the paper's case study")
-def demo(out_dir: str, spec: str | None) -> None:
+@click.option("--force", is_flag=True, show_default=True,
+              help="as generate --force, for the generated/ sub-folder")
+def demo(out_dir: str, spec: str | None, force: bool) -> None:
     """The paper's case study end to end: check, design, generate, build, simulate, verify, figures."""
     from .demo import run_demo
 
-    ok = run_demo(out_dir, spec=spec, echo=click.echo)
+    ok = run_demo(out_dir, spec=spec, echo=click.echo, force=force)
     sys.exit(0 if ok else EXIT_FAILED)
 
 
 @main.command()
 @click.argument("spec", type=click.Path(dir_okay=False))
-@click.option("--runs", type=int, default=100)
-@click.option("--jobs", type=int, default=None, help="local worker processes (default: CPU count)")
+@click.option("--runs", type=click.IntRange(min=1), default=100)
+@click.option("--jobs", type=click.IntRange(min=1), default=None, help="local worker processes (default: CPU count)")
 @click.option("--out", "out_dir", type=click.Path(file_okay=False), required=True)
-@click.option("--seed", type=int, default=0, help="base seed; run k uses a seed derived from it and k")
-@click.option("--vary-initial", type=float, default=0.0,
+@click.option("--seed", type=click.IntRange(0, 2**63 - 1), default=0,
+              help="base seed; run k uses a seed derived from it and k")
+@click.option("--vary-initial", type=click.FloatRange(min=0.0), default=0.0,
               help="also perturb initial states and estimates by up to this much (each draw re-checked)")
 @click.option("--scheduler", default=None, help="dask.distributed scheduler address (default: local processes)")
 @click.option("--t-end", type=float, default=None)

@@ -170,8 +170,11 @@ def check_step_size(laws: SystemLaws, dt: float, *, max_states: int = 3000, warn
         t, z, w = ca.SX.sym("t"), ca.SX.sym("z", lay.n_z), ca.SX.sym("w", lay.n_x)
         jac = ca.Function("closed_loop_jacobian", [t, z, w], [ca.jacobian(f(t, z, w)[0], z)])
         a = np.array(jac(0.0, initial_state(laws.design), np.zeros(lay.n_x)))
-        eig = np.linalg.eigvals(a)
-        stiffness, limit = (float(np.max(np.abs(eig))) if eig.size else 0.0), float(rk4_stability_limit(eig))
+        if np.all(np.isfinite(a)):
+            eig = np.linalg.eigvals(a)
+            stiffness, limit = (float(np.max(np.abs(eig))) if eig.size else 0.0), float(rk4_stability_limit(eig))
+        else:  # a NaN/inf at t = 0: the run itself stops at its first step naming the agent
+            stiffness, limit = math.nan, math.inf
     check = StepSizeCheck(stiffness, limit, obs, obs_limit, dt)
     if warn and not check.ok:
         warnings.warn(

@@ -8,6 +8,7 @@ from importlib import resources
 from pathlib import Path
 
 from .codegen import write
+from .outputs import ResultSet, check_output_dir
 from .pipeline import Timings, compile_problem
 from .simulate import run_compiled, save
 from .verify import verify
@@ -21,30 +22,38 @@ def example_path() -> Path:
     return Path(str(resources.files("stlgen.examples").joinpath("zaccherini2025.yaml")))
 
 
-def run_demo(out_dir: str | Path, *, spec: str | Path | None = None, echo=print) -> bool:
-    """Run the whole pipeline; True iff every task is satisfied and the observer bound held."""
+def run_demo(out_dir: str | Path, *, spec: str | Path | None = None, echo=print, force: bool = False) -> bool:
+    """Run the whole pipeline; True iff the run completed, every task is satisfied and the observer bound held.
+
+    Every file is written atomically; ``report.json``, written last, records the run id and the SHA-256 of every
+    other file (``stlgen.outputs.load_results`` checks them). ``force``: as ``stlgen generate --force`` for the
+    ``generated`` sub-folder."""
     from .closed_loop import check_step_size
     from .figures import funnel_figures, paper_figures
     from .spec import load_spec
 
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
+    out = check_output_dir(out_dir)
     tm = Timings()
     spec_path = Path(spec) if spec is not None else example_path()
     problem = tm.measure("load", load_spec, spec_path)
     comp = compile_problem(problem, timings=tm)
-    write(comp.code, out / "generated")
+    results = ResultSet(out)
+    write(comp.code, out / "generated", force=force)
+    results.adopt(out / "generated" / "manifest.json")
     guard = check_step_size(comp.laws, problem.simulation.dt, warn=False)
     result = tm.measure("simulate", run_compiled, comp.design, comp.built)
     ver = tm.measure("verify", verify, comp.design, result)
-    report = {**result.report(), **ver.as_dict(), "spec": str(spec_path), "timings_s": dict(tm.stages),
-              "design": comp.design.as_dict(),
-              "step_size_guard": guard.as_dict()}
-    save(result, out, report)
     start = time.perf_counter()
     figs = paper_figures(comp.design, result, ver, out / "figures")
     figs += funnel_figures(comp.design, result, out / "figures")
+    for f in figs:
+        results.adopt(f)
     tm.stages["figures"] = time.perf_counter() - start
+    results.write("timings.json", (json.dumps(tm.stages, indent=2) + "\n").encode())
+    report = {**result.report(), **ver.as_dict(), "spec": str(spec_path), "timings_s": dict(tm.stages),
+              "design": comp.design.as_dict(),
+              "step_size_guard": guard.as_dict()}
+    save(result, out, report, results=results)
 
     echo(f"stlgen demo: {problem.name} ({len(problem.agents)} agents, k = {comp.analysis.k}, "
          f"{len(comp.laws.kernels)} kernels) -> {out}")
@@ -52,7 +61,8 @@ def run_demo(out_dir: str | Path, *, spec: str | Path | None = None, echo=print)
          f"{result.wall_time_s * 1e3:.1f} ms ({result.wall_time_s / max(result.steps_done, 1) * 1e6:.2f} us/step)")
     if result.violation:
         echo("  " + result.violation["message"])
-    echo(f"observer: max ||x~||/delta = {ver.observer_max_ratio:.4f} ({'< 1, bound held' if ver.observer_ok else 'VIOLATED'})")
+    held = "< 1, bound held" if ver.observer_ok else "VIOLATED"
+    echo(f"observer: max ||x~||/delta = {ver.observer_max_ratio:.4f} ({held})")
     for tv in ver.tasks:
         if tv.min_robustness is None:
             echo(f"task of agent {tv.agent}: NOT satisfied ({tv.reason})")
@@ -63,6 +73,6 @@ def run_demo(out_dir: str | Path, *, spec: str | Path | None = None, echo=print)
              f"{conj}")
     echo("  (* = conjunct uses estimated states)")
     echo("timings: " + ", ".join(f"{k} {v:.3f} s" for k, v in tm.stages.items()))
-    echo(f"wrote {out / 'report.json'}, {out / 'trajectory.npz'}, {len(figs)} figures, generated C in {out / 'generated'}")
-    (out / "timings.json").write_text(json.dumps(tm.stages, indent=2) + "\n")
-    return ver.satisfied
+    echo(f"wrote {out / 'report.json'}, {out / 'trajectory.npz'}, {len(figs)} figures, "
+         f"generated C in {out / 'generated'}")
+    return ver.satisfied and result.ok

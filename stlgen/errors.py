@@ -69,9 +69,20 @@ class ResultMismatchError(OutputError):
     file was changed afterwards): names the file whose content hash does not match the record."""
 
 
-class LimitError(SpecError):
+class _SpecErrorKind(SpecError):
+    """A kind of SpecError that stays that kind when a file and line are filled in."""
+
+    def located(self, file: str | None, line: int | None) -> "SpecError":
+        return type(self)(self.bare_message, file=self.file or file, line=self.line if self.line is not None else line)
+
+
+class LimitError(_SpecErrorKind):
     """An input exceeds a documented resource limit (spec size, formula length or nesting, memory of a run)."""
 
 
-class NumericOverflowError(SpecError):
+class NumericOverflowError(_SpecErrorKind):
     """An expression of the spec overflows double precision (a constant, a value or a derivative is +-inf)."""
+
+
+class RunSettingsError(_SpecErrorKind, SimulationError):
+    """A run's settings (dt, t_end, save_every, method, seed; from the spec or the command line) are invalid."""

@@ -34,6 +34,8 @@ import numpy as np
 
 from .disturbance import MASK, splitmix64
 from .errors import AssumptionError, SimulationError, SpecError
+from .names import key_part
+from .outputs import ResultSet, check_output_dir
 
 __all__ = ["DaskMissingError", "perturbed_problem", "replay", "run_montecarlo", "run_seed"]
 
@@ -212,8 +214,8 @@ def _simulate(job: _Job, base: _Base, seed: int) -> dict:
         i, r = ver.observer_worst
         reasons.append(f"observer bound violated: ||x~_{r}^{i}|| / delta = {ver.observer_max_ratio:.4g}")
     for tv in ver.tasks:
-        out[f"min_robustness_{tv.agent}"] = tv.min_robustness
-        out[f"satisfied_{tv.agent}"] = bool(tv.satisfied)
+        out[f"min_robustness_{key_part(tv.agent)}"] = tv.min_robustness
+        out[f"satisfied_{key_part(tv.agent)}"] = bool(tv.satisfied)
         if not tv.satisfied and result.ok:
             reasons.append(f"task of agent {tv.agent} not satisfied: "
                            + (f"min robustness {tv.min_robustness:.4g} at t = {tv.t_min:.4g}"
@@ -225,22 +227,10 @@ def _simulate(job: _Job, base: _Base, seed: int) -> dict:
 # ----------------------------------------------------------------------------------------------------------
 # Output
 # ----------------------------------------------------------------------------------------------------------
-def _atomic_write(path: Path, data: bytes) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            fh.write(data)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-
-
 def csv_columns(tasks) -> list[str]:
-    return (["run", "seed", "status", "satisfied"] + [f"min_robustness_{a}" for a in tasks]
-            + [f"satisfied_{a}" for a in tasks]
+    """The columns of runs.csv; per-task columns carry the agent id as :func:`stlgen.names.key_part` spells it."""
+    return (["run", "seed", "status", "satisfied"] + [f"min_robustness_{key_part(a)}" for a in tasks]
+            + [f"satisfied_{key_part(a)}" for a in tasks]
             + ["observer_max_ratio", "wall_time_s", "sim_time_s", "steps_done", "assumption", "rebuilt", "violation"])
 
 
@@ -252,13 +242,13 @@ def _cell(v):
     return v
 
 
-def _write_csv(path: Path, rows, columns) -> None:
+def _write_csv(results: ResultSet, rows, columns) -> None:
     buf = io.StringIO()
     w = csv.writer(buf, lineterminator="\n")
     w.writerow(columns)
     for row in sorted(rows, key=lambda r: r["run"]):
         w.writerow([_cell(row.get(c)) for c in columns])
-    _atomic_write(path, buf.getvalue().encode())
+    results.write("runs.csv", buf.getvalue().encode())
 
 
 def _rate(count: int, total: int):
@@ -272,8 +262,9 @@ def _summary(rows, tasks, *, runs, base_seed, vary_initial, meta) -> dict:
     satisfied = sum(1 for r in simulated if r.get("satisfied"))
     per_task, robustness = {}, {}
     for a in tasks:
-        per_task[a] = _rate(sum(1 for r in simulated if r.get(f"satisfied_{a}")), len(simulated))
-        vals = [r[f"min_robustness_{a}"] for r in simulated if r.get(f"min_robustness_{a}") is not None]
+        col = key_part(a)
+        per_task[a] = _rate(sum(1 for r in simulated if r.get(f"satisfied_{col}")), len(simulated))
+        vals = [r[f"min_robustness_{col}"] for r in simulated if r.get(f"min_robustness_{col}") is not None]
         robustness[a] = ({"min": float(np.min(vals)), "mean": float(np.mean(vals)), "max": float(np.max(vals))}
                          if vals else None)
     failing = [{"run": r["run"], "seed": r["seed"], "status": r["status"], "reason": r.get("violation")}
@@ -300,7 +291,7 @@ def _summary(rows, tasks, *, runs, base_seed, vary_initial, meta) -> dict:
     }
 
 
-def _histogram(path: Path, rows, tasks) -> Path:
+def _histogram(results: ResultSet, rel: str, rows, tasks) -> Path:
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
     from matplotlib.ticker import MaxNLocator
@@ -312,8 +303,8 @@ def _histogram(path: Path, rows, tasks) -> Path:
     fig.subplots_adjust(left=0.08, right=0.98, bottom=0.14 / nrows, top=1 - 0.16 / nrows, hspace=0.7, wspace=0.3)
     for n, a in enumerate(tasks):
         ax = fig.add_subplot(nrows, cols, n + 1)
-        vals = np.array([r[f"min_robustness_{a}"] for r in rows if r.get(f"min_robustness_{a}") is not None],
-                        dtype=float)
+        col = f"min_robustness_{key_part(a)}"
+        vals = np.array([r[col] for r in rows if r.get(col) is not None], dtype=float)
         if vals.size:
             ax.hist(vals, bins=min(30, max(5, int(math.sqrt(vals.size)) + 1)), color="tab:blue", alpha=0.8,
                     edgecolor="white", lw=0.5)
@@ -331,8 +322,7 @@ def _histogram(path: Path, rows, tasks) -> Path:
         ax.tick_params(labelsize=8)
     buf = io.BytesIO()
     fig.savefig(buf, format="png", metadata={"Software": None})
-    _atomic_write(path, buf.getvalue())
-    return path
+    return results.write(rel, buf.getvalue())
 
 
 # ----------------------------------------------------------------------------------------------------------
@@ -412,6 +402,7 @@ def run_montecarlo(spec, *, runs: int, jobs: int | None = None, out_dir, base_se
     dask.distributed scheduler address (or cluster / Client) instead of local processes. ``dt``, ``t_end``:
     override the spec's simulation settings (as ``stlgen simulate --dt/--t-end``)."""
     from .pipeline import Timings, compile_problem
+    from .simulate import check_run
     from .spec import load_spec_text
 
     if scheduler is not None:
@@ -420,12 +411,16 @@ def run_montecarlo(spec, *, runs: int, jobs: int | None = None, out_dir, base_se
         raise SimulationError(f"runs must be >= 1, got {runs}")
     if not (vary_initial >= 0 and math.isfinite(vary_initial)):
         raise SimulationError(f"vary_initial must be a finite number >= 0, got {vary_initial}")
+    if not (isinstance(base_seed, int) and 0 <= base_seed < 2**63):
+        raise SimulationError(f"the base seed must be an integer in [0, 2^63), got {base_seed!r}")
+    out = check_output_dir(out_dir)
     spec_path = Path(spec)
     try:
         text = spec_path.read_text(encoding="utf-8")
     except (OSError, UnicodeDecodeError) as err:
         raise SpecError(f"cannot read the spec: {err}", file=str(spec_path)) from None
     problem = load_spec_text(text, str(spec_path))
+    dt_run, t_end_run, *_rest = check_run(problem, dt=dt, t_end=t_end, labels={"dt": "--dt", "t_end": "--t-end"})
     tm = Timings()
     comp = compile_problem(problem, timings=tm, profile=profile, cache_dir=cache_dir)
     tasks = [t.agent for t in problem.tasks]
@@ -434,8 +429,7 @@ def run_montecarlo(spec, *, runs: int, jobs: int | None = None, out_dir, base_se
         jobs = os.cpu_count() or 1
     job = _Job(text, str(spec_path), comp.code, profile,
                None if scheduler is not None else str(comp.built.path.parent), dt, t_end, float(vary_initial))
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
+    results = ResultSet(out)
     columns = csv_columns(tasks)
     rows: list[dict] = []
     start = time.perf_counter()
@@ -447,23 +441,22 @@ def run_montecarlo(spec, *, runs: int, jobs: int | None = None, out_dir, base_se
             if record is not None:
                 body = {"run": row["run"], "seed": row["seed"], "vary_initial": vary_initial, "spec": str(spec_path),
                         **record}
-                _atomic_write(out / "runs" / f"run_{row['run']}.json", (json.dumps(body, indent=2) + "\n").encode())
+                results.write(f"runs/run_{row['run']}.json", (json.dumps(body, indent=2) + "\n").encode())
             rows.append(row)
             bar.update(1)
             bar.set_postfix(failed=sum(1 for r in rows if not r.get("satisfied")), refresh=False)
     finally:
         bar.close()
-        _write_csv(out / "runs.csv", rows, columns)  # also what finished before an interruption
+        _write_csv(results, rows, columns)  # also what finished before an interruption (summary.json then stale)
     elapsed = time.perf_counter() - start
-    sim = problem.simulation
     meta = {"spec": str(spec_path), "problem": problem.name, "backend": "dask" if scheduler is not None else "local",
-            "jobs": None if scheduler is not None else jobs, "dt": sim.dt if dt is None else dt,
-            "t_end": sim.t_end if t_end is None else t_end,
+            "jobs": None if scheduler is not None else jobs, "dt": dt_run, "t_end": t_end_run,
             "seeds": "run k: splitmix64(splitmix64(base_seed) ^ k) >> 1",
             "compile_s": dict(tm.stages), "wall_time_s": elapsed}
     summary = _summary(rows, tasks, runs=runs, base_seed=base_seed, vary_initial=vary_initial, meta=meta)
-    _atomic_write(out / "summary.json", (json.dumps(summary, indent=2) + "\n").encode())
-    _histogram(out / "histogram.png", [r for r in rows if r["status"] != "rejected"], tasks)
+    _histogram(results, "histogram.png", [r for r in rows if r["status"] != "rejected"], tasks)
+    summary = {**summary, "run_id": results.run_id}
+    results.commit("summary.json", summary)
 
     rate = summary["satisfaction_rate"]
     echo(f"montecarlo {problem.name}: {runs} runs in {elapsed:.2f} s ({summary['backend']}), "

@@ -6,10 +6,7 @@ allocates the arrays and wraps the samples. The reference backend (:mod:`stlgen.
 """
 from __future__ import annotations
 
-import json
 import math
-import os
-import tempfile
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -20,8 +17,11 @@ import numpy as np
 from .build import BuiltModule
 from .closed_loop import initial_state
 from .design import Design
-from .errors import SimulationError
+from .errors import ResultMismatchError, SimulationError
 from .laws import SystemLaws, make_layout
+from .limits import check_run_memory, check_run_settings
+from .names import npz_key
+from .outputs import ResultSet, load_results
 from .semantics import signal
 
 METHODS = {"euler": 1, "rk2": 2, "rk4": 4}
@@ -140,19 +140,32 @@ def describe_violation(design: Design, status: int, t: float, agent_index: int, 
     return info
 
 
-def run_settings(design: Design, dt=None, t_end=None, save_every=None, method=None, seed=None):
-    """The run's (dt, t_end, save_every, method, seed): the spec's settings unless overridden, checked."""
-    sim = design.problem.simulation
-    dt = sim.dt if dt is None else float(dt)
-    t_end = sim.t_end if t_end is None else float(t_end)
-    save_every = sim.save_every if save_every is None else int(save_every)
-    method = sim.method if method is None else method
-    seed = design.problem.disturbance.seed if seed is None else int(seed)
-    if method not in METHODS:
-        raise SimulationError(f"unknown integrator {method!r} ({', '.join(METHODS)})")
-    if not (dt > 0 and t_end > 0 and save_every >= 1):
-        raise SimulationError(f"need dt > 0, t_end > 0, save_every >= 1 (got {dt}, {t_end}, {save_every})")
+def run_settings(design: Design, dt=None, t_end=None, save_every=None, method=None, seed=None, *, labels=None):
+    """The run's (dt, t_end, save_every, method, seed): the spec's settings unless overridden, all through the one
+    check of :func:`stlgen.limits.check_run_settings` (an override is named as given, e.g. "dt override").
+    ``design``: a Design, or the Problem itself (to check the settings before anything is compiled); ``labels``:
+    how the caller's user wrote the overrides (``{"dt": "--dt"}``)."""
+    problem = getattr(design, "problem", design)
+    sim = problem.simulation
+    given = {"dt": dt, "t_end": t_end, "save_every": save_every, "method": method, "seed": seed}
+    names = {k: ((labels or {}).get(k, f"{k} override") if v is not None
+                 else ("disturbance: seed" if k == "seed" else f"simulation: {k}")) for k, v in given.items()}
+    dt, t_end, save_every, method, seed, _steps = check_run_settings(
+        sim.dt if dt is None else dt, sim.t_end if t_end is None else t_end,
+        sim.save_every if save_every is None else save_every, sim.method if method is None else method,
+        problem.disturbance.seed if seed is None else seed, names=names)
     return dt, t_end, save_every, method, seed
+
+
+def check_run(problem, dt=None, t_end=None, save_every=None, method=None, seed=None, *, labels=None):
+    """Before anything is compiled: the run's settings (:func:`run_settings`) and a lower bound of the memory its
+    saved arrays need (states, disturbances, inputs and task diagnostics; the estimates come on top and are
+    checked exactly before the run)."""
+    settings = run_settings(problem, dt, t_end, save_every, method, seed, labels=labels)
+    n_x, n_u = sum(a.n for a in problem.agents), sum(a.m for a in problem.agents)
+    steps = int(round(settings[1] / settings[0]))
+    check_run_memory(steps, settings[2], 1 + 2 * n_x + n_u + 3 * len(problem.tasks))
+    return settings
 
 
 def run_compiled(design: Design, built: BuiltModule, *, dt: float | None = None, t_end: float | None = None,
@@ -166,6 +179,7 @@ def run_compiled(design: Design, built: BuiltModule, *, dt: float | None = None,
     dt, t_end, save_every, method, seed = run_settings(design, dt, t_end, save_every, method, seed)
     steps = int(round(t_end / dt))
     lay = built.code.layout
+    check_run_memory(steps, save_every, 1 + lay.n_z + lay.n_u + lay.n_w + 3 * len(lay.tasks) + lay.n_obs)
     n_s = steps // save_every + 1
     ffi, lib = built.ffi, built.lib
     p = built.code.cname
@@ -203,38 +217,37 @@ def run_compiled(design: Design, built: BuiltModule, *, dt: float | None = None,
                  STATUS.get(status, "error"), violation)
 
 
-def _atomic_write_bytes(path: Path, write) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            write(fh)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+#: trajectory.npz: each kind of array and how many agent ids its key carries (``xhat_<i>_<r>``: 2)
+TRAJECTORY_KINDS = {"t": 0, "run_id": 0, "x": 1, "u": 1, "w": 1, "xhat": 2, "delta": 2, "estimation_error": 2,
+                    "observer_normalized_error": 2, "e": 1, "robustness_estimated": 1, "robustness_true": 1,
+                    "tightened_funnel": 1}
 
 
 def trajectory_arrays(result: SimulationResult) -> dict[str, np.ndarray]:
+    """The arrays of ``trajectory.npz``, keyed by :func:`stlgen.names.npz_key` (ids of letters and digits as they
+    are: ``x_1``, ``xhat_2_4``; any other id reversibly escaped, so no two arrays share a key).
+
+    ``estimation_error_<i>_<r>`` is x_tilde_r^i = x_hat_r^i - x_r; ``observer_normalized_error_<i>_<r>`` is the
+    observer's normalized consensus error xi_r^i / rho_r^i (Section 2.5, the quantity its funnel bounds by 1;
+    called ``observer_error_<i>_<r>`` before)."""
     arrays = {"t": result.t}
-    for a, v in result.x.items():
-        arrays[f"x_{a}"] = v
-    for a, v in result.u.items():
-        arrays[f"u_{a}"] = v
-    for a, v in result.w.items():
-        arrays[f"w_{a}"] = v
+    for kind, group in (("x", result.x), ("u", result.u), ("w", result.w)):
+        for a, v in group.items():
+            arrays[npz_key(kind, a)] = v
     for (i, r), v in result.xhat.items():
-        arrays[f"xhat_{i}_{r}"] = v
-        arrays[f"delta_{i}_{r}"] = result.delta[(i, r)]
-        arrays[f"observer_error_{i}_{r}"] = result.observer_error[(i, r)]
+        arrays[npz_key("xhat", i, r)] = v
+        arrays[npz_key("delta", i, r)] = result.delta[(i, r)]
+        arrays[npz_key("estimation_error", i, r)] = v - result.x[r]
+        arrays[npz_key("observer_normalized_error", i, r)] = result.observer_error[(i, r)]
     for a, v in result.e.items():
-        arrays[f"e_{a}"] = v
-        arrays[f"robustness_estimated_{a}"] = result.robustness_estimated[a]
+        arrays[npz_key("e", a)] = v
+        arrays[npz_key("robustness_estimated", a)] = result.robustness_estimated[a]
         if a in result.robustness_true:
-            arrays[f"robustness_true_{a}"] = result.robustness_true[a]
-        arrays[f"tightened_funnel_{a}"] = result.tightened_funnel[a]
+            arrays[npz_key("robustness_true", a)] = result.robustness_true[a]
+        arrays[npz_key("tightened_funnel", a)] = result.tightened_funnel[a]
     for k, v in result.extra.items():
+        if k in arrays:
+            raise SimulationError(f"extra array {k!r} would replace a trajectory array of the same key")
         arrays[k] = v
     for k, v in arrays.items():
         if not np.all(np.isfinite(v)):
@@ -242,16 +255,29 @@ def trajectory_arrays(result: SimulationResult) -> dict[str, np.ndarray]:
     return arrays
 
 
-def save(result: SimulationResult, out_dir, report: dict | None = None) -> tuple[Path, Path]:
-    """Write ``trajectory.npz`` and ``report.json`` into ``out_dir``, each atomically (temporary file + rename)."""
-    out = Path(out_dir)
+def save(result: SimulationResult, out_dir, report: dict | None = None, *, results=None) -> tuple[Path, Path]:
+    """Write ``trajectory.npz`` and then ``report.json`` into ``out_dir``, each atomically; the report carries the
+    run id (also stored in the npz as ``run_id``) and the SHA-256 of every file of the run, so
+    :func:`load_trajectory` never pairs a trajectory with the report of another run. ``results``: the
+    :class:`stlgen.outputs.ResultSet` of a larger run (``demo``) whose other files the report also binds."""
+    rs = results if results is not None else ResultSet(out_dir)
     arrays = trajectory_arrays(result)
-    traj = out / "trajectory.npz"
-    _atomic_write_bytes(traj, lambda fh: np.savez_compressed(fh, **arrays))
-    rep = out / "report.json"
-    body = json.dumps(report if report is not None else result.report(), indent=2, sort_keys=True, default=_json)
-    _atomic_write_bytes(rep, lambda fh: fh.write((body + "\n").encode()))
+    arrays["run_id"] = np.array(rs.run_id)
+    traj = rs.write("trajectory.npz", lambda fh: np.savez_compressed(fh, **arrays))
+    rep = rs.commit("report.json", report if report is not None else result.report(), default=_json)
     return traj, rep
+
+
+def load_trajectory(out_dir) -> tuple[dict[str, np.ndarray], dict]:
+    """``(arrays, report)`` of a result folder, after checking that ``trajectory.npz`` is the one the report
+    records (:class:`~stlgen.errors.ResultMismatchError` otherwise)."""
+    report = load_results(out_dir, "report.json")
+    with np.load(Path(out_dir) / "trajectory.npz", allow_pickle=False) as data:
+        arrays = {k: data[k] for k in data.files}
+    if str(arrays.get("run_id")) != report["run_id"]:
+        raise ResultMismatchError(f"{Path(out_dir) / 'trajectory.npz'} carries run id {arrays.get('run_id')}, "
+                                  f"the report {report['run_id']}")
+    return arrays, report
 
 
 def _json(obj):

@@ -18,6 +18,7 @@ from dataclasses import dataclass
 from typing import Callable, Mapping
 
 import casadi as ca
+import numpy as np
 import yaml
 
 #: libyaml's composer where PyYAML was built with it (same nodes and marks, an order of magnitude faster)
@@ -25,7 +26,7 @@ _LOADER = getattr(yaml, "CSafeLoader", yaml.SafeLoader)
 from yaml.constructor import SafeConstructor
 from yaml.nodes import MappingNode, Node, ScalarNode, SequenceNode
 
-from .errors import SpecError
+from .errors import NumericOverflowError, SpecError
 from .model import (
     DISTURBANCE_KINDS,
     INTEGRATORS,
@@ -128,6 +129,7 @@ class _Reader:
         self.file = filename
         self.text = text
         self.constructor = SafeConstructor()
+        self._overflow_fns: dict = {}
 
     # -- errors --------------------------------------------------------------------------------------------
     def error(self, node: Node | None, message: str) -> SpecError:
@@ -389,6 +391,26 @@ class _Reader:
         except SpecError as err:
             raise self.relocate(err, node) from None
 
+    def check_overflow(self, dyn: _Dynamics, point, what: str, node: Node) -> None:
+        """f, g and their derivatives at ``point`` (the initial state): +-inf is a :class:`NumericOverflowError`
+        naming the entry (NaN is left to the run, which stops at once naming the agent)."""
+        fn = self._overflow_fns.get(id(dyn))
+        if fn is None:
+            entries = [(f"f[{k}]", e) for k, e in enumerate(dyn.f)]
+            entries += [(f"g[{r}][{c}]", e) for r, row in enumerate(dyn.g) for c, e in enumerate(row)]
+            exprs = ca.vertcat(*[e for _n, e in entries])
+            fn = self._overflow_fns[id(dyn)] = (
+                [n for n, _e in entries], ca.Function("overflow_check", [dyn.x], [exprs, ca.jacobian(exprs, dyn.x)]))
+        labels, f = fn
+        value, jac = (np.array(v, dtype=float) for v in f(np.array(point, dtype=float)))
+        for k, label in enumerate(labels):
+            bad = "value" if np.isinf(value[k, 0]) else "derivative" if np.any(np.isinf(jac[k, :])) else None
+            if bad:
+                source = f"model {dyn.name!r}" if dyn.name else what
+                raise NumericOverflowError(
+                    f"{what}: {source}: {label} overflows: its {bad} is infinite at the initial state "
+                    f"{list(point)} (double precision ends at 1.8e308)", file=self.file, line=_line(node))
+
     # -- agents and tasks ----------------------------------------------------------------------------------
     def agents(self, node: Node, models: Mapping[str, _Dynamics]) -> tuple[dict[str, Agent], dict]:
         items = self.sequence(node, "agents")
@@ -436,6 +458,7 @@ class _Reader:
                     f"{what}: initial_state has {len(x0)} components, {source} ({', '.join(dyn.state_names)})"
                     f" has {dyn.n}",
                 )
+            self.check_overflow(dyn, x0, f"{what}", item)
             try:
                 shared = built_models.get(id(dyn))
                 if shared is None:
