@@ -21,7 +21,7 @@ from .errors import LimitError, RunSettingsError
 
 MAX_SPEC_BYTES = 16 * 2**20
 MAX_TEXT_CHARS = 20_000
-MAX_NESTING = 200
+MAX_NESTING = 1000
 MAX_STEPS = 10**9
 SEED_LIMIT = 2**63
 DEFAULT_RUN_BYTES = 2 * 2**30

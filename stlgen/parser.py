@@ -23,6 +23,7 @@ import functools
 import importlib.resources
 import math
 import re
+import sys
 from typing import Callable, Mapping
 
 import casadi as ca
@@ -31,6 +32,7 @@ from lark.exceptions import LarkError, UnexpectedCharacters, UnexpectedEOF, Unex
 
 from . import stl
 from .errors import SpecError
+from .limits import MAX_TEXT_CHARS, check_text
 from .model import Agent
 
 __all__ = ["parse_expression", "parse_formula", "parse_predicate", "SCALAR_FUNCTIONS", "CONSTANTS"]
@@ -132,6 +134,7 @@ def _parse(text: object, start: str, what: str) -> Tree:
         raise SpecError(f"{what}: expected a string, got {type(text).__name__}")
     if not text.strip():
         raise SpecError(f"{what}: empty text")
+    check_text(text, what)  # length and nesting limits before lark sees it
     try:
         return _lark().parse(text, start=start)
     except UnexpectedInput as err:
@@ -161,10 +164,16 @@ def _guard_depth(fn):
 
     @functools.wraps(fn)
     def wrapper(*args, **kwargs):
+        # a text within the limits of stlgen.limits (length, nesting) may still be a long flat chain, a + b + ...
+        # or 700 conjuncts, whose left-leaning tree is as deep as it is long: allow that depth
+        previous = sys.getrecursionlimit()
+        sys.setrecursionlimit(max(previous, 2 * MAX_TEXT_CHARS + 1000))
         try:
             return fn(*args, **kwargs)
         except RecursionError:
             raise SpecError("expression is nested too deeply") from None
+        finally:
+            sys.setrecursionlimit(previous)
 
     return wrapper
 

@@ -257,12 +257,12 @@ def trajectory_arrays(result: SimulationResult) -> dict[str, np.ndarray]:
 
 def save(result: SimulationResult, out_dir, report: dict | None = None, *, results=None) -> tuple[Path, Path]:
     """Write ``trajectory.npz`` and then ``report.json`` into ``out_dir``, each atomically; the report carries the
-    run id (also stored in the npz as ``run_id``) and the SHA-256 of every file of the run, so
+    run id (also stored in the npz as ``run_id``, its 16 bytes as uint8) and the SHA-256 of every file of the run, so
     :func:`load_trajectory` never pairs a trajectory with the report of another run. ``results``: the
     :class:`stlgen.outputs.ResultSet` of a larger run (``demo``) whose other files the report also binds."""
     rs = results if results is not None else ResultSet(out_dir)
     arrays = trajectory_arrays(result)
-    arrays["run_id"] = np.array(rs.run_id)
+    arrays["run_id"] = np.frombuffer(bytes.fromhex(rs.run_id), dtype=np.uint8)  # 16 bytes, numeric like the rest
     traj = rs.write("trajectory.npz", lambda fh: np.savez_compressed(fh, **arrays))
     rep = rs.commit("report.json", report if report is not None else result.report(), default=_json)
     return traj, rep
@@ -274,8 +274,9 @@ def load_trajectory(out_dir) -> tuple[dict[str, np.ndarray], dict]:
     report = load_results(out_dir, "report.json")
     with np.load(Path(out_dir) / "trajectory.npz", allow_pickle=False) as data:
         arrays = {k: data[k] for k in data.files}
-    if str(arrays.get("run_id")) != report["run_id"]:
-        raise ResultMismatchError(f"{Path(out_dir) / 'trajectory.npz'} carries run id {arrays.get('run_id')}, "
+    stored = bytes(arrays["run_id"].astype(np.uint8)).hex() if "run_id" in arrays else None
+    if stored != report["run_id"]:
+        raise ResultMismatchError(f"{Path(out_dir) / 'trajectory.npz'} carries run id {stored}, "
                                   f"the report {report['run_id']}")
     return arrays, report
 

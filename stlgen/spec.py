@@ -26,7 +26,8 @@ _LOADER = getattr(yaml, "CSafeLoader", yaml.SafeLoader)
 from yaml.constructor import SafeConstructor
 from yaml.nodes import MappingNode, Node, ScalarNode, SequenceNode
 
-from .errors import NumericOverflowError, SpecError
+from .errors import LimitError, NumericOverflowError, SpecError
+from .limits import MAX_SPEC_BYTES, check_run_settings
 from .model import (
     DISTURBANCE_KINDS,
     INTEGRATORS,
@@ -76,8 +77,11 @@ def load_spec(path: "str | os.PathLike[str]") -> Problem:
     """Read the YAML spec at ``path``. Raises :class:`SpecError` (with file and line) for any problem."""
     name = os.fspath(path)
     try:
-        with open(name, "r", encoding="utf-8") as fh:
-            text = fh.read()
+        with open(name, "rb") as fh:
+            data = fh.read(MAX_SPEC_BYTES + 1)  # never more: /dev/zero is not read to the end
+        if len(data) > MAX_SPEC_BYTES:
+            raise LimitError(f"the spec is larger than the limit of {MAX_SPEC_BYTES // 2**20} MiB", file=name)
+        text = data.decode("utf-8")
     except OSError as err:
         raise SpecError(f"cannot read the spec: {err.strerror or err}", file=name) from None
     except UnicodeDecodeError as err:
@@ -89,6 +93,8 @@ def load_spec_text(text: str, filename: str = "<string>") -> Problem:
     """Read a YAML spec from ``text``; ``filename`` is used in error messages and as :attr:`Problem.source`."""
     if not isinstance(text, str):
         raise SpecError(f"the spec must be text, got {type(text).__name__}", file=filename)
+    if len(text) > MAX_SPEC_BYTES:
+        raise LimitError(f"the spec is larger than the limit of {MAX_SPEC_BYTES // 2**20} MiB", file=filename)
     try:
         return _Reader(filename, text).problem()
     except SpecError as err:
@@ -627,7 +633,10 @@ class _Reader:
         if "method" in entries:
             args["method"] = self.string(entries["method"][1], "simulation: method", INTEGRATORS)
         try:
-            return SimulationSettings(**args)
+            settings = SimulationSettings(**args)
+            check_run_settings(settings.dt, settings.t_end, settings.save_every, settings.method, 0,
+                               names={k: f"simulation: {k}" for k in SIMULATION_KEYS})
+            return settings
         except SpecError as err:
             raise self.locate_by_key(err, entries, node) from None
 

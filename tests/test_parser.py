@@ -368,12 +368,19 @@ def test_errors_name_the_predicate(agents):
 
 
 def test_deeply_nested_text(agents):
-    f = parse_formula("G[0,1] " + "(" * 3000 + "x[1][0] <= 1" + ")" * 3000, agents, "1")
+    """Up to the documented limits (stlgen.limits: 1000 levels of parentheses, 20,000 characters) text parses;
+    beyond them it is a LimitError before lark sees it."""
+    from stlgen.errors import LimitError
+    from stlgen.limits import MAX_NESTING, MAX_TEXT_CHARS
+
+    deep = MAX_NESTING - 1  # x[1] is one more level
+    f = parse_formula("G[0,1] " + "(" * deep + "x[1][0] <= 1" + ")" * deep, agents, "1")
     assert f.body.literals[0].form == stl.Linear((("1", (1.0, 0.0)),), 1.0)
-    with pytest.raises(SpecError, match="nested too deeply"):
-        parse_formula("G[0,1] " + "-" * 20000 + "x[1][0] <= 1", agents, "1")
-    with pytest.raises(SpecError, match="nested too deeply"):
-        parse_expression("-" * 20000 + "1", {})
+    with pytest.raises(LimitError, match=f"nested {MAX_NESTING + 1} deep"):
+        parse_formula("G[0,1] " + "(" * MAX_NESTING + "x[1][0] <= 1" + ")" * MAX_NESTING, agents, "1")
+    with pytest.raises(LimitError, match="characters, more than the limit"):
+        parse_formula("G[0,1] " + "-" * MAX_TEXT_CHARS + "x[1][0] <= 1", agents, "1")
+    assert float(ca.evalf(parse_expression("-" * 19_001 + "2", {}))) == -2.0  # a long flat chain is not "deep"
 
 
 def test_not_a_string(agents):
