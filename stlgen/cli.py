@@ -16,6 +16,8 @@ from . import __version__
 from .errors import AssumptionError, BuildError, OutputError, SimulationError, SpecError
 
 EXIT_FAILED, EXIT_SPEC, EXIT_ASSUMPTION, EXIT_BUILD = 1, 2, 3, 4
+#: the source checkout this module runs from (``generate --update`` writes its generated/<name>)
+SOURCE_ROOT = Path(__file__).resolve().parent.parent
 _OVERRIDES = {"dt": "--dt", "t_end": "--t-end", "save_every": "--save-every", "method": "--method", "seed": "--seed"}
 
 
@@ -212,7 +214,7 @@ def _golden_root(update: bool) -> Path:
     """``generated/`` of the source tree for ``--update`` (wherever the command runs), else ``./generated``."""
     if not update:
         return Path("generated")
-    root = Path(__file__).resolve().parent.parent
+    root = SOURCE_ROOT
     if not ((root / "pyproject.toml").is_file() and (root / "generated").is_dir()):
         raise OutputError(f"--update refreshes the golden files of a source checkout, and {root} is not one "
                           "(no pyproject.toml and generated/ there); use --out DIR")
