@@ -94,8 +94,9 @@ def write_generated(files: Mapping[str, str], directory: str | os.PathLike, *, f
     for rel in files:
         if not _safe_rel(rel):
             raise OutputError(f"generated file name {rel!r} is not a plain relative path")
-    _recover(target)
     try:
+        target.parent.mkdir(parents=True, exist_ok=True)
+        _recover(target)
         if not target.exists():
             tmp = _assemble(target, files, keep=[])
             point("generate:before-rename")
