@@ -455,8 +455,8 @@ def run_montecarlo(spec, *, runs: int, jobs: int | None = None, out_dir, base_se
             "compile_s": dict(tm.stages), "wall_time_s": elapsed}
     summary = _summary(rows, tasks, runs=runs, base_seed=base_seed, vary_initial=vary_initial, meta=meta)
     _histogram(results, "histogram.png", [r for r in rows if r["status"] != "rejected"], tasks)
-    summary = {**summary, "run_id": results.run_id}
     results.commit("summary.json", summary)
+    summary = results.committed  # with the run id and the digests of runs.csv, histogram.png, runs/
 
     rate = summary["satisfaction_rate"]
     echo(f"montecarlo {problem.name}: {runs} runs in {elapsed:.2f} s ({summary['backend']}), "

@@ -121,6 +121,7 @@ class ResultSet:
         self.out = Path(out)
         self.run_id = uuid.uuid4().hex
         self.outputs: dict[str, str] = {}
+        self.committed: dict | None = None  # the record as written, once committed
 
     def write(self, rel: str, data: bytes | Callable) -> Path:
         path = self.out / rel
@@ -147,6 +148,7 @@ class ResultSet:
         point("results:before-record")
         path = self.out / record_name
         atomic_write(path, text.encode())
+        self.committed = json.loads(text)
         for rel in previous - set(self.outputs) - {record_name}:
             p = self.out / rel
             if ".." not in Path(rel).parts and p.is_file():

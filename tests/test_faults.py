@@ -496,7 +496,7 @@ def test_an_internal_error_is_one_line_unless_debug(tmp_path, monkeypatch):
     assert isinstance(res.exception, ValueError)
 
 
-def test_every_option_has_help_and_shows_its_default():
+def test_the_new_options_have_help_and_show_their_default():
     import click
 
     def commands(group):
@@ -517,25 +517,38 @@ TOKENS = ["1e309", "-1", "nan", ".inf", "0", "abc", "[", "]", "{", "}", ":", "x[
           "99999999999999999999999", "-0.0", "1e-320", "p1/0", "sqrt(-1)", "log(0)"]
 
 
+NUMBERS = ["2", "0.5", "7", "1e-4", "-3", "0.25", "10", "0.1", "3", "1.5"]
+
+
 def mutations(text: str, count: int, seed: int):
+    """``count`` mutants of ``text``: mostly one number, id or word replaced by a hostile token (so that most
+    mutants stay YAML and reach the deeper checks), sometimes characters cut, tokens inserted, lines repeated."""
+    import re
+
     rng = np.random.default_rng(seed)
+    words = [m.span() for m in re.finditer(r"[A-Za-z0-9_.+-]+", text)]
+    numbers = [m.span() for m in re.finditer(r"(?<![\w.])-?\d+(\.\d+)?(e-?\d+)?(?![\w.])", text)]
     for _ in range(count):
         t = text
-        for _k in range(int(rng.integers(1, 4))):
+        for _k in range(1 if rng.random() < 0.7 else int(rng.integers(2, 4))):
+            kind = int(rng.integers(0, 10))
+            token = TOKENS[int(rng.integers(0, len(TOKENS)))]
+            if kind < 6 and t == text:
+                spans = words
+                if rng.random() < 0.5:  # a plausible value for a number: the mutant often stays a valid spec
+                    token, spans = NUMBERS[int(rng.integers(0, len(NUMBERS)))], numbers
+                a, b = spans[int(rng.integers(0, len(spans)))]
+                t = t[:a] + token + t[b:]
+                continue
             pos = int(rng.integers(0, len(t)))
-            kind = int(rng.integers(0, 4))
-            if kind == 0:
+            if kind < 8:
                 t = t[:pos] + t[pos + int(rng.integers(1, 6)):]
-            elif kind == 1:
-                t = t[:pos] + TOKENS[int(rng.integers(0, len(TOKENS)))] + t[pos:]
-            elif kind == 2:
-                lines = t.splitlines(keepends=True)
-                i = int(rng.integers(0, len(lines)))
-                lines.insert(i, lines[int(rng.integers(0, len(lines)))])
-                t = "".join(lines)
+            elif kind == 8:
+                t = t[:pos] + token + t[pos:]
             else:
-                end = pos + int(rng.integers(1, 4))
-                t = t[:pos] + TOKENS[int(rng.integers(0, len(TOKENS)))] + t[end:]
+                lines = t.splitlines(keepends=True)
+                lines.insert(int(rng.integers(0, len(lines))), lines[int(rng.integers(0, len(lines)))])
+                t = "".join(lines)
         yield t
 
 
