@@ -90,7 +90,7 @@ def _plan(target: Path, files: Mapping[str, str], force: bool) -> tuple[list[str
 
 def write_generated(files: Mapping[str, str], directory: str | os.PathLike, *, force: bool = False) -> Path:
     """Write the generated ``files`` (relative path -> text) into ``directory`` by the rules above."""
-    target = check_output_dir(directory)
+    target = Path(os.path.realpath(check_output_dir(directory)))  # a symlink to a folder: that folder is written
     for rel in files:
         if not _safe_rel(rel):
             raise OutputError(f"generated file name {rel!r} is not a plain relative path")
@@ -106,7 +106,7 @@ def write_generated(files: Mapping[str, str], directory: str | os.PathLike, *, f
             raise OutputError(f"--out {target} is a file; give a folder")
         keep, drop = _plan(target, files, force)
         cwd = Path.cwd().resolve()
-        if cwd == target.resolve() or target.resolve() in cwd.parents:
+        if cwd == target or target in cwd.parents:
             return _in_place(target, files, drop)
         tmp = _assemble(target, files, keep)
         shutil.copystat(target, tmp)

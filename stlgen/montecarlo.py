@@ -147,9 +147,13 @@ def _base(job: _Job) -> _Base:
     return base
 
 
-def _init_local(job: _Job) -> None:
+def _init_local(job: _Job, worker: bool = False) -> None:
     global _JOB
     _JOB = job
+    if worker:  # as the CLI: numpy's warnings do not reach the user from a worker process either
+        import warnings
+
+        warnings.simplefilter("ignore", RuntimeWarning)
 
 
 def _local_run(k: int, seed: int) -> dict:
@@ -346,7 +350,7 @@ def _local(job: _Job, seeds, jobs: int | None, progress):
         return
     method = "forkserver" if "forkserver" in mp.get_all_start_methods() else "spawn"
     with ProcessPoolExecutor(max_workers=max(1, min(jobs, len(seeds))), mp_context=mp.get_context(method),
-                             initializer=_init_local, initargs=(job,)) as pool:
+                             initializer=_init_local, initargs=(job, True)) as pool:
         futures = [pool.submit(_local_run, k, s) for k, s in enumerate(seeds)]
         try:
             for fut in as_completed(futures):
@@ -429,7 +433,7 @@ def run_montecarlo(spec, *, runs: int, jobs: int | None = None, out_dir, base_se
         jobs = os.cpu_count() or 1
     job = _Job(text, str(spec_path), comp.code, profile,
                None if scheduler is not None else str(comp.built.path.parent), dt, t_end, float(vary_initial))
-    results = ResultSet(out)
+    results = ResultSet(out, "montecarlo")
     columns = csv_columns(tasks)
     rows: list[dict] = []
     start = time.perf_counter()

@@ -115,52 +115,70 @@ def check_output_dir(path: str | os.PathLike, what: str = "--out") -> Path:
 # Result folders
 # ----------------------------------------------------------------------------------------------------------
 class ResultSet:
-    """The files of one run in one folder; :meth:`commit` writes the record that binds them (last)."""
+    """The files of one run in one folder; :meth:`commit` writes the record that binds them (last).
 
-    def __init__(self, out: str | os.PathLike):
+    ``kind`` names the command ("simulate", "demo", "montecarlo"): files that the previous record of the same kind
+    owned and this run did not write are removed at commit (a demo of 3 agents leaves no funnel_4.png of an
+    earlier demo of 5)."""
+
+    def __init__(self, out: str | os.PathLike, kind: str):
         self.out = Path(out)
+        self.kind = kind
         self.run_id = uuid.uuid4().hex
         self.outputs: dict[str, str] = {}
+        self.owned: set[str] = set()
         self.committed: dict | None = None  # the record as written, once committed
 
     def write(self, rel: str, data: bytes | Callable) -> Path:
         path = self.out / rel
         self.outputs[rel] = atomic_write(path, data)
+        self.owned.add(rel)
         point(f"results:wrote:{rel}")
         return path
 
-    def adopt(self, path: str | os.PathLike) -> None:
-        """Record a file of this run written by another module (figures); give it the normal file mode."""
+    def adopt(self, path: str | os.PathLike, *, owned: bool = True) -> None:
+        """Record a file of this run written by another module (figures: ``owned``, given the normal file mode;
+        the manifest of a generated folder: not owned, that folder has its own rules)."""
         path = Path(path)
         rel = path.relative_to(self.out).as_posix()
         try:
-            os.chmod(path, file_mode())
+            if owned:
+                os.chmod(path, file_mode())
+                self.owned.add(rel)
             self.outputs[rel] = sha256_file(path)
         except OSError as err:
             raise _oserror(err, "read", path) from None
 
     def commit(self, record_name: str, record: Mapping, default=None) -> Path:
-        """Write ``record`` plus the run id and every file's digest as ``record_name``, then delete the files the
-        previous record of this folder listed that this run did not write (they were stlgen's)."""
-        previous = _previous_outputs(self.out / record_name)
-        body = {**record, "run_id": self.run_id, "outputs": dict(sorted(self.outputs.items()))}
+        """Write ``record`` plus the run id and every file's digest as ``record_name``, then remove the files the
+        previous record of this kind owned that this run did not write."""
+        stale = _previous_owned(self.out / record_name, self.kind) - set(self.outputs) - {record_name}
+        body = {**record, "run_id": self.run_id, "record_kind": self.kind,
+                "outputs": dict(sorted(self.outputs.items())), "owned": sorted(self.owned)}
         text = json.dumps(body, indent=2, sort_keys=True, default=default) + "\n"
         point("results:before-record")
         path = self.out / record_name
         atomic_write(path, text.encode())
         self.committed = json.loads(text)
-        for rel in previous - set(self.outputs) - {record_name}:
+        for rel in stale:
             p = self.out / rel
-            if ".." not in Path(rel).parts and p.is_file():
+            if _plain_rel(rel) and p.is_file() and not p.is_symlink():
                 _unlink(p)
         return path
 
 
-def _previous_outputs(record: Path) -> set[str]:
+def _plain_rel(rel: str) -> bool:
+    p = Path(rel)
+    return bool(rel) and not p.is_absolute() and ".." not in p.parts
+
+
+def _previous_owned(record: Path, kind: str) -> set[str]:
     try:
         data = json.loads(record.read_text(encoding="utf-8"))
-        return {str(k) for k in data.get("outputs", {})}
-    except (OSError, ValueError, AttributeError):
+        if data.get("record_kind") != kind:
+            return set()
+        return {str(k) for k in data.get("owned", ())}
+    except (OSError, ValueError, AttributeError, TypeError):
         return set()
 
 
@@ -178,6 +196,8 @@ def load_results(out: str | os.PathLike, record_name: str) -> dict:
     if not isinstance(outputs, dict) or "run_id" not in record:
         raise ResultMismatchError(f"{path} has no run id and file digests (written by an older stlgen?)")
     for rel, digest in outputs.items():
+        if not _plain_rel(str(rel)):
+            raise ResultMismatchError(f"{path} lists {rel!r}, which is not a path inside {out}")
         p = Path(out) / rel
         try:
             actual = sha256_file(p)

@@ -260,7 +260,7 @@ def save(result: SimulationResult, out_dir, report: dict | None = None, *, resul
     run id (also stored in the npz as ``run_id``, its 16 bytes as uint8) and the SHA-256 of every file of the run, so
     :func:`load_trajectory` never pairs a trajectory with the report of another run. ``results``: the
     :class:`stlgen.outputs.ResultSet` of a larger run (``demo``) whose other files the report also binds."""
-    rs = results if results is not None else ResultSet(out_dir)
+    rs = results if results is not None else ResultSet(out_dir, "simulate")
     arrays = trajectory_arrays(result)
     arrays["run_id"] = np.frombuffer(bytes.fromhex(rs.run_id), dtype=np.uint8)  # 16 bytes, numeric like the rest
     traj = rs.write("trajectory.npz", lambda fh: np.savez_compressed(fh, **arrays))

@@ -151,6 +151,16 @@ def test_generate_into_the_current_folder_and_its_parent_path(tmp_path, monkeypa
     assert [p.name for p in tmp_path.iterdir() if p.name.startswith(".inner")] == []
 
 
+def test_generate_through_a_symlink_writes_the_folder_it_points_to(tmp_path):
+    real, link = tmp_path / "real", tmp_path / "link"
+    assert cli("generate", spec(tmp_path), "--out", real).exit_code == 0
+    link.symlink_to(real)
+    assert cli("generate", spec(tmp_path, SMALL.replace("bound: 0.5", "bound: 0.3")), "--out", link).exit_code == 0
+    assert link.is_symlink() and folder_is_consistent(real)
+    assert "0.3" in (real / "small_sim.c").read_text()
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["link", "real", "spec.yaml"]
+
+
 def test_update_is_the_source_trees_golden_folder_not_cwd(tmp_path, monkeypatch):
     import stlgen.cli as cli_module
 
@@ -271,6 +281,32 @@ def test_montecarlo_and_demo_bind_their_files_to_one_record(tmp_path, cache):
     assert {"trajectory.npz", "timings.json", "generated/manifest.json", "figures/funnel_a.png"} <= set(
         record["outputs"])
     assert all((demo / rel).stat().st_mode & 0o077 == 0o044 for rel in record["outputs"])
+
+
+def test_a_record_removes_only_stale_files_of_its_own_kind(tmp_path):
+    out, outside = tmp_path / "out", tmp_path / "outside.txt"
+    outside.write_text("keep")
+    first = outputs.ResultSet(out, "demo")
+    for rel in ("figures/funnel_4.png", "figures/funnel_1.png"):
+        first.write(rel, b"png")
+    (out / "generated").mkdir()
+    (out / "generated" / "manifest.json").write_text("{}")
+    first.adopt(out / "generated" / "manifest.json", owned=False)
+    first.commit("report.json", {})
+    record = json.loads((out / "report.json").read_text())
+    record["owned"] += [str(outside), "../outside.txt"]  # a tampered record cannot make stlgen delete outside
+    (out / "report.json").write_text(json.dumps(record))
+    second = outputs.ResultSet(out, "demo")  # a smaller demo: its stale funnel_4.png goes
+    second.write("figures/funnel_1.png", b"png2")
+    second.commit("report.json", {})
+    assert not (out / "figures" / "funnel_4.png").exists()
+    assert outputs.load_results(out, "report.json")["outputs"] == {"figures/funnel_1.png": outputs.sha256_file(
+        out / "figures" / "funnel_1.png")}
+    assert (out / "generated" / "manifest.json").is_file() and outside.read_text() == "keep"
+    other = outputs.ResultSet(out, "simulate")  # another kind removes nothing of the demo's
+    other.write("trajectory.npz", b"npz")
+    other.commit("report.json", {})
+    assert (out / "figures" / "funnel_1.png").read_bytes() == b"png2"
 
 
 def test_a_full_disk_is_a_named_error_and_keeps_the_old_results(tmp_path, cache, monkeypatch):
