@@ -247,6 +247,17 @@ def test_simulate_killed_between_its_writes_never_pairs_two_runs(tmp_path, cache
     assert load_trajectory(out)[1]["seed"] == 5
 
 
+def test_montecarlo_killed_before_its_summary_is_detected(tmp_path, cache):
+    s, out = spec(tmp_path), tmp_path / "mc"
+    assert cli("montecarlo", s, "--runs", "2", "--jobs", "1", "--out", out).exit_code == 0
+    assert outputs.load_results(out, "summary.json")["runs"] == 2
+    killed("results:before-record", "montecarlo", s, "--runs", "3", "--jobs", "1", "--out", out, env=cache)
+    assert json.loads((out / "summary.json").read_text())["runs"] == 2
+    assert len((out / "runs.csv").read_text().splitlines()) == 4  # the new CSV, 3 runs ...
+    with pytest.raises(ResultMismatchError, match="does not belong"):  # ... never read as the old one's
+        outputs.load_results(out, "summary.json")
+
+
 def test_outputs_have_normal_permissions(tmp_path, cache):
     proc = subprocess.run(
         [sys.executable, "-c", "import os, sys; os.umask(0o027); from stlgen.cli import main; main(sys.argv[1:])",
