@@ -528,6 +528,12 @@ def test_no_traceback_and_no_numpy_warning_reach_the_user(tmp_path, cache):
     assert proc.returncode == 1 and "Warning" not in proc.stderr, proc.stderr
     proc = run("simulate", spec(tmp_path), "--out", tmp_path / "run", "--t-end", "0.01", env=cache)
     assert proc.returncode == 1 and "Warning" not in proc.stderr and "NOT satisfied" in proc.stdout
+    far = spec(tmp_path, SMALL.replace("initial_state: [3, 0]", "initial_state: [1e200, 0]"), "far.yaml")
+    proc = run("design", far)
+    assert proc.returncode == 3 and "Warning" not in proc.stderr and "Assumption 5" in proc.stderr
+    proc = subprocess.run([sys.executable, "-m", "stlgen", "--debug", "design", str(far)], capture_output=True,
+                          text=True, cwd=ROOT, env={**os.environ, "PYTHONPATH": str(ROOT)})
+    assert "RuntimeWarning" in proc.stderr and "Traceback" in proc.stderr  # what --debug shows
 
 
 def test_an_internal_error_is_one_line_unless_debug(tmp_path, monkeypatch):
