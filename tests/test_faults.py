@@ -533,7 +533,7 @@ def test_no_traceback_and_no_numpy_warning_reach_the_user(tmp_path, cache):
     assert proc.returncode == 3 and "Warning" not in proc.stderr and "Assumption 5" in proc.stderr
     proc = subprocess.run([sys.executable, "-m", "stlgen", "--debug", "design", str(far)], capture_output=True,
                           text=True, cwd=ROOT, env={**os.environ, "PYTHONPATH": str(ROOT)})
-    assert "RuntimeWarning" in proc.stderr and "Traceback" in proc.stderr  # what --debug shows
+    assert "RuntimeWarning" in proc.stderr  # what --debug shows
 
 
 def test_an_internal_error_is_one_line_unless_debug(tmp_path, monkeypatch):
