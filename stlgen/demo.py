@@ -8,8 +8,9 @@ from importlib import resources
 from pathlib import Path
 
 from .codegen import write
-from .outputs import ResultSet, check_output_dir
+from .outputs import check_output_dir
 from .pipeline import Timings, compile_problem
+from .results import ResultSet
 from .simulate import run_compiled, save
 from .verify import verify
 
@@ -26,7 +27,7 @@ def run_demo(out_dir: str | Path, *, spec: str | Path | None = None, echo=print,
     """Run the whole pipeline; True iff the run completed, every task is satisfied and the observer bound held.
 
     Every file is written atomically; ``report.json``, written last, records the run id and the SHA-256 of every
-    other file (``stlgen.outputs.load_results`` checks them). ``force``: as ``stlgen generate --force`` for the
+    other file (``stlgen.results.load_results`` checks them). ``force``: as ``stlgen generate --force`` for the
     ``generated`` sub-folder."""
     from .closed_loop import check_step_size
     from .figures import funnel_figures, paper_figures

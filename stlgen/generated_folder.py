@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import ctypes
 import errno
+import glob
 import hashlib
 import json
 import os
@@ -190,7 +191,7 @@ def _recover(target: Path) -> None:
     parent = target.parent
     if not parent.is_dir():
         return
-    for p in parent.glob(f".{target.name}.*-*-*"):
+    for p in parent.glob(f".{glob.escape(target.name)}.*-*-*"):
         kind, _, rest = p.name[len(target.name) + 2:].partition("-")
         pid = rest.split("-", 1)[0]
         if kind not in ("tmp", "old") or not pid.isdigit() or (int(pid) != os.getpid() and _alive(int(pid))):

@@ -35,7 +35,8 @@ import numpy as np
 from .disturbance import MASK, splitmix64
 from .errors import AssumptionError, SimulationError, SpecError
 from .names import key_part
-from .outputs import ResultSet, check_output_dir
+from .outputs import check_output_dir
+from .results import ResultSet
 
 __all__ = ["DaskMissingError", "perturbed_problem", "replay", "run_montecarlo", "run_seed"]
 

@@ -21,7 +21,7 @@ from .errors import ResultMismatchError, SimulationError
 from .laws import SystemLaws, make_layout
 from .limits import check_run_memory, check_run_settings
 from .names import npz_key
-from .outputs import ResultSet, load_results
+from .results import ResultSet, load_results
 from .semantics import signal
 
 METHODS = {"euler": 1, "rk2": 2, "rk4": 4}
@@ -259,7 +259,7 @@ def save(result: SimulationResult, out_dir, report: dict | None = None, *, resul
     """Write ``trajectory.npz`` and then ``report.json`` into ``out_dir``, each atomically; the report carries the
     run id (also stored in the npz as ``run_id``, its 16 bytes as uint8) and the SHA-256 of every file of the run, so
     :func:`load_trajectory` never pairs a trajectory with the report of another run. ``results``: the
-    :class:`stlgen.outputs.ResultSet` of a larger run (``demo``) whose other files the report also binds."""
+    :class:`stlgen.results.ResultSet` of a larger run (``demo``) whose other files the report also binds."""
     rs = results if results is not None else ResultSet(out_dir, "simulate")
     arrays = trajectory_arrays(result)
     arrays["run_id"] = np.frombuffer(bytes.fromhex(rs.run_id), dtype=np.uint8)  # 16 bytes, numeric like the rest

@@ -16,7 +16,7 @@ import pytest
 from click.testing import CliRunner
 from helpers import EXAMPLE, ROOT
 
-from stlgen import generated_folder, outputs
+from stlgen import generated_folder, outputs, results
 from stlgen.cli import main
 from stlgen.errors import ResultMismatchError
 from stlgen.limits import MAX_NESTING, MAX_SPEC_BYTES, MAX_TEXT_CHARS
@@ -183,7 +183,7 @@ def test_update_is_the_source_trees_golden_folder_not_cwd(tmp_path, monkeypatch)
 
 KILL = textwrap.dedent("""
     import os, signal, sys
-    from stlgen import generated_folder, outputs
+    from stlgen import generated_folder, outputs, results
     point, fallback = sys.argv[1], sys.argv[2] == "1"
     def hook(name):
         if name == point:
@@ -250,12 +250,12 @@ def test_simulate_killed_between_its_writes_never_pairs_two_runs(tmp_path, cache
 def test_montecarlo_killed_before_its_summary_is_detected(tmp_path, cache):
     s, out = spec(tmp_path), tmp_path / "mc"
     assert cli("montecarlo", s, "--runs", "2", "--jobs", "1", "--out", out).exit_code == 0
-    assert outputs.load_results(out, "summary.json")["runs"] == 2
+    assert results.load_results(out, "summary.json")["runs"] == 2
     killed("results:before-record", "montecarlo", s, "--runs", "3", "--jobs", "1", "--out", out, env=cache)
     assert json.loads((out / "summary.json").read_text())["runs"] == 2
     assert len((out / "runs.csv").read_text().splitlines()) == 4  # the new CSV, 3 runs ...
     with pytest.raises(ResultMismatchError, match="does not belong"):  # ... never read as the old one's
-        outputs.load_results(out, "summary.json")
+        results.load_results(out, "summary.json")
 
 
 def test_outputs_have_normal_permissions(tmp_path, cache):
@@ -280,15 +280,15 @@ def test_montecarlo_and_demo_bind_their_files_to_one_record(tmp_path, cache):
     out = tmp_path / "mc"
     res = cli("montecarlo", s, "--runs", "2", "--jobs", "1", "--out", out)
     assert res.exit_code == 0, res.output
-    summary = outputs.load_results(out, "summary.json")
+    summary = results.load_results(out, "summary.json")
     assert set(summary["outputs"]) == {"runs.csv", "histogram.png"} and summary["runs"] == 2
     (out / "runs.csv").write_text((out / "runs.csv").read_text() + "99,0,ok,True\n")
     with pytest.raises(ResultMismatchError, match="runs.csv"):
-        outputs.load_results(out, "summary.json")
+        results.load_results(out, "summary.json")
     demo = tmp_path / "demo"
     res = cli("demo", "--spec", s, "--out", demo)
     assert res.exit_code == 0, res.output
-    record = outputs.load_results(demo, "report.json")
+    record = results.load_results(demo, "report.json")
     assert {"trajectory.npz", "timings.json", "generated/manifest.json", "figures/funnel_a.png"} <= set(
         record["outputs"])
     assert all((demo / rel).stat().st_mode & 0o077 == 0o044 for rel in record["outputs"])
@@ -297,7 +297,7 @@ def test_montecarlo_and_demo_bind_their_files_to_one_record(tmp_path, cache):
 def test_a_record_removes_only_stale_files_of_its_own_kind(tmp_path):
     out, outside = tmp_path / "out", tmp_path / "outside.txt"
     outside.write_text("keep")
-    first = outputs.ResultSet(out, "demo")
+    first = results.ResultSet(out, "demo")
     for rel in ("figures/funnel_4.png", "figures/funnel_1.png"):
         first.write(rel, b"png")
     (out / "generated").mkdir()
@@ -307,14 +307,14 @@ def test_a_record_removes_only_stale_files_of_its_own_kind(tmp_path):
     record = json.loads((out / "report.json").read_text())
     record["owned"] += [str(outside), "../outside.txt"]  # a tampered record cannot make stlgen delete outside
     (out / "report.json").write_text(json.dumps(record))
-    second = outputs.ResultSet(out, "demo")  # a smaller demo: its stale funnel_4.png goes
+    second = results.ResultSet(out, "demo")  # a smaller demo: its stale funnel_4.png goes
     second.write("figures/funnel_1.png", b"png2")
     second.commit("report.json", {})
     assert not (out / "figures" / "funnel_4.png").exists()
-    assert outputs.load_results(out, "report.json")["outputs"] == {"figures/funnel_1.png": outputs.sha256_file(
+    assert results.load_results(out, "report.json")["outputs"] == {"figures/funnel_1.png": results.sha256_file(
         out / "figures" / "funnel_1.png")}
     assert (out / "generated" / "manifest.json").is_file() and outside.read_text() == "keep"
-    other = outputs.ResultSet(out, "simulate")  # another kind removes nothing of the demo's
+    other = results.ResultSet(out, "simulate")  # another kind removes nothing of the demo's
     other.write("trajectory.npz", b"npz")
     other.commit("report.json", {})
     assert (out / "figures" / "funnel_1.png").read_bytes() == b"png2"
