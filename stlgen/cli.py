@@ -1,7 +1,9 @@
 """Command line: ``stlgen check | design | generate | build | simulate | demo | montecarlo | scenario``.
 
-Exit codes: 0 success; 1 the run or the verification failed (funnel violated, task not satisfied);
-2 bad input (SpecError); 3 an assumption of the paper fails (AssumptionError); 4 the C build failed.
+Exit codes: 0 success; 1 the run or the verification failed (funnel violated, value not finite, task not
+satisfied), or an internal error; 2 bad input (SpecError and its kinds, OutputError, an unusable path);
+3 an assumption of the paper fails (AssumptionError); 4 the C build failed. Every error is one line naming its
+kind; ``stlgen --debug`` shows the Python traceback and numpy's warnings instead.
 """
 from __future__ import annotations
 
@@ -62,7 +64,7 @@ class _Group(click.Group):
             with warnings.catch_warnings(), np.errstate(all="ignore"):
                 warnings.simplefilter("ignore", RuntimeWarning)  # numpy's; results are checked for finiteness
                 return super().invoke(ctx)
-        except (click.exceptions.Exit, click.ClickException, click.Abort, SystemExit, KeyboardInterrupt):
+        except (click.exceptions.Exit, click.ClickException, click.Abort):  # click's own, handled by click
             raise
         except Exception as exc:
             _fail(exc)
