@@ -84,9 +84,19 @@ def _plan(target: Path, files: Mapping[str, str], force: bool) -> tuple[list[str
                 + [f"{p} (not written by stlgen)" for p in clash])
         raise OutputError(f"writing into {target} would overwrite " + ", ".join(what[:5])
                           + "; move them away or pass --force")
-    keep = [p for p in present if p not in owned and p not in files]
+    keep = [p for p in present if p not in owned and p not in files] + _folders(target)
     drop = [p for p in mine if p not in files]
     return keep, drop
+
+
+def _folders(target: Path) -> list[str]:
+    """Every sub-folder of ``target`` (stlgen writes none), so that even an empty one is kept, as ``rel/``."""
+    out = []
+    for root, dirs, _files in os.walk(target):
+        for d in dirs:
+            if not os.path.islink(os.path.join(root, d)):
+                out.append(Path(os.path.relpath(os.path.join(root, d), target)).as_posix() + "/")
+    return out
 
 
 def write_generated(files: Mapping[str, str], directory: str | os.PathLike, *, force: bool = False) -> Path:
@@ -133,8 +143,12 @@ def _assemble(target: Path, files: Mapping[str, str], keep: list[str]) -> Path:
             p = tmp / rel
             p.parent.mkdir(parents=True, exist_ok=True)
             p.write_text(text, encoding="utf-8")
-        for rel in keep:
+        for rel in sorted(keep):
             src, dst = target / rel, tmp / rel
+            if rel.endswith("/"):
+                dst.mkdir(parents=True, exist_ok=True)
+                shutil.copystat(src, dst)
+                continue
             dst.parent.mkdir(parents=True, exist_ok=True)
             if src.is_symlink():
                 os.symlink(os.readlink(src), dst)

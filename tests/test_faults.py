@@ -106,13 +106,17 @@ def test_generate_refuses_a_folder_it_did_not_write(tmp_path):
     (out / "sub").mkdir(parents=True)
     (out / "notes.txt").write_text("mine")
     (out / "sub" / "data.csv").write_text("1,2\n")
+    (out / "empty").mkdir()
     res = cli("generate", s, "--out", out)
     assert res.exit_code == 2 and "OutputError" in res.stderr and "notes.txt" in res.stderr
-    assert sorted(p.name for p in out.rglob("*")) == ["data.csv", "notes.txt", "sub"]
+    assert sorted(p.name for p in out.rglob("*")) == ["data.csv", "empty", "notes.txt", "sub"]
     res = cli("generate", s, "--out", out, "--force")
     assert res.exit_code == 0
     assert (out / "notes.txt").read_text() == "mine" and (out / "sub" / "data.csv").read_text() == "1,2\n"
     assert "notes.txt" not in folder_is_consistent(out)
+    (out / "sub" / "data.csv").chmod(0o600)
+    assert cli("generate", spec(tmp_path, SMALL.replace("bound: 0.5", "bound: 0.4")), "--out", out).exit_code == 0
+    assert (out / "empty").is_dir() and (out / "sub" / "data.csv").stat().st_mode & 0o777 == 0o600
 
 
 def test_generate_replaces_only_its_own_files(tmp_path):
