@@ -8,6 +8,7 @@ kind; ``stlgen --debug`` shows the Python traceback and numpy's warnings instead
 from __future__ import annotations
 
 import json
+import os
 import sys
 import warnings
 from pathlib import Path
@@ -149,8 +150,10 @@ def design_cmd(spec: str, as_json: bool, plot_dir: str | None) -> None:
         _print_design(d)
     if plot_dir:
         from .figures import design_figures
+        from .outputs import file_mode
 
         for p in design_figures(d, plot_dir):
+            os.chmod(p, file_mode())  # figures' temporary files are private; the outputs are not
             click.echo(f"wrote {p}", err=True)
     failed = [c for c in d.assumptions if c.holds is False]
     if failed:

@@ -277,6 +277,12 @@ def test_outputs_have_normal_permissions(tmp_path, cache):
         os.umask(old)
     assert (tmp_path / "gen").stat().st_mode & 0o777 == 0o755
     assert {p.stat().st_mode & 0o777 for p in (tmp_path / "gen").iterdir()} == {0o644}
+    old = os.umask(0o022)
+    try:
+        assert cli("design", spec(tmp_path), "--plot", tmp_path / "plots").exit_code == 0
+    finally:
+        os.umask(old)
+    assert {p.stat().st_mode & 0o777 for p in (tmp_path / "plots").iterdir()} == {0o644}
 
 
 def test_montecarlo_and_demo_bind_their_files_to_one_record(tmp_path, cache):
