@@ -349,6 +349,19 @@ def test_a_full_disk_is_a_named_error_and_keeps_the_old_results(tmp_path, cache,
     load_trajectory(out)
 
 
+def test_an_unwritable_output_folder_is_refused_before_work(tmp_path, monkeypatch):
+    import stlgen.pipeline
+
+    monkeypatch.setattr(stlgen.pipeline, "compile_problem", lambda *a, **k: pytest.fail("compiled first"))
+    locked = tmp_path / "locked"
+    locked.mkdir()
+    real_access = os.access
+    monkeypatch.setattr(outputs.os, "access", lambda p, mode: Path(p) != locked and real_access(p, mode))
+    for command in (("generate", spec(tmp_path)), ("simulate", spec(tmp_path))):
+        res = cli(*command, "--out", locked / "new" / "folder")
+        assert res.exit_code == 2 and f"the folder {locked} is not writable" in res.stderr
+
+
 @pytest.mark.skipif(os.geteuid() == 0, reason="root writes into read-only folders")
 def test_a_read_only_output_folder_is_refused_before_work(tmp_path):
     ro = tmp_path / "ro"
