@@ -1,38 +1,54 @@
 """Command line: ``stlgen check | design | generate | build | simulate | demo | montecarlo | scenario``.
 
-Exit codes: 0 success; 1 the run or the verification failed (funnel violated, task not satisfied);
-2 bad input (SpecError); 3 an assumption of the paper fails (AssumptionError); 4 the C build failed.
+Exit codes: 0 success; 1 the run or the verification failed (funnel violated, value not finite, task not
+satisfied), or an internal error; 2 bad input (SpecError and its kinds, OutputError, an unusable path);
+3 an assumption of the paper fails (AssumptionError); 4 the C build failed. Every error is one line naming its
+kind; ``stlgen --debug`` shows the Python traceback and numpy's warnings instead.
 """
 from __future__ import annotations
 
 import dataclasses
 import json
+import os
 import sys
+import warnings
 from pathlib import Path
 
 import click
 
 from . import __version__
-from .errors import AssumptionError, BuildError, SimulationError, SpecError
+from .errors import AssumptionError, BuildError, OutputError, SimulationError, SpecError
 
 EXIT_FAILED, EXIT_SPEC, EXIT_ASSUMPTION, EXIT_BUILD = 1, 2, 3, 4
 _PROFILE_HELP = "compile flags: strict (-O2, IEEE math, the tested one) or fast (-O3 -march=native -ffast-math)"
+#: the source checkout this module runs from (``generate --update`` writes its generated/<name>)
+SOURCE_ROOT = Path(__file__).resolve().parent.parent
+_OVERRIDES = {"dt": "--dt", "t_end": "--t-end", "save_every": "--save-every", "method": "--method", "seed": "--seed"}
 
 
 def _fail(exc: Exception) -> None:
-    if isinstance(exc, SpecError):
-        click.echo(f"SpecError: {exc}", err=True)
+    """Print ``exc`` as one line naming its kind and exit with its code (no traceback)."""
+    if isinstance(exc, (SpecError, OutputError)):
+        code = EXIT_SPEC
+    elif isinstance(exc, AssumptionError):
+        code = EXIT_ASSUMPTION
+    elif isinstance(exc, BuildError):
+        code = EXIT_BUILD
+    elif isinstance(exc, SimulationError):
+        code = EXIT_SPEC
+    elif isinstance(exc, OSError):
+        where = f": {exc.filename}" if exc.filename else ""
+        click.echo(f"OSError: {exc.strerror or exc}{where}", err=True)
         sys.exit(EXIT_SPEC)
-    if isinstance(exc, AssumptionError):
-        click.echo(f"{type(exc).__name__}: {exc}", err=True)
-        sys.exit(EXIT_ASSUMPTION)
-    if isinstance(exc, BuildError):
-        click.echo(f"BuildError: {exc}", err=True)
-        sys.exit(EXIT_BUILD)
-    if isinstance(exc, SimulationError):
-        click.echo(f"SimulationError: {exc}", err=True)
+    elif isinstance(exc, (MemoryError, RecursionError)):
+        click.echo(f"{type(exc).__name__}: the input needs more memory or depth than this machine gives "
+                   "(see the README's limits)", err=True)
         sys.exit(EXIT_SPEC)
-    raise exc
+    else:
+        click.echo(f"internal error: {type(exc).__name__}: {exc} (run with --debug for the traceback)", err=True)
+        sys.exit(EXIT_FAILED)
+    click.echo(f"{type(exc).__name__}: {exc}", err=True)
+    sys.exit(code)
 
 
 class _StepSize(click.ParamType):
@@ -90,15 +106,25 @@ def _timings():
 
 class _Group(click.Group):
     def invoke(self, ctx):
-        try:
+        if ctx.params.get("debug"):
             return super().invoke(ctx)
-        except (SpecError, AssumptionError, BuildError, SimulationError) as exc:
+        import numpy as np
+
+        try:
+            with warnings.catch_warnings(), np.errstate(all="ignore"):
+                warnings.simplefilter("ignore", RuntimeWarning)  # numpy's; results are checked for finiteness
+                return super().invoke(ctx)
+        except (click.exceptions.Exit, click.ClickException, click.Abort):  # click's own, handled by click
+            raise
+        except Exception as exc:
             _fail(exc)
 
 
 @click.group(cls=_Group)
 @click.version_option(__version__, prog_name="stlgen")
-def main() -> None:
+@click.option("--debug", is_flag=True, show_default=True,
+              help="show Python tracebacks and numpy warnings instead of one-line errors")
+def main(debug: bool) -> None:
     """stlgen: observer-based controllers for multi-agent systems under STL, compiled to C."""
 
 
@@ -177,6 +203,10 @@ def design_cmd(spec: str, as_json: bool, plot_dir: str | None, certify_dt: bool,
     from .analysis import analyse, require_assumptions
     from .design import design
 
+    if plot_dir:
+        from .outputs import check_output_dir
+
+        check_output_dir(plot_dir, "--plot")
     tm = _timings()
     problem = tm.measure("load", _load, spec)
     an = tm.measure("check", analyse, problem)
@@ -197,8 +227,10 @@ def design_cmd(spec: str, as_json: bool, plot_dir: str | None, certify_dt: bool,
             click.echo(f"step size: {step['message']}")
     if plot_dir:
         from .figures import design_figures
+        from .outputs import file_mode
 
         for p in tm.measure("figures", design_figures, d, plot_dir, progress=lambda n: _stage(f"figures: {n}")):
+            os.chmod(p, file_mode())  # figures' temporary files are private; the outputs are not
             click.echo(f"wrote {p}", err=True)
     from .design import HINTS, failure_message, root_cause
 
@@ -274,14 +306,23 @@ def _print_design(d) -> None:
               help="also write a Cortex-M4F firmware project (main.c, Makefile, the agents' files) into this folder")
 @click.option("--resources/--no-resources", default=True, show_default=True,
               help="measure flash, RAM and stack per agent with arm-none-eabi-gcc (skipped if it is absent)")
+@click.option("--force", is_flag=True, show_default=True,
+              help="write into a folder stlgen did not create, or over hand-edited generated files "
+                   "(files with other names are always kept)")
 def generate(spec: str, out_dir: str | None, update: bool, embedded: bool | None, precision: str,
-             firmware_dir: str | None, resources: bool) -> None:
+             firmware_dir: str | None, resources: bool, force: bool) -> None:
     """Generate the C code of SPEC (kernels, per-agent files, simulation, manifest) without compiling it."""
     from .codegen import write
+    from .outputs import check_output_dir
     from .pipeline import compile_problem
 
+    if update and out_dir:
+        raise OutputError("--update refreshes the golden files generated/<name> of the source tree; "
+                          "it cannot be combined with --out")
     if update and precision != "double":
         raise SpecError("--update refreshes the golden double-precision files; use --out for single precision")
+    if out_dir:
+        check_output_dir(out_dir)
     tm = _timings()
     problem = tm.measure("load", _load, spec)
     comp = compile_problem(problem, timings=tm, do_build=False, embedded=embedded, precision=precision)
@@ -294,14 +335,25 @@ def generate(spec: str, out_dir: str | None, update: bool, embedded: bool | None
             click.echo(format_table(code.manifest["resources"]))
         else:
             click.echo("resources: skipped (arm-none-eabi-gcc not found)", err=True)
-    target = Path(out_dir) if out_dir and not update else Path("generated") / code.cname
-    write(code, target)
+    target = Path(out_dir) if out_dir else _golden_root(update) / code.cname
+    write(code, target, force=force)
     click.echo(f"wrote {len(code.files)} files to {target} (content hash {code.content_hash[:16]})")
     if firmware_dir:
         from .firmware import write_firmware
 
         click.echo(f"wrote the firmware project {write_firmware(comp.laws, code, firmware_dir)}")
     click.echo("timings: " + ", ".join(f"{k} {v:.3f} s" for k, v in tm.stages.items()))
+
+
+def _golden_root(update: bool) -> Path:
+    """``generated/`` of the source tree for ``--update`` (wherever the command runs), else ``./generated``."""
+    if not update:
+        return Path("generated")
+    root = SOURCE_ROOT
+    if not ((root / "pyproject.toml").is_file() and (root / "generated").is_dir()):
+        raise OutputError(f"--update refreshes the golden files of a source checkout, and {root} is not one "
+                          "(no pyproject.toml and generated/ there); use --out DIR")
+    return root / "generated"
 
 
 @main.command(name="build")
@@ -352,16 +404,22 @@ def build_cmd(spec: str, profile: str, cache_dir: str | None, precision: str) ->
               help="after a funnel violation re-run at dt/2 and dt/4 to tell a step-size from a design failure")
 def simulate(spec, backend, out_dir, t_end, dt, seed, save_every, method, profile, precision, exchange_period,
              classify) -> None:
-    """Simulate SPEC with the compiled C loop or the independent reference; write trajectory.npz, report.json."""
+    """Simulate SPEC with the compiled C loop or the independent reference; write trajectory.npz, report.json.
+
+    Exits 1 unless the run completed and every task is satisfied."""
     from .certify import resolve_dt
     from .diagnose import classify_violation
+    from .outputs import check_output_dir
     from .pipeline import compile_problem
-    from .simulate import run_compiled, run_deployment, save
+    from .simulate import check_run, run_compiled, run_deployment, save
     from .step_size import guard_step_size
     from .verify import verify
 
+    check_output_dir(out_dir)
     tm = _timings()
     problem = tm.measure("load", _load, spec)
+    if dt != "auto":  # before anything is compiled
+        check_run(problem, dt, t_end, save_every, method, seed, labels=_OVERRIDES)
     deploy = backend == "c" and (precision == "single" or exchange_period is not None)
     if backend == "reference" and (precision == "single" or exchange_period is not None):
         raise SpecError("--precision single and --exchange-period run the compiled agents: use --backend c")
@@ -422,7 +480,9 @@ def simulate(spec, backend, out_dir, t_end, dt, seed, save_every, method, profil
             click.echo(f"  task of agent {tv.agent}: {'satisfied' if tv.satisfied else 'NOT satisfied'}, "
                        f"min robustness {tv.min_robustness:.4g}")
     click.echo(f"wrote {traj} and {rep}")
-    sys.exit(0 if result.ok else EXIT_FAILED)
+    if result.ok and not ver.satisfied:
+        click.echo("not every task is satisfied", err=True)
+    sys.exit(0 if result.ok and ver.satisfied else EXIT_FAILED)
 
 
 def _deviation_from_double(problem, result, ver, kwargs, exchange_period, profile) -> dict:
@@ -449,23 +509,25 @@ def _deviation_from_double(problem, result, ver, kwargs, exchange_period, profil
 @click.option("--spec", type=click.Path(dir_okay=False), default=None,
               show_default="the paper's case study, examples/zaccherini2025.yaml",
               help="run another spec instead of the paper's case study")
-def demo(out_dir: str, spec: str | None) -> None:
+@click.option("--force", is_flag=True, show_default=True,
+              help="as generate --force, for the generated/ sub-folder")
+def demo(out_dir: str, spec: str | None, force: bool) -> None:
     """The paper's case study end to end: check, design, generate, build, simulate, verify, figures."""
     from .demo import run_demo
 
-    ok = run_demo(out_dir, spec=spec, echo=click.echo, progress=_stage)
+    ok = run_demo(out_dir, spec=spec, echo=click.echo, progress=_stage, force=force)
     sys.exit(0 if ok else EXIT_FAILED)
 
 
 @main.command()
 @click.argument("spec", type=click.Path(dir_okay=False))
-@click.option("--runs", type=int, default=100, show_default=True, help="number of simulations")
-@click.option("--jobs", type=int, default=None, show_default="CPU count", help="local worker processes")
+@click.option("--runs", type=click.IntRange(min=1), default=100, show_default=True, help="number of simulations")
+@click.option("--jobs", type=click.IntRange(min=1), default=None, show_default="CPU count", help="local worker processes")
 @click.option("--out", "out_dir", type=click.Path(file_okay=False), required=True, show_default=True,
               help="folder for runs.csv, summary.json and histogram.png")
-@click.option("--seed", type=int, default=0, show_default=True,
+@click.option("--seed", type=click.IntRange(0, 2**63 - 1), default=0, show_default=True,
               help="base seed; run k uses a seed derived from it and k")
-@click.option("--vary-initial", type=float, default=0.0, show_default=True,
+@click.option("--vary-initial", type=click.FloatRange(min=0.0), default=0.0, show_default=True,
               help="also perturb initial states and estimates by up to this much (each draw re-checked)")
 @click.option("--scheduler", default=None, show_default="local processes",
               help="dask.distributed scheduler address")

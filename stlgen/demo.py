@@ -9,7 +9,9 @@ from pathlib import Path
 from typing import Callable
 
 from .codegen import write
+from .outputs import check_output_dir
 from .pipeline import Timings, compile_problem
+from .results import ResultSet
 from .simulate import run_compiled, save
 from .verify import verify
 
@@ -23,37 +25,44 @@ def example_path() -> Path:
 
 
 def run_demo(out_dir: str | Path, *, spec: str | Path | None = None, echo=print,
-             progress: Callable[[str], None] | None = None) -> bool:
-    """Run the whole pipeline; True iff every task is satisfied and the observer bound held. ``progress`` is told
-    each stage's name as it starts, then ``figures: <name>`` for each figure."""
+             progress: Callable[[str], None] | None = None, force: bool = False) -> bool:
+    """Run the whole pipeline; True iff the run completed, every task is satisfied and the observer bound held.
+
+    ``progress`` is told each stage's name as it starts, then ``figures: <name>`` for each figure. Every file is
+    written atomically; ``report.json``, written last, records the run id and the SHA-256 of every other file
+    (``stlgen.results.load_results`` checks them). ``force``: as ``stlgen generate --force`` for ``generated``."""
     from .certify import certify_step_size
     from .diagnose import classify_violation
     from .figures import closed_loop_figures, funnel_figures, paper_figures
     from .spec import load_spec
 
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
+    out = check_output_dir(out_dir)
     tm = Timings(progress=progress)
     spec_path = Path(spec) if spec is not None else example_path()
     problem = tm.measure("load", load_spec, spec_path)
     comp = compile_problem(problem, timings=tm)
-    write(comp.code, out / "generated")
+    results = ResultSet(out, "demo")
+    write(comp.code, out / "generated", force=force)
+    results.adopt(out / "generated" / "manifest.json", owned=False)
     cert = tm.measure("step size", certify_step_size, comp)
     dt = cert.recommended_dt  # None: the spec's dt, and the classification below says why it fails
     result = tm.measure("simulate", run_compiled, comp.design, comp.built, dt=dt)
     verdict = classify_violation(comp.design, result, lambda h: run_compiled(comp.design, comp.built, dt=h),
                                  guard_dt=cert.guard.suggested_dt)
     ver = tm.measure("verify", verify, comp.design, result)
-    report = {**result.report(), **ver.as_dict(), "spec": str(spec_path), "timings_s": dict(tm.stages),
-              "design": comp.design.as_dict(), "step_size_guard": cert.guard.as_dict(), "step_size": cert.as_dict(),
-              "recommended_dt": cert.recommended_dt, "classification": verdict.as_dict() if verdict else None}
-    save(result, out, report)
     start = time.perf_counter()
     figure_progress = None if progress is None else (lambda name: progress(f"figures: {name}"))
     figs = paper_figures(comp.design, result, ver, out / "figures", progress=figure_progress)
     figs += closed_loop_figures(comp.design, result, out / "figures", progress=figure_progress)
     figs += funnel_figures(comp.design, result, out / "figures", progress=figure_progress)
+    for f in figs:
+        results.adopt(f)
     tm.stages["figures"] = time.perf_counter() - start
+    results.write("timings.json", (json.dumps(tm.stages, indent=2) + "\n").encode())
+    report = {**result.report(), **ver.as_dict(), "spec": str(spec_path), "timings_s": dict(tm.stages),
+              "design": comp.design.as_dict(), "step_size_guard": cert.guard.as_dict(), "step_size": cert.as_dict(),
+              "recommended_dt": cert.recommended_dt, "classification": verdict.as_dict() if verdict else None}
+    save(result, out, report, results=results)
 
     echo(f"stlgen demo: {problem.name} ({len(problem.agents)} agents, k = {comp.analysis.k}, "
          f"{len(comp.laws.kernels)} kernels) -> {out}")
@@ -77,5 +86,4 @@ def run_demo(out_dir: str | Path, *, spec: str | Path | None = None, echo=print,
     echo("timings: " + ", ".join(f"{k} {v:.3f} s" for k, v in tm.stages.items()))
     echo(f"wrote {out / 'report.json'}, {out / 'trajectory.npz'}, {len(figs)} figures, "
          f"generated C in {out / 'generated'}")
-    (out / "timings.json").write_text(json.dumps(tm.stages, indent=2) + "\n")
-    return ver.satisfied
+    return ver.satisfied and result.ok

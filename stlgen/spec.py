@@ -18,11 +18,13 @@ from dataclasses import dataclass
 from typing import Callable, Mapping
 
 import casadi as ca
+import numpy as np
 import yaml
 from yaml.constructor import SafeConstructor
 from yaml.nodes import MappingNode, Node, ScalarNode, SequenceNode
 
-from .errors import SpecError
+from .errors import LimitError, NumericOverflowError, SpecError
+from .limits import MAX_SPEC_BYTES, check_run_settings
 from .model import (
     DISTURBANCE_KINDS,
     INTEGRATORS,
@@ -79,8 +81,11 @@ def load_spec(path: "str | os.PathLike[str]") -> Problem:
     """Read the YAML spec at ``path``. Raises :class:`SpecError` (with file and line) for any problem."""
     name = os.fspath(path)
     try:
-        with open(name, "r", encoding="utf-8") as fh:
-            text = fh.read()
+        with open(name, "rb") as fh:
+            data = fh.read(MAX_SPEC_BYTES + 1)  # never more: /dev/zero is not read to the end
+        if len(data) > MAX_SPEC_BYTES:
+            raise LimitError(f"the spec is larger than the limit of {MAX_SPEC_BYTES // 2**20} MiB", file=name)
+        text = data.decode("utf-8")
     except OSError as err:
         raise SpecError(f"cannot read the spec: {err.strerror or err}", file=name) from None
     except UnicodeDecodeError as err:
@@ -92,6 +97,8 @@ def load_spec_text(text: str, filename: str = "<string>") -> Problem:
     """Read a YAML spec from ``text``; ``filename`` is used in error messages and as :attr:`Problem.source`."""
     if not isinstance(text, str):
         raise SpecError(f"the spec must be text, got {type(text).__name__}", file=filename)
+    if len(text) > MAX_SPEC_BYTES:
+        raise LimitError(f"the spec is larger than the limit of {MAX_SPEC_BYTES // 2**20} MiB", file=filename)
     try:
         return _Reader(filename, text).problem()
     except SpecError as err:
@@ -134,6 +141,7 @@ class _Nodes:
     def __init__(self, filename: str):
         self.file = filename
         self.constructor = SafeConstructor()
+        self._overflow_fns: dict = {}
 
     def error(self, node: Node | None, message: str) -> SpecError:
         return SpecError(message, file=self.file, line=_line(node))
@@ -421,6 +429,27 @@ class _DynamicsReader(_Values):
 class _AgentReader(_DynamicsReader):
     """``agents``: each agent's dynamics, initial state and STL task (Section 2.1)."""
 
+    def check_overflow(self, dyn: _Dynamics, point, what: str, node: Node) -> None:
+        """f, g and their derivatives at ``point`` (the initial state): +-inf is a :class:`NumericOverflowError`
+        naming the entry (NaN is left to the run, which stops at once naming the agent)."""
+        fn = self._overflow_fns.get(id(dyn))
+        if fn is None:
+            entries = [(f"f[{k}]", e) for k, e in enumerate(dyn.f)]
+            entries += [(f"g[{r}][{c}]", e) for r, row in enumerate(dyn.g) for c, e in enumerate(row)]
+            exprs = ca.vertcat(*[e for _n, e in entries])
+            fn = self._overflow_fns[id(dyn)] = (
+                [n for n, _e in entries], ca.Function("overflow_check", [dyn.x], [exprs, ca.jacobian(exprs, dyn.x)]))
+        labels, f = fn
+        value, jac = (np.array(v, dtype=float) for v in f(np.array(point, dtype=float)))
+        for k, label in enumerate(labels):
+            bad = "value" if np.isinf(value[k, 0]) else "derivative" if np.any(np.isinf(jac[k, :])) else None
+            if bad:
+                source = f"model {dyn.name!r}" if dyn.name else what
+                raise NumericOverflowError(
+                    f"{what}: {source}: {label} overflows: its {bad} is infinite at the initial state "
+                    f"{list(point)} (double precision ends at 1.8e308)", file=self.file, line=_line(node))
+
+    # -- agents and tasks ----------------------------------------------------------------------------------
     def agents(self, node: Node, models: Mapping[str, _Dynamics]) -> tuple[dict[str, Agent], dict]:
         items = self.sequence(node, "agents")
         if not items:
@@ -449,6 +478,7 @@ class _AgentReader(_DynamicsReader):
                     f" has {dyn.n}",
                 )
             controller = self.controller(entries, what) if "controller" in entries else dyn.controller
+            self.check_overflow(dyn, x0, f"{what}", item)
             try:
                 shared = built_models.get(id(dyn))
                 if shared is None:
@@ -674,7 +704,10 @@ class _SimulationReader(_Values):
         if "method" in entries:
             args["method"] = self.string(entries["method"][1], "simulation: method", INTEGRATORS)
         try:
-            return SimulationSettings(**args)
+            settings = SimulationSettings(**args)
+            check_run_settings(settings.dt, settings.t_end, settings.save_every, settings.method, 0,
+                               names={k: f"simulation: {k}" for k in SIMULATION_KEYS})
+            return settings
         except SpecError as err:
             raise self.locate_by_key(err, entries, node) from None
 
