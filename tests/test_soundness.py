@@ -20,7 +20,8 @@ from scipy.optimize import brentq, minimize, minimize_scalar
 
 from stlgen import stl
 from stlgen.analysis import analyse
-from stlgen.design import ErrorBound, _tightening_for, design
+from stlgen.design import ErrorBound, design
+from stlgen.tightening import tightening_for as _tightening_for
 from stlgen.reference_bounds import literal_value
 from stlgen.semantics import smooth_min
 from stlgen.stl import smooth_min_sx
