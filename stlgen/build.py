@@ -1,13 +1,19 @@
-"""Build: compile generated C with gcc and wrap it with cffi into an extension module, in a content-addressed cache.
+"""Build: compile generated C with gcc and wrap it with cffi into an extension module, in a verified cache.
 
 The cache key is the generated code's content hash, the target, the compile flags, the compiler and the Python
 ABI, so a changed problem never loads a stale module; the module name carries the key, so two problems (or two
-versions of one) load side by side in one process. A build happens in a temporary directory that is renamed
-into the cache only when it is complete: an interrupted or failed build leaves nothing a later run would trust.
-A compiler failure raises :class:`BuildError` with the compiler's output and the failing file.
+versions of one) load side by side in one process. A build happens in a temporary folder that is sealed with the
+digest of every file and renamed into the cache only when it is complete (:mod:`stlgen.cache`); an entry is
+verified before its module is loaded, and one that fails is rebuilt with a warning.
+
+Thread-safe: the compiler runs as a subprocess with ``cwd=`` and captured pipes (nothing changes the process's
+working directory or file descriptors); cffi only writes the wrapper's C source (under a lock: its C parser is
+shared by the process); loading is serialised per module. A compiler failure raises :class:`BuildError` with the
+compiler's output and the failing file.
 """
 from __future__ import annotations
 
+import functools
 import hashlib
 import importlib.util
 import os
@@ -15,18 +21,26 @@ import shutil
 import subprocess
 import sys
 import sysconfig
-import tempfile
+import threading
 import time
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 from types import ModuleType
 
+from . import cache
+from .cache import cache_root
 from .codegen import FAST_FLAGS, STRICT_FLAGS, GeneratedCode
 from .errors import BuildError
 
+__all__ = ["BuiltModule", "PROFILES", "build", "cache_root", "compiler_version"]
+
 PROFILES = {"strict": STRICT_FLAGS, "fast": FAST_FLAGS}
+WRAPPER_FLAGS = ("-O1", "-g0", "-fPIC", "-fno-strict-aliasing", "-fwrapv", "-DNDEBUG")
 _LOADED: dict[str, ModuleType] = {}
+_LOCK = threading.Lock()                    # guards _LOADED and _KEY_LOCKS
+_KEY_LOCKS: dict[str, threading.Lock] = {}  # one build of a key at a time in this process
+_CFFI_LOCK = threading.Lock()               # cffi's C parser is one object per process
 
 
 @dataclass(frozen=True, eq=False)
@@ -49,25 +63,18 @@ class BuiltModule:
         return self.module.lib
 
 
-def cache_root() -> Path:
-    env = os.environ.get("STLGEN_CACHE")
-    if env:
-        return Path(env)
-    return Path(os.environ.get("XDG_CACHE_HOME", Path.home() / ".cache")) / "stlgen"
-
-
 def _compiler() -> str:
     return os.environ.get("CC", "gcc")
 
 
-def _compiler_version(cc: str) -> str:
+@functools.lru_cache(maxsize=None)
+def compiler_version(cc: str) -> str:
+    """The first line of ``cc --version``; :class:`BuildError` when the compiler cannot be run."""
     try:
-        out = subprocess.run([cc, "--version"], capture_output=True, text=True, check=True).stdout
+        out = subprocess.run([cc, "--version"], capture_output=True, text=True, check=True, timeout=60).stdout
         return out.splitlines()[0] if out else cc
-    except (OSError, subprocess.CalledProcessError) as exc:
-        raise BuildError(f"C compiler {cc!r} is not usable: {exc}") from exc
-
-
+    except (OSError, subprocess.SubprocessError) as exc:
+        raise BuildError(f"C compiler {cc!r} is not usable: {exc}") from None
 def sim_cdef(code: GeneratedCode) -> str:
     p = code.cname
     return f"""
@@ -96,51 +103,51 @@ def agents_cdef(code: GeneratedCode) -> str:
     return "\n".join(lines)
 
 
+def _target(code: GeneratedCode, target: str):
+    if target == "sim":
+        return code.sim_sources, f'#include "{code.sim_header}"\n', sim_cdef(code)
+    if target == "agents":
+        if not code.agent_prefixes:
+            raise BuildError("the generated code has no per-agent files (generated with embedded=False)")
+        headers = [p for p in sorted(code.files) if p.startswith("agent_") and p.endswith(".h")]
+        include = "".join(f'#include "{p}"\n' for p in headers)
+        return code.agent_sources, include, agents_cdef(code)
+    raise BuildError(f"unknown build target {target!r}")
+
+
 def build(code: GeneratedCode, *, target: str = "sim", profile: str = "strict",
           cache_dir: str | os.PathLike | None = None) -> BuiltModule:
     """Compile ``code`` (``target`` "sim": the simulation; "agents": the per-agent embedded functions) and load it."""
     if profile not in PROFILES:
         raise BuildError(f"unknown compile profile {profile!r} (strict, fast)")
-    if target == "sim":
-        sources, header, cdef = code.sim_sources, code.sim_header, sim_cdef(code)
-    elif target == "agents":
-        if not code.agent_prefixes:
-            raise BuildError("the generated code has no per-agent files (generated with embedded=False)")
-        sources = code.agent_sources
-        header = None
-        cdef = agents_cdef(code)
-    else:
-        raise BuildError(f"unknown build target {target!r}")
+    sources, include, cdef = _target(code, target)
     flags = PROFILES[profile]
     cc = _compiler()
     key = hashlib.sha256("\0".join([
-        code.content_hash, target, " ".join(flags), _compiler_version(cc), sys.implementation.cache_tag,
-        sysconfig.get_config_var("EXT_SUFFIX") or "", "cffi-" + _cffi_version(),
+        code.content_hash, target, " ".join(flags), compiler_version(cc), sys.implementation.cache_tag,
+        sysconfig.get_config_var("EXT_SUFFIX") or "", "cffi-" + _cffi_version(), "wrapper " + " ".join(WRAPPER_FLAGS),
     ]).encode()).hexdigest()[:20]
     module_name = f"_stlgen_{code.cname[:40]}_{key}"
     root = Path(cache_dir) if cache_dir is not None else cache_root()
     entry = root / key
     start = time.perf_counter()
-    cached = _complete(entry, module_name)
-    if not cached:
-        root.mkdir(parents=True, exist_ok=True)
-        tmp = Path(tempfile.mkdtemp(prefix=f"tmp-{key}-", dir=root))
-        try:
-            _build_into(tmp, code, sources, header, cdef, module_name, flags, cc, target)
-            (tmp / "COMPLETE").write_text(module_name + "\n")
-            try:
-                os.rename(tmp, entry)
-            except OSError:
-                if not _complete(entry, module_name):  # a concurrent build won the race only if it completed
-                    shutil.rmtree(entry, ignore_errors=True)
-                    os.rename(tmp, entry)
-        finally:
-            if tmp.exists():
-                shutil.rmtree(tmp, ignore_errors=True)
-    seconds = time.perf_counter() - start
-    module = _load(entry, module_name)
+    with _LOCK:
+        key_lock = _KEY_LOCKS.setdefault(module_name, threading.Lock())
+    with key_lock:
+        cache.open_cache(root)
+        so, reason = cache.verify(root, entry, module_name)
+        cached = so is not None
+        if so is None:
+            if reason is not None:
+                cache.rebuild_warning(entry, reason)
+                cache.discard(root, entry)
+            _build_entry(root, entry, code, sources, include, cdef, module_name, flags, cc, target)
+            so, reason = cache.verify(root, entry, module_name)
+            if so is None:
+                raise BuildError(f"the cache entry just built does not verify: {reason}", path=str(entry))
+        module = _LOADED.get(module_name) or _load(so, module_name)  # loaded once per process, after verifying
     return BuiltModule(code=code, target=target, key=key, path=entry, module=module, flags=tuple(flags),
-                       compile_seconds=seconds, cached=cached)
+                       compile_seconds=time.perf_counter() - start, cached=cached)
 
 
 def _cffi_version() -> str:
@@ -149,71 +156,75 @@ def _cffi_version() -> str:
     return cffi.__version__
 
 
-def _so_path(entry: Path, module_name: str) -> Path | None:
-    for p in entry.glob(f"{module_name}*.so"):
-        return p
-    return None
+def _build_entry(root, entry, code, sources, include, cdef, module_name, flags, cc, target) -> None:
+    tmp = cache.new_folder(root, entry.name)
+    try:
+        _build_into(tmp, code, sources, include, cdef, module_name, flags, cc, target)
+        cache.seal(root, tmp, module_name)
+        cache.publish(root, tmp, entry, module_name)
+    finally:
+        if tmp.exists():
+            shutil.rmtree(tmp, ignore_errors=True)
 
 
-def _complete(entry: Path, module_name: str) -> bool:
-    marker = entry / "COMPLETE"
-    return marker.is_file() and marker.read_text().strip() == module_name and _so_path(entry, module_name) is not None
+def _run(cmd: list[str], cwd: Path, what: str, path: Path) -> None:
+    try:
+        proc = subprocess.run(cmd, cwd=cwd, capture_output=True, text=True)
+    except OSError as exc:
+        raise BuildError(f"could not run {cmd[0]!r} for {what}: {exc.strerror or exc}", path=str(path)) from None
+    if proc.returncode != 0:
+        raise BuildError(f"{cmd[0]} failed on {what} (exit {proc.returncode}): {' '.join(cmd)}",
+                         output=proc.stdout + proc.stderr, path=str(path))
 
 
-def _build_into(tmp: Path, code: GeneratedCode, sources, header, cdef, module_name, flags, cc, target) -> None:
+def _python_includes() -> list[str]:
+    paths = sysconfig.get_paths()
+    dirs = list(dict.fromkeys(p for p in (paths.get("include"), paths.get("platinclude")) if p))
+    if not any((Path(d) / "Python.h").is_file() for d in dirs):
+        raise BuildError(f"Python's C headers (Python.h) are not installed (looked in {', '.join(dirs)}); install "
+                         "the python3-dev package of this Python")
+    return dirs
+
+
+def _build_into(tmp: Path, code: GeneratedCode, sources, include, cdef, module_name, flags, cc, target) -> None:
+    """Compile the sources and the cffi wrapper in ``tmp`` and link ``<module_name><EXT_SUFFIX>``."""
     import cffi
+    from cffi.recompiler import recompile
 
     src = tmp / "src"
     src.mkdir()
     for rel, text in code.files.items():
         (src / rel).write_text(text, encoding="utf-8")
-    objs = []
 
-    def compile_one(rel: str) -> Path:
-        obj = tmp / (Path(rel).stem + ".o")
-        cmd = [cc, *flags, "-fPIC", "-c", str(src / rel), "-o", str(obj)]
-        proc = subprocess.run(cmd, capture_output=True, text=True)
-        if proc.returncode != 0:
-            raise BuildError(f"{cc} failed on {rel} (exit {proc.returncode}): {' '.join(cmd)}",
-                             output=proc.stdout + proc.stderr, path=str(src / rel))
+    def compile_one(rel: str) -> str:
+        obj = f"{Path(rel).stem}.o"
+        _run([cc, *flags, "-fPIC", "-c", f"src/{rel}", "-o", obj], tmp, rel, src / rel)
         return obj
 
     with ThreadPoolExecutor(max_workers=max(1, min(len(sources), os.cpu_count() or 1))) as pool:
         objs = list(pool.map(compile_one, sources))
-    ffi = cffi.FFI()
-    ffi.cdef(cdef)
-    if header is not None:
-        include = f'#include "{header}"\n'
-    else:
-        include = "".join(f'#include "{p}"\n' for p in sorted(code.files) if p.startswith("agent_") and p.endswith(".h"))
-    ffi.set_source(module_name, include, include_dirs=[str(src)], extra_objects=[str(o) for o in objs],
-                   extra_compile_args=["-g0", "-O1"], libraries=["m"])
-    log = tmp / "cffi.log"
-    try:
-        with open(log, "w") as fh:
-            fd = os.dup(2)
-            os.dup2(fh.fileno(), 2)
-            try:
-                ffi.compile(tmpdir=str(tmp), verbose=False)
-            finally:
-                os.dup2(fd, 2)
-                os.close(fd)
-    except Exception as exc:  # cffi / setuptools report compiler errors as several exception types
-        raise BuildError(f"cffi could not build the {target} wrapper: {exc}", output=log.read_text(),
-                         path=str(tmp)) from exc
-    so = _so_path(tmp, module_name)
-    if so is None:
-        raise BuildError("cffi reported success but produced no extension module", path=str(tmp))
+    wrapper = f"{module_name}.c"
+    with _CFFI_LOCK:
+        ffi = cffi.FFI()
+        ffi.cdef(cdef)
+        recompile(ffi, module_name, include, c_file=str(tmp / wrapper), call_c_compiler=False,
+                  uses_ffiplatform=False, compiler_verbose=False)
+    includes = [f"-I{d}" for d in _python_includes()]
+    _run([cc, *WRAPPER_FLAGS, *includes, "-Isrc", "-c", wrapper, "-o", f"{module_name}.o"], tmp,
+         f"the cffi wrapper of the {target} target", tmp / wrapper)
+    shared = ["-bundle", "-undefined", "dynamic_lookup"] if sys.platform == "darwin" else ["-shared"]
+    so = module_name + (sysconfig.get_config_var("EXT_SUFFIX") or ".so")
+    _run([cc, *shared, "-o", so, f"{module_name}.o", *objs, "-lm"], tmp, f"linking {so}", tmp / so)
+    for obj in [*objs, f"{module_name}.o"]:
+        (tmp / obj).unlink()
 
 
-def _load(entry: Path, module_name: str) -> ModuleType:
-    if module_name in _LOADED:
-        return _LOADED[module_name]
-    so = _so_path(entry, module_name)
-    if so is None:
-        raise BuildError(f"cache entry {entry} has no module {module_name}")
+def _load(so: Path, module_name: str) -> ModuleType:
     spec = importlib.util.spec_from_file_location(module_name, so)
+    if spec is None or spec.loader is None:
+        raise BuildError(f"cannot load the extension module {so}")
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)
-    _LOADED[module_name] = module
+    with _LOCK:
+        _LOADED[module_name] = module
     return module
