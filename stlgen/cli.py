@@ -177,8 +177,10 @@ def generate(spec: str, out_dir: str | None, update: bool, embedded: bool | None
 
 @main.command(name="build")
 @click.argument("spec", type=click.Path(dir_okay=False))
-@click.option("--profile", type=click.Choice(["strict", "fast"]), default="strict")
-@click.option("--cache", "cache_dir", type=click.Path(file_okay=False), default=None)
+@click.option("--profile", type=click.Choice(["strict", "fast"]), default="strict", show_default=True,
+              help="compile flags")
+@click.option("--cache", "cache_dir", type=click.Path(file_okay=False), default=None,
+              show_default=True, help="build cache folder, private (default: $STLGEN_CACHE or ~/.cache/stlgen)")
 def build_cmd(spec: str, profile: str, cache_dir: str | None) -> None:
     """Generate and compile SPEC's simulation; print the cache path and timings."""
     from .pipeline import Timings, compile_problem
@@ -254,22 +256,40 @@ def demo(out_dir: str, spec: str | None) -> None:
 
 @main.command()
 @click.argument("spec", type=click.Path(dir_okay=False))
-@click.option("--runs", type=int, default=100)
-@click.option("--jobs", type=int, default=None, help="local worker processes (default: CPU count)")
-@click.option("--out", "out_dir", type=click.Path(file_okay=False), required=True)
-@click.option("--seed", type=int, default=0, help="base seed; run k uses a seed derived from it and k")
-@click.option("--vary-initial", type=float, default=0.0,
+@click.option("--runs", type=int, default=100, show_default=True, help="number of closed-loop runs")
+@click.option("--jobs", type=int, default=None, show_default=True, help="local worker processes (default: CPU count)")
+@click.option("--out", "out_dir", type=click.Path(file_okay=False), required=True,
+              help="folder for runs.csv, summary.json, histogram.png, campaign.json")
+@click.option("--seed", type=int, default=0, show_default=True,
+              help="base seed; run k uses a seed derived from it and k")
+@click.option("--vary-initial", type=float, default=0.0, show_default=True,
               help="also perturb initial states and estimates by up to this much (each draw re-checked)")
-@click.option("--scheduler", default=None, help="dask.distributed scheduler address (default: local processes)")
-@click.option("--t-end", type=float, default=None)
-@click.option("--dt", type=float, default=None)
-@click.option("--profile", type=click.Choice(["strict", "fast"]), default="strict")
-def montecarlo(spec, runs, jobs, out_dir, seed, vary_initial, scheduler, t_end, dt, profile) -> None:
+@click.option("--scheduler", default=None, show_default=True,
+              help="dask.distributed scheduler address, e.g. tcp://10.0.0.5:8786 (default: local processes)")
+@click.option("--connect-timeout", type=click.FloatRange(min=0.1), default=2.0, show_default=True,
+              help="seconds to reach the scheduler (and to wait for a first worker) before giving up")
+@click.option("--chunk-size", type=click.IntRange(min=0), default=0, show_default=True,
+              help="runs per task; 0: chosen from the measured run time")
+@click.option("--resume", is_flag=True, default=False, show_default=True,
+              help="keep the finished runs of the same campaign in --out and run only the others")
+@click.option("--t-end", type=float, default=None, show_default=True, help="override the spec's run length")
+@click.option("--dt", type=float, default=None, show_default=True, help="override the spec's time step")
+@click.option("--profile", type=click.Choice(["strict", "fast"]), default="strict", show_default=True,
+              help="compile flags of the simulation")
+def montecarlo(spec, runs, jobs, out_dir, seed, vary_initial, scheduler, connect_timeout, chunk_size, resume,
+               t_end, dt, profile) -> None:
     """Monte Carlo over disturbance seeds (and optionally initial states): CSV, satisfaction rates, histogram."""
+    from .cluster import ClusterError
     from .montecarlo import run_montecarlo
 
-    summary = run_montecarlo(spec, runs=runs, jobs=jobs, out_dir=out_dir, base_seed=seed, vary_initial=vary_initial,
-                             scheduler=scheduler, echo=click.echo, t_end=t_end, dt=dt, profile=profile)
+    try:
+        summary = run_montecarlo(spec, runs=runs, jobs=jobs, out_dir=out_dir, base_seed=seed,
+                                 vary_initial=vary_initial, scheduler=scheduler, echo=click.echo, t_end=t_end, dt=dt,
+                                 profile=profile, connect_timeout=connect_timeout, chunk_size=chunk_size or None,
+                                 resume=resume)
+    except ClusterError as exc:
+        click.echo(f"ClusterError: {exc}", err=True)
+        sys.exit(EXIT_SPEC)
     sys.exit(0 if summary["all_satisfied"] else EXIT_FAILED)
 
 

@@ -122,8 +122,8 @@ def test_stale_temporary_folders_are_cleaned(tmp_path):
     folders = {
         "dead owner": tmp_path / f"tmp-abc-{dead.pid}@{host}-x1",
         "live owner": tmp_path / f"tmp-abc-{os.getpid()}@{host}-x2",
-        "other host, recent": tmp_path / f"tmp-abc-1@elsewhere.example-x3",
-        "other host, old": tmp_path / f"tmp-abc-1@elsewhere.example-x4",
+        "other host, recent": tmp_path / "tmp-abc-1@elsewhere.example-x3",
+        "other host, old": tmp_path / "tmp-abc-1@elsewhere.example-x4",
         "no owner, old": tmp_path / "tmp-abc-x5",
     }
     for p in folders.values():

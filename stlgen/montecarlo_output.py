@@ -1,0 +1,182 @@
+"""Monte Carlo results: ``runs.csv`` (appended as batches of runs arrive, rewritten sorted and atomically at the
+end, read back by ``--resume``), ``summary.json`` and ``histogram.png``.
+
+A row written to the CSV and read back is the same dict (floats as ``repr``, booleans as True/False, missing values
+as empty cells), so a resumed campaign's summary equals that of one that ran uninterrupted.
+"""
+from __future__ import annotations
+
+import csv
+import io
+import math
+import os
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+__all__ = ["RunsTable", "atomic_write", "csv_columns", "histogram", "read_rows", "summarise"]
+
+
+def atomic_write(path: Path, data: bytes) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            fh.write(data)
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
+
+def csv_columns(tasks) -> list[str]:
+    return (["run", "seed", "status", "satisfied"] + [f"min_robustness_{a}" for a in tasks]
+            + [f"satisfied_{a}" for a in tasks]
+            + ["observer_max_ratio", "wall_time_s", "sim_time_s", "steps_done", "assumption", "rebuilt", "violation"])
+
+
+def _cell(v):
+    if v is None:
+        return ""
+    if isinstance(v, float):
+        return repr(v)
+    return v
+
+
+_INT = {"run", "seed", "steps_done", "assumption"}
+_TEXT = {"status", "violation"}
+
+
+def _parse(column: str, text: str):
+    """The value :func:`_cell` wrote (inverse of it for every column of :func:`csv_columns`)."""
+    if text == "":
+        return None
+    if column in _INT:
+        return int(text)
+    if column in _TEXT:
+        return text
+    if text in ("True", "False"):
+        return text == "True"
+    return float(text)
+
+
+def read_rows(path: Path, columns: list[str]) -> list[dict]:
+    """The complete rows of a ``runs.csv`` with these columns (a line cut short by an interruption is dropped);
+    :class:`ValueError` if its header differs."""
+    with open(path, newline="", encoding="utf-8") as fh:
+        text = fh.read()
+    lines = text.splitlines(keepends=True)
+    if lines and not lines[-1].endswith("\n"):
+        lines.pop()                                        # the last write was interrupted
+    reader = csv.reader(lines)
+    header = next(reader, None)
+    if header != columns:
+        raise ValueError(f"its columns {header} are not this campaign's {columns}")
+    rows = []
+    for cells in reader:
+        if len(cells) == len(columns):
+            values = ((c, _parse(c, t)) for c, t in zip(columns, cells, strict=True))
+            rows.append({c: v for c, v in values if v is not None})
+    return rows
+
+
+class RunsTable:
+    """``runs.csv`` while a campaign runs: rows appended (and flushed) per batch; :meth:`finish` rewrites it sorted
+    by run, atomically."""
+
+    def __init__(self, path: Path, columns: list[str], rows: list[dict]):
+        self.path, self.columns = path, columns
+        self._write_sorted(rows)
+        self._fh = open(path, "a", newline="", encoding="utf-8")
+        self._writer = csv.writer(self._fh, lineterminator="\n")
+
+    def append(self, rows: list[dict]) -> None:
+        self._writer.writerows([_cell(r.get(c)) for c in self.columns] for r in rows)
+        self._fh.flush()
+
+    def finish(self, rows: list[dict]) -> None:
+        self._fh.close()
+        self._write_sorted(rows)
+
+    def _write_sorted(self, rows) -> None:
+        buf = io.StringIO()
+        w = csv.writer(buf, lineterminator="\n")
+        w.writerow(self.columns)
+        w.writerows([_cell(r.get(c)) for c in self.columns] for r in sorted(rows, key=lambda r: r["run"]))
+        atomic_write(self.path, buf.getvalue().encode())
+
+
+def _rate(count: int, total: int):
+    return count / total if total else None
+
+
+def summarise(rows, tasks, *, runs, base_seed, vary_initial, meta) -> dict:
+    simulated = [r for r in rows if r["status"] != "rejected"]
+    rejected = [r for r in rows if r["status"] == "rejected"]
+    errors = [r for r in rows if r["status"] == "error"]
+    satisfied = sum(1 for r in simulated if r.get("satisfied"))
+    per_task, robustness = {}, {}
+    for a in tasks:
+        per_task[a] = _rate(sum(1 for r in simulated if r.get(f"satisfied_{a}")), len(simulated))
+        vals = [r[f"min_robustness_{a}"] for r in simulated if r.get(f"min_robustness_{a}") is not None]
+        robustness[a] = ({"min": float(np.min(vals)), "mean": float(np.mean(vals)), "max": float(np.max(vals))}
+                         if vals else None)
+    failing = [{"run": r["run"], "seed": r["seed"], "status": r["status"], "reason": r.get("violation")}
+               for r in sorted(simulated, key=lambda r: r["run"]) if not r.get("satisfied")]
+    ratios = [r["observer_max_ratio"] for r in simulated if r.get("observer_max_ratio") is not None]
+    return {
+        **meta,
+        "runs": runs,
+        "completed": len(rows),
+        "simulated": len(simulated),
+        "rejected": len(rejected),
+        "errors": len(errors),
+        "satisfied": satisfied,
+        "satisfaction_rate": _rate(satisfied, len(simulated)),
+        "task_satisfaction_rate": per_task,
+        "min_robustness": robustness,
+        "observer_max_ratio": max(ratios) if ratios else None,
+        "failing_runs": failing,
+        "rejected_runs": [{"run": r["run"], "seed": r["seed"], "assumption": r.get("assumption"),
+                           "reason": r.get("violation")} for r in sorted(rejected, key=lambda r: r["run"])],
+        "base_seed": base_seed,
+        "vary_initial": vary_initial,
+        "all_satisfied": len(rows) == runs and bool(simulated) and satisfied == len(simulated),
+    }
+
+
+def histogram(path: Path, rows, tasks) -> Path:
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+    from matplotlib.ticker import MaxNLocator
+
+    cols = min(3, max(len(tasks), 1))
+    nrows = max(1, math.ceil(len(tasks) / cols))
+    fig = Figure(figsize=(4.2 * cols, 3.2 * nrows), dpi=120)
+    FigureCanvasAgg(fig)
+    fig.subplots_adjust(left=0.08, right=0.98, bottom=0.14 / nrows, top=1 - 0.16 / nrows, hspace=0.7, wspace=0.3)
+    for n, a in enumerate(tasks):
+        ax = fig.add_subplot(nrows, cols, n + 1)
+        vals = np.array([r[f"min_robustness_{a}"] for r in rows if r.get(f"min_robustness_{a}") is not None],
+                        dtype=float)
+        if vals.size:
+            ax.hist(vals, bins=min(30, max(5, int(math.sqrt(vals.size)) + 1)), color="tab:blue", alpha=0.8,
+                    edgecolor="white", lw=0.5)
+            lo, hi = float(vals.min()), float(vals.max())
+            if lo <= 0.0 or lo < 0.1 * (hi - lo):  # the zero line only where it does not squash the bars
+                ax.axvline(0.0, color="red", lw=1.0, label="0")
+            ax.set_title(f"task of agent {a}: {int(np.sum(vals > 0))}/{vals.size} runs > 0\n"
+                         f"min {lo:.4g}, max {hi:.4g}", fontsize=9)
+        else:
+            ax.text(0.5, 0.5, "no completed run", ha="center", va="center", transform=ax.transAxes)
+            ax.set_title(f"task of agent {a}", fontsize=9)
+        ax.set_xlabel("robustness (min over the task window)", fontsize=8)
+        ax.set_ylabel("runs", fontsize=8)
+        ax.yaxis.set_major_locator(MaxNLocator(integer=True))
+        ax.tick_params(labelsize=8)
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", metadata={"Software": None})
+    atomic_write(path, buf.getvalue())
+    return path
