@@ -14,6 +14,8 @@ from click.testing import CliRunner
 
 from stlgen import cli
 from stlgen.analysis import analyse
+from stlgen.campaign import Progress, chunk_size
+from stlgen.errors import SimulationError
 from stlgen.montecarlo import DaskMissingError, replay, run_montecarlo, run_seed
 from stlgen.pipeline import compile_problem
 from stlgen.simulate import run_compiled
@@ -161,15 +163,73 @@ def test_missing_dask_is_a_clear_error(tmp_path, monkeypatch):
     assert not (tmp_path / "runs.csv").exists()
 
 
-def test_dask_gives_the_same_rows_as_local_processes(local, tmp_path):
+def test_dask_with_two_threads_per_worker_gives_the_rows_of_one_process(local, cache, tmp_path, monkeypatch):
     distributed = pytest.importorskip("dask.distributed")
     _, _, rows, _ = local
-    with distributed.LocalCluster(n_workers=2, processes=True, threads_per_worker=1,
+    serial = tmp_path / "serial"
+    run_montecarlo(EXAMPLE, runs=4, jobs=1, out_dir=serial, cache_dir=cache, echo=lambda s: None)
+    assert strip(read_rows(serial)) == strip(rows)
+    monkeypatch.setenv("STLGEN_CACHE", str(cache))     # the workers' own build cache (inherited)
+    with distributed.LocalCluster(n_workers=2, processes=True, threads_per_worker=2,
                                   dashboard_address=None) as cluster:
-        summary = run_montecarlo(EXAMPLE, runs=4, out_dir=tmp_path, scheduler=cluster.scheduler_address,
+        summary = run_montecarlo(EXAMPLE, runs=4, out_dir=tmp_path / "dask", scheduler=cluster.scheduler_address,
                                  echo=lambda s: None)
-    assert summary["backend"] == "dask"
-    remote = read_rows(tmp_path)
-    assert len(remote) == 4
-    for a, b in zip(rows, remote):
-        assert {k: v for k, v in a.items() if k not in TIMING} == {k: v for k, v in b.items() if k not in TIMING}
+    assert summary["backend"] == "dask" and summary["chunks"] == 4     # 4 threads: a first wave of 4 chunks
+    assert strip(read_rows(tmp_path / "dask")) == strip(read_rows(serial))
+
+
+def strip(rows):
+    return [{k: v for k, v in r.items() if k not in TIMING} for r in rows]
+
+
+def test_chunk_size_follows_the_run_time_and_keeps_the_end_balanced():
+    assert chunk_size(0.1, 10_000, 4) == 20              # 2 s of work per chunk
+    assert chunk_size(0.1, 40, 4) == 3                   # but at least 4 chunks per slot: ceil(40 / 16)
+    assert chunk_size(10.0, 10_000, 4) == 1
+    assert chunk_size(1e-9, 10**9, 1) == 10_000          # capped
+    assert chunk_size(0.5, 0, 8) == 1
+
+
+def test_an_interrupted_campaign_resumes_with_only_the_missing_runs(cache, tmp_path, local):
+    _, _, rows, _ = local
+    out = tmp_path / "resume"
+    run_montecarlo(EXAMPLE, runs=2, jobs=1, out_dir=out, cache_dir=cache, echo=lambda s: None)
+    text = (out / "runs.csv").read_text()
+    (out / "runs.csv").write_text(text + text.splitlines()[1][:30])    # a row cut short by a kill
+    summary = run_montecarlo(EXAMPLE, runs=4, jobs=1, out_dir=out, cache_dir=cache, echo=lambda s: None,
+                             resume=True)
+    assert summary["resumed_runs"] == 2 and summary["completed"] == 4 and summary["chunks"] == 1 + 1
+    assert strip(read_rows(out)) == strip(rows)
+    assert summary["satisfied"] == 4 and summary["all_satisfied"]
+    # another campaign in the same folder is refused, naming what differs
+    with pytest.raises(SimulationError, match=r"another campaign \(different base_seed: 0 there, 1 now\)"):
+        run_montecarlo(EXAMPLE, runs=4, jobs=1, out_dir=out, cache_dir=cache, base_seed=1, resume=True,
+                       echo=lambda s: None)
+
+
+def test_runs_csv_grows_as_batches_arrive(cache, tmp_path, monkeypatch):
+    import stlgen.campaign as campaign
+
+    out, seen, real = tmp_path / "grow", [], campaign.execute
+
+    def spy(executor, pending, size, on_batch):
+        def counted(worker, rows):
+            on_batch(worker, rows)
+            seen.append(len((out / "runs.csv").read_text().splitlines()) - 1)   # rows on disk after each batch
+        return real(executor, pending, size, counted)
+
+    monkeypatch.setattr(campaign, "execute", spy)
+    run_montecarlo(EXAMPLE, runs=3, jobs=1, out_dir=out, cache_dir=cache, echo=lambda s: None, chunk_size=1,
+                   t_end=0.2)
+    assert seen == [1, 2, 3]
+
+
+def test_progress_shows_outcomes_and_worker_shares():
+    bar = Progress(4, [{"run": 0, "status": "ok", "satisfied": True}], enabled=True)
+    bar.update("tcp://10.0.0.1:1", [{"run": 1, "status": "ok", "satisfied": False},
+                                    {"run": 2, "status": "rejected", "satisfied": False}])
+    bar.update("tcp://10.0.0.2:1", [{"run": 3, "status": "ok", "satisfied": True}])
+    text = bar.bar.postfix
+    assert "satisfied 2, failed 1, rejected 1" in text and "10.0.0.1:1 67%" in text and "10.0.0.2:1 33%" in text
+    assert bar.bar.n == 4
+    bar.close()
