@@ -40,8 +40,8 @@ class ClusterError(SimulationError):
 def _source_digest() -> str:
     """SHA-256 of stlgen's own files (modules, grammar, templates): two trees that differ may give other rows."""
     here = Path(__file__).resolve().parent
-    files = sorted([*here.glob("*.py"), *here.glob("*.lark"), *here.glob("templates/*.j2"),
-                    *(here.parent / "templates").glob("*.j2")])
+    templates = here / "templates" if (here / "templates").is_dir() else here.parent / "templates"  # a checkout
+    files = sorted([*here.glob("*.py"), *here.glob("*.lark"), *templates.glob("*.j2")])
     h = hashlib.sha256()
     for p in files:
         h.update(p.name.encode() + b"\0" + p.read_bytes() + b"\0")
@@ -258,7 +258,10 @@ class _Dask:
                            f"{type(exc).__name__}: {exc} (does that worker have stlgen installed?)") from None
 
     def close(self):
-        self.client.cancel([*self.done.futures, self.job])
+        try:
+            self.client.cancel([*self.done.futures, self.job])
+        except Exception:  # the scheduler may be gone already; nothing is left to cancel then
+            pass
         self.done.clear()
         self.runs.clear()
         self.job = None

@@ -152,6 +152,10 @@ def test_broken_and_incompatible_workers_are_named_before_any_work(tmp_path):
     c = Cluster(tmp_path)
     out = tmp_path / "out"
     try:
+        res = _cli("montecarlo", str(EXAMPLE), "--runs", "4", "--out", str(out), "--scheduler", c.address,
+                   "--connect-timeout", "0.5")
+        assert res.returncode == 2 and "ClusterError: the dask scheduler at" in res.stderr, res.stderr
+        assert "has no workers (waited 0.5 s); start one with `dask worker" in res.stderr and not out.exists()
         with distributed.Client(c.address, timeout=30) as client:
             c.add_worker(nthreads=1, env={"CC": str(tmp_path / "no-such-cc")})
             (bad_cc,) = client.scheduler_info(n_workers=-1)["workers"]
