@@ -1,18 +1,19 @@
 """How a Monte Carlo campaign is cut into chunks of runs and run on an executor, with a progress bar.
 
-:func:`execute` sends a first wave of one-run chunks (one per slot: each worker builds its module once and
-measures a run), then cuts all remaining runs into chunks sized from the measured run time (:func:`chunk_size`:
-about :data:`TASK_SECONDS` of work per chunk, and at least four chunks per slot so the end of the campaign stays
-balanced). Results come back in batches of finished chunks and are handed to the caller as they arrive. An
-executor is local (this process, or a pool of processes) or a dask.distributed cluster (:mod:`stlgen.cluster`);
-both run :func:`stlgen.montecarlo.run_chunk`.
+:func:`execute` sends a first wave of short chunks (one per slot: each worker builds its module once and
+measures a warm run), then keeps two chunks per slot submitted, each sized from the run times measured so far
+(:func:`chunk_size`: about :data:`TASK_SECONDS` of work per chunk, and at least four chunks per slot for what
+remains, so chunks shrink towards the end of the campaign and it stays balanced). Results come back in batches
+of finished chunks and are handed to the caller as they arrive. An executor is local (this process, or a pool of
+processes) or a dask.distributed cluster (:mod:`stlgen.cluster`); both run :func:`stlgen.montecarlo.run_chunk`.
 """
 from __future__ import annotations
 
 import math
 import os
+import statistics
 import sys
-from collections import Counter
+from collections import Counter, deque
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from typing import Callable, Protocol, Sequence
 
@@ -20,6 +21,7 @@ __all__ = ["Executor", "Progress", "chunk_size", "execute", "local_executor"]
 
 TASK_SECONDS = 2.0   # work per chunk: long against the per-task cost of a scheduler, short against a lost worker
 MAX_CHUNK = 10_000
+FIRST_CHUNK = 2      # runs per chunk of the first wave (when there are enough runs)
 
 Chunk = tuple[list[int], list[int]]  # run numbers, their seeds
 
@@ -43,21 +45,24 @@ def chunk_size(run_seconds: float, remaining: int, slots: int) -> int:
     return int(max(1, min(by_time, by_balance, MAX_CHUNK)))
 
 
-def _chunks(pending: Sequence[tuple[int, int]], size: int) -> list[Chunk]:
-    return [([k for k, _ in pending[i:i + size]], [s for _, s in pending[i:i + size]])
-            for i in range(0, len(pending), size)]
-
-
 def execute(executor: Executor, pending: Sequence[tuple[int, int]], size: int | None,
             on_batch: Callable[[str, list[dict]], None]) -> None:
-    """Run the ``(run, seed)`` pairs ``pending`` on ``executor`` in chunks of ``size`` runs (None: measured)."""
-    pending = list(pending)
-    if not pending:
-        return
+    """Run the ``(run, seed)`` pairs ``pending`` on ``executor`` in chunks of ``size`` runs (None: from the measured
+    run time), keeping ``2 x slots`` chunks submitted so no slot waits for the driver."""
+    todo = deque(pending)
+    warm: deque[float] = deque(maxlen=256)   # run times, without the first run of each chunk (imports, caches)
+
+    def take(n: int) -> Chunk:
+        pairs = [todo.popleft() for _ in range(min(n, len(todo)))]
+        return [k for k, _ in pairs], [s for _, s in pairs]
+
     if size is None:
-        first, rest = _chunks(pending[:executor.slots], 1), pending[executor.slots:]
+        per = FIRST_CHUNK if len(todo) >= 4 * FIRST_CHUNK * executor.slots else 1
+        first = [take(per) for _ in range(executor.slots) if todo]
     else:
-        first, rest = _chunks(pending, size), []
+        first = [take(size) for _ in range(2 * executor.slots) if todo]
+    if not first:
+        return
     executor.submit(first)
     outstanding = len(first)
     while outstanding:
@@ -65,13 +70,14 @@ def execute(executor: Executor, pending: Sequence[tuple[int, int]], size: int | 
         outstanding -= len(batch)
         for worker, rows in batch:
             on_batch(worker, rows)
-        if rest:
-            times = sorted(r["wall_time_s"] for _, rows in batch for r in rows)
-            n = chunk_size(times[len(times) // 2], len(rest), executor.slots)
-            chunks = _chunks(rest, n)
-            executor.submit(chunks)
-            outstanding += len(chunks)
-            rest = []
+            warm.extend(r["wall_time_s"] for r in (rows[1:] or rows))
+        more = []
+        while todo and outstanding + len(more) < 2 * executor.slots:
+            n = size or chunk_size(statistics.median(warm), len(todo), executor.slots)
+            more.append(take(n))
+        if more:
+            executor.submit(more)
+            outstanding += len(more)
 
 
 # ----------------------------------------------------------------------------------------------------------

@@ -333,7 +333,7 @@ def run_montecarlo(spec, *, runs: int, jobs: int | None = None, out_dir, base_se
         finally:
             bar.close()
             executor.close()
-            table.finish(rows)  # also what finished before an interruption, sorted
+            table.finish()  # also what finished before an interruption, sorted
         elapsed, driver_cpu = time.perf_counter() - start, time.process_time() - cpu
     finally:
         if client is not None and client is not scheduler:

@@ -37,20 +37,12 @@ def csv_columns(tasks) -> list[str]:
             + ["observer_max_ratio", "wall_time_s", "sim_time_s", "steps_done", "assumption", "rebuilt", "violation"])
 
 
-def _cell(v):
-    if v is None:
-        return ""
-    if isinstance(v, float):
-        return repr(v)
-    return v
-
-
 _INT = {"run", "seed", "steps_done", "assumption"}
 _TEXT = {"status", "violation"}
 
 
 def _parse(column: str, text: str):
-    """The value :func:`_cell` wrote (inverse of it for every column of :func:`csv_columns`)."""
+    """The value :meth:`RunsTable._line` wrote (floats as repr, None as an empty cell) for every column."""
     if text == "":
         return None
     if column in _INT:
@@ -84,28 +76,41 @@ def read_rows(path: Path, columns: list[str]) -> list[dict]:
 
 class RunsTable:
     """``runs.csv`` while a campaign runs: rows appended (and flushed) per batch; :meth:`finish` rewrites it sorted
-    by run, atomically."""
+    by run, atomically (from the lines already formatted: each row is formatted once)."""
 
     def __init__(self, path: Path, columns: list[str], rows: list[dict]):
         self.path, self.columns = path, columns
-        self._write_sorted(rows)
+        self._buf = io.StringIO()
+        self._writer = csv.writer(self._buf, lineterminator="\n")
+        self._lines = [(r["run"], self._line(r)) for r in rows]
+        self._write_sorted()
         self._fh = open(path, "a", newline="", encoding="utf-8")
-        self._writer = csv.writer(self._fh, lineterminator="\n")
+
+    def _line(self, row: dict) -> str:
+        get, buf = row.get, self._buf
+        buf.seek(0)
+        buf.truncate()
+        self._writer.writerow(["" if (v := get(c)) is None else repr(v) if type(v) is float else v
+                               for c in self.columns])
+        return buf.getvalue()
 
     def append(self, rows: list[dict]) -> None:
-        self._writer.writerows([_cell(r.get(c)) for c in self.columns] for r in rows)
+        lines = [(r["run"], self._line(r)) for r in rows]
+        self._lines += lines
+        self._fh.write("".join(line for _, line in lines))
         self._fh.flush()
 
-    def finish(self, rows: list[dict]) -> None:
+    def finish(self) -> None:
         self._fh.close()
-        self._write_sorted(rows)
+        self._write_sorted()
 
-    def _write_sorted(self, rows) -> None:
-        buf = io.StringIO()
-        w = csv.writer(buf, lineterminator="\n")
-        w.writerow(self.columns)
-        w.writerows([_cell(r.get(c)) for c in self.columns] for r in sorted(rows, key=lambda r: r["run"]))
-        atomic_write(self.path, buf.getvalue().encode())
+    def _write_sorted(self) -> None:
+        self._buf.seek(0)
+        self._buf.truncate()
+        self._writer.writerow(self.columns)
+        header = self._buf.getvalue()
+        body = "".join(line for _, line in sorted(self._lines, key=lambda item: item[0]))
+        atomic_write(self.path, (header + body).encode())
 
 
 def _rate(count: int, total: int):
