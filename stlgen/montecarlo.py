@@ -309,6 +309,7 @@ def run_montecarlo(spec, *, runs: int, jobs: int | None = None, out_dir, base_se
                                   t_end=t_end, profile=profile)
         rows = _resumed_rows(out, record, columns, runs, base_seed) if resume else []
         atomic_write(out / "campaign.json", (json.dumps(record, indent=2) + "\n").encode())
+        start, cpu = time.perf_counter(), time.process_time()   # the driver's time: all of it from here on
         finished = {r["run"] for r in rows}
         pending = [(k, run_seed(base_seed, k)) for k in range(runs) if k not in finished]
         if client is not None:
@@ -319,7 +320,6 @@ def run_montecarlo(spec, *, runs: int, jobs: int | None = None, out_dir, base_se
             executor = local_executor(job, jobs if jobs is not None else (os.cpu_count() or 1), len(pending))
         table = RunsTable(out / "runs.csv", columns, rows)
         bar = Progress(runs, rows, enabled=progress)
-        start, cpu = time.perf_counter(), time.process_time()
 
         def on_batch(worker: str, batch: list[dict]) -> None:
             for row in batch:
