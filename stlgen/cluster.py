@@ -16,6 +16,7 @@ Finished chunks are gathered in batches and released at once, so a later worker 
 """
 from __future__ import annotations
 
+import functools
 import hashlib
 import pickle
 import subprocess
@@ -116,6 +117,7 @@ def _check_workers(client, reports: dict, expected: dict) -> None:
                          + " | ".join(compilers))
 
 
+@functools.lru_cache(maxsize=1)
 def _expected() -> dict:
     version, _ = _compiler()
     return {**environment(), "compiler": version}
