@@ -134,20 +134,30 @@ def build(code: GeneratedCode, *, target: str = "sim", profile: str = "strict",
     with _LOCK:
         key_lock = _KEY_LOCKS.setdefault(module_name, threading.Lock())
     with key_lock:
-        cache.open_cache(root)
-        so, reason = cache.verify(root, entry, module_name)
-        cached = so is not None
-        if so is None:
-            if reason is not None:
-                cache.rebuild_warning(entry, reason)
-                cache.discard(root, entry)
-            _build_entry(root, entry, code, sources, include, cdef, module_name, flags, cc, target)
-            so, reason = cache.verify(root, entry, module_name)
-            if so is None:
-                raise BuildError(f"the cache entry just built does not verify: {reason}", path=str(entry))
+        try:
+            so, cached = _verified_entry(root, entry, code, sources, include, cdef, module_name, flags, cc, target)
+        except OSError as exc:  # a read-only or full disk, a vanished folder
+            raise BuildError(f"cannot use the build cache {root}: {exc.strerror or exc}",
+                             path=getattr(exc, "filename", None)) from None
         module = _LOADED.get(module_name) or _load(so, module_name)  # loaded once per process, after verifying
     return BuiltModule(code=code, target=target, key=key, path=entry, module=module, flags=tuple(flags),
                        compile_seconds=time.perf_counter() - start, cached=cached)
+
+
+def _verified_entry(root, entry, code, sources, include, cdef, module_name, flags, cc, target) -> tuple[Path, bool]:
+    """The module file of a verified cache entry (built first if missing or untrusted), and whether it was cached."""
+    cache.open_cache(root)
+    so, reason = cache.verify(root, entry, module_name)
+    if so is not None:
+        return so, True
+    if reason is not None:
+        cache.rebuild_warning(entry, reason)
+        cache.discard(root, entry)
+    _build_entry(root, entry, code, sources, include, cdef, module_name, flags, cc, target)
+    so, reason = cache.verify(root, entry, module_name)
+    if so is None:
+        raise BuildError(f"the cache entry just built does not verify: {reason}", path=str(entry))
+    return so, False
 
 
 def _cffi_version() -> str:

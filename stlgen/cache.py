@@ -163,7 +163,7 @@ def discard(root: Path, entry: Path) -> None:
 
 
 def rebuild_warning(entry: Path, reason: str) -> None:
-    warnings.warn(f"cache entry {entry} is not trusted: {reason}; rebuilding it", CacheWarning, stacklevel=3)
+    warnings.warn(f"cache entry {entry} is not trusted: {reason}; rebuilding it", CacheWarning, stacklevel=4)
 
 
 def _alive(pid: int) -> bool:
