@@ -241,7 +241,11 @@ class _Dask:
         for f in batch:
             if f.status == "error":
                 self._raise(f)
-        results = self.client.gather(batch)
+        try:
+            results = self.client.gather(batch)
+        except Exception as exc:  # cancelled or lost by the scheduler (a scheduler restart forgets every task)
+            raise ClusterError(f"the dask scheduler lost results ({type(exc).__name__}: {exc}); the finished "
+                               "runs are kept in runs.csv, `--resume` continues") from None
         for f in batch:
             del self.runs[f.key]
         return results
