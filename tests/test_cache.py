@@ -47,6 +47,14 @@ def so_of(entry: Path) -> Path:
     return next(entry.glob("*.so"))
 
 
+def damage(path: Path, data: bytes) -> None:
+    """Put ``data`` in place of ``path`` as a new file: this process has the old one mapped (it loaded it), and
+    changing a mapped file in place would crash this process, not test the cache."""
+    tmp = path.with_name(path.name + ".new")
+    tmp.write_bytes(data)
+    os.replace(tmp, path)
+
+
 def test_a_build_is_sealed_with_the_digest_of_every_file(code, tmp_path):
     built = build(fresh(code), cache_dir=tmp_path / "c")
     record = json.loads((built.path / "COMPLETE").read_text())
@@ -64,18 +72,18 @@ def test_a_damaged_or_planted_module_is_refused_and_rebuilt(code, tmp_path, faul
     name, so = good.module.__name__, so_of(good.path)
     original = so.read_bytes()
     if fault == "truncated":
-        so.write_bytes(original[: len(original) // 3])
+        damage(so, original[: len(original) // 3])
     elif fault == "patched":
         data = bytearray(original)
         data[len(data) // 2: len(data) // 2 + 8] = b"\x00\x01\x02\x03\x04\x05\x06\x07"
-        so.write_bytes(bytes(data))
+        damage(so, bytes(data))
     elif fault == "planted":  # an entry built elsewhere (another cache, another key), copied in whole
         other = build(c, cache_dir=tmp_path / "elsewhere")
         shutil.rmtree(good.path)
         shutil.copytree(other.path, good.path)
     else:  # a marker listing the right digests of the files present, but not sealed with this cache's key
         record = json.loads((good.path / "COMPLETE").read_text())
-        so.write_bytes(original[:-16] + b"\x90" * 16)
+        damage(so, original[:-16] + b"\x90" * 16)
         record["files"][so.name] = cache._digest(so)
         record["mac"] = "0" * 64
         (good.path / "COMPLETE").write_text(json.dumps(record))
