@@ -168,6 +168,8 @@ class WorkerFailure(Exception):
     def as_error(self) -> StlgenError:
         if self.kind == "BuildError":
             return BuildError(f"on dask worker {self.worker}: {self.message}")
+        if self.kind == "ClusterError":
+            return ClusterError(f"on dask worker {self.worker}: {self.message}")
         return ClusterError(f"on dask worker {self.worker}: {self.kind}: {self.message}")
 
 
