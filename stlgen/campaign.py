@@ -3,9 +3,10 @@
 :func:`execute` sends a first wave of short chunks (one per slot: each worker builds its module once and
 measures a warm run), then keeps two chunks per slot submitted, each sized from the run times measured so far
 (:func:`chunk_size`: about :data:`TASK_SECONDS` of work per chunk, and at least four chunks per slot for what
-remains, so chunks shrink towards the end of the campaign and it stays balanced). Results come back in batches
-of finished chunks and are handed to the caller as they arrive. An executor is local (this process, or a pool of
-processes) or a dask.distributed cluster (:mod:`stlgen.cluster`); both run :func:`stlgen.montecarlo.run_chunk`.
+remains, so chunks shrink towards the end of the campaign and it stays balanced, down to
+:data:`MIN_TASK_SECONDS`). Results come back in batches of finished chunks and are handed to the caller as they
+arrive. An executor is local (this process, or a pool of processes) or a dask.distributed cluster
+(:mod:`stlgen.cluster`); both run :func:`stlgen.montecarlo.run_chunk`.
 """
 from __future__ import annotations
 
@@ -20,6 +21,7 @@ from typing import Callable, Protocol, Sequence
 __all__ = ["Executor", "Progress", "chunk_size", "execute", "local_executor"]
 
 TASK_SECONDS = 2.0   # work per chunk: long against the per-task cost of a scheduler, short against a lost worker
+MIN_TASK_SECONDS = 0.5  # the smallest chunk, in work, once the run time is known
 MAX_CHUNK = 10_000
 FIRST_CHUNK = 2      # runs per chunk of the first wave (when there are enough runs)
 
@@ -39,10 +41,11 @@ class Executor(Protocol):
 
 
 def chunk_size(run_seconds: float, remaining: int, slots: int) -> int:
-    """Runs per chunk: about TASK_SECONDS of work, but at least four chunks per slot for what remains."""
-    by_time = TASK_SECONDS / max(run_seconds, 1e-6)
-    by_balance = math.ceil(remaining / (4 * max(slots, 1)))
-    return int(max(1, min(by_time, by_balance, MAX_CHUNK)))
+    """Runs per chunk: about TASK_SECONDS of work, but at least four chunks per slot for what remains, and never
+    under MIN_TASK_SECONDS of work (each chunk costs the driver a few milliseconds)."""
+    run_seconds = max(run_seconds, 1e-6)
+    by_balance = max(math.ceil(remaining / (4 * max(slots, 1))), MIN_TASK_SECONDS / run_seconds)
+    return int(max(1, min(TASK_SECONDS / run_seconds, by_balance, MAX_CHUNK)))
 
 
 def execute(executor: Executor, pending: Sequence[tuple[int, int]], size: int | None,

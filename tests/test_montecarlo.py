@@ -184,7 +184,8 @@ def strip(rows):
 
 def test_chunk_size_follows_the_run_time_and_keeps_the_end_balanced():
     assert chunk_size(0.1, 10_000, 4) == 20              # 2 s of work per chunk
-    assert chunk_size(0.1, 40, 4) == 3                   # but at least 4 chunks per slot: ceil(40 / 16)
+    assert chunk_size(0.01, 1000, 4) == 63               # but at least 4 chunks per slot: ceil(1000 / 16)
+    assert chunk_size(0.1, 40, 4) == 5                   # and never less than 0.5 s of work
     assert chunk_size(10.0, 10_000, 4) == 1
     assert chunk_size(1e-9, 10**9, 1) == 10_000          # capped
     assert chunk_size(0.5, 0, 8) == 1
