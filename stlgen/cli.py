@@ -521,16 +521,23 @@ def demo(out_dir: str, spec: str | None, force: bool) -> None:
 
 @main.command()
 @click.argument("spec", type=click.Path(dir_okay=False))
-@click.option("--runs", type=click.IntRange(min=1), default=100, show_default=True, help="number of simulations")
-@click.option("--jobs", type=click.IntRange(min=1), default=None, show_default="CPU count", help="local worker processes")
+@click.option("--runs", type=click.IntRange(min=1), default=100, show_default=True, help="number of closed-loop runs")
+@click.option("--jobs", type=click.IntRange(min=1), default=None, show_default="CPU count",
+              help="local worker processes")
 @click.option("--out", "out_dir", type=click.Path(file_okay=False), required=True, show_default=True,
-              help="folder for runs.csv, summary.json and histogram.png")
+              help="folder for runs.csv, summary.json, histogram.png, campaign.json")
 @click.option("--seed", type=click.IntRange(0, 2**63 - 1), default=0, show_default=True,
               help="base seed; run k uses a seed derived from it and k")
 @click.option("--vary-initial", type=click.FloatRange(min=0.0), default=0.0, show_default=True,
               help="also perturb initial states and estimates by up to this much (each draw re-checked)")
 @click.option("--scheduler", default=None, show_default="local processes",
-              help="dask.distributed scheduler address")
+              help="dask.distributed scheduler address, e.g. tcp://127.0.0.1:8786")
+@click.option("--connect-timeout", type=click.FloatRange(min=0.1), default=2.0, show_default=True,
+              help="seconds to reach the scheduler (and to wait for a first worker) before giving up")
+@click.option("--chunk-size", type=click.IntRange(min=0), default=0, show_default=True,
+              help="runs per task; 0: chosen from the measured run time")
+@click.option("--resume", is_flag=True, default=False, show_default=True,
+              help="keep the finished runs of the same campaign in --out and run only the others")
 @click.option("--t-end", type=float, default=None, show_default="spec's simulation.t_end",
               help="simulated horizon in seconds")
 @click.option("--dt", type=float, default=None, show_default="spec's simulation.dt", help="fixed step size in seconds")
@@ -549,9 +556,10 @@ def demo(out_dir: str, spec: str | None, force: bool) -> None:
               help="worst-case families: the bound |w_k| <= bound (default: the spec's disturbance bound)")
 @click.option("--gradient-passes", type=click.IntRange(min=1), default=2, show_default=True,
               help="worst-case gradient family: recompute each member along its own trajectory this many times")
-def montecarlo(spec, runs, jobs, out_dir, seed, vary_initial, scheduler, t_end, dt, profile, precision,
-               exchange_period, worst_case, families, bound, gradient_passes) -> None:
+def montecarlo(spec, runs, jobs, out_dir, seed, vary_initial, scheduler, connect_timeout, chunk_size, resume,
+               t_end, dt, profile, precision, exchange_period, worst_case, families, bound, gradient_passes) -> None:
     """Monte Carlo over disturbance seeds (and optionally initial states): CSV, satisfaction rates, histogram."""
+    from .cluster import ClusterError
     from .montecarlo import run_montecarlo
 
     if worst_case or families:
@@ -568,9 +576,14 @@ def montecarlo(spec, runs, jobs, out_dir, seed, vary_initial, scheduler, t_end, 
             _fail(SpecError(str(exc)) if isinstance(exc, ValueError) else exc)
         sys.exit(0 if ok else EXIT_FAILED)
 
-    summary = run_montecarlo(spec, runs=runs, jobs=jobs, out_dir=out_dir, base_seed=seed, vary_initial=vary_initial,
-                             scheduler=scheduler, echo=click.echo, t_end=t_end, dt=dt, profile=profile,
-                             precision=precision, exchange_period=exchange_period)
+    try:
+        summary = run_montecarlo(spec, runs=runs, jobs=jobs, out_dir=out_dir, base_seed=seed,
+                                 vary_initial=vary_initial, scheduler=scheduler, echo=click.echo, t_end=t_end, dt=dt,
+                                 profile=profile, precision=precision, exchange_period=exchange_period,
+                                 connect_timeout=connect_timeout, chunk_size=chunk_size or None, resume=resume)
+    except ClusterError as exc:
+        click.echo(f"ClusterError: {exc}", err=True)
+        sys.exit(EXIT_SPEC)
     sys.exit(0 if summary["all_satisfied"] else EXIT_FAILED)
 
 

@@ -173,7 +173,7 @@ def test_montecarlo_counts_rejected_draws_and_warns_about_the_step(tmp_path, cac
     assert proc.stdout.count(": rejected: Assumption") == min(3, summary["rejected"])
     proc = run("montecarlo", EXAMPLE, "--runs", "1", "--jobs", "1", "--dt", "0.01", "--t-end", "0.1",
                "--out", tmp_path / "coarse", env=cache)
-    assert "warning: dt = 0.01 exceeds RK4's stability limit" in proc.stderr
+    assert "warning: dt = 0.01 exceeds the a-priori rk4 stability bound" in proc.stderr
 
 
 def _commands(command, path=()):
