@@ -114,7 +114,7 @@ WINDOW = (0.8, 1.2)        # G[0.8, 1.2]
 INITIAL_OFFSET = (1.7, 2.5)  # ||x_i(0) - c_i|| drawn in this range: at or just outside the disc
 ESTIMATE_ERROR = 0.3       # |x_hat_r^i(0) - x_r(0)| <= 0.3 per component
 SIMULATION = {"t_end": 1.5, "dt": 1.0e-4, "save_every": 10, "method": "rk4"}
-OBSERVER = {"decay": 10, "floor": 0.02}
+OBSERVER = {"decay": 10, "floor": 0.03}  # the derivative gain is stiffer on the floor (docs/design-rules.md)
 SMOOTHNESS = 2.0           # eta
 DISTURBANCE_BOUND = 1.0
 DIGITS = 4

@@ -1,8 +1,9 @@
 """Generated problems (random graphs, tasks and dynamics): a design that passes is a design that works.
 
 Each drawn problem is designed strictly. Either the design refuses it (an AssumptionError naming the paper's
-assumption), or the compiled closed loop satisfies every task at a step size small enough for its stiffness: a
-funnel violation that persists at dt / 4 is a design failure, which is what this test exists to catch."""
+assumption), or the compiled closed loop satisfies every task at the step the design recommends (seen to hold at
+dt and dt/2 by stlgen.certify), replayed with another disturbance seed: "design ok" followed by a funnel violation
+is what this test exists to catch."""
 from __future__ import annotations
 
 import casadi as ca
@@ -11,13 +12,10 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from stlgen import stl
-from stlgen.analysis import analyse
-from stlgen.build import build
-from stlgen.codegen import generate
-from stlgen.design import design
+from stlgen.certify import certify_step_size
 from stlgen.errors import AssumptionError
-from stlgen.laws import build_laws
 from stlgen.model import Disturbance, Problem, SimulationSettings, Task, make_agent
+from stlgen.pipeline import compile_problem
 from stlgen.simulate import run_compiled
 from stlgen.verify import verify
 
@@ -75,15 +73,15 @@ def problems(draw):
           suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large])
 @given(problems())
 def test_design_ok_is_never_followed_by_a_funnel_violation(tmp_path_factory, problem):
-    an = analyse(problem)
+    cache = tmp_path_factory.getbasetemp() / "cache"
     try:
-        d = design(problem, an)
+        comp = compile_problem(problem, cache_dir=cache)
     except AssumptionError as err:
         assert 1 <= err.number <= 9 and str(err).startswith(f"Assumption {err.number}:")
         return
-    built = build(generate(build_laws(d)), cache_dir=tmp_path_factory.getbasetemp() / "cache")
-    res = run_compiled(d, built)
-    if res.status == "funnel_violation":   # too large a step for this loop's stiffness? then dt / 4 must hold
-        res = run_compiled(d, built, dt=problem.simulation.dt / 4)
-    assert res.ok, f"design passed, simulation failed: {res.violation}"
-    assert verify(d, res).satisfied
+    cert = certify_step_size(comp, cache_dir=cache, budget_s=60.0)
+    assert cert.recommended_dt is not None, f"design passed, no step size holds: {cert.message()}"
+    seed = problem.disturbance.seed + 1
+    res = run_compiled(comp.design, comp.built, dt=cert.recommended_dt, seed=seed)
+    assert res.ok, f"design passed, simulation at the recommended dt failed: {res.violation}"
+    assert verify(comp.design, res).satisfied
