@@ -135,12 +135,9 @@ def test_cli_worst_case_writes_the_table_and_exit_code(tmp_path):
             m[f"robustness_{a}"] for a in "12345")
 
 
-@pytest.mark.xfail(strict=False, reason="the tuning of issue 14 (room at the funnel's upper edge, rho_max, or a "
-                                        "recommended dt) is not in yet: at dt 1e-4 constant[----------], "
-                                        "constant[+++++----+] and gradient[task 2, up, pass 2] leave a funnel "
-                                        "(all pass at dt 6.25e-6)")
 def test_case_study_holds_for_every_worst_case_disturbance(tmp_path):
-    """Theorem 1 on the paper's case study for every member of every family at the bound |w_k| <= 6."""
+    """Theorem 1 on the paper's case study for every member of every family at the bound |w_k| <= 6, at the spec's
+    dt (with rho_max_fraction 0.5 three members left a funnel; the tuning of docs/design-rules.md holds them all)."""
     p = load_spec(EXAMPLE)
     nominal, pairs = run_worst_case(p, cache_dir=tmp_path, jobs=2)
     assert nominal.satisfied
