@@ -160,7 +160,8 @@ def _task_within_reach(problem: Problem, analysis: Analysis, task, bounds, grid,
         td, lines = task_design(problem, analysis, task, bounds, grid, explicit, reach_cap=found.value)
     ok = td.rho_max < found.value
     tightened = max(c.worst_tightening for c in td.conjuncts) + math.log(len(td.conjuncts)) / td.smoothness
-    if not ok and tightened >= found.value:  # the root cause is the tightening in the window (Assumption 8)
+    slack = math.log(len(td.conjuncts)) / td.smoothness
+    if not ok and found.value > slack and tightened >= found.value:  # reachable, but the tightening eats it (A8)
         return td, lines + [AssumptionCheck(
             8, f"{tag}: rho_max - max over T_wdw of rho^t > 0 below what agent {task.agent} can reach", False,
             f"rho_max must exceed max rho^t + ln(p)/eta = {tightened:.4g} in the window, but agent {task.agent} can "

@@ -32,9 +32,17 @@ import numpy as np
 
 from .disturbance import MASK, splitmix64
 from .errors import AssumptionError, SimulationError, SpecError
-from .montecarlo_output import RunsTable, atomic_write, csv_columns, histogram, read_rows, summarise
+from .montecarlo_output import (
+    RunsTable,
+    atomic_write,
+    csv_columns,
+    histogram,
+    read_rows,
+    summarise,
+)
 from .names import key_part
 from .outputs import check_output_dir
+from .results import ResultSet
 
 __all__ = ["DaskMissingError", "Job", "perturbed_problem", "replay", "run_chunk", "run_montecarlo", "run_seed"]
 
@@ -367,8 +375,15 @@ def run_montecarlo(spec, *, runs: int, jobs: int | None = None, out_dir, base_se
             "chunks": executor.chunks, "driver_cpu_s": driver_cpu,
             "driver_cpu_us_per_run": 1e6 * driver_cpu / len(pending) if pending else None}
     summary = summarise(rows, tasks, runs=runs, base_seed=base_seed, vary_initial=vary_initial, meta=meta)
-    atomic_write(out / "summary.json", (json.dumps(summary, indent=2) + "\n").encode())
     histogram(out / "histogram.png", [r for r in rows if r["status"] != "rejected"], tasks)
+    # summary.json, written last, binds the campaign's files by their digests and a run id (stlgen.results)
+    results = ResultSet(out, "montecarlo")
+    for path in [out / "runs.csv", out / "campaign.json", out / "histogram.png",
+                 *sorted((out / "runs").glob("run_*.json"))]:
+        if path.is_file():
+            results.adopt(path)
+    results.commit("summary.json", summary)
+    summary = results.committed
     _echo_summary(echo, problem.name, summary, runs, elapsed, out)
     return summary
 

@@ -102,16 +102,18 @@ def test_a_truncated_module_does_not_crash_a_later_run(code, tmp_path):
     env = {**os.environ, "PYTHONPATH": str(ROOT), "STLGEN_CACHE": str(tmp_path / "cache")}
     cmd = [sys.executable, "-m", "stlgen", "simulate", str(EXAMPLE), "--t-end", "0.5", "--out"]
     first = subprocess.run([*cmd, str(tmp_path / "a")], env=env, capture_output=True, text=True)
-    assert first.returncode == 0, first.stderr
+    # the runs complete (the 0.5 s horizon ends before the tasks' window, so simulate exits 1)
+    assert first.returncode == 1 and "c: ok," in first.stdout, first.stderr
     so = so_of(next(p for p in (tmp_path / "cache").iterdir() if p.is_dir()))
     so.write_bytes(so.read_bytes()[:4096])
     second = subprocess.run([*cmd, str(tmp_path / "b")], env=env, capture_output=True, text=True)
-    assert second.returncode == 0, second.stderr
+    assert second.returncode == 1 and "c: ok," in second.stdout, second.stderr
     assert "not trusted" in second.stderr and "rebuilding" in second.stderr
     a, b = np.load(tmp_path / "a" / "trajectory.npz"), np.load(tmp_path / "b" / "trajectory.npz")
     assert sorted(a.files) == sorted(b.files)
     for k in a.files:
-        assert np.array_equal(a[k], b[k]), k
+        if k != "run_id":  # each run has its own id (stlgen.results)
+            assert np.array_equal(a[k], b[k]), k
 
 
 def test_a_cache_folder_others_can_write_is_refused(code, tmp_path):

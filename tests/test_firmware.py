@@ -193,7 +193,8 @@ def test_cli_simulate_single_precision_reports_its_deviation_from_double(tmp_pat
     out = tmp_path / "run"
     res = CliRunner().invoke(main, ["simulate", str(EXAMPLE), "--precision", "single", "--exchange-period", "1e-4",
                                     "--t-end", "0.5", "--out", str(out)])
-    assert res.exit_code == 0, res.output
+    # the run completes; the 0.5 s horizon ends before the tasks' window [1, 2], so simulate exits 1
+    assert res.exit_code == 1 and "c: ok," in res.output, res.output
     report = json.loads((out / "report.json").read_text())
     assert report["deployment"]["precision"] == "single" and report["deployment"]["exchange_period"] == 1e-4
     dev = report["deviation_from_double"]
