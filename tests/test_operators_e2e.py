@@ -112,17 +112,24 @@ def test_build_command_builds_then_hits_the_cache(tmp_path):
 
 
 def test_generate_update_refreshes_a_copy_of_the_golden_files(tmp_path, cache):
-    """--update rewrites generated/<name>/ of the working directory: run in a temporary copy, never the repo's."""
+    """--update rewrites generated/<name>/ of the source checkout stlgen runs from (wherever it is run from):
+    run a temporary copy of the checkout, never the repo's."""
+    for part in ("stlgen", "templates", "examples", "generated"):
+        shutil.copytree(ROOT / part, tmp_path / part, ignore=shutil.ignore_patterns("__pycache__"))
+    shutil.copy(ROOT / "pyproject.toml", tmp_path / "pyproject.toml")
     golden = ROOT / "generated" / "zaccherini2025"
     copy = tmp_path / "generated" / "zaccherini2025"
-    shutil.copytree(golden, copy)
     (copy / "agent_1.c").write_text("/* stale */\n")
-    (copy / "stale_leftover.c").write_text("/* no longer generated */\n")
-    shutil.copytree(ROOT / "examples", tmp_path / "examples")
-    proc = _stlgen("generate", "examples/zaccherini2025.yaml", "--update", cwd=tmp_path, cache_dir=cache)
+    (copy / "notes.txt").write_text("a file stlgen did not write\n")
+    elsewhere = tmp_path / "elsewhere"
+    elsewhere.mkdir()
+    env = {**os.environ, "PYTHONPATH": str(tmp_path), "STLGEN_CACHE": str(cache)}
+    proc = subprocess.run([sys.executable, "-m", "stlgen", "generate", str(tmp_path / "examples" / "zaccherini2025.yaml"),
+                           "--update", "--force"], cwd=elsewhere, env=env, capture_output=True, text=True)
     assert proc.returncode == 0, proc.stderr
-    assert f"to {os.path.join('generated', 'zaccherini2025')}" in proc.stdout
-    assert sorted(p.name for p in copy.iterdir()) == sorted(p.name for p in golden.iterdir())
+    assert f"to {copy}" in proc.stdout and not (elsewhere / "generated").exists()
+    # the hand-edited agent_1.c needs --force; a file stlgen did not write is kept
+    assert sorted(p.name for p in copy.iterdir()) == sorted([p.name for p in golden.iterdir()] + ["notes.txt"])
     for f in golden.iterdir():
         assert (copy / f.name).read_bytes() == f.read_bytes(), f.name
 
@@ -159,24 +166,23 @@ def test_agent_status_codes_observer_violation_and_not_finite(paper_agents):
     prefix = code.agent_prefixes["2"]
     header = code.files["agent_2.h"]
     codes = {name: int(v) for name, v in re.findall(r"#define (STLGEN_[A-Z_]+) (\d+)", header)}
-    work = np.zeros(4096)
     # agent 2 estimates 4 and 5; its estimates far from its neighbours' put |e| >= 1 (observer funnel left)
     xhat = np.array([50.0, 50.0, -50.0, -50.0])
     peers, relays = np.zeros(6), np.zeros(2)
     xhat_dot, err = np.zeros(4), np.zeros(4)
-    status = getattr(lib, f"{prefix}_observer")(0.5, p(xhat), p(peers), p(relays), p(xhat_dot), p(err), p(work))
+    status = getattr(lib, f"{prefix}_observer")(0.5, p(xhat), p(peers), p(relays), ffi.NULL, p(xhat_dot), p(err))
     assert status == codes["STLGEN_OBSERVER_VIOLATION"] == 2 and np.max(np.abs(err)) >= 1
     # consistent estimates: STLGEN_OK
     x4, x5 = np.array(comp.problem.agent("4").initial_state), np.array(comp.problem.agent("5").initial_state)
     xhat = np.concatenate([x4, x5])
     status = getattr(lib, f"{prefix}_observer")(0.5, p(xhat), p(np.concatenate([x4, x5, x5])), p(x4.copy()),
-                                                 p(xhat_dot), p(err), p(work))
+                                                 ffi.NULL, p(xhat_dot), p(err))  # NULL: the designed numbers
     assert status == codes["STLGEN_OK"] == 0 and np.all(np.isfinite(xhat_dot))
     # a non-finite input term: u is NaN / inf -> STLGEN_NOT_FINITE
     u = np.zeros(2)
     for bad in (np.nan, np.inf, 1e308):
         terms_in = np.full(4, bad)
-        status = getattr(lib, f"{prefix}_input")(p(np.array([-6.0, -2.0])), p(terms_in), p(u), p(work))
+        status = getattr(lib, f"{prefix}_input")(p(np.array([-6.0, -2.0])), p(terms_in), p(u))
         assert status == codes["STLGEN_NOT_FINITE"] == 3, bad
         assert not np.all(np.isfinite(u))
 
