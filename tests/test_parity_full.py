@@ -6,6 +6,9 @@ The README gives one significant digit; measured on this machine (gcc 12.2, stri
 (7e-15 covers [6.5e-15, 7.5e-15)): the bound is the stated value plus half a unit of its last digit."""
 from __future__ import annotations
 
+import re
+from pathlib import Path
+
 import numpy as np
 import pytest
 from helpers import EXAMPLE
@@ -16,8 +19,12 @@ from stlgen.simulate import run_compiled
 from stlgen.spec import load_spec
 from stlgen.verify import verify
 
-#: the maxima over [0, 2.5] the README states, per signal, and half a unit of their one significant digit
-README_STATED = {"x": 7e-15, "xhat": 9e-15, "u": 4e-12}
+#: the maxima over [0, 2.5] the README states, per signal (read from its Performance section), and half a unit of
+#: their one significant digit
+_STATED = re.search(r"max \|reference - C\| is ([0-9.e+-]+) in x, ([0-9.e+-]+) in x_hat, ([0-9.e+-]+) in u",
+                    (Path(__file__).resolve().parent.parent / "README.md").read_text(encoding="utf-8"))
+assert _STATED is not None, "the README states the full-length parity"
+README_STATED = dict(zip(("x", "xhat", "u"), (float(v) for v in _STATED.groups()), strict=True))
 README_TOLERANCE = {k: v + 0.5 * 10.0 ** np.floor(np.log10(v)) for k, v in README_STATED.items()}
 
 
