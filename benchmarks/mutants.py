@@ -27,7 +27,8 @@ DESIGN = (CHECK, SOUND, "tests/test_design.py")
 ANALYSIS = ("tests/test_analysis.py", CHECK)
 LAWS = ("tests/test_reference.py", "tests/test_codegen.py", *E2E)
 SEMANTICS = ("tests/test_semantics.py", "tests/test_verify.py", SOUND)
-VERIFY = ("tests/test_verify.py", *E2E)
+VERIFY = ("tests/test_verify.py",
+          "tests/test_operators_e2e.py::test_verification_rejects_a_broken_observer_bound_and_a_failed_run", *E2E)
 
 
 def _m(name, file, original, replacement, tests, why):
@@ -48,7 +49,8 @@ MUTANTS: tuple[Mutant, ...] = (
        "funnels[(i, r)] = ObserverFunnel(i, r, float(rho0), o.floor, 0.8 * o.decay, xi0)", DESIGN,
        "observer funnel decays slower than the error bound assumes"),
     _m("fg_inner_window_one_instant", D, "t_star, wdw = t1 + formula.c, (t1 + formula.c, t1 + formula.d)",
-       "t_star, wdw = t1 + formula.d, (t1 + formula.d, t1 + formula.d)", (CHECK, *E2E),
+       "t_star, wdw = t1 + formula.d, (t1 + formula.d, t1 + formula.d)",
+       (CHECK + "::test_every_operator_obeys_every_rule", CHECK, *E2E),
        "F[a,b]G[c,d] enforced at one instant instead of on [t*+c, t*+d]"),
     _m("negated_ball_concave", D, 'kinds.append("negated norm ball (not concave)")\n            concave = False',
        'kinds.append("negated norm ball (not concave)")\n            concave = True', DESIGN,

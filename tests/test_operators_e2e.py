@@ -200,3 +200,19 @@ def test_agent_objects_call_no_allocator_and_hold_no_mutable_globals(paper_agent
         for sec in (".data", ".bss"):
             m = re.search(rf"^\{sec}\s+(\d+)", sections, re.M)
             assert m is None or int(m.group(1)) == 0, (name, sec, sections)
+
+
+def test_verification_rejects_a_broken_observer_bound_and_a_failed_run(cache):
+    """verify: satisfied needs the run to be complete (status ok) and ||x_tilde|| < delta at every sample."""
+    import dataclasses
+
+    comp = compile_problem(operator_problem("G"), cache_dir=cache)
+    run = run_compiled(comp.design, comp.built)
+    good = verify(comp.design, run)
+    assert good.satisfied and 0.5 < good.observer_max_ratio < 1
+    halved = dataclasses.replace(run, delta={k: 0.5 * v for k, v in run.delta.items()})
+    bad = verify(comp.design, halved)
+    assert bad.observer_max_ratio == pytest.approx(2 * good.observer_max_ratio)
+    assert not bad.observer_ok and not bad.satisfied and all(t.satisfied for t in bad.tasks)
+    failed = verify(comp.design, dataclasses.replace(run, status="funnel_violation"))
+    assert not failed.run_ok and not failed.satisfied and all(t.satisfied for t in failed.tasks)
