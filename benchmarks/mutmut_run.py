@@ -18,7 +18,8 @@ from pathlib import Path
 
 #: the tests that exercise each module (mutmut runs only those covering a mutated function among them)
 TESTS_FOR = {
-    "stlgen/verify.py": ["tests/test_verify.py"],
+    "stlgen/verify.py": ["tests/test_verify.py",
+                         "tests/test_operators_e2e.py::test_verification_rejects_a_broken_observer_bound_and_a_failed_run"],
     "stlgen/semantics.py": ["tests/test_semantics.py", "tests/test_verify.py", "tests/test_soundness.py"],
     "stlgen/stl.py": ["tests/test_semantics.py", "tests/test_parser.py", "tests/test_soundness.py"],
     "stlgen/analysis.py": ["tests/test_analysis.py", "tests/test_design_check.py"],

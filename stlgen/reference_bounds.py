@@ -78,20 +78,19 @@ def couplings(problem) -> dict[str, Coupling]:
     g = nx.Graph()
     g.add_nodes_from(problem.agent_ids)
     g.add_edges_from(problem.communication)
-    dist = dict(nx.all_pairs_shortest_path_length(g))
-    needed = {r for t in problem.tasks for r in estimated_agents(problem, t.agent, t.formula.body.agents)}
-    k = max((dist[t.agent][r] for t in problem.tasks
-             for r in estimated_agents(problem, t.agent, t.formula.body.agents)), default=1)
+    pairs = [(t.agent, r) for t in problem.tasks for r in estimated_agents(problem, t.agent, t.formula.body.agents)]
+    k = max((nx.shortest_path_length(g, i, r) for i, r in pairs if nx.has_path(g, i, r)), default=1)
+    needed = {r for _i, r in pairs}
     scope_all = problem.design.observer_scope == "all"
     out = {}
     for r in problem.agent_ids:
         if not (scope_all or r in needed):
             continue
-        ests = tuple(i for i in problem.agent_ids if 2 <= dist[r].get(i, -1) <= k)
+        dist = nx.single_source_shortest_path_length(g, r, cutoff=k)
+        ests = tuple(i for i in problem.agent_ids if dist.get(i, -1) >= 2)
         if not ests:
             continue
-        sub = g.subgraph(ests)
-        lap = nx.laplacian_matrix(sub, nodelist=list(ests)).toarray().astype(float)
+        lap = nx.laplacian_matrix(g.subgraph(ests), nodelist=list(ests)).toarray().astype(float)
         h = np.diag([float(len(set(g[i]) & set(g[r]))) for i in ests])
         m = lap + h
         out[r] = Coupling(r, ests, m, float(np.linalg.eigvalsh(m)[0]))

@@ -96,13 +96,13 @@ def time_grids(design, samples: int = 2001):
     return horizon, np.concatenate([np.linspace(t_end, 10 * t_end + 10, 200), [1e6]])
 
 
-def check_observers(design, samples: int = 2001) -> tuple[list[RuleCheck], dict[str, np.ndarray]]:
+def check_observers(design, couplings, samples: int = 2001) -> tuple[list[RuleCheck], dict[str, np.ndarray]]:
     """Estimator sets, Assumption 9 (second half), delta_r(t); returns the checks and delta on the grid."""
     problem, checks = design.problem, []
     horizon, tail = time_grids(design, samples)
     grid = np.concatenate([horizon, tail])
     deltas: dict[str, np.ndarray] = {}
-    for r, cp in rb.couplings(problem).items():
+    for r, cp in couplings.items():
         have = tuple(i for i in cp.estimators if (i, r) in design.observer_funnels)
         checks.append(_rule("estimators", None, None, None, 0 if have == cp.estimators else -1, None,
                             f"agent {r}: k-hop estimators {list(cp.estimators)}, observers in the design {list(have)}"))
@@ -158,7 +158,7 @@ def _owner_view(problem, owner, agents) -> dict[str, np.ndarray]:
             for a in agents}
 
 
-def check_task(design, owner: str, deltas, samples: int = 2001) -> list[RuleCheck]:
+def check_task(design, owner: str, couplings, deltas, samples: int = 2001) -> list[RuleCheck]:
     """Every rule of Sections 3-4 for the task of ``owner`` (see the module docstring)."""
     problem = design.problem
     task, td = problem.task_of(owner), design.tasks[owner]
@@ -172,7 +172,7 @@ def check_task(design, owner: str, deltas, samples: int = 2001) -> list[RuleChec
     in_wdw = slice(len(horizon) + len(tail), None)
     estimated = set(rb.estimated_agents(problem, owner, formula.body.agents))
     bounds_all = {r: rb.error_bound(problem, cp, design.observer_funnels, grid)
-                  for r, cp in rb.couplings(problem).items() if r in estimated and r in deltas}
+                  for r, cp in couplings.items() if r in estimated and r in deltas}
 
     # rho^opt by a second method, 0 < rho^max < rho^opt (Section 4)
     view = _owner_view(problem, owner, formula.body.agents)
@@ -240,12 +240,13 @@ def check_task(design, owner: str, deltas, samples: int = 2001) -> list[RuleChec
 
 def check_design(design, samples: int = 2001) -> DesignCheck:
     """All rules for the observers and every task (module docstring), as one immutable report."""
-    checks, deltas = check_observers(design, samples)
+    couplings = rb.couplings(design.problem)
+    checks, deltas = check_observers(design, couplings, samples)
     for task in design.problem.tasks:
         if task.agent not in design.tasks:
             checks.append(_rule("task designed", None, task.agent, None, -1, None, "the design has no funnel for it"))
             continue
-        checks += check_task(design, task.agent, deltas, samples)
+        checks += check_task(design, task.agent, couplings, deltas, samples)
     return DesignCheck(tuple(checks))
 
 
