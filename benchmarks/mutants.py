@@ -56,9 +56,10 @@ MUTANTS: tuple[Mutant, ...] = (
        'kinds.append("negated norm ball (not concave)")\n            concave = True', DESIGN,
        "a negated ball reported concave (Assumption 7 passes)"),
     _m("lipschitz_halved", D, "tuple((a, float(form.lipschitz)) for a in used)",
-       "tuple((a, 0.5 * float(form.lipschitz)) for a in used)", DESIGN, "Lipschitz tightening halved (unsound)"),
+       "tuple((a, 0.5 * float(form.lipschitz)) for a in used)", (SOUND, *DESIGN),
+       "Lipschitz tightening halved (unsound)"),
     _m("outside_ball_minus", D, "return 2.0 * self.radius * d + d * d", "return 2.0 * self.radius * d - d * d",
-       DESIGN, "ball seen from outside: 2 R delta - delta^2 instead of + (unsound)"),
+       (SOUND, *DESIGN), "ball seen from outside: 2 R delta - delta^2 instead of + (unsound)"),
     # --- design.py: bounds and tightenings -----------------------------------------------------------------------
     _m("ball_unsaturated", D, "return self.radius**2 - np.maximum(self.radius - d, 0.0) ** 2",
        "return 2.0 * self.radius * d - d * d", DESIGN, "2 R d - d^2 beyond d = R (falls below R^2: unsound)"),
