@@ -216,3 +216,21 @@ def test_verification_rejects_a_broken_observer_bound_and_a_failed_run(cache):
     assert not bad.observer_ok and not bad.satisfied and all(t.satisfied for t in bad.tasks)
     failed = verify(comp.design, dataclasses.replace(run, status="funnel_violation"))
     assert not failed.run_ok and not failed.satisfied and all(t.satisfied for t in failed.tasks)
+
+
+@pytest.mark.parametrize("method", ["rk2", "euler"])
+def test_simulate_command_method_option_in_both_backends(tmp_path, cache, method):
+    """`stlgen simulate --method`: both backends take the same fixed-step method and agree on the samples."""
+    import json
+
+    runs = {}
+    for backend in ("c", "reference"):
+        out = tmp_path / backend
+        proc = _stlgen("simulate", EXAMPLE, "--backend", backend, "--out", out, "--t-end", "0.05", "--method", method,
+                       cwd=tmp_path, cache_dir=cache)
+        assert proc.returncode == 0, proc.stderr
+        report = json.loads((out / "report.json").read_text())
+        assert report["method"] == method and report["steps_done"] == 500 and report["status"] == "ok"
+        runs[backend] = np.load(out / "trajectory.npz")
+    keys = [k for k in runs["c"].files if k.startswith("x_")]
+    assert keys and max(float(np.max(np.abs(runs["c"][k] - runs["reference"][k]))) for k in keys) < 1e-12
