@@ -18,7 +18,8 @@ from pathlib import Path
 
 #: the tests that exercise each module (mutmut runs only those covering a mutated function among them)
 TESTS_FOR = {
-    "stlgen/verify.py": ["tests/test_verify.py"],
+    "stlgen/verify.py": ["tests/test_verify.py",
+                         "tests/test_operators_e2e.py::test_verification_rejects_a_broken_observer_bound_and_a_failed_run"],
     "stlgen/semantics.py": ["tests/test_semantics.py", "tests/test_verify.py", "tests/test_soundness.py"],
     "stlgen/stl.py": ["tests/test_semantics.py", "tests/test_parser.py", "tests/test_soundness.py"],
     "stlgen/analysis.py": ["tests/test_analysis.py", "tests/test_design_check.py"],
@@ -41,6 +42,7 @@ def run_mutmut(root: Path, out: Path, modules: list[str], files: list[str], budg
         (copy / "setup.cfg").write_text(
             "[mutmut]\nsource_paths=stlgen/\nonly_mutate=\n" + "".join(f"    {m}\n" for m in modules)
             + "pytest_add_cli_args_test_selection=\n" + "".join(f"    {t}\n" for t in tests)
+            + "also_copy=\n    examples/\n    templates/\n    generated/\n    benchmarks/\n"
             + "pytest_add_cli_args=-p no:cacheprovider\n")
         env = {**os.environ, "STLGEN_CACHE": str(out / "cache")}
         start = time.perf_counter()
