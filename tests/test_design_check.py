@@ -211,10 +211,9 @@ def test_generated_problems_obey_every_rule():
     assert seen["problems"] == 40 and seen["designed"] >= 15 and seen["estimated"] >= 5, seen
 
 
-@pytest.mark.xfail(strict=True, reason="design.py bug: a conjunction of half-spaces only (a box) gets "
-                   "rho_opt = 1e6 (every closed form is +inf), so rho_max = 5e5 > sup rho ~ 3.3 and the closed loop "
-                   "leaves the funnel")
 def test_bounded_conjunction_of_half_spaces_gets_a_finite_rho_opt():
+    """A box of half-spaces is bounded above (no direction raises every conjunct, stlgen.optimum's LP): rho_opt is
+    the smooth sup, not a placeholder (it used to be 1e6, and the run left its funnel at t = 0.59)."""
     box = [stl.linear({"a": v}, 4.0) for v in ([1, 0], [-1, 0], [0, 1], [0, -1])]
     p = with_formula(operator_problem("G"), "a", stl.always(1, 2, *box))
     d = design(p, analyse(p), strict=False)
