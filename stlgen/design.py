@@ -128,8 +128,9 @@ def design(problem: Problem, analysis: Analysis, *, strict: bool = True) -> Desi
     grid = np.linspace(0.0, max(problem.simulation.t_end, 1e-9), 4001)
     tasks: dict[str, AgentTaskDesign] = {}
     lines: dict[str, list[AssumptionCheck]] = {}
+    budget = _SampleBudget(REACH_SAMPLED_TASKS)
     for t in leaves_first(problem, analysis):  # downstream clusters are final when an upstream task needs them
-        tasks[t.agent], lines[t.agent] = _task_within_reach(problem, analysis, t, bounds, grid, tasks)
+        tasks[t.agent], lines[t.agent] = _task_within_reach(problem, analysis, t, bounds, grid, tasks, budget)
     ordered = {t.agent: tasks[t.agent] for t in problem.tasks}
     checks += [c for t in problem.tasks for c in lines[t.agent]]
     result = Design(
@@ -141,13 +142,30 @@ def design(problem: Problem, analysis: Analysis, *, strict: bool = True) -> Desi
     return result
 
 
-def _task_within_reach(problem: Problem, analysis: Analysis, task, bounds, grid, designs):
+class _SampleBudget:
+    """How many tasks may still run the sampled reach search (IPOPT over extreme points, ~20 solves per task); the
+    closed-form lower bound of :func:`stlgen.reach.reach_lower_bound` is always tried first and costs one solve."""
+
+    def __init__(self, count: int):
+        self.count = count
+
+    def take(self) -> bool:
+        self.count -= 1
+        return self.count >= 0
+
+
+#: tasks per design for which the sampled reach search runs when the closed-form lower bound does not decide
+REACH_SAMPLED_TASKS = 8
+
+
+def _task_within_reach(problem: Problem, analysis: Analysis, task, bounds, grid, designs, budget: _SampleBudget):
     """Design ``task``; then Assumption 7 (i)'s gradient clause (:mod:`stlgen.reach`): if the agent cannot reach
     rho^max while the agents of other clusters follow their tasks, design again with rho^max below the reach."""
     explicit = problem.design.tasks.get(task.agent, TaskDesign())
     td, lines = task_design(problem, analysis, task, bounds, grid, explicit)
     window = grid[(grid >= td.window[0]) & (grid <= td.window[1])]
-    found = task_reach(problem, analysis, task, td, designs, bounds, window if window.size else grid[-1:])
+    found = task_reach(problem, analysis, task, td, designs, bounds, window if window.size else grid[-1:],
+                       sample=budget.take)
     tag = f"task of agent {task.agent}"
     if found is None:
         return td, lines + [AssumptionCheck(7, f"{tag}: (i) d rho / d x_{task.agent} = 0 only at the maximum", True,

@@ -16,17 +16,29 @@ vanish inside it): :mod:`stlgen.design` lowers rho^max below reach_i, or refuses
 from __future__ import annotations
 
 import math
+import threading
 from dataclasses import dataclass
 
 import casadi as ca
 import numpy as np
 
 from .existence import region_of
-from .stl import literal_expression, smooth_min_sx
+from .stl import (
+    Ball,
+    Linear,
+    Negation,
+    Relative,
+    form_of,
+    literal_expression,
+    literal_numbers,
+    literal_shape,
+    numbers_symbols,
+    smooth_min_sx,
+)
 
 #: extreme points of R_H sampled per task (random directions, plus the coordinate directions)
-DIRECTIONS = 16
-_IPOPT = {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes", "ipopt.max_iter": 300,
+DIRECTIONS = 4
+_IPOPT = {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes", "ipopt.max_iter": 100, "ipopt.tol": 1e-6,
           "error_on_fail": False}
 
 
@@ -72,42 +84,165 @@ def held_constraints(problem, held, designs, bounds, window_grid):
     return out
 
 
-def task_reach(problem, analysis, task, td, designs, bounds, window_grid) -> Reach | None:
-    """reach_i of ``task`` (designed as ``td``), or None when every agent of the task is in the owner's cluster."""
+_SOLVERS = threading.local()
+
+
+def _parametric(literals, roles: dict, dims: dict, par: ca.SX, pos: int, xs: dict) -> tuple[list, int]:
+    vals = []
+    for lit in literals:
+        nums, pos = numbers_symbols(lit, par, pos, dims.__getitem__)
+        vals.append(literal_expression(lit, xs, nums))
+    return vals, pos
+
+
+def _solvers(task_literals, cons_literals, free, held, dims):
+    """The inner max and the push NLPs of one structure (numbers, levels, directions and held states are
+    parameters), cached per thread: agents of one structure share them, a CasADi function's memory is per thread."""
+    roles = {a: k for k, a in enumerate((*free, *held))}
+    key = (tuple(dims[a] for a in free), tuple(dims[a] for a in held),
+           tuple(literal_shape(lit, roles) for lit in task_literals),
+           tuple(literal_shape(lit, roles) for lit in cons_literals))
+    cache = getattr(_SOLVERS, "cache", None)
+    if cache is None:
+        cache = _SOLVERS.cache = {}
+    if key not in cache:
+        xs = {a: ca.SX.sym(f"x_{roles[a]}", dims[a]) for a in (*free, *held)}
+        x_free = ca.vertcat(*[xs[a] for a in free])
+        x_held = ca.vertcat(*[xs[a] for a in held])
+        n_task = sum(len(literal_numbers(lit)) for lit in task_literals)
+        n_cons = sum(len(literal_numbers(lit)) for lit in cons_literals)
+        p_in = ca.SX.sym("p", x_held.shape[0] + 1 + n_task)
+        eta = p_in[x_held.shape[0]]
+        vals, _ = _parametric(task_literals, roles, dims, p_in, x_held.shape[0] + 1, xs)
+        held_subst = ca.substitute(smooth_min_sx(ca.vertcat(*vals), eta), x_held, p_in[:x_held.shape[0]])
+        inner = ca.nlpsol("reach_inner", "ipopt", {"x": x_free, "f": -held_subst, "p": p_in}, _IPOPT)
+        p_push = ca.SX.sym("q", x_held.shape[0] + n_cons)
+        g_vals, _ = _parametric(cons_literals, roles, dims, p_push, x_held.shape[0], xs)
+        g = ca.vertcat(*g_vals) if g_vals else ca.SX(0, 1)
+        push = ca.nlpsol("reach_push", "ipopt", {"x": x_held, "f": -ca.dot(p_push[:x_held.shape[0]], x_held),
+                                                 "g": g, "p": p_push}, _IPOPT)
+        cache[key] = (inner, push)
+    return cache[key]
+
+
+def _radius(bound: float, level: float, squared: bool) -> float | None:
+    """The radius of {bound - ||z||^q >= level}, or None when the set is empty."""
+    room = bound - level
+    if room < 0:
+        return None
+    return math.sqrt(room) if squared else room
+
+
+def bounding_balls(problem, held, cons) -> dict[str, tuple[np.ndarray, float]] | None:
+    """A ball (centre, radius) containing every held agent's region: own balls, then relative balls to agents
+    already bounded (propagated); None when some held agent stays unbounded."""
+    balls: dict[str, tuple[np.ndarray, float]] = {}
+    for lit, level in cons:
+        form = form_of(lit)
+        if isinstance(form, Ball) and not isinstance(lit, Negation):
+            r = _radius(form.bound, level, form.squared)
+            if r is not None and (form.agent not in balls or r < balls[form.agent][1]):
+                balls[form.agent] = (np.array(form.center, dtype=float), r)
+    for _ in range(len(held)):
+        for lit, level in cons:
+            form = form_of(lit)
+            if not isinstance(form, Relative) or isinstance(lit, Negation):
+                continue
+            r = _radius(form.bound, level, form.squared)
+            if r is None:
+                continue
+            d = np.array(form.offset, dtype=float)
+            for a, b, sign in ((form.agent, form.other, 1.0), (form.other, form.agent, -1.0)):
+                if b in balls:
+                    cb, rb = balls[b]
+                    cand = (cb + sign * d, rb + r)
+                    if a not in balls or cand[1] < balls[a][1]:
+                        balls[a] = cand
+    return balls if all(a in balls for a in held) else None
+
+
+def _conjunct_floor(lit, x_free: dict, balls: dict) -> float:
+    """A lower bound of one conjunct over the held agents' bounding balls, the free agents at ``x_free``."""
+    form = form_of(lit)
+
+    def at(a):  # (centre, radius) of an agent: a point for free agents
+        return (x_free[a], 0.0) if a in x_free else balls[a]
+
+    if isinstance(lit, Negation) or not isinstance(form, (Ball, Relative, Linear)):
+        return -math.inf
+    if isinstance(form, Ball):
+        c, r = at(form.agent)
+        far = float(np.linalg.norm(c - np.array(form.center))) + r
+        return form.bound - (far * far if form.squared else far)
+    if isinstance(form, Relative):
+        (ca_, ra), (cb, rb) = at(form.agent), at(form.other)
+        far = float(np.linalg.norm(ca_ - cb - np.array(form.offset))) + ra + rb
+        return form.bound - (far * far if form.squared else far)
+    total = form.offset
+    for a, coef in form.coefficients:
+        c, r = at(a)
+        total -= float(np.dot(coef, c)) + float(np.linalg.norm(coef)) * r
+    return total
+
+
+def reach_lower_bound(problem, task, td, free, held, cons, x_free: np.ndarray) -> float:
+    """A sound lower bound of reach_i: the free agents at ``x_free`` against the worst held agents in their bounding
+    balls, conjunct by conjunct, minus the smooth min's ln(p)/eta; -inf when a held region is not bounded by balls."""
+    balls = bounding_balls(problem, held, cons)
+    if balls is None:
+        return -math.inf
+    xs, pos = {}, 0
+    for a in free:
+        n = problem.agent(a).n
+        xs[a] = x_free[pos:pos + n]
+        pos += n
+    lits = task.formula.body.literals
+    return min(_conjunct_floor(lit, xs, balls) for lit in lits) - math.log(len(lits)) / td.smoothness
+
+
+def task_reach(problem, analysis, task, td, designs, bounds, window_grid, sample=lambda: True) -> Reach | None:
+    """reach_i of ``task`` (designed as ``td``), or None when every agent of the task is in the owner's cluster.
+    ``sample()`` is asked before the sampled search (a budget); refused, the value is NaN (not checked)."""
     owner = task.agent
     held = held_agents(problem, analysis, owner)
     if not held:
         return None
+    literals = task.formula.body.literals
     free = [a for a in task.formula.body.agents if a not in held]
     dims = {a: problem.agent(a).n for a in (*free, *held)}
-    xs = {a: ca.SX.sym(f"x_{a}", dims[a]) for a in dims}
-    x_free = ca.vertcat(*[xs[a] for a in free])
-    x_held = ca.vertcat(*[xs[a] for a in held])
+    cons = held_constraints(problem, held, designs, bounds, window_grid)
+    inner, push = _solvers(literals, [lit for lit, _ in cons], free, held, dims)
     boxes = [region_of(problem, (problem.agent(a),)) for a in held]
     lo = np.concatenate([b.lower for b in boxes])
     hi = np.concatenate([b.upper for b in boxes])
-    cons = held_constraints(problem, held, designs, bounds, window_grid)
-    direction = ca.SX.sym("v", x_held.shape[0])
-    g = ca.vertcat(*[literal_expression(lit, xs) for lit, _ in cons]) if cons else ca.SX(0, 1)
-    push = ca.nlpsol("reach_push", "ipopt", {"x": x_held, "f": -ca.dot(direction, x_held), "g": g, "p": direction},
-                     _IPOPT)
-    rho = smooth_min_sx(ca.vertcat(*[literal_expression(lit, xs) for lit in task.formula.body.literals]),
-                        td.smoothness)
-    inner = ca.nlpsol("reach_inner", "ipopt", {"x": x_free, "f": -rho, "p": x_held}, _IPOPT)
     levels = np.array([lv for _, lv in cons])
+    task_nums = np.array([v for lit in literals for v in literal_numbers(lit)], dtype=float)
+    cons_nums = np.array([v for lit, _ in cons for v in literal_numbers(lit)], dtype=float)
     rng = np.random.default_rng(0)
-    n_h = x_held.shape[0]
+    n_h = lo.size
     dirs = [np.eye(n_h)[k] * s for k in range(n_h) for s in (1.0, -1.0)]
     dirs += [v / np.linalg.norm(v) for v in rng.normal(size=(DIRECTIONS, n_h))]
     start_free = np.concatenate([np.array(problem.agent(a).initial_state, dtype=float) for a in free])
+    start_held = np.clip(np.concatenate([problem.agent(a).initial_state for a in held]), lo, hi)
+    balls = bounding_balls(problem, held, cons)
+    if balls is not None:  # first a closed-form lower bound, at the free agents' best reply to the balls' centres
+        centres = np.concatenate([balls[a][0] for a in held])
+        reply = np.array(inner(x0=start_free, p=np.concatenate([centres, [td.smoothness], task_nums]))["x"]).ravel()
+        bound = reach_lower_bound(problem, task, td, free, held, cons, reply)
+        if bound > td.rho_max:
+            return Reach(owner, bound, held, 0, f"exact lower bound: agents {', '.join(held)} (other clusters) in "
+                         f"balls that contain where their funnels keep them over T_wdw, against agent {owner}'s "
+                         f"best reply to their centres; reach >= {bound:.4g}")
+    if not sample():
+        return Reach(owner, math.nan, held, 0, "the closed-form lower bound does not decide it, and the sampled "
+                     "search of this design was spent (stlgen.design.REACH_SAMPLED_TASKS tasks)")
     worst, tried = math.inf, 0
     for v in dirs:
-        sol = push(x0=np.clip(np.concatenate([problem.agent(a).initial_state for a in held]), lo, hi), p=v,
-                   lbx=lo, ubx=hi, lbg=levels, ubg=np.inf)
+        sol = push(x0=start_held, p=np.concatenate([v, cons_nums]), lbx=lo, ubx=hi, lbg=levels, ubg=np.inf)
         if not push.stats().get("success"):
             continue
         point = np.array(sol["x"]).ravel()
-        best = inner(x0=start_free, p=point)
+        best = inner(x0=start_free, p=np.concatenate([point, [td.smoothness], task_nums]))
         if not inner.stats().get("success"):
             continue
         tried += 1
