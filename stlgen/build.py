@@ -79,6 +79,11 @@ int {p}_simulate(double dt, long steps, long save_every, int method, unsigned lo
 int {p}_rhs(double t, const double *z, const double *w, double *dz, double *u, double *diag,
             double *obs, const double *observer_p, const double *task_p, double *work, {p}_outcome *outcome);
 void {p}_disturbance(double t, long step, double dt, unsigned long long seed, double *w);
+int {p}_simulate_batch(long runs, double dt, long steps, long save_every, int method,
+                       const unsigned long long *seeds, const double *z0, double *t_out, double *z_out,
+                       double *u_out, double *w_out, double *diag_out, double *obs_out,
+                       const double *observer_p, const double *task_p, double *work, {p}_outcome *outcomes);
+long {p}_batch_work_size(long runs);
 """
 
 

@@ -32,7 +32,9 @@ import jinja2
 
 from . import __version__
 from .errors import SpecError
+from .lanes import lane_declaration, lane_kernel
 from .laws import Kernel, Layout, SystemLaws, make_layout, task_roles
+from .sim_plan import make_plan
 
 C_KEYWORDS = frozenset(
     "auto break case char const continue default do double else enum extern float for goto if inline int long "
@@ -249,93 +251,96 @@ def generate(laws: SystemLaws, *, embedded: bool | None = None) -> GeneratedCode
         to += n_of[a] * len(an.term_sources[a])
     n_terms = to
 
-    # routing tables
-    tab: dict[str, list] = {k: [] for k in (
-        "PEER_START", "PEER_INDEX", "RELAY_START", "RELAY_INDEX", "OBSERVER_P_START", "OBSERVER_P",
-        "NB_START", "NB_INDEX", "EST_START", "EST_INDEX", "TASK_P_START", "TASK_P", "TERM_START", "TERM_DEST")}
-    gathers = [1]
+    # parameter tables, the lane groups and their routing tables (sim_plan)
+    observer_p, observer_p_start, task_p, task_p_start = [], {}, [], {}
     for al in laws.agents:
-        a = al.agent
-        tab["PEER_START"].append(len(tab["PEER_INDEX"]))
-        tab["RELAY_START"].append(len(tab["RELAY_INDEX"]))
-        tab["OBSERVER_P_START"].append(len(tab["OBSERVER_P"]))
-        p0, q0 = len(tab["PEER_INDEX"]), len(tab["RELAY_INDEX"])
-        for r in an.estimates[a]:
-            inp = an.estimator_inputs[(a, r)]
-            for l in inp.peers:
-                tab["PEER_INDEX"] += [est_off[(l, r)] + c for c in range(n_of[r])]
-            for _l in inp.relays:
-                tab["RELAY_INDEX"] += [x_off[r] + c for c in range(n_of[r])]
-        gathers += [len(tab["PEER_INDEX"]) - p0, len(tab["RELAY_INDEX"]) - q0]
-        tab["OBSERVER_P"] += list(al.observer_params)
-    for j, a in enumerate(tasks):
-        al = laws.of(a)
-        comm, est = task_roles(design, a)
-        tab["NB_START"].append(len(tab["NB_INDEX"]))
-        tab["EST_START"].append(len(tab["EST_INDEX"]))
-        tab["TASK_P_START"].append(len(tab["TASK_P"]))
-        tab["TERM_START"].append(len(tab["TERM_DEST"]))
-        for b in comm[1:]:
-            tab["NB_INDEX"] += [x_off[b] + c for c in range(n_of[b])]
-        for r in est:
-            tab["EST_INDEX"] += [est_off[(a, r)] + c for c in range(n_of[r])]
-        for b in comm:
-            slot = an.term_sources[b].index(a)
-            tab["TERM_DEST"] += [terms_in_start[b] + slot * n_of[b] + c for c in range(n_of[b])]
-        gathers += [sum(n_of[b] for b in comm[1:]), sum(n_of[r] for r in est), sum(n_of[b] for b in comm)]
-        tab["TASK_P"] += list(al.task_params)
-    for k in ("PEER", "RELAY"):
-        tab[f"{k}_START"].append(len(tab[f"{k}_INDEX"]))
-    tab["OBSERVER_P_START"].append(len(tab["OBSERVER_P"]))
-    for k in ("NB", "EST"):
-        tab[f"{k}_START"].append(len(tab[f"{k}_INDEX"]))
-    tab["TASK_P_START"].append(len(tab["TASK_P"]))
-    tab["TERM_START"].append(len(tab["TERM_DEST"]))
-    tab["X_OFFSET"] = [x_off[a] for a in agents] + [n_x]
-    tab["XHAT_OFFSET"] = [xh_off[a] for a in agents] + [n_z]
-    tab["U_OFFSET"] = [u_off[a] for a in agents] + [n_u]
-    tab["TERMS_IN_START"] = [terms_in_start[a] for a in agents] + [n_terms]
+        observer_p_start[al.agent] = len(observer_p)
+        observer_p += [float(v) for v in al.observer_params]
+    for a in tasks:
+        task_p_start[a] = len(task_p)
+        task_p += [float(v) for v in laws.of(a).task_params]
+    plan = make_plan(laws, layout, terms_in_start, observer_p_start, task_p_start)
     index = problem.agent_index
-    tab["TASK_AGENT"] = [index[a] for a in tasks] + [0]
-    tab["STATE_AGENT"] = [index[a] for a in agents for _ in range(n_of[a])] + [0]
-    tab["ESTIMATE_AGENT"] = [index[a] for a in agents for r in an.estimates[a] for _ in range(n_of[r])] + [0]
-    docs = {
-        "PEER_START": "per agent: first entry in PEER_INDEX", "PEER_INDEX": "z index of each peer estimate x_hat_r^l",
-        "RELAY_START": "per agent: first entry in RELAY_INDEX", "RELAY_INDEX": "z index of each relayed state x_r",
-        "OBSERVER_P_START": "per agent: first observer parameter", "OBSERVER_P": "observer parameters (rho0, rho_inf, decay)",
-        "NB_START": "per task: first entry in NB_INDEX", "NB_INDEX": "z index of each communicated task neighbour state",
-        "EST_START": "per task: first entry in EST_INDEX", "EST_INDEX": "z index of each own estimate the task uses",
-        "TASK_P_START": "per task: first task parameter", "TASK_P": "task parameters (see the agents' files)",
-        "TERM_START": "per task: first entry in TERM_DEST", "TERM_DEST": "terms-buffer index of each term component sent",
-        "X_OFFSET": "per agent: offset of x_i in z", "XHAT_OFFSET": "per agent: offset of x_hat^i in z",
-        "U_OFFSET": "per agent: offset of u_i", "TERMS_IN_START": "per agent: offset of its received terms",
-        "TASK_AGENT": "agent index of each task", "STATE_AGENT": "agent of each state component",
-        "ESTIMATE_AGENT": "estimating agent of each estimate component",
-    }
-    tables = []
-    for name in docs:
-        values = tab[name]
-        is_float = name.endswith("_P")
-        values = [float(v) for v in values] if is_float else [int(v) for v in values]
-        values = values + ([0.0] if is_float else [0])  # sentinel: no zero-length arrays in C99
-        tables.append({"name": name, "ctype": "double" if is_float else "int", "data": values, "doc": docs[name]})
+    tables = [
+        {"name": "OBSERVER_P", "ctype": "double", "data": observer_p + [0.0],
+         "doc": "observer parameters (rho0, rho_inf, decay per estimate), agent after agent"},
+        {"name": "TASK_P", "ctype": "double", "data": task_p + [0.0],
+         "doc": "task parameters (see the agents' files), task after task"},
+        {"name": "XHAT_OFFSET", "ctype": "int", "data": [xh_off[a] for a in agents] + [n_z],
+         "doc": "per agent: offset of x_hat^i in z"},
+        {"name": "TASK_AGENT", "ctype": "int", "data": [index[a] for a in tasks] + [0],
+         "doc": "agent index of each task"},
+        {"name": "STATE_AGENT", "ctype": "int", "data": [index[a] for a in agents for _ in range(n_of[a])] + [0],
+         "doc": "agent of each state component"},
+        {"name": "ESTIMATE_AGENT", "ctype": "int",
+         "data": [index[a] for a in agents for r in an.estimates[a] for _ in range(n_of[r])] + [0],
+         "doc": "estimating agent of each estimate component"},
+    ]
+    lane_symbols, lane_bodies, groups = {}, [], []
+    kinds_out = {"xhat_dot": "dz", "error": "obs", "terms": "frame", "funnel_error": "diag", "robustness": "diag",
+                 "funnel": "diag", "u": "u", "xdot": "dz"}
+    args_of = {"observer": ("rho", "xhat", "peers", "relays"),
+               "task": ("funnel", "x_own", "x_neighbors", "xhat_task", "p"),
+               "actuation": ("x_own", "terms_in", "w")}
+    results_of = {"observer": ("xhat_dot", "error"), "task": ("terms", "funnel_error", "robustness"),
+                  "actuation": ("u", "xdot")}
 
-    kernel_work = max([1] + [k.function.sz_w() for k in laws.kernels])
+    def lane_symbol(fn: ca.Function, what: str) -> str:
+        key = fn.serialize()
+        if key not in lane_symbols:
+            lane_symbols[key] = f"{cname}_lane{len(lane_symbols)}_{what}"
+            lane_bodies.append(lane_kernel(fn, lane_symbols[key]))
+        return lane_symbols[key]
+
+    for g in plan.groups:
+        m = len(g.slots)
+        names = [agents[k] for k in g.slots] if g.kind != "task" else [tasks[k] for k in g.slots]
+        gx = {"index": g.index, "kind": g.kind, "m": m, "rows": g.rows, "comps": g.comps,
+              "users": ", ".join(c_comment(a) for a in names),
+              "stage_symbol": lane_symbol(g.stage, g.kind),
+              "time_symbol": lane_symbol(g.time, g.kind + "_time") if g.time is not None else None,
+              "time_out": {"observer": "rho", "task": "funnel"}.get(g.kind),
+              "args": [g.rows[a] for a in args_of[g.kind]], "results": [g.rows[r] for r in results_of[g.kind]],
+              "gathers": [], "scatters": [], "p_table": None}
+        for name, rows in g.gathers.items():
+            if rows:
+                t = f"G{g.index}_{name.upper()}_FROM"
+                tables.append({"name": t, "ctype": "int", "data": list(rows) + [0],
+                               "doc": f"group {g.index}: frame row feeding each {name} row"})
+                gx["gathers"].append({"row": g.rows[name], "table": t, "n": len(rows)})
+        for name, rows in g.scatters.items():
+            if rows:
+                t = f"G{g.index}_{name.upper()}_TO"
+                tables.append({"name": t, "ctype": "int", "data": list(rows) + [0],
+                               "doc": f"group {g.index}: destination row of each {name} row"})
+                gx["scatters"].append({"row": g.rows[name], "table": t, "n": len(rows), "out": kinds_out[name]})
+        if g.params:
+            t = f"G{g.index}_P"
+            tables.append({"name": t, "ctype": "int", "data": list(g.params) + [0],
+                           "doc": f"group {g.index}: parameter-table index of each parameter row"})
+            gx["p_table"] = t
+        groups.append(gx)
+
     for k in laws.kernels:
         if k.function.sz_iw() != 0:
             raise RuntimeError(f"kernel {k.kind} needs integer work memory, which the templates do not provide")
-    max_gather = max(gathers)
     n_diag = 3 * len(tasks)
     n_obs = n_z - n_x
-    rhs_work = n_terms + 3 * max_gather + kernel_work
-    work = 6 * n_z + 2 * n_u + n_x + 2 * (n_diag + 1) + 2 * (n_obs + 1) + rhs_work
+    work = plan.frame_rows + 5 * n_z + 2 * n_u + 2 * (n_diag + 1) + 2 * (n_obs + 1) + 1 + n_x
     sizes = {"n_agents": len(agents), "n_z": n_z, "n_x": n_x, "n_u": n_u, "n_w": n_x, "n_tasks": len(tasks),
-             "n_obs": n_obs, "work": work, "n_terms": n_terms, "max_gather": max_gather, "kernel_work": kernel_work}
+             "n_obs": n_obs, "work": work, "n_terms": n_terms, "n_observer_p": len(observer_p),
+             "n_task_p": len(task_p), "frame_rows": plan.frame_rows}
+    lanes_h = f"{cname}_lanes.h"
+    files[lanes_h] = (f"{pre}\n/* Lane kernels of the simulation (stlgen.lanes): one per agent structure and phase. */\n"
+                      f"#ifndef {macro}_LANES_H\n#define {macro}_LANES_H\n\n"
+                      + "".join(lane_declaration(sym) + "\n" for sym in lane_symbols.values())
+                      + f"\n#endif /* {macro}_LANES_H */\n")
+    files[f"{cname}_lanes.c"] = (f"{pre}\n#include <math.h>\n#include \"{lanes_h}\"\n\n" + "\n".join(lane_bodies))
 
     dist = problem.disturbance
     dctx = {"kind": dist.kind, "bound": float(dist.bound), "hold": dist.hold, "frequency": float(dist.frequency),
-            "kernel": None}
-    kernel_headers = sorted({f"{kc.file_stem}.h" for kc in kcodes.values()})
+            "kernel": None, "work": 1}
+    kernel_headers = []
     if dist.kind == "expression":
         dk = _disturbance_kernel(problem)
         kc = KernelCode(dk, f"{cname}_disturbance_kernel", "kernel_disturbance", ("all",))
@@ -348,6 +353,7 @@ def generate(laws: SystemLaws, *, embedded: bool | None = None) -> GeneratedCode
         files["kernel_disturbance.c"] = env.get_template("kernel.c.j2").render(**ctx)
         kernel_headers.append("kernel_disturbance.h")
         dctx["kernel"] = kc.symbol
+        dctx["work"] = max(1, dk.function.sz_w())
     ddoc = {
         "none": "none.",
         "uniform": f"uniform in [-{dist.bound:g}, {dist.bound:g}] per component (SplitMix64 of seed, hold index, "
@@ -361,13 +367,8 @@ def generate(laws: SystemLaws, *, embedded: bool | None = None) -> GeneratedCode
         preamble=pre, problem_display=c_comment(problem.name), macro=macro, prefix=cname, sizes=sizes,
         disturbance_doc=ddoc)
     files[f"{cname}_sim.c"] = env.get_template("sim.c.j2").render(
-        preamble=pre, header=sim_h, kernel_headers=kernel_headers, prefix=cname, macro=macro, sizes=sizes,
-        tables=tables, disturbance=dctx,
-        observer_kernels=[kc_of(al.observer).symbol if al.observer else "0" for al in laws.agents],
-        task_kernels=[kc_of(laws.of(a).task).symbol for a in tasks],
-        input_kernels=[kc_of(al.input).symbol for al in laws.agents],
-        plant_kernels=[kc_of(al.plant).symbol for al in laws.agents],
-    )
+        preamble=pre, header=sim_h, lanes_header=lanes_h, kernel_headers=kernel_headers, prefix=cname, macro=macro,
+        sizes=sizes, tables=tables, disturbance=dctx, plan=plan, groups=groups)
 
     # per-agent embedded files
     prefixes: dict[str, str] = {}
@@ -406,7 +407,9 @@ def generate(laws: SystemLaws, *, embedded: bool | None = None) -> GeneratedCode
     files["manifest.json"] = json.dumps(manifest, indent=2, sort_keys=True) + "\n"
     return GeneratedCode(
         name=problem.name, cname=cname, files=files, manifest=manifest, content_hash=content_hash,
-        sim_sources=(f"{cname}_sim.c",) + kernel_sources, agent_sources=tuple(agent_sources) + kernel_sources,
+        sim_sources=(f"{cname}_sim.c", f"{cname}_lanes.c")
+        + (("kernel_disturbance.c",) if "kernel_disturbance.c" in files else ()),
+        agent_sources=tuple(agent_sources) + tuple(k for k in kernel_sources if k != "kernel_disturbance.c"),
         sim_header=sim_h, agent_prefixes=prefixes, layout=layout)
 
 

@@ -37,6 +37,11 @@ class Kernel:
     key: str             # structure key (hash)
     function: ca.Function
     n_params: int
+    #: observer and task kernels: the part that depends on t alone, (t, p) -> time values (observer: rho_r^i(t)
+    #: per estimated agent; task: Gamma_psi(t), the smooth min of gamma_j(t) - rho^t_j(t)), and the rest,
+    #: (time values, the other inputs but t) -> the outputs but Gamma_psi. ``function`` is their composition.
+    time_function: ca.Function | None = None
+    stage_function: ca.Function | None = None
 
 
 @dataclass(frozen=True, eq=False)
@@ -162,15 +167,19 @@ def build_observer(layout, gain: str, funnels: tuple = ()) -> Kernel:
     peers = ca.SX.sym("peer_estimates", n_peer)
     relays = ca.SX.sym("relayed_states", n_relay)
     par = ca.SX.sym("p", 3 * len(layout))
-    dots, errs = [], []
-    oh = op = oq = 0
-    for k, (_r, n, np_, nq) in enumerate(layout):
+    rhos = []
+    for k in range(len(layout)):
         rho0, rho_inf, decay = par[3 * k], par[3 * k + 1], par[3 * k + 2]
         custom = funnels[k] if funnels else None
         if custom is not None:
-            rho = custom(t)                                            # a user-given rho_r^i(t)
+            rhos.append(custom(t))                                     # a user-given rho_r^i(t)
         else:
-            rho = (rho0 - rho_inf) * ca.exp(-decay * t) + rho_inf      # rho_r^i(t)
+            rhos.append((rho0 - rho_inf) * ca.exp(-decay * t) + rho_inf)  # rho_r^i(t)
+    rho_of_t = ca.SX.sym("rho", len(layout))
+    dots, errs = [], []
+    oh = op = oq = 0
+    for k, (_r, n, np_, nq) in enumerate(layout):
+        rho = rho_of_t[k]
         own = xhat[oh:oh + n]
         xi = ca.SX.zeros(n)                                            # xi_r^i, per coordinate
         for l in range(np_):
@@ -185,13 +194,19 @@ def build_observer(layout, gain: str, funnels: tuple = ()) -> Kernel:
         oh += n
         op += n * np_
         oq += n * nq
-    f = ca.Function(
-        "observer", [t, xhat, peers, relays, par],
+    time_f = ca.Function("observer_time", [t, par], [ca.vertcat(*rhos) if rhos else ca.SX(0, 1)], ["t", "p"],
+                         ["rho"], {"cse": True})
+    stage_f = ca.Function(
+        "observer_stage", [rho_of_t, xhat, peers, relays],
         [ca.vertcat(*dots) if dots else ca.SX(0, 1), ca.vertcat(*errs) if errs else ca.SX(0, 1)],
+        ["rho", "xhat", "peer_estimates", "relayed_states"], ["xhat_dot", "observer_error"], {"cse": True})
+    f = ca.Function(
+        "observer", [t, xhat, peers, relays, par], stage_f(time_f(t, par), xhat, peers, relays),
         ["t", "xhat", "peer_estimates", "relayed_states", "p"], ["xhat_dot", "observer_error"],
         {"cse": True})
     shape = tuple((n, p, q) for _r, n, p, q in layout)
-    return Kernel("observer", _key("observer", shape, gain, tuple(_serial(c) for c in funnels)), f, 3 * len(layout))
+    return Kernel("observer", _key("observer", shape, gain, tuple(_serial(c) for c in funnels)), f, 3 * len(layout),
+                  time_f, stage_f)
 
 
 # ----------------------------------------------------------------------------------------------------------
@@ -304,18 +319,24 @@ def build_task(design: Design, i: str) -> Kernel:
                 rt = d
         tightened.append(gamma - rt)                                 # Gamma_j = gamma_j - rho^t_j
     robustness = smooth_min_sx(ca.vertcat(*rhos), eta)              # rho_hat^psi (smooth conjunction)
-    funnel = smooth_min_sx(ca.vertcat(*tightened), eta)             # Gamma_psi
+    time_f = ca.Function("task_time", [t, par], [smooth_min_sx(ca.vertcat(*tightened), eta)],  # Gamma_psi(t)
+                         ["t", "p"], ["tightened_funnel"], {"cse": True})
+    funnel = ca.SX.sym("tightened_funnel")
     e = (robustness - rho_max) / funnel                              # e^psi
     eps = ca.log(-(e + 1.0) / e)                                     # eps^psi = T(e)
     jac = -1.0 / (e * (e + 1.0))                                     # J^psi
     scale = jac * eps / funnel
     terms = [ca.gradient(robustness, states[a]) * scale for a in comm]
+    stage_f = ca.Function(
+        "task_stage", [funnel, x_own, x_nb, x_est, par], [ca.vertcat(*terms), e, robustness],
+        ["tightened_funnel", "x_own", "x_neighbors", "xhat_task", "p"], ["terms", "funnel_error", "robustness"],
+        {"cse": True})
+    gamma = time_f(t, par)
     f = ca.Function(
-        "task_terms", [t, x_own, x_nb, x_est, par],
-        [ca.vertcat(*terms), e, robustness, funnel],
+        "task_terms", [t, x_own, x_nb, x_est, par], [*stage_f(gamma, x_own, x_nb, x_est, par), gamma],
         ["t", "x_own", "x_neighbors", "xhat_task", "p"], ["terms", "funnel_error", "robustness", "tightened_funnel"],
         {"cse": True})
-    return Kernel("task", _key("task", sig), f, n_par)
+    return Kernel("task", _key("task", sig), f, n_par, time_f, stage_f)
 
 
 # ----------------------------------------------------------------------------------------------------------
@@ -348,6 +369,18 @@ def build_plant(agent) -> Kernel:
     xdot = agent.drift(x) + ca.mtimes(agent.input_matrix(x), u) + w
     f = ca.Function("plant", [x, u, w], [xdot], ["x", "u", "w"], ["xdot"], {"cse": True})
     return Kernel("plant", _key("plant", _model_key(agent)), f, 0)
+
+
+def actuation(input_kernel: Kernel, plant_kernel: Kernel) -> ca.Function:
+    """Input and plant of one agent as one function, (x_i, terms received, w_i) -> (u_i, x_i'), so that g(x_i),
+    which both use, is evaluated once (eqs. (agent's input) and (agent's dynamic))."""
+    fi, fp = input_kernel.function, plant_kernel.function
+    x = ca.SX.sym("x_own", fi.nnz_in(0))
+    terms = ca.SX.sym("terms_in", fi.nnz_in(1))
+    w = ca.SX.sym("w", fp.nnz_in(2))
+    u = fi(x, terms)
+    return ca.Function("actuation", [x, terms, w], [u, fp(x, u, w)], ["x_own", "terms_in", "w"], ["u", "xdot"],
+                       {"cse": True})
 
 
 def build_laws(design: Design) -> SystemLaws:

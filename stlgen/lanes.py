@@ -1,0 +1,103 @@
+"""Structure-of-arrays ("lane") C kernels written from a CasADi SX function's instruction list.
+
+A lane kernel evaluates one CasADi function for ``lanes`` independent argument sets at once: every input and
+output is a buffer of ``nnz`` rows of ``lanes`` doubles (component-major, lane-minor), and the body is one
+straight-line loop over the lanes. The lanes are the agents of one structure, times the runs of a batch
+(Section 4's laws are the same for every agent of a structure; only the numbers differ, and they come in as
+the parameter input). In the fast profile the loop carries ``#pragma omp simd`` and gcc maps exp, log, sin, ...
+to glibc's vector libm; in the strict profile it is a plain scalar loop performing exactly the IEEE operations
+of CasADi's own generated C, in the same order, so its results are bit-for-bit those of the CasADi kernel.
+"""
+from __future__ import annotations
+
+import casadi as ca
+
+from .errors import SpecError
+
+_UNARY = {
+    ca.OP_NEG: "(-{0})", ca.OP_EXP: "exp({0})", ca.OP_LOG: "log({0})", ca.OP_SQRT: "sqrt({0})",
+    ca.OP_SQ: "({0}*{0})", ca.OP_TWICE: "(2.*{0})", ca.OP_SIN: "sin({0})", ca.OP_COS: "cos({0})",
+    ca.OP_TAN: "tan({0})", ca.OP_ASIN: "asin({0})", ca.OP_ACOS: "acos({0})", ca.OP_ATAN: "atan({0})",
+    ca.OP_NOT: "(!{0})", ca.OP_FLOOR: "floor({0})", ca.OP_CEIL: "ceil({0})", ca.OP_FABS: "fabs({0})",
+    ca.OP_SIGN: "({0}<0 ? -1. : ({0}>0 ? 1. : {0}))", ca.OP_ERF: "erf({0})", ca.OP_INV: "(1./{0})",
+    ca.OP_SINH: "sinh({0})", ca.OP_COSH: "cosh({0})", ca.OP_TANH: "tanh({0})", ca.OP_ASINH: "asinh({0})",
+    ca.OP_ACOSH: "acosh({0})", ca.OP_ATANH: "atanh({0})", ca.OP_LOG1P: "log1p({0})", ca.OP_EXPM1: "expm1({0})",
+    ca.OP_ASSIGN: "{0}",
+}
+_BINARY = {
+    ca.OP_ADD: "({0}+{1})", ca.OP_SUB: "({0}-{1})", ca.OP_MUL: "({0}*{1})", ca.OP_DIV: "({0}/{1})",
+    ca.OP_POW: "pow({0},{1})", ca.OP_CONSTPOW: "pow({0},{1})", ca.OP_LT: "({0}<{1})", ca.OP_LE: "({0}<={1})",
+    ca.OP_EQ: "({0}=={1})", ca.OP_NE: "({0}!={1})", ca.OP_AND: "({0}&&{1})", ca.OP_OR: "({0}||{1})",
+    ca.OP_FMOD: "fmod({0},{1})", ca.OP_COPYSIGN: "copysign({0},{1})", ca.OP_IF_ELSE_ZERO: "({0}?{1}:0)",
+    ca.OP_FMIN: "fmin({0},{1})", ca.OP_FMAX: "fmax({0},{1})", ca.OP_ATAN2: "atan2({0},{1})",
+    ca.OP_HYPOT: "hypot({0},{1})",
+}
+
+
+def _literal(value: float) -> str:
+    text = repr(float(value))
+    if text in ("nan", "inf", "-inf"):
+        raise SpecError(f"non-finite constant {text} cannot be written to C")
+    return text if ("e" in text or "." in text) else text + ".0"
+
+
+def lane_declaration(symbol: str) -> str:
+    return f"void {symbol}(long lanes, const double *const *arg, double *const *res);"
+
+
+def lane_kernel(f: ca.Function, symbol: str) -> str:
+    """C source of ``void symbol(long lanes, const double *const *arg, double *const *res)`` evaluating
+    the SX function ``f`` lane by lane (arg[k][c * lanes + i] is nonzero c of input k in lane i)."""
+    if not f.is_a("SXFunction"):
+        raise SpecError(f"lane kernel {symbol}: {f.name()} is not an SX function")
+    n_in, n_out = f.n_in(), f.n_out()
+    body: list[str] = []
+    used_in, used_out = set(), set()
+    temps: set[int] = set()
+    for k in range(f.n_instructions()):
+        op = f.instruction_id(k)
+        ins = f.instruction_input(k)
+        outs = f.instruction_output(k)
+        if op == ca.OP_INPUT:
+            used_in.add(ins[0])
+            body.append(f"w{outs[0]} = a{ins[0]}[{ins[1]} * lanes + i];")
+            temps.add(outs[0])
+        elif op == ca.OP_OUTPUT:
+            used_out.add(outs[0])
+            body.append(f"r{outs[0]}[{outs[1]} * lanes + i] = w{ins[0]};")
+        elif op == ca.OP_CONST:
+            body.append(f"w{outs[0]} = {_literal(f.instruction_constant(k))};")
+            temps.add(outs[0])
+        elif op in _UNARY:
+            body.append(f"w{outs[0]} = " + _UNARY[op].format(f"w{ins[0]}") + ";")
+            temps.add(outs[0])
+        elif op in _BINARY:
+            body.append(f"w{outs[0]} = " + _BINARY[op].format(f"w{ins[0]}", f"w{ins[1]}") + ";")
+            temps.add(outs[0])
+        else:
+            raise SpecError(f"lane kernel {symbol}: CasADi operation {op} has no C form here")
+    sig = ", ".join(f"{f.name_in(k)}[{f.nnz_in(k)}]" for k in range(n_in)) + " -> " + ", ".join(
+        f"{f.name_out(k)}[{f.nnz_out(k)}]" for k in range(n_out))
+    lines = [f"/* {symbol}: {sig} */",
+             f"void {symbol}(long lanes, const double *const *arg, double *const *res)", "{"]
+    for k in range(n_in):
+        if k in used_in:
+            lines.append(f"    const double *restrict a{k} = arg[{k}];")
+    for k in range(n_out):
+        lines.append(f"    double *restrict r{k} = res[{k}];")
+    lines.append("    long i;")
+    if not used_in:
+        lines.append("    (void)arg;")
+    for k in range(n_out):
+        if k not in used_out:
+            lines.append(f"    (void)r{k};")
+    lines += ["#ifdef STLGEN_SIMD", "#pragma omp simd", "#endif", "    for (i = 0; i < lanes; ++i) {"]
+    if temps:
+        names = [f"w{j}" for j in sorted(temps)]
+        for j in range(0, len(names), 16):
+            lines.append("        double " + ", ".join(names[j:j + 16]) + ";")
+    lines += ["        " + s for s in body]
+    if not body:
+        lines.append("        (void)i;")
+    lines += ["    }", "}", ""]
+    return "\n".join(lines)

@@ -1,0 +1,157 @@
+"""The generated simulation's data plan: which agents are evaluated together, and where every number lives.
+
+The simulation evaluates the closed loop of Section 4 (eqs. (observer dynamics), (agent's input), (agent's
+dynamic)) in three phases per Runge-Kutta stage: observers, task terms, actuation (input and plant together).
+In each phase the agents that share a kernel form one *lane group*, evaluated by one lane kernel
+(:mod:`stlgen.lanes`) over ``slots x runs`` lanes. Everything is stored in rows of ``runs`` doubles (one per run
+of a batch); a lane group's input of ``c`` components is ``c x slots`` consecutive rows, so its lanes are
+contiguous. The *frame* holds the stage's state z, the disturbance w, the task terms and every group's
+buffers; gather tables say which frame row feeds which input row, scatter tables where each output row goes.
+
+Time functions (rho_r^i(t) of the observers, Gamma_psi(t) of the tasks) are one more lane kernel per group,
+evaluated once per distinct stage time into the group's time rows, which its stage kernel reads.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import casadi as ca
+
+from .laws import SystemLaws, actuation, task_roles
+
+
+@dataclass(frozen=True)
+class Group:
+    """One lane group: ``kind`` "observer" | "task" | "actuation", the agents (or tasks) in slot order, the
+    stage and time functions, and the first frame row of each buffer."""
+
+    kind: str
+    index: int
+    slots: tuple[int, ...]          # agent indices (observer, actuation) or task indices (task)
+    stage: ca.Function
+    time: ca.Function | None
+    rows: dict                      # buffer name -> first frame row
+    comps: dict                     # buffer name -> components
+    gathers: dict                   # input buffer name -> frame rows feeding it (component-major, slot-minor)
+    scatters: dict                  # output buffer name -> destination rows (component-major, slot-minor)
+    params: tuple[int, ...] = ()    # index in the run's parameter table of each parameter row
+
+
+@dataclass(frozen=True)
+class Plan:
+    groups: tuple[Group, ...]
+    frame_rows: int
+    z_row: int
+    w_row: int
+    terms_row: int
+    n_terms: int
+
+
+def _slot_major(per_slot: list[list[int]]) -> tuple[int, ...]:
+    """Rows component-major, slot-minor from one list of rows per slot (all of one length)."""
+    if not per_slot:
+        return ()
+    n = len(per_slot[0])
+    return tuple(per_slot[s][c] for c in range(n) for s in range(len(per_slot)))
+
+
+def make_plan(laws: SystemLaws, layout, terms_in_start: dict, observer_p_start: dict, task_p_start: dict) -> Plan:
+    design = laws.design
+    problem, an = design.problem, design.analysis
+    agents = layout.agents
+    index = {a: k for k, a in enumerate(agents)}
+    n_of = {a.id: a.n for a in problem.agents}
+    z_row, w_row = 0, layout.n_z
+    terms_row = w_row + layout.n_w
+    n_terms = sum(n_of[a] * len(an.term_sources[a]) for a in agents)
+    next_row = terms_row + n_terms
+    groups: list[Group] = []
+
+    def allocate(comps: dict, m: int) -> dict:
+        nonlocal next_row
+        rows = {}
+        for name, c in comps.items():
+            rows[name] = next_row
+            next_row += c * m
+        return rows
+
+    def grouped(items, key):
+        order: dict = {}
+        for it in items:
+            order.setdefault(key(it), []).append(it)
+        return list(order.values())
+
+    # 1. observers, one group per observer kernel
+    with_obs = [al for al in laws.agents if al.observer is not None]
+    for members in grouped(with_obs, lambda al: al.observer.key):
+        k = members[0].observer
+        m = len(members)
+        f, tf = k.stage_function, k.time_function
+        comps = {"t": 1, "p": tf.nnz_in(1), "rho": f.nnz_in(0), "xhat": f.nnz_in(1), "peers": f.nnz_in(2),
+                 "relays": f.nnz_in(3), "xhat_dot": f.nnz_out(0), "error": f.nnz_out(1)}
+        rows = allocate(comps, m)
+        xhat, peers, relays, dot, err = [], [], [], [], []
+        for al in members:
+            a = al.agent
+            own = [layout.xhat_offset[a] + c for c in range(f.nnz_in(1))]
+            xhat.append(own)
+            pe, re = [], []
+            for r in an.estimates[a]:
+                inp = an.estimator_inputs[(a, r)]
+                for peer in inp.peers:
+                    pe += [layout.estimates[(peer, r)] + c for c in range(n_of[r])]
+                for _relay in inp.relays:
+                    re += [layout.x_offset[r] + c for c in range(n_of[r])]
+            peers.append(pe)
+            relays.append(re)
+            dot.append(own)
+            err.append([o - layout.n_x for o in own])
+        params = _slot_major([[observer_p_start[al.agent] + c for c in range(comps["p"])] for al in members])
+        groups.append(Group("observer", len(groups), tuple(index[al.agent] for al in members), f, tf, rows, comps,
+                            {"xhat": _slot_major(xhat), "peers": _slot_major(peers), "relays": _slot_major(relays)},
+                            {"xhat_dot": _slot_major(dot), "error": _slot_major(err)}, params))
+
+    # 2. task terms, one group per task kernel
+    tasks = [(j, a) for j, a in enumerate(layout.tasks)]
+    for members in grouped(tasks, lambda ja: laws.of(ja[1]).task.key):
+        k = laws.of(members[0][1]).task
+        m = len(members)
+        f, tf = k.stage_function, k.time_function
+        comps = {"t": 1, "p": tf.nnz_in(1), "funnel": 1, "x_own": f.nnz_in(1), "x_neighbors": f.nnz_in(2),
+                 "xhat_task": f.nnz_in(3), "terms": f.nnz_out(0), "funnel_error": 1, "robustness": 1}
+        rows = allocate(comps, m)
+        own, nb, est, dest = [], [], [], []
+        for _j, a in members:
+            comm, est_agents = task_roles(design, a)
+            own.append([layout.x_offset[a] + c for c in range(n_of[a])])
+            nb.append([layout.x_offset[b] + c for b in comm[1:] for c in range(n_of[b])])
+            est.append([layout.estimates[(a, r)] + c for r in est_agents for c in range(n_of[r])])
+            dest.append([terms_row + terms_in_start[b] + an.term_sources[b].index(a) * n_of[b] + c
+                         for b in comm for c in range(n_of[b])])
+        params = _slot_major([[task_p_start[a] + c for c in range(comps["p"])] for _j, a in members])
+        scat = {"terms": _slot_major(dest), "funnel_error": tuple(3 * j for j, _a in members),
+                "robustness": tuple(3 * j + 1 for j, _a in members), "funnel": tuple(3 * j + 2 for j, _a in members)}
+        groups.append(Group("task", len(groups), tuple(j for j, _a in members), f, tf, rows, comps,
+                            {"x_own": _slot_major(own), "x_neighbors": _slot_major(nb), "xhat_task": _slot_major(est)},
+                            scat, params))
+
+    # 3. actuation (input and plant), one group per pair of kernels
+    for members in grouped(laws.agents, lambda al: (al.input.key, al.plant.key)):
+        f = actuation(members[0].input, members[0].plant)
+        m = len(members)
+        comps = {"x_own": f.nnz_in(0), "terms_in": f.nnz_in(1), "w": f.nnz_in(2), "u": f.nnz_out(0),
+                 "xdot": f.nnz_out(1)}
+        rows = allocate(comps, m)
+        x, tin, w, u, xdot = [], [], [], [], []
+        for al in members:
+            a = al.agent
+            xs = [layout.x_offset[a] + c for c in range(n_of[a])]
+            x.append(xs)
+            tin.append([terms_row + terms_in_start[a] + c for c in range(comps["terms_in"])])
+            w.append([w_row + o for o in xs])
+            u.append([layout.u_offset[a] + c for c in range(comps["u"])])
+            xdot.append(xs)
+        groups.append(Group("actuation", len(groups), tuple(index[al.agent] for al in members), f, None, rows, comps,
+                            {"x_own": _slot_major(x), "terms_in": _slot_major(tin), "w": _slot_major(w)},
+                            {"u": _slot_major(u), "xdot": _slot_major(xdot)}))
+    return Plan(tuple(groups), next_row, z_row, w_row, terms_row, n_terms)
