@@ -1,19 +1,27 @@
-"""Case study (Section 5), 25,000 RK4 steps of dt = 1e-4, measured side by side in one run:
+"""Case study (Section 5), classic RK4 at dt = 1e-4, per step, side by side in one process run, for each observer
+scope (``all``: the paper's ten estimators; ``task``: the default) and observer gain:
 
-  (a) the compiled loop (strict and fast profiles), (b) the independent reference backend (sympy + numpy),
-  (c) the same closed loop as one CasADi function integrated by CasADi's own mapaccum RK4 (interpreted),
+  (a) the compiled simulation, strict and fast profiles;
+  (b) the peer a user writes by hand: the same closed loop as one CasADi function per RK4 step, CasADi codegen, a
+      plain C loop, gcc -O3 (and the fast profile's flags, the fair peer of the fast profile);
+  (c) CasADi's interpreted ``mapaccum`` RK4 of the same closed loop;
+  (d) the sympy/numpy reference backend (default scope only, fewer steps).
 
-plus the ratios. Prints a table and writes benchmarks/results/case_study.json.
+Every implementation is run ``--repeat`` times, round-robin (the machine is shared), and min and median are
+reported; the ratios use the minima. Writes ``case_study.json`` into OUT_DIR.
 
-    python benchmarks/case_study.py [--repeat 5] [--reference-steps 25000]
+    python benchmarks/case_study.py OUT_DIR [--repeat 7] [--scopes all task] [--gains printed derivative]
 """
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import os
 import platform
+import statistics
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -22,13 +30,19 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from casadi_peer import build_peer  # noqa: E402
 
 from stlgen.closed_loop import casadi_rk4, initial_state  # noqa: E402
+from stlgen.codegen import FAST_FLAGS  # noqa: E402
 from stlgen.disturbance import DisturbanceSource  # noqa: E402
 from stlgen.pipeline import compile_problem  # noqa: E402
 from stlgen.reference import ReferenceLaws, run_reference  # noqa: E402
 from stlgen.simulate import run_compiled  # noqa: E402
 from stlgen.spec import load_spec  # noqa: E402
+
+PEER_FLAGS = {"strict": ["-O3"], "fast": [f for f in FAST_FLAGS if f not in ("-std=c99", "-g0")]}
 
 
 def machine() -> dict:
@@ -44,72 +58,104 @@ def machine() -> dict:
             "numpy": np.__version__, "load_average": os.getloadavg()}
 
 
-def main() -> None:
-    ap = argparse.ArgumentParser()
-    ap.add_argument("--repeat", type=int, default=5, help="compiled runs per profile (best is reported)")
-    ap.add_argument("--reference-steps", type=int, default=25000)
-    ap.add_argument("--casadi-steps", type=int, default=25000)
-    ap.add_argument("--out", default=str(ROOT / "benchmarks" / "results" / "case_study.json"))
-    args = ap.parse_args()
+def variant(problem, scope: str, gain: str):
+    opts = problem.design
+    return dataclasses.replace(problem, design=dataclasses.replace(
+        opts, observer_scope=scope, observer=dataclasses.replace(opts.observer, gain=gain)))
 
-    problem = load_spec(ROOT / "examples" / "zaccherini2025.yaml")
-    dt, steps = 1e-4, 25000
-    rows = {}
-    compiled = {}
-    for profile in ("strict", "fast"):
-        comp = compile_problem(problem, profile=profile)
-        compiled[profile] = comp
-        best = min(run_compiled(comp.design, comp.built, dt=dt, t_end=steps * dt).wall_time_s for _ in range(args.repeat))
-        rows[f"compiled ({profile})"] = best / steps
-    d = compiled["strict"].design
 
-    # (b) reference, same problem and design
-    ref_laws = ReferenceLaws(d)
-    n_ref = args.reference_steps
-    res = run_reference(d, dt=dt, t_end=n_ref * dt, progress=False, laws=ref_laws)
-    rows["reference (sympy + numpy)"] = res.wall_time_s / max(res.steps_done, 1)
+def stats(seconds: list[float], steps: int) -> dict:
+    per = [s / steps for s in seconds]
+    return {"min_us": 1e6 * min(per), "median_us": 1e6 * statistics.median(per), "repeats": len(per)}
 
-    # (c) CasADi mapaccum RK4 over the same closed loop and the same disturbance sequence
-    n_ca = args.casadi_steps
-    start = time.perf_counter()
-    f = casadi_rk4(compiled["strict"].laws, dt, n_ca)
-    build_ca = time.perf_counter() - start
-    src = DisturbanceSource(problem.disturbance, problem.agents)
-    w = np.stack([src(k * dt, k, dt) for k in range(n_ca)], axis=1)
-    tt = (np.arange(n_ca) * dt).reshape(1, -1)
+
+def one_variant(problem, scope, gain, args, workdir: Path) -> dict:
+    dt, steps = 1e-4, args.steps
+    q = variant(problem, scope, gain)
+    comp = {p: compile_problem(q, profile=p) for p in ("strict", "fast")}
+    d, laws = comp["strict"].design, comp["strict"].laws
+    src = DisturbanceSource(q.disturbance, q.agents)
+    w = np.stack([src(k * dt, k, dt) for k in range(steps)])
     z0 = initial_state(d)
-    start = time.perf_counter()
-    zs = np.array(f(z0, tt, w))
-    rows["CasADi mapaccum RK4 (interpreted)"] = (time.perf_counter() - start) / n_ca
-
-    # the peer integrates the same closed loop: compare its states with the compiled run's samples
-    c = run_compiled(d, compiled["strict"].built, dt=dt, t_end=n_ca * dt, save_every=1)
-    lay = compiled["strict"].code.layout
-    z_c = np.concatenate([c.x[a] for a in lay.agents] + [c.xhat[k] for k in sorted(c.xhat, key=lambda k: lay.estimates[k])], axis=1)
-    peer_diff = float(np.max(np.abs(zs[:, -1] - z_c[-1])))
-
-    base = rows["compiled (strict)"]
-    fast = rows["compiled (fast)"]
+    t0 = time.perf_counter()
+    peers = {p: build_peer(laws, dt, PEER_FLAGS[p], workdir / f"{scope}-{gain}-{p}") for p in ("strict", "fast")}
+    peer_build = time.perf_counter() - t0
+    runs = {"stlgen strict": [], "stlgen fast": [], "CasADi codegen loop (-O3)": [],
+            "CasADi codegen loop (fast flags)": []}
+    finals = {}
+    for _ in range(args.repeat):
+        for p in ("strict", "fast"):
+            r = run_compiled(d, comp[p].built, dt=dt, t_end=steps * dt, save_every=steps)
+            runs[f"stlgen {p}"].append(r.wall_time_s)
+            finals[f"stlgen {p}"] = np.concatenate([r.x[a][-1] for a in comp[p].code.layout.agents])
+        for p, name in (("strict", "CasADi codegen loop (-O3)"), ("fast", "CasADi codegen loop (fast flags)")):
+            sec, zf = peers[p](z0, w)
+            runs[name].append(sec)
+            finals[name] = zf[:comp["strict"].code.layout.n_x]
+    rows = {k: stats(v, steps) for k, v in runs.items()}
+    # CasADi mapaccum (interpreted), fewer repeats: it is slow
+    f = casadi_rk4(laws, dt, args.casadi_steps)
+    tt = (np.arange(args.casadi_steps) * dt).reshape(1, -1)
+    ww = w[:args.casadi_steps].T
+    secs = []
+    for _ in range(max(1, args.repeat // 3)):
+        t0 = time.perf_counter()
+        f(z0, tt, ww)
+        secs.append(time.perf_counter() - t0)
+    rows["CasADi mapaccum RK4 (interpreted)"] = stats(secs, args.casadi_steps)
+    if scope == "task" and args.reference_steps > 0:
+        ref = ReferenceLaws(d)
+        r = run_reference(d, dt=dt, t_end=args.reference_steps * dt, progress=False, laws=ref)
+        rows["reference (sympy + numpy)"] = stats([r.wall_time_s], max(r.steps_done, 1))
+    base = {p: rows[f"stlgen {p}"]["min_us"] for p in ("strict", "fast")}
     ratios = {
-        "reference / compiled strict": rows["reference (sympy + numpy)"] / base,
-        "reference / compiled fast": rows["reference (sympy + numpy)"] / fast,
-        "casadi mapaccum / compiled strict": rows["CasADi mapaccum RK4 (interpreted)"] / base,
-        "casadi mapaccum / compiled fast": rows["CasADi mapaccum RK4 (interpreted)"] / fast,
+        "CasADi codegen loop (-O3) / stlgen strict": rows["CasADi codegen loop (-O3)"]["min_us"] / base["strict"],
+        "CasADi codegen loop (fast flags) / stlgen fast":
+            rows["CasADi codegen loop (fast flags)"]["min_us"] / base["fast"],
+        "mapaccum / stlgen strict": rows["CasADi mapaccum RK4 (interpreted)"]["min_us"] / base["strict"],
+        "mapaccum / stlgen fast": rows["CasADi mapaccum RK4 (interpreted)"]["min_us"] / base["fast"],
     }
-    print(f"case study: {len(problem.agents)} agents, {lay.n_z} states, dt = {dt:g}")
-    print(f"{'backend':40s} {'us/step':>10s} {'25,000 steps (s)':>18s}")
-    for k, v in rows.items():
-        print(f"{k:40s} {v * 1e6:10.2f} {v * 25000:18.3f}")
-    for k, v in ratios.items():
-        print(f"{k:40s} {v:10.1f} x")
-    print(f"CasADi peer vs compiled, final state max |diff| = {peer_diff:.3g}; peer build {build_ca:.2f} s")
-    out = Path(args.out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(json.dumps({"machine": machine(), "dt": dt, "steps": steps, "seconds_per_step": rows,
-                               "ratios": ratios, "reference_steps": n_ref, "casadi_steps": n_ca,
-                               "casadi_peer_final_state_diff": peer_diff, "casadi_peer_build_s": build_ca},
+    if "reference (sympy + numpy)" in rows:
+        ratios["reference / stlgen strict"] = rows["reference (sympy + numpy)"]["min_us"] / base["strict"]
+        ratios["reference / stlgen fast"] = rows["reference (sympy + numpy)"]["min_us"] / base["fast"]
+    ref_final = finals["stlgen strict"]
+    agreement = {k: float(np.max(np.abs(v - ref_final))) for k, v in finals.items()}
+    return {"scope": scope, "gain": gain, "states": comp["strict"].code.layout.n_z, "steps": steps,
+            "us_per_step": rows, "ratios": ratios, "final_x_max_abs_diff_vs_strict": agreement,
+            "peer_build_s": peer_build}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("out_dir", type=Path, help="folder for case_study.json (not a tracked folder)")
+    ap.add_argument("--repeat", type=int, default=7, help="runs of each compiled loop (min and median reported)")
+    ap.add_argument("--steps", type=int, default=25000, help="RK4 steps of the compiled loops")
+    ap.add_argument("--casadi-steps", type=int, default=5000, help="RK4 steps of the mapaccum peer")
+    ap.add_argument("--reference-steps", type=int, default=1000, help="RK4 steps of the reference (0: skip)")
+    ap.add_argument("--scopes", nargs="+", default=["all", "task"], choices=["all", "task"])
+    ap.add_argument("--gains", nargs="+", default=["printed", "derivative"], choices=["printed", "derivative"])
+    args = ap.parse_args()
+    problem = load_spec(ROOT / "examples" / "zaccherini2025.yaml")
+    results = []
+    load_before = os.getloadavg()
+    with tempfile.TemporaryDirectory(prefix="stlgen-peer-") as tmp:
+        for scope in args.scopes:
+            for gain in args.gains:
+                res = one_variant(problem, scope, gain, args, Path(tmp))
+                results.append(res)
+                print(f"\nobserver_scope {scope}, gain {gain}: {res['states']} states, RK4 dt = 1e-4")
+                print(f"  {'implementation':40s} {'min us/step':>12s} {'median':>9s}")
+                for k, v in res["us_per_step"].items():
+                    print(f"  {k:40s} {v['min_us']:12.3f} {v['median_us']:9.3f}")
+                for k, v in res["ratios"].items():
+                    print(f"  {k:48s} {v:8.2f} x")
+                print("  final x, max |diff| vs stlgen strict: "
+                      + ", ".join(f"{k} {v:.2g}" for k, v in res["final_x_max_abs_diff_vs_strict"].items()))
+    args.out_dir.mkdir(parents=True, exist_ok=True)
+    out = args.out_dir / "case_study.json"
+    out.write_text(json.dumps({"machine": machine(), "load_average_before": load_before, "results": results},
                               indent=2) + "\n")
-    print(f"wrote {out}")
+    print(f"\nwrote {out}")
 
 
 if __name__ == "__main__":

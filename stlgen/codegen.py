@@ -45,7 +45,7 @@ C_KEYWORDS = frozenset(
 #: compile flags of the strict IEEE profile (default; bit-reproducible, used by the parity tests)
 STRICT_FLAGS = ("-std=c99", "-O2", "-g0", "-fno-fast-math", "-fno-math-errno")
 #: opt-in fast profile (results differ at the 1e-14 level)
-FAST_FLAGS = ("-std=c99", "-O3", "-g0", "-march=native", "-ffast-math", "-fno-builtin-cos")
+FAST_FLAGS = ("-std=c99", "-O3", "-g0", "-march=native", "-ffast-math", "-fno-builtin-cos", "-fopenmp-simd", "-DSTLGEN_SIMD")
 #: what the golden files and the test suite compile with
 WARNING_FLAGS = ("-std=c99", "-Wall", "-Wextra", "-Werror", "-pedantic")
 
@@ -279,10 +279,10 @@ def generate(laws: SystemLaws, *, embedded: bool | None = None) -> GeneratedCode
     lane_symbols, lane_bodies, groups = {}, [], []
     kinds_out = {"xhat_dot": "dz", "error": "obs", "terms": "frame", "funnel_error": "diag", "robustness": "diag",
                  "funnel": "diag", "u": "u", "xdot": "dz"}
-    args_of = {"observer": ("rho", "xhat", "peers", "relays"),
+    args_of = {"observer": ("xi", "rho"), "observer_time": (),
                "task": ("funnel", "x_own", "x_neighbors", "xhat_task", "p"),
                "actuation": ("x_own", "terms_in", "w")}
-    results_of = {"observer": ("xhat_dot", "error"), "task": ("terms", "funnel_error", "robustness"),
+    results_of = {"observer": ("xhat_dot", "error"), "observer_time": (), "task": ("terms", "funnel_error", "robustness"),
                   "actuation": ("u", "xdot")}
 
     def lane_symbol(fn: ca.Function, what: str) -> str:
@@ -294,12 +294,13 @@ def generate(laws: SystemLaws, *, embedded: bool | None = None) -> GeneratedCode
 
     for g in plan.groups:
         m = len(g.slots)
-        names = [agents[k] for k in g.slots] if g.kind != "task" else [tasks[k] for k in g.slots]
+        names = ([] if g.kind == "observer" else [tasks[k] for k in g.slots] if g.kind == "task"
+                 else [agents[k] for k in g.slots])
         gx = {"index": g.index, "kind": g.kind, "m": m, "rows": g.rows, "comps": g.comps,
               "users": ", ".join(c_comment(a) for a in names),
-              "stage_symbol": lane_symbol(g.stage, g.kind),
+              "stage_symbol": lane_symbol(g.stage, g.kind) if g.stage is not None else None,
               "time_symbol": lane_symbol(g.time, g.kind + "_time") if g.time is not None else None,
-              "time_out": {"observer": "rho", "task": "funnel"}.get(g.kind),
+              "time_out": {"observer_time": "rho", "task": "funnel"}.get(g.kind),
               "args": [g.rows[a] for a in args_of[g.kind]], "results": [g.rows[r] for r in results_of[g.kind]],
               "gathers": [], "scatters": [], "p_table": None}
         for name, rows in g.gathers.items():
@@ -320,6 +321,14 @@ def generate(laws: SystemLaws, *, embedded: bool | None = None) -> GeneratedCode
                            "doc": f"group {g.index}: parameter-table index of each parameter row"})
             gx["p_table"] = t
         groups.append(gx)
+    xi_start, xi_from = [0], []
+    for sources in plan.consensus:
+        xi_from += list(sources)
+        xi_start.append(len(xi_from))
+    tables.append({"name": "XI_START", "ctype": "int", "data": xi_start + [0],
+                   "doc": "per estimate component: first entry in XI_FROM"})
+    tables.append({"name": "XI_FROM", "ctype": "int", "data": xi_from + [0],
+                   "doc": "z row of each peer estimate and relayed state an estimate component is compared with"})
 
     for k in laws.kernels:
         if k.function.sz_iw() != 0:

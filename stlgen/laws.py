@@ -149,6 +149,24 @@ def observer_gain(e, gain: str):
     return ca.log(2.0 / (1.0 - e * e))
 
 
+def observer_coordinate(xi, rho, gain: str):
+    """One coordinate of eq. (observer dynamics) from its consensus error xi_r^i and funnel rho_r^i(t):
+    e = xi / rho, eps = ln((1 + e) / (1 - e)), x_hat' = -J(e) eps / rho. Returns (x_hat', e)."""
+    e = xi / rho
+    eps = ca.log((1.0 + e) / (1.0 - e))
+    jac = observer_gain(e, gain)
+    return -jac * eps / rho, e
+
+
+def observer_coordinate_function(gain: str) -> ca.Function:
+    """:func:`observer_coordinate` as a function, (xi, rho) -> (x_hat', e): the same for every coordinate of every
+    estimator, so the simulation evaluates all of them as the lanes of one kernel."""
+    xi, rho = ca.SX.sym("xi"), ca.SX.sym("rho")
+    dot, e = observer_coordinate(xi, rho, gain)
+    return ca.Function("observer_coordinate", [xi, rho], [dot, e], ["xi", "rho"], ["xhat_dot", "observer_error"],
+                       {"cse": True})
+
+
 def _serial(f) -> str | None:
     return None if f is None else f.serialize()
 
@@ -186,10 +204,8 @@ def build_observer(layout, gain: str, funnels: tuple = ()) -> Kernel:
             xi += own - peers[op + l * n: op + (l + 1) * n]
         for q in range(nq):
             xi += own - relays[oq + q * n: oq + (q + 1) * n]
-        e = xi / rho
-        eps = ca.log((1.0 + e) / (1.0 - e))
-        jac = observer_gain(e, gain)
-        dots.append(-jac * eps / rho)
+        dot, e = observer_coordinate(xi, rho, gain)
+        dots.append(dot)
         errs.append(e)
         oh += n
         op += n * np_

@@ -17,7 +17,7 @@ from dataclasses import dataclass
 
 import casadi as ca
 
-from .laws import SystemLaws, actuation, task_roles
+from .laws import SystemLaws, actuation, observer_coordinate_function, task_roles
 
 
 @dataclass(frozen=True)
@@ -28,7 +28,7 @@ class Group:
     kind: str
     index: int
     slots: tuple[int, ...]          # agent indices (observer, actuation) or task indices (task)
-    stage: ca.Function
+    stage: ca.Function | None
     time: ca.Function | None
     rows: dict                      # buffer name -> first frame row
     comps: dict                     # buffer name -> components
@@ -45,6 +45,8 @@ class Plan:
     w_row: int
     terms_row: int
     n_terms: int
+    consensus: tuple[tuple[int, ...], ...]  # per estimate component: the z rows its own estimate is compared with
+    xi_row: int                              # first frame row of the consensus errors xi (one per component)
 
 
 def _slot_major(per_slot: list[list[int]]) -> tuple[int, ...]:
@@ -66,6 +68,7 @@ def make_plan(laws: SystemLaws, layout, terms_in_start: dict, observer_p_start: 
     n_terms = sum(n_of[a] * len(an.term_sources[a]) for a in agents)
     next_row = terms_row + n_terms
     groups: list[Group] = []
+    xi_row = 0
 
     def allocate(comps: dict, m: int) -> dict:
         nonlocal next_row
@@ -81,35 +84,41 @@ def make_plan(laws: SystemLaws, layout, terms_in_start: dict, observer_p_start: 
             order.setdefault(key(it), []).append(it)
         return list(order.values())
 
-    # 1. observers, one group per observer kernel
+    # 1. observers: the funnels rho_r^i(t), one time-only group per observer kernel; then every coordinate of every
+    #    estimator as one lane of the coordinate kernel, its consensus error xi computed by the simulation
     with_obs = [al for al in laws.agents if al.observer is not None]
+    rho_row_of: dict[tuple[str, int], int] = {}   # (agent, estimate number) -> frame row of its rho
     for members in grouped(with_obs, lambda al: al.observer.key):
         k = members[0].observer
         m = len(members)
-        f, tf = k.stage_function, k.time_function
-        comps = {"t": 1, "p": tf.nnz_in(1), "rho": f.nnz_in(0), "xhat": f.nnz_in(1), "peers": f.nnz_in(2),
-                 "relays": f.nnz_in(3), "xhat_dot": f.nnz_out(0), "error": f.nnz_out(1)}
+        tf = k.time_function
+        comps = {"t": 1, "p": tf.nnz_in(1), "rho": tf.nnz_out(0)}
         rows = allocate(comps, m)
-        xhat, peers, relays, dot, err = [], [], [], [], []
-        for al in members:
-            a = al.agent
-            own = [layout.xhat_offset[a] + c for c in range(f.nnz_in(1))]
-            xhat.append(own)
-            pe, re = [], []
-            for r in an.estimates[a]:
-                inp = an.estimator_inputs[(a, r)]
-                for peer in inp.peers:
-                    pe += [layout.estimates[(peer, r)] + c for c in range(n_of[r])]
-                for _relay in inp.relays:
-                    re += [layout.x_offset[r] + c for c in range(n_of[r])]
-            peers.append(pe)
-            relays.append(re)
-            dot.append(own)
-            err.append([o - layout.n_x for o in own])
+        for s_, al in enumerate(members):
+            for c in range(comps["rho"]):
+                rho_row_of[(al.agent, c)] = rows["rho"] + c * m + s_
         params = _slot_major([[observer_p_start[al.agent] + c for c in range(comps["p"])] for al in members])
-        groups.append(Group("observer", len(groups), tuple(index[al.agent] for al in members), f, tf, rows, comps,
-                            {"xhat": _slot_major(xhat), "peers": _slot_major(peers), "relays": _slot_major(relays)},
-                            {"xhat_dot": _slot_major(dot), "error": _slot_major(err)}, params))
+        groups.append(Group("observer_time", len(groups), tuple(index[al.agent] for al in members), None, tf, rows,
+                            comps, {}, {}, params))
+    consensus: list[tuple[int, ...]] = []          # per estimate row k: the frame rows it is compared with
+    rho_rows: list[int] = []
+    for al in with_obs:
+        a = al.agent
+        for q, r in enumerate(an.estimates[a]):
+            inp = an.estimator_inputs[(a, r)]
+            for c in range(n_of[r]):
+                consensus.append(tuple([layout.estimates[(peer, r)] + c for peer in inp.peers]
+                                       + [layout.x_offset[r] + c for _relay in inp.relays]))
+                rho_rows.append(rho_row_of[(a, q)])
+    if consensus:
+        f = observer_coordinate_function(design.gain)
+        n = len(consensus)
+        comps = {"xi": 1, "rho": 1, "xhat_dot": 1, "error": 1}
+        rows = allocate(comps, n)
+        xi_row = rows["xi"]
+        groups.append(Group("observer", len(groups), tuple(range(n)), f, None, rows, comps,
+                            {"rho": tuple(rho_rows)},
+                            {"xhat_dot": tuple(layout.n_x + k for k in range(n)), "error": tuple(range(n))}))
 
     # 2. task terms, one group per task kernel
     tasks = [(j, a) for j, a in enumerate(layout.tasks)]
@@ -154,4 +163,4 @@ def make_plan(laws: SystemLaws, layout, terms_in_start: dict, observer_p_start: 
         groups.append(Group("actuation", len(groups), tuple(index[al.agent] for al in members), f, None, rows, comps,
                             {"x_own": _slot_major(x), "terms_in": _slot_major(tin), "w": _slot_major(w)},
                             {"u": _slot_major(u), "xdot": _slot_major(xdot)}))
-    return Plan(tuple(groups), next_row, z_row, w_row, terms_row, n_terms)
+    return Plan(tuple(groups), next_row, z_row, w_row, terms_row, n_terms, tuple(consensus), xi_row)
