@@ -335,7 +335,7 @@ def generate(laws: SystemLaws, *, embedded: bool | None = None) -> GeneratedCode
             raise RuntimeError(f"kernel {k.kind} needs integer work memory, which the templates do not provide")
     n_diag = 3 * len(tasks)
     n_obs = n_z - n_x
-    work = plan.frame_rows + 5 * n_z + 2 * n_u + 2 * (n_diag + 1) + 2 * (n_obs + 1) + 1 + n_x
+    work = plan.frame_rows + 5 * n_z + 2 * n_u + 2 * (n_diag + 1) + 2 * (n_obs + 1) + 2 + n_x
     sizes = {"n_agents": len(agents), "n_z": n_z, "n_x": n_x, "n_u": n_u, "n_w": n_x, "n_tasks": len(tasks),
              "n_obs": n_obs, "work": work, "n_terms": n_terms, "n_observer_p": len(observer_p),
              "n_task_p": len(task_p), "frame_rows": plan.frame_rows}
@@ -348,7 +348,7 @@ def generate(laws: SystemLaws, *, embedded: bool | None = None) -> GeneratedCode
 
     dist = problem.disturbance
     dctx = {"kind": dist.kind, "bound": float(dist.bound), "hold": dist.hold, "frequency": float(dist.frequency),
-            "kernel": None, "work": 1}
+            "kernel": None, "work": 1, "per_step": dist.kind in ("none", "uniform")}
     kernel_headers = []
     if dist.kind == "expression":
         dk = _disturbance_kernel(problem)

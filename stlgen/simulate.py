@@ -6,6 +6,7 @@ allocates the arrays and wraps the samples. The reference backend (:mod:`stlgen.
 """
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import os
@@ -13,7 +14,7 @@ import tempfile
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Mapping
+from typing import Mapping, Sequence
 
 import numpy as np
 
@@ -201,6 +202,86 @@ def run_compiled(design: Design, built: BuiltModule, *, dt: float | None = None,
     return _wrap(design, "c", dt, t_end, steps, int(out.step), method, seed, wall, t[:saved], z[:saved], u[:saved],
                  w[:saved], diag[:saved, :3 * len(lay.tasks)], obs[:saved, :lay.n_obs],
                  STATUS.get(status, "error"), violation)
+
+
+def run_compiled_batch(design: Design, built: BuiltModule, seeds, *, initial_states=None,
+                       parameters: "Sequence[SystemLaws] | None" = None, dt: float | None = None,
+                       t_end: float | None = None, save_every: int | None = None,
+                       method: str | None = None) -> list[SimulationResult]:
+    """Run ``len(seeds)`` runs of one structure in ONE C call, the runs being the SIMD lanes of every kernel
+    (``<name>_simulate_batch``). Run b uses disturbance seed ``seeds[b]``, so its disturbance stream is exactly
+    the single run's (``stlgen simulate --seed``; in the strict profile the whole run is bit-for-bit the single
+    run). ``parameters``: per run, the laws of a design of the same structure (other initial states or funnels):
+    its numbers go to the C code as that run's tables and its design is that run's (initial state, bounds).
+    ``initial_states``: per run z(0) (runs x n_z), overriding the designs'. Each result's ``wall_time_s`` is the
+    call's wall time divided by the number of runs. Every run stops alone at its first violation."""
+    from .laws import parameter_tables, same_structure
+
+    seeds = [int(s) for s in seeds]
+    runs = len(seeds)
+    if runs < 1:
+        raise SimulationError("run_compiled_batch needs at least one seed")
+    dt, t_end, save_every, method, _ = run_settings(design, dt, t_end, save_every, method, seeds[0])
+    designs = [design] * runs
+    lay = built.code.layout
+    ffi, lib = built.ffi, built.lib
+    p = built.code.cname
+    obs_p = task_p = ffi.NULL
+    keep = []
+    if parameters is not None:
+        parameters = list(parameters)
+        if len(parameters) != runs:
+            raise SimulationError(f"{len(parameters)} parameter sets for {runs} seeds")
+        ref = parameters[0]
+        for k, laws in enumerate(parameters):
+            if not same_structure(laws, ref) or make_layout(laws.design) != dataclasses.replace(lay, work=0):
+                raise SimulationError(f"run {k}: its design does not have the built code's structure")
+        designs = [laws.design for laws in parameters]
+        tabs = [parameter_tables(laws) for laws in parameters]
+        keep = [np.ascontiguousarray(np.concatenate([np.stack([t[j] for t in tabs]).reshape(-1), [0.0]]))
+                for j in (0, 1)]
+        obs_p = ffi.cast("double *", ffi.from_buffer(keep[0]))
+        task_p = ffi.cast("double *", ffi.from_buffer(keep[1]))
+    if initial_states is None:
+        z0 = np.stack([initial_state(d) for d in designs])
+    else:
+        z0 = np.array(initial_states, dtype=float).reshape(runs, -1)
+        if z0.shape[1] != lay.n_z:
+            raise SimulationError(f"initial_states: {z0.shape[1]} values per run, the closed loop has {lay.n_z}")
+    z0 = np.ascontiguousarray(z0)
+    steps = int(round(t_end / dt))
+    n_s = steps // save_every + 1
+    n_diag = 3 * len(lay.tasks)
+    t = np.zeros(n_s)
+    z = np.zeros((runs, n_s, lay.n_z))
+    u = np.zeros((runs, n_s, lay.n_u))
+    w = np.zeros((runs, n_s, lay.n_w))
+    diag = np.zeros((runs, n_s, max(n_diag, 1)))
+    obs = np.zeros((runs, n_s, max(lay.n_obs, 1)))
+    work = np.zeros(int(getattr(lib, f"{p}_batch_work_size")(runs)))
+    seed_arr = ffi.new("unsigned long long[]", [s % (1 << 64) for s in seeds])
+    outs = ffi.new(f"{p}_outcome[]", runs)
+
+    def ptr(a):
+        return ffi.cast("double *", ffi.from_buffer(a))
+
+    start = time.perf_counter()
+    getattr(lib, f"{p}_simulate_batch")(runs, dt, steps, save_every, METHODS[method], seed_arr, ptr(z0), ptr(t),
+                                        ptr(z), ptr(u), ptr(w), ptr(diag), ptr(obs), obs_p, task_p, ptr(work), outs)
+    wall = (time.perf_counter() - start) / runs
+    results = []
+    for b in range(runs):
+        out = outs[b]
+        saved, status = int(out.saved), int(out.status)
+        violation = describe_violation(designs[b], status, out.t, out.agent, out.index, out.value)
+        zb, db, ob = z[b, :saved], diag[b, :saved, :n_diag], obs[b, :saved, :lay.n_obs]
+        if n_diag == 0:
+            db = np.zeros((saved, 0))
+        if lay.n_obs == 0:
+            ob = np.zeros((saved, 0))
+        results.append(_wrap(designs[b], "c", dt, t_end, steps, int(out.step), method, seeds[b], wall, t[:saved],
+                             zb, u[b, :saved], w[b, :saved], db, ob, STATUS.get(status, "error"), violation))
+    return results
 
 
 def _atomic_write_bytes(path: Path, write) -> None:
