@@ -14,6 +14,10 @@ import casadi as ca
 
 from .errors import SpecError
 
+#: from this many lanes on, the fast profile runs the 8-doubles-per-vector variant of a lane kernel (fewer
+#: lanes run faster at 4 per vector: less remainder work)
+WIDE_LANES = 16
+
 _UNARY = {
     ca.OP_NEG: "(-{0})", ca.OP_EXP: "exp({0})", ca.OP_LOG: "log({0})", ca.OP_SQRT: "sqrt({0})",
     ca.OP_SQ: "({0}*{0})", ca.OP_TWICE: "(2.*{0})", ca.OP_SIN: "sin({0})", ca.OP_COS: "cos({0})",
@@ -78,26 +82,41 @@ def lane_kernel(f: ca.Function, symbol: str) -> str:
             raise SpecError(f"lane kernel {symbol}: CasADi operation {op} has no C form here")
     sig = ", ".join(f"{f.name_in(k)}[{f.nnz_in(k)}]" for k in range(n_in)) + " -> " + ", ".join(
         f"{f.name_out(k)}[{f.nnz_out(k)}]" for k in range(n_out))
-    lines = [f"/* {symbol}: {sig} */",
-             f"void {symbol}(long lanes, const double *const *arg, double *const *res)", "{"]
+    head: list[str] = []
     for k in range(n_in):
         if k in used_in:
-            lines.append(f"    const double *restrict a{k} = arg[{k}];")
+            head.append(f"    const double *restrict a{k} = arg[{k}];")
     for k in range(n_out):
-        lines.append(f"    double *restrict r{k} = res[{k}];")
-    lines.append("    long i;")
+        head.append(f"    double *restrict r{k} = res[{k}];")
+    head.append("    long i;")
     if not used_in:
-        lines.append("    (void)arg;")
+        head.append("    (void)arg;")
     for k in range(n_out):
         if k not in used_out:
-            lines.append(f"    (void)r{k};")
-    lines += ["#ifdef STLGEN_SIMD", "#pragma omp simd", "#endif", "    for (i = 0; i < lanes; ++i) {"]
+            head.append(f"    (void)r{k};")
+    loop = ["    for (i = 0; i < lanes; ++i) {"]
     if temps:
         names = [f"w{j}" for j in sorted(temps)]
         for j in range(0, len(names), 16):
-            lines.append("        double " + ", ".join(names[j:j + 16]) + ";")
-    lines += ["        " + s for s in body]
+            loop.append("        double " + ", ".join(names[j:j + 16]) + ";")
+    loop += ["        " + s for s in body]
     if not body:
-        lines.append("        (void)i;")
-    lines += ["    }", "}", ""]
-    return "\n".join(lines)
+        loop.append("        (void)i;")
+    loop += ["    }"]
+    return "\n".join([
+        f"/* {symbol}: {sig} */",
+        "#ifdef STLGEN_SIMD",
+        f"/* {WIDE_LANES} lanes or more: 8 doubles per vector (AVX-512 where the target has it) */",
+        '__attribute__((target("prefer-vector-width=512"), noinline))',
+        f"static void {symbol}_wide(long lanes, const double *const *arg, double *const *res)", "{",
+        *head, "#pragma omp simd", *loop, "}", "#endif", "",
+        f"void {symbol}(long lanes, const double *const *arg, double *const *res)", "{",
+        *head,
+        "#ifdef STLGEN_SIMD",
+        f"    if (lanes >= {WIDE_LANES}) {{",
+        f"        {symbol}_wide(lanes, arg, res);",
+        "        return;",
+        "    }",
+        "#pragma omp simd",
+        "#endif",
+        *loop, "}", ""])
