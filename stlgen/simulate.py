@@ -85,7 +85,7 @@ class SimulationResult:
 
 
 def _wrap(design: Design, backend, dt, t_end, steps, steps_done, method, seed, wall, t, z, u, w, diag, obs,
-          status, violation) -> SimulationResult:
+          status, violation, robustness_true=None, delta_of=None) -> SimulationResult:
     problem = design.problem
     lay = make_layout(design)
     n_of = {a.id: a.n for a in problem.agents}
@@ -96,7 +96,7 @@ def _wrap(design: Design, backend, dt, t_end, steps, steps_done, method, seed, w
     xhat, delta, oerr = {}, {}, {}
     for (i, r), off in lay.estimates.items():
         xhat[(i, r)] = z[:, off:off + n_of[r]]
-        delta[(i, r)] = design.error_bounds[r].value(t)
+        delta[(i, r)] = design.error_bounds[r].value(t) if delta_of is None else delta_of[r][:t.size]
         oerr[(i, r)] = obs[:, off - lay.n_x:off - lay.n_x + n_of[r]]
     e, rho, gam = {}, {}, {}
     for j, a in enumerate(lay.tasks):
@@ -105,7 +105,8 @@ def _wrap(design: Design, backend, dt, t_end, steps, steps_done, method, seed, w
         backend=backend, dt=dt, t_end=t_end, steps=steps, steps_done=steps_done, method=method, seed=seed,
         wall_time_s=wall, t=t, x=x, u=uu, w=ww, xhat=xhat, delta=delta, observer_error=oerr, e=e,
         robustness_estimated=rho, tightened_funnel=gam, status=status, violation=violation,
-        robustness_true={t.agent: signal(t.formula.body, x) for t in problem.tasks} if t.size else {})
+        robustness_true=(robustness_true if robustness_true is not None else
+                         {t.agent: signal(t.formula.body, x) for t in problem.tasks} if t.size else {}))
 
 
 def describe_violation(design: Design, status: int, t: float, agent_index: int, index: int, value: float):
@@ -269,6 +270,13 @@ def run_compiled_batch(design: Design, built: BuiltModule, seeds, *, initial_sta
     getattr(lib, f"{p}_simulate_batch")(runs, dt, steps, save_every, METHODS[method], seed_arr, ptr(z0), ptr(t),
                                         ptr(z), ptr(u), ptr(w), ptr(diag), ptr(obs), obs_p, task_p, ptr(work), outs)
     wall = (time.perf_counter() - start) / runs
+    # exact robustness with true states (Section 2.1) of every run at once: the predicates act sample by sample
+    problem = design.problem
+    n_of = {a.id: a.n for a in problem.agents}
+    stacked = {a: z[:, :, lay.x_offset[a]:lay.x_offset[a] + n_of[a]].reshape(runs * n_s, n_of[a]) for a in lay.agents}
+    true_rho = {task.agent: signal(task.formula.body, stacked).reshape(runs, n_s) for task in problem.tasks}
+    same_bounds = parameters is None
+    delta_of = {r: design.error_bounds[r].value(t) for r in {r for (_i, r) in lay.estimates}} if same_bounds else None
     results = []
     for b in range(runs):
         out = outs[b]
@@ -280,7 +288,8 @@ def run_compiled_batch(design: Design, built: BuiltModule, seeds, *, initial_sta
         if lay.n_obs == 0:
             ob = np.zeros((saved, 0))
         results.append(_wrap(designs[b], "c", dt, t_end, steps, int(out.step), method, seeds[b], wall, t[:saved],
-                             zb, u[b, :saved], w[b, :saved], db, ob, STATUS.get(status, "error"), violation))
+                             zb, u[b, :saved], w[b, :saved], db, ob, STATUS.get(status, "error"), violation,
+                             {a: v[b, :saved] for a, v in true_rho.items()} if saved else {}, delta_of))
     return results
 
 
