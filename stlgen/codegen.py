@@ -301,20 +301,27 @@ def generate(laws: SystemLaws, *, embedded: bool | None = None) -> GeneratedCode
               "stage_symbol": lane_symbol(g.stage, g.kind) if g.stage is not None else None,
               "time_symbol": lane_symbol(g.time, g.kind + "_time") if g.time is not None else None,
               "time_out": {"observer_time": "rho", "task": "funnel"}.get(g.kind),
-              "args": [g.rows[a] for a in args_of[g.kind]], "results": [g.rows[r] for r in results_of[g.kind]],
+              "args": {a: f"frame + {g.rows[a]}L * runs" for a in args_of[g.kind]},
+              "results": {r: f"frame + {g.rows[r]}L * runs" for r in results_of[g.kind]},
               "gathers": [], "scatters": [], "p_table": None}
         for name, rows in g.gathers.items():
-            if rows:
+            if rows and _contiguous(rows):    # already in place: the kernel reads the source rows themselves
+                gx["args"][name] = f"frame + {rows[0]}L * runs"
+            elif rows:
                 t = f"G{g.index}_{name.upper()}_FROM"
                 tables.append({"name": t, "ctype": "int", "data": list(rows) + [0],
                                "doc": f"group {g.index}: frame row feeding each {name} row"})
                 gx["gathers"].append({"row": g.rows[name], "table": t, "n": len(rows)})
         for name, rows in g.scatters.items():
-            if rows:
+            if rows and name in gx["results"] and _contiguous(rows):  # the kernel writes the destination itself
+                gx["results"][name] = f"{kinds_out[name]} + {rows[0]}L * runs"
+            elif rows:
                 t = f"G{g.index}_{name.upper()}_TO"
                 tables.append({"name": t, "ctype": "int", "data": list(rows) + [0],
                                "doc": f"group {g.index}: destination row of each {name} row"})
                 gx["scatters"].append({"row": g.rows[name], "table": t, "n": len(rows), "out": kinds_out[name]})
+        gx["args"] = list(gx["args"].values())
+        gx["results"] = list(gx["results"].values())
         if g.params:
             t = f"G{g.index}_P"
             tables.append({"name": t, "ctype": "int", "data": list(g.params) + [0],
@@ -420,6 +427,11 @@ def generate(laws: SystemLaws, *, embedded: bool | None = None) -> GeneratedCode
         + (("kernel_disturbance.c",) if "kernel_disturbance.c" in files else ()),
         agent_sources=tuple(agent_sources) + tuple(k for k in kernel_sources if k != "kernel_disturbance.c"),
         sim_header=sim_h, agent_prefixes=prefixes, layout=layout)
+
+
+def _contiguous(rows) -> bool:
+    """Rows r, r + 1, r + 2, ...: a buffer that needs no copy."""
+    return all(b == rows[0] + k for k, b in enumerate(rows))
 
 
 def _hash_files(files: Mapping[str, str]) -> str:
