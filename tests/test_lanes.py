@@ -1,0 +1,184 @@
+"""The simulation on lane kernels: time functions split from the stage, lane kernels equal to CasADi's, the
+batched C call equal run by run to single runs, runs that fail alone."""
+from __future__ import annotations
+
+import casadi as ca
+import numpy as np
+import pytest
+
+from stlgen.analysis import analyse
+from stlgen.build import build
+from stlgen.closed_loop import initial_state, stacked_rhs
+from stlgen.codegen import generate
+from stlgen.design import design
+from stlgen.lanes import lane_kernel
+from stlgen.laws import build_laws
+from stlgen.simulate import run_compiled, run_compiled_batch
+from stlgen.sim_plan import make_plan
+
+from helpers import case_study
+
+
+@pytest.fixture(scope="module")
+def paper(tmp_path_factory):
+    p = case_study()
+    d = design(p, analyse(p))
+    laws = build_laws(d)
+    code = generate(laws)
+    cache = tmp_path_factory.mktemp("cache")
+    return d, laws, code, build(code, cache_dir=cache), build(code, cache_dir=cache, profile="fast")
+
+
+def test_kernels_are_their_time_part_composed_with_their_stage(paper):
+    _, laws, _, _, _ = paper
+    rng = np.random.default_rng(3)
+    for k in laws.kernels:
+        if k.kind not in ("observer", "task"):
+            assert k.time_function is None and k.stage_function is None
+            continue
+        f = k.function
+        args = [rng.uniform(-1, 1, f.nnz_in(j)) for j in range(f.n_in())]
+        args[0] = np.array([0.37])
+        params = args[-1] = np.abs(args[-1]) + 0.5
+        full = [np.array(v).ravel() for v in f(*args)]
+        time_values = np.array(k.time_function(args[0], params)).ravel()
+        if k.kind == "observer":
+            stage = [np.array(v).ravel() for v in k.stage_function(time_values, *args[1:4])]
+            expected = stage
+        else:
+            stage = [np.array(v).ravel() for v in k.stage_function(time_values, *args[1:])]
+            expected = stage + [time_values]
+        for a, b in zip(full, expected):
+            np.testing.assert_array_equal(a, b)
+
+
+def test_lane_kernel_source_covers_every_instruction(paper):
+    _, laws, _, _, _ = paper
+    for k in laws.kernels:
+        fn = k.stage_function if k.stage_function is not None else k.function
+        text = lane_kernel(fn, "probe")
+        outputs = sum(1 for j in range(fn.n_instructions()) if fn.instruction_id(j) == ca.OP_OUTPUT)
+        assert text.count("r") and text.count("* lanes + i] = w") == 2 * outputs  # plain and wide variant
+
+
+def test_plan_routes_every_state_once(paper):
+    d, laws, code, _, _ = paper
+    lay = code.layout
+    plan = make_plan(laws, lay, *_starts(d, laws, lay))
+    dz_rows = []
+    for g in plan.groups:
+        dz_rows += list(g.scatters.get("xhat_dot", ())) + list(g.scatters.get("xdot", ()))
+    assert sorted(dz_rows) == list(range(lay.n_z))
+    coordinates = [g for g in plan.groups if g.kind == "observer"]
+    assert len(coordinates) == 1 and len(coordinates[0].slots) == lay.n_obs
+    assert len(plan.consensus) == lay.n_obs and all(plan.consensus)
+
+
+def _starts(d, laws, lay):
+    an = d.analysis
+    n_of = {a.id: a.n for a in d.problem.agents}
+    terms, o = {}, 0
+    for a in lay.agents:
+        terms[a] = o
+        o += n_of[a] * len(an.term_sources[a])
+    obs, o = {}, 0
+    for al in laws.agents:
+        obs[al.agent] = o
+        o += al.observer_params.size
+    task, o = {}, 0
+    for a in lay.tasks:
+        task[a] = o
+        o += laws.of(a).task_params.size
+    return terms, obs, task
+
+
+@pytest.mark.parametrize("t", [0.0, 0.05, 1.3])
+def test_compiled_rhs_is_the_stacked_closed_loop_bit_for_bit(paper, t):
+    d, laws, code, built, _ = paper
+    lay = code.layout
+    ffi, lib = built.ffi, built.lib
+    rng = np.random.default_rng(11)
+    z = initial_state(d) + (0.0 if t == 0.0 else rng.uniform(-1e-3, 1e-3, lay.n_z))
+    w = rng.uniform(-6, 6, lay.n_x)
+    dz, u = np.zeros(lay.n_z), np.zeros(lay.n_u)
+    diag, obs, work = np.zeros(3 * len(lay.tasks)), np.zeros(lay.n_obs), np.zeros(lay.work)
+    out = ffi.new(f"{code.cname}_outcome *")
+
+    def p(a):
+        return ffi.cast("double *", ffi.from_buffer(a))
+
+    getattr(lib, f"{code.cname}_rhs")(t, p(z), p(w), p(dz), p(u), p(diag), p(obs), ffi.NULL, ffi.NULL, p(work), out)
+    ref_dz, ref_u, ref_e = (np.array(v).ravel() for v in stacked_rhs(laws)(t, z, w))
+    np.testing.assert_array_equal(dz, ref_dz)
+    np.testing.assert_array_equal(u, ref_u)
+    np.testing.assert_array_equal(diag[0::3], ref_e)
+
+
+def test_batch_runs_are_the_single_runs_bit_for_bit_in_strict(paper):
+    d, _, _, built, _ = paper
+    seeds = [7, 8, 9]
+    batch = run_compiled_batch(d, built, seeds, t_end=0.3)
+    for seed, r in zip(seeds, batch):
+        s = run_compiled(d, built, seed=seed, t_end=0.3)
+        assert (r.status, r.steps_done, r.seed) == (s.status, s.steps_done, seed)
+        for a in s.x:
+            np.testing.assert_array_equal(r.x[a], s.x[a])
+            np.testing.assert_array_equal(r.w[a], s.w[a])
+            np.testing.assert_array_equal(r.u[a], s.u[a])
+        for k in s.xhat:
+            np.testing.assert_array_equal(r.xhat[k], s.xhat[k])
+        for a in s.e:
+            np.testing.assert_array_equal(r.e[a], s.e[a])
+            np.testing.assert_array_equal(r.robustness_true[a], s.robustness_true[a])
+    assert not np.array_equal(batch[0].w["1"], batch[1].w["1"])  # the seeds really differ
+
+
+def test_a_failing_run_stops_alone(paper):
+    d, _, code, built, _ = paper
+    z0 = np.stack([initial_state(d)] * 3)
+    z0[1, code.layout.x_offset["3"]] += 40.0   # agent 3 starts far outside its funnel
+    res = run_compiled_batch(d, built, [1, 1, 1], initial_states=z0, t_end=0.2)
+    assert res[1].status == "funnel_violation" and res[1].violation["kind"] == "task"
+    assert res[1].violation["agent"] in ("1", "2", "3")  # the tasks that involve x_3
+    assert res[1].steps_done == 0 and res[1].t.size == 0
+    assert res[0].ok and res[2].ok and res[0].steps_done == 2000
+    for a in res[0].x:
+        np.testing.assert_array_equal(res[0].x[a], res[2].x[a])
+
+
+def test_batch_with_per_run_designs_matches_runtime_parameters(paper):
+    d, laws, _, built, _ = paper
+    from dataclasses import replace
+
+    from stlgen.laws import same_structure
+
+    p = d.problem
+    moved = replace(p, agents=tuple(replace(a, initial_state=tuple(v + 0.2 for v in a.initial_state))
+                                    if a.id == "3" else a for a in p.agents))
+    d2 = design(moved, analyse(moved))
+    laws2 = build_laws(d2)
+    assert same_structure(laws2, laws)
+    batch = run_compiled_batch(d, built, [4, 4], parameters=[laws, laws2], t_end=0.2)
+    single = run_compiled(d2, built, seed=4, t_end=0.2, parameters=laws2)
+    for a in single.x:
+        np.testing.assert_array_equal(batch[1].x[a], single.x[a])
+    assert not np.array_equal(batch[0].x["3"], batch[1].x["3"])
+
+
+def test_fast_profile_batch_agrees_with_strict(paper):
+    d, _, _, built, fast = paper
+    strict = run_compiled_batch(d, built, [2, 3], t_end=0.5)
+    quick = run_compiled_batch(d, fast, [2, 3], t_end=0.5)
+    for s, f in zip(strict, quick):
+        assert s.ok and f.ok
+        assert max(float(np.max(np.abs(s.x[a] - f.x[a]))) for a in s.x) < 1e-8
+
+
+def test_batch_needs_seeds(paper):
+    d, _, _, built, _ = paper
+    from stlgen.errors import SimulationError
+
+    with pytest.raises(SimulationError, match="at least one seed"):
+        run_compiled_batch(d, built, [])
+    with pytest.raises(SimulationError, match="values per run"):
+        run_compiled_batch(d, built, [1], initial_states=np.zeros((1, 3)))
