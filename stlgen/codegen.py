@@ -45,7 +45,10 @@ C_KEYWORDS = frozenset(
 #: compile flags of the strict IEEE profile (default; bit-reproducible, used by the parity tests)
 STRICT_FLAGS = ("-std=c99", "-O2", "-g0", "-fno-fast-math", "-fno-math-errno")
 #: opt-in fast profile (results differ at the 1e-14 level)
-FAST_FLAGS = ("-std=c99", "-O3", "-g0", "-march=native", "-ffast-math", "-fno-builtin-cos", "-fopenmp-simd", "-DSTLGEN_SIMD")
+#: (-fno-builtin-cos: gcc's sin + cos -> sincos fusion would block vectorisation; -fopenmp-simd and STLGEN_SIMD:
+#: the lane kernels' `#pragma omp simd` loops, calling glibc's vector libm)
+FAST_FLAGS = ("-std=c99", "-O3", "-g0", "-march=native", "-ffast-math", "-fno-builtin-cos", "-fopenmp-simd",
+              "-DSTLGEN_SIMD")
 #: what the golden files and the test suite compile with
 WARNING_FLAGS = ("-std=c99", "-Wall", "-Wextra", "-Werror", "-pedantic")
 
@@ -243,7 +246,7 @@ def generate(laws: SystemLaws, *, embedded: bool | None = None) -> GeneratedCode
     # layout of the stacked state
     layout = make_layout(design)
     n_of = {a: problem.agent(a).n for a in agents}
-    x_off, xh_off, est_off, u_off = layout.x_offset, layout.xhat_offset, layout.estimates, layout.u_offset
+    xh_off = layout.xhat_offset
     n_x, n_z, n_u, tasks = layout.n_x, layout.n_z, layout.n_u, layout.tasks
     terms_in_start, to = {}, 0
     for a in agents:
@@ -282,7 +285,8 @@ def generate(laws: SystemLaws, *, embedded: bool | None = None) -> GeneratedCode
     args_of = {"observer": ("xi", "rho"), "observer_time": (),
                "task": ("funnel", "x_own", "x_neighbors", "xhat_task", "p"),
                "actuation": ("x_own", "terms_in", "w")}
-    results_of = {"observer": ("xhat_dot", "error"), "observer_time": (), "task": ("terms", "funnel_error", "robustness"),
+    results_of = {"observer": ("xhat_dot", "error"), "observer_time": (),
+                  "task": ("terms", "funnel_error", "robustness"),
                   "actuation": ("u", "xdot")}
 
     def lane_symbol(fn: ca.Function, what: str) -> str:
@@ -347,7 +351,8 @@ def generate(laws: SystemLaws, *, embedded: bool | None = None) -> GeneratedCode
              "n_obs": n_obs, "work": work, "n_terms": n_terms, "n_observer_p": len(observer_p),
              "n_task_p": len(task_p), "frame_rows": plan.frame_rows}
     lanes_h = f"{cname}_lanes.h"
-    files[lanes_h] = (f"{pre}\n/* Lane kernels of the simulation (stlgen.lanes): one per agent structure and phase. */\n"
+    files[lanes_h] = (f"{pre}\n/* Lane kernels of the simulation (stlgen.lanes): one per agent structure and phase. */"
+                      "\n"
                       f"#ifndef {macro}_LANES_H\n#define {macro}_LANES_H\n\n"
                       + "".join(lane_declaration(sym) + "\n" for sym in lane_symbols.values())
                       + f"\n#endif /* {macro}_LANES_H */\n")

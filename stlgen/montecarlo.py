@@ -174,7 +174,6 @@ def _run(job: _Job, k: int, seed: int) -> dict:
 
 def _simulate(job: _Job, base: _Base, seed: int) -> dict:
     from .simulate import run_compiled
-    from .verify import verify
 
     out: dict = {}
     design, built, parameters = base.design, base.built, None
@@ -202,6 +201,15 @@ def _simulate(job: _Job, base: _Base, seed: int) -> dict:
             built = build(generate(laws), profile=job.profile, cache_dir=_cache_dir(job))
             out["rebuilt"] = True
     result = run_compiled(design, built, dt=job.dt, t_end=job.t_end, seed=seed, parameters=parameters)
+    out.update(_verdict(design, result))
+    return out
+
+
+def _verdict(design, result) -> dict:
+    """The CSV row fields of one simulated run: its status and the verification of its trajectory."""
+    from .verify import verify
+
+    out: dict = {}
     ver = verify(design, result)
     out.update(status=result.status, satisfied=bool(ver.satisfied), observer_max_ratio=ver.observer_max_ratio,
                sim_time_s=result.wall_time_s, steps_done=result.steps_done)
@@ -349,6 +357,9 @@ def _local(job: _Job, seeds, jobs: int | None, progress):
     """Yield rows as they finish, on a process pool ('forkserver' where available: CasADi and fork do not mix)."""
     import multiprocessing as mp
 
+    if jobs == 1 and job.vary_initial == 0:
+        yield from _batched(job, seeds)
+        return
     if jobs == 1:
         _init_local(job)
         for k, s in enumerate(seeds):
@@ -365,6 +376,32 @@ def _local(job: _Job, seeds, jobs: int | None, progress):
             for fut in futures:
                 fut.cancel()
             raise
+
+
+#: runs per C call on the in-process path (the runs are the SIMD lanes of the kernels)
+BATCH = 64
+
+
+def _batched(job: _Job, seeds):
+    """Rows of every seed, ``BATCH`` runs per C call (:func:`stlgen.simulate.run_compiled_batch`), in this process;
+    each run identical to its single run (same seed, same disturbance stream)."""
+    from .simulate import run_compiled_batch
+
+    base = _base(job)
+    for k0 in range(0, len(seeds), BATCH):
+        chunk = list(seeds[k0:k0 + BATCH])
+        start = time.perf_counter()
+        try:
+            results = run_compiled_batch(base.design, base.built, chunk, dt=job.dt, t_end=job.t_end)
+            rows = [{"run": k0 + j, "seed": s, **_verdict(base.design, r)}
+                    for j, (s, r) in enumerate(zip(chunk, results, strict=True))]
+        except Exception as exc:  # a failed batch must not end the campaign: record its runs
+            rows = [{"run": k0 + j, "seed": s, "status": "error", "satisfied": False,
+                     "violation": f"{type(exc).__name__}: {exc}"} for j, s in enumerate(chunk)]
+        per_run = (time.perf_counter() - start) / len(chunk)
+        for row in rows:
+            row["wall_time_s"] = per_run
+            yield row
 
 
 def _require_dask():

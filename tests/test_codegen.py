@@ -321,7 +321,7 @@ def test_identifier_and_comment_sanitisers():
 def test_compiler_failure_is_reported_and_not_cached(paper, tmp_path):
     _, _, code = paper
     broken_files = dict(code.files)
-    victim = sorted(p for p in code.files if p.startswith("kernel_") and p.endswith(".c"))[0]
+    victim = code.sim_sources[1]  # the lane kernels
     broken_files[victim] = code.files[victim] + "\nthis is not C;\n"
     import dataclasses
 

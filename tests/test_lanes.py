@@ -5,6 +5,7 @@ from __future__ import annotations
 import casadi as ca
 import numpy as np
 import pytest
+from helpers import case_study
 
 from stlgen.analysis import analyse
 from stlgen.build import build
@@ -13,10 +14,8 @@ from stlgen.codegen import generate
 from stlgen.design import design
 from stlgen.lanes import lane_kernel
 from stlgen.laws import build_laws
-from stlgen.simulate import run_compiled, run_compiled_batch
 from stlgen.sim_plan import make_plan
-
-from helpers import case_study
+from stlgen.simulate import run_compiled, run_compiled_batch
 
 
 @pytest.fixture(scope="module")
@@ -48,7 +47,7 @@ def test_kernels_are_their_time_part_composed_with_their_stage(paper):
         else:
             stage = [np.array(v).ravel() for v in k.stage_function(time_values, *args[1:])]
             expected = stage + [time_values]
-        for a, b in zip(full, expected):
+        for a, b in zip(full, expected, strict=True):
             np.testing.assert_array_equal(a, b)
 
 
@@ -118,7 +117,7 @@ def test_batch_runs_are_the_single_runs_bit_for_bit_in_strict(paper):
     d, _, _, built, _ = paper
     seeds = [7, 8, 9]
     batch = run_compiled_batch(d, built, seeds, t_end=0.3)
-    for seed, r in zip(seeds, batch):
+    for seed, r in zip(seeds, batch, strict=True):
         s = run_compiled(d, built, seed=seed, t_end=0.3)
         assert (r.status, r.steps_done, r.seed) == (s.status, s.steps_done, seed)
         for a in s.x:
@@ -169,7 +168,7 @@ def test_fast_profile_batch_agrees_with_strict(paper):
     d, _, _, built, fast = paper
     strict = run_compiled_batch(d, built, [2, 3], t_end=0.5)
     quick = run_compiled_batch(d, fast, [2, 3], t_end=0.5)
-    for s, f in zip(strict, quick):
+    for s, f in zip(strict, quick, strict=True):
         assert s.ok and f.ok
         assert max(float(np.max(np.abs(s.x[a] - f.x[a]))) for a in s.x) < 1e-8
 
