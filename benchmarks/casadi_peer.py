@@ -3,6 +3,8 @@ same CasADi kernels) as ONE CasADi function for a whole classic RK4 step, C from
 driven by a plain C ``for`` loop, compiled with gcc. This is what a user writes by hand with CasADi codegen.
 
     loop = build_peer(laws, dt, flags, workdir); seconds, z_final = loop(z0, w)   # w: steps x n_w, held per step
+
+The loop is timed inside C in CPU time of the process (CLOCK_PROCESS_CPUTIME_ID).
 """
 from __future__ import annotations
 
@@ -27,7 +29,7 @@ double peer_run(const double *z0, const double *w, long steps, double dt, double
     long s;
     int k;
     for (k = 0; k < %(n_z)d; ++k) z[k] = z0[k];
-    clock_gettime(CLOCK_MONOTONIC, &a);
+    clock_gettime(CLOCK_PROCESS_CPUTIME_ID, &a);
     for (s = 0; s < steps; ++s) {
         t = (double)s * dt;
         arg[0] = z;
@@ -37,7 +39,7 @@ double peer_run(const double *z0, const double *w, long steps, double dt, double
         peer_step(arg, res, 0, work, 0);
         for (k = 0; k < %(n_z)d; ++k) z[k] = zn[k];
     }
-    clock_gettime(CLOCK_MONOTONIC, &b);
+    clock_gettime(CLOCK_PROCESS_CPUTIME_ID, &b);
     return (double)(b.tv_sec - a.tv_sec) + 1e-9 * (double)(b.tv_nsec - a.tv_nsec);
 }
 """

@@ -7,8 +7,9 @@ scope (``all``: the paper's ten estimators; ``task``: the default) and observer 
   (c) CasADi's interpreted ``mapaccum`` RK4 of the same closed loop;
   (d) the sympy/numpy reference backend (default scope only, fewer steps).
 
-Every implementation is run ``--repeat`` times, round-robin (the machine is shared), and min and median are
-reported; the ratios use the minima. Writes ``case_study.json`` into OUT_DIR.
+Every implementation is run ``--repeat`` times, round-robin (the machine is shared), timed in CPU time of this
+process (less disturbed by other load than wall time), and min and median are reported; the ratios use the
+minima. Writes ``case_study.json`` into OUT_DIR.
 
     python benchmarks/case_study.py OUT_DIR [--repeat 7] [--scopes all task] [--gains printed derivative]
 """
@@ -74,6 +75,12 @@ def one_variant(problem, scope, gain, args, workdir: Path) -> dict:
     q = variant(problem, scope, gain)
     comp = {p: compile_problem(q, profile=p) for p in ("strict", "fast")}
     d, laws = comp["strict"].design, comp["strict"].laws
+    probe = run_compiled(d, comp["strict"].built, dt=dt, t_end=steps * dt, save_every=steps)
+    note = None
+    if not probe.ok:  # measure every implementation on the same work: the steps before the stop
+        note = f"the run stops at step {probe.steps_done} ({probe.violation['message']}): timed over the steps before"
+        steps = max(probe.steps_done - 1, 1)
+        print(f"  note: {note}")
     src = DisturbanceSource(q.disturbance, q.agents)
     w = np.stack([src(k * dt, k, dt) for k in range(steps)])
     z0 = initial_state(d)
@@ -85,8 +92,9 @@ def one_variant(problem, scope, gain, args, workdir: Path) -> dict:
     finals = {}
     for _ in range(args.repeat):
         for p in ("strict", "fast"):
+            c0 = time.process_time()
             r = run_compiled(d, comp[p].built, dt=dt, t_end=steps * dt, save_every=steps)
-            runs[f"stlgen {p}"].append(r.wall_time_s)
+            runs[f"stlgen {p}"].append(time.process_time() - c0)
             finals[f"stlgen {p}"] = np.concatenate([r.x[a][-1] for a in comp[p].code.layout.agents])
         for p, name in (("strict", "CasADi codegen loop (-O3)"), ("fast", "CasADi codegen loop (fast flags)")):
             sec, zf = peers[p](z0, w)
@@ -94,19 +102,21 @@ def one_variant(problem, scope, gain, args, workdir: Path) -> dict:
             finals[name] = zf[:comp["strict"].code.layout.n_x]
     rows = {k: stats(v, steps) for k, v in runs.items()}
     # CasADi mapaccum (interpreted), fewer repeats: it is slow
-    f = casadi_rk4(laws, dt, args.casadi_steps)
-    tt = (np.arange(args.casadi_steps) * dt).reshape(1, -1)
-    ww = w[:args.casadi_steps].T
+    n_ca = min(args.casadi_steps, steps)
+    f = casadi_rk4(laws, dt, n_ca)
+    tt = (np.arange(n_ca) * dt).reshape(1, -1)
+    ww = w[:n_ca].T
     secs = []
     for _ in range(max(1, args.repeat // 3)):
-        t0 = time.perf_counter()
+        c0 = time.process_time()
         f(z0, tt, ww)
-        secs.append(time.perf_counter() - t0)
-    rows["CasADi mapaccum RK4 (interpreted)"] = stats(secs, args.casadi_steps)
+        secs.append(time.process_time() - c0)
+    rows["CasADi mapaccum RK4 (interpreted)"] = stats(secs, n_ca)
     if scope == "task" and args.reference_steps > 0:
         ref = ReferenceLaws(d)
+        c0 = time.process_time()
         r = run_reference(d, dt=dt, t_end=args.reference_steps * dt, progress=False, laws=ref)
-        rows["reference (sympy + numpy)"] = stats([r.wall_time_s], max(r.steps_done, 1))
+        rows["reference (sympy + numpy)"] = stats([time.process_time() - c0], max(r.steps_done, 1))
     base = {p: rows[f"stlgen {p}"]["min_us"] for p in ("strict", "fast")}
     ratios = {
         "CasADi codegen loop (-O3) / stlgen strict": rows["CasADi codegen loop (-O3)"]["min_us"] / base["strict"],
@@ -120,7 +130,7 @@ def one_variant(problem, scope, gain, args, workdir: Path) -> dict:
         ratios["reference / stlgen fast"] = rows["reference (sympy + numpy)"]["min_us"] / base["fast"]
     ref_final = finals["stlgen strict"]
     agreement = {k: float(np.max(np.abs(v - ref_final))) for k, v in finals.items()}
-    return {"scope": scope, "gain": gain, "states": comp["strict"].code.layout.n_z, "steps": steps,
+    return {"scope": scope, "gain": gain, "states": comp["strict"].code.layout.n_z, "steps": steps, "note": note,
             "us_per_step": rows, "ratios": ratios, "final_x_max_abs_diff_vs_strict": agreement,
             "peer_build_s": peer_build}
 
