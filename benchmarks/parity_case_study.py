@@ -1,11 +1,11 @@
 """Parity and speed of the two backends on the paper's case study (Section 5) over the full horizon.
 
-    /work/venv/bin/python benchmarks/parity_case_study.py [--dt 1e-4] [--t-end 2.5] [--spec examples/zaccherini2025.yaml]
+    python benchmarks/parity_case_study.py OUT_DIR [--dt 1e-4] [--t-end 2.5] [--spec examples/zaccherini2025.yaml]
 
 Runs the compiled C simulation (``stlgen.simulate.run_compiled``) and the independent sympy/numpy reference
 (``stlgen.reference.run_reference``) with the same settings, prints the maximum absolute differences over all
 samples of x, x_hat and u (and of w, e^psi, the observer errors), the wall times and their ratio, and writes
-``benchmarks/results/parity_case_study.json``.
+``parity_case_study.json`` into OUT_DIR.
 
 The problem is read from ``examples/zaccherini2025.yaml`` (or ``--spec``) through :func:`stlgen.spec.load_spec`.
 """
@@ -24,7 +24,6 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 DEFAULT_SPEC = ROOT / "examples" / "zaccherini2025.yaml"
-OUT = ROOT / "benchmarks" / "results" / "parity_case_study.json"
 
 
 def load_problem(spec: Path):
@@ -44,7 +43,7 @@ def main(argv=None) -> int:
     ap.add_argument("--t-end", type=float, default=2.5)
     ap.add_argument("--save-every", type=int, default=None)
     ap.add_argument("--method", default=None)
-    ap.add_argument("--out", type=Path, default=OUT)
+    ap.add_argument("out_dir", type=Path, help="folder for parity_case_study.json (not a tracked folder)")
     ap.add_argument("--no-progress", action="store_true")
     args = ap.parse_args(argv)
 
@@ -114,9 +113,10 @@ def main(argv=None) -> int:
           f"{r.wall_time_s:.2f} s ({result['per_step_us']['reference']:.0f} us/step), ratio "
           f"{result['ratio_reference_over_c']:.0f}x; preparation: C {c_prepare:.2f} s (laws + codegen + gcc), "
           f"reference {r_prepare:.2f} s (sympy)")
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(json.dumps(result, indent=2, sort_keys=True, default=str) + "\n")
-    print(f"wrote {args.out}")
+    args.out_dir.mkdir(parents=True, exist_ok=True)
+    out = args.out_dir / "parity_case_study.json"
+    out.write_text(json.dumps(result, indent=2, sort_keys=True, default=str) + "\n")
+    print(f"wrote {out}")
     return 0 if c.status == r.status else 1
 
 
