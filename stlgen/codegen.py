@@ -5,8 +5,10 @@
 - ``kernel_<k>_<kind>.c/.h``: one CasADi-generated function per agent *structure* (numbers as parameter input);
 - ``agent_<id>.c/.h``: per agent, the embedded controller (observer, task terms, input) that binds the agent's
   numbers (static const tables) to its structure's kernels, with the message layout documented in the header;
-- ``<name>_sim.c/.h``: the plants and the whole fixed-step Runge-Kutta loop with message routing, table-driven
-  (tables grow with N, code does not);
+- ``<name>_sim.c/.h``: the whole fixed-step Runge-Kutta loop with message routing, table-driven (tables grow
+  with N, code does not), for one run or a batch of runs in one call (:mod:`stlgen.sim_plan`);
+- ``<name>_lanes.c/.h``: the simulation's structure-of-arrays kernels (:mod:`stlgen.lanes`), one per agent
+  structure and phase, with the time functions apart;
 - ``manifest.json``: content hash, versions, compile flags, sizes.
 
 Nothing from a spec reaches the C text except through :func:`c_identifier` / :func:`c_comment` or as a number.

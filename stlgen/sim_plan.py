@@ -1,15 +1,19 @@
 """The generated simulation's data plan: which agents are evaluated together, and where every number lives.
 
 The simulation evaluates the closed loop of Section 4 (eqs. (observer dynamics), (agent's input), (agent's
-dynamic)) in three phases per Runge-Kutta stage: observers, task terms, actuation (input and plant together).
-In each phase the agents that share a kernel form one *lane group*, evaluated by one lane kernel
-(:mod:`stlgen.lanes`) over ``slots x runs`` lanes. Everything is stored in rows of ``runs`` doubles (one per run
-of a batch); a lane group's input of ``c`` components is ``c x slots`` consecutive rows, so its lanes are
-contiguous. The *frame* holds the stage's state z, the disturbance w, the task terms and every group's
-buffers; gather tables say which frame row feeds which input row, scatter tables where each output row goes.
+dynamic)) in three phases per Runge-Kutta stage: observers, task terms, actuation (input and plant together, so
+g(x_i) is evaluated once). In each phase the agents that share a kernel form one *lane group*, evaluated by one
+lane kernel (:mod:`stlgen.lanes`) over ``slots x runs`` lanes; the observers go further: every coordinate of every
+estimator (the paper's Kronecker extension, one consensus error xi_r^i per coordinate) is one lane of a single
+coordinate kernel, whatever the agent. Everything is stored in rows of ``runs`` doubles (one per run of a
+batch); a group's input of ``c`` components is ``c x slots`` consecutive rows, so its lanes are contiguous. The
+*frame* holds the stage's state z, the disturbance w, the task terms and every group's buffers; gather tables
+say which frame row feeds which input row, scatter tables where each output row goes (contiguous ones need
+neither: the kernel reads or writes them in place).
 
-Time functions (rho_r^i(t) of the observers, Gamma_psi(t) of the tasks) are one more lane kernel per group,
-evaluated once per distinct stage time into the group's time rows, which its stage kernel reads.
+Time functions (rho_r^i(t) of the observers, Gamma_psi(t) of the tasks: they depend on t alone) are one more lane
+kernel per group, evaluated once per distinct stage time into the group's time rows (RK4 has two distinct stage
+times per step), which the stage kernels read.
 """
 from __future__ import annotations
 
