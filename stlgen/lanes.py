@@ -105,18 +105,20 @@ def lane_kernel(f: ca.Function, symbol: str) -> str:
     loop += ["    }"]
     return "\n".join([
         f"/* {symbol}: {sig} */",
-        "#ifdef STLGEN_SIMD",
+        "#if defined(STLGEN_SIMD) && defined(__x86_64__)",
         f"/* {WIDE_LANES} lanes or more: 8 doubles per vector (AVX-512 where the target has it) */",
         '__attribute__((target("prefer-vector-width=512"), noinline))',
         f"static void {symbol}_wide(long lanes, const double *const *arg, double *const *res)", "{",
         *head, "#pragma omp simd", *loop, "}", "#endif", "",
         f"void {symbol}(long lanes, const double *const *arg, double *const *res)", "{",
         *head,
-        "#ifdef STLGEN_SIMD",
+        "#if defined(STLGEN_SIMD) && defined(__x86_64__)",
         f"    if (lanes >= {WIDE_LANES}) {{",
         f"        {symbol}_wide(lanes, arg, res);",
         "        return;",
         "    }",
+        "#endif",
+        "#ifdef STLGEN_SIMD",
         "#pragma omp simd",
         "#endif",
         *loop, "}", ""])
