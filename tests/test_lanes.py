@@ -181,3 +181,24 @@ def test_batch_needs_seeds(paper):
         run_compiled_batch(d, built, [])
     with pytest.raises(SimulationError, match="values per run"):
         run_compiled_batch(d, built, [1], initial_states=np.zeros((1, 3)))
+
+
+def test_montecarlo_in_process_batches_give_the_rows_of_separate_processes(tmp_path):
+    import csv
+
+    from helpers import EXAMPLE
+
+    from stlgen.montecarlo import run_montecarlo
+
+    def rows(jobs):
+        out = tmp_path / f"jobs{jobs}"
+        run_montecarlo(EXAMPLE, runs=3, jobs=jobs, out_dir=out, cache_dir=tmp_path / "cache", t_end=0.3,
+                       echo=lambda _line: None, progress=False)
+        with open(out / "runs.csv", newline="") as fh:
+            return list(csv.DictReader(fh))
+
+    batched, pooled = rows(1), rows(2)
+    timing = ("wall_time_s", "sim_time_s")
+    assert len(batched) == 3
+    for b, p in zip(batched, pooled, strict=True):
+        assert {k: v for k, v in b.items() if k not in timing} == {k: v for k, v in p.items() if k not in timing}
