@@ -153,9 +153,35 @@ def _make_base(job: Job) -> _Base:
 def run_chunk(job: Job, runs: Sequence[int], seeds: Sequence[int]) -> list[dict]:
     """The rows of runs ``runs`` (disturbance seeds ``seeds``), in order: the one function a worker calls. An error
     of a run itself becomes status "error"; one of the worker's set-up (the build, a design that does not match the
-    code) is raised: it would fail every run the same way."""
+    code) is raised: it would fail every run the same way. Without perturbed initial values the simulation's runs
+    share one design, so they go :data:`BATCH` per C call (:func:`_batched`)."""
     base = _base(job)
-    return [_run(job, base, int(k), int(s)) for k, s in zip(runs, seeds, strict=True)]
+    pairs = [(int(k), int(s)) for k, s in zip(runs, seeds, strict=True)]
+    if job.target == "sim" and job.vary_initial == 0:   # one structure, one design: the runs go in batches
+        return [row for k0 in range(0, len(pairs), BATCH) for row in _batched(job, base, pairs[k0:k0 + BATCH])]
+    return [_run(job, base, k, s) for k, s in pairs]
+
+
+#: runs per C call of a batched chunk (the runs are the SIMD lanes of the kernels)
+BATCH = 64
+
+
+def _batched(job: Job, base: _Base, pairs: Sequence[tuple[int, int]]) -> list[dict]:
+    """The rows of the ``(run, seed)`` pairs in ONE C call (:func:`stlgen.simulate.run_compiled_batch`), each run
+    identical to its single run (same seed, same disturbance stream); ``wall_time_s`` is the call's share per
+    run. Should the batch itself fail (e.g. its memory), the runs go one by one, as single runs would."""
+    from .simulate import run_compiled_batch
+
+    start = time.perf_counter()
+    try:
+        results = run_compiled_batch(base.design, base.built, [s for _k, s in pairs], dt=job.dt, t_end=job.t_end)
+        rows = [{"run": k, "seed": s, **_verdict(base.design, r)} for (k, s), r in zip(pairs, results, strict=True)]
+    except Exception:  # each run then records its own error, as a single run does
+        return [_run(job, base, k, s) for k, s in pairs]
+    per_run = (time.perf_counter() - start) / len(pairs)
+    for row in rows:
+        row["wall_time_s"] = per_run
+    return rows
 
 
 def _run(job: Job, base: _Base, k: int, seed: int) -> dict:
@@ -171,7 +197,6 @@ def _run(job: Job, base: _Base, k: int, seed: int) -> dict:
 
 def _simulate(job: Job, base: _Base, seed: int) -> dict:
     from .simulate import run_compiled
-    from .verify import verify
 
     out: dict = {}
     design, built, parameters = base.design, base.built, None
@@ -206,6 +231,15 @@ def _simulate(job: Job, base: _Base, seed: int) -> dict:
                                 seed=seed, parameters=parameters)
     else:
         result = run_compiled(design, built, dt=job.dt, t_end=job.t_end, seed=seed, parameters=parameters)
+    out.update(_verdict(design, result))
+    return out
+
+
+def _verdict(design, result) -> dict:
+    """The CSV row fields of one simulated run: its status and the verification of its trajectory."""
+    from .verify import verify
+
+    out: dict = {}
     ver = verify(design, result)
     out.update(status=result.status, satisfied=bool(ver.satisfied), observer_max_ratio=ver.observer_max_ratio,
                sim_time_s=result.wall_time_s, steps_done=result.steps_done)
