@@ -17,7 +17,11 @@
 #define ZACCHERINI2025_N_TASKS 5
 #define ZACCHERINI2025_N_OBSERVER_ERRORS 10
 #define ZACCHERINI2025_N_DIAGNOSTICS 15
-#define ZACCHERINI2025_WORK_SIZE 265
+#define ZACCHERINI2025_N_OBSERVER_P 15
+#define ZACCHERINI2025_N_TASK_P 78
+/* work doubles per run of a batch; a single run needs ZACCHERINI2025_WORK_SIZE */
+#define ZACCHERINI2025_WORK_ROWS 493L
+#define ZACCHERINI2025_WORK_SIZE 493
 
 /* status of a run */
 #define ZACCHERINI2025_OK 0
@@ -56,6 +60,22 @@ int zaccherini2025_simulate(double dt, long steps, long save_every, int method, 
                           const double *z0, double *t_out, double *z_out, double *u_out, double *w_out,
                           double *diag_out, double *obs_out, const double *observer_p, const double *task_p,
                           double *work, zaccherini2025_outcome *outcome);
+
+/*
+ * `runs` runs of this structure in one call, the runs being the lanes of every kernel (Monte Carlo). Run b has
+ * disturbance seed seeds[b] (its stream is exactly the single-run stream of that seed), initial state
+ * z0[b * N_Z ..], and, unless NULL, its own parameter tables observer_p[b * N_OBSERVER_P ..] and
+ * task_p[b * N_TASK_P ..]. With n_s = steps / save_every + 1, run b's samples are z_out[(b * n_s + s) * N_Z + k]
+ * (likewise u_out, w_out, diag_out, obs_out); t_out[s] is shared. Run b stops alone at its first violation
+ * (outcomes[b]); the others go on. work: zaccherini2025_batch_work_size(runs) doubles. Returns the first
+ * non-OK status over the runs (OK if every run completed).
+ */
+int zaccherini2025_simulate_batch(long runs, double dt, long steps, long save_every, int method,
+                                const unsigned long long *seeds, const double *z0, double *t_out, double *z_out,
+                                double *u_out, double *w_out, double *diag_out, double *obs_out,
+                                const double *observer_p, const double *task_p, double *work,
+                                zaccherini2025_outcome *outcomes);
+long zaccherini2025_batch_work_size(long runs);
 
 /* One evaluation of the closed-loop right-hand side (for tests and the step-size guard). */
 int zaccherini2025_rhs(double t, const double *z, const double *w, double *dz, double *u, double *diag,
