@@ -13,7 +13,9 @@ The work is cut into chunks of runs (:mod:`stlgen.campaign`); a worker runs a ch
 :class:`Job` that holds everything it needs to rebuild the problem (the spec's text and the generated C), so a
 chunk can be recomputed anywhere. The unperturbed problem, its design and the built module are made once per worker
 process (under a lock: a worker may run chunks in several threads), into the worker's own build cache. ``runs.csv``
-grows as chunks finish; ``resume=True`` completes an interrupted campaign.
+grows as chunks finish; ``resume=True`` completes an interrupted campaign. Without perturbed initial values the
+simulation's runs of a chunk share one design and go :data:`BATCH` per C call
+(:func:`stlgen.simulate.run_compiled_batch`), each row that of the run alone.
 """
 from __future__ import annotations
 
