@@ -5,8 +5,10 @@
 - ``kernel_<k>_<kind>.c/.h``: one CasADi-generated function per agent *structure* (numbers as parameter input);
 - ``agent_<id>.c/.h``: per agent, the embedded controller (observer, task terms, input) that binds the agent's
   numbers (static const tables) to its structure's kernels, with the message layout documented in the header;
-- ``<name>_sim.c/.h``: the plants and the whole fixed-step Runge-Kutta loop with message routing, table-driven
-  (tables grow with N, code does not);
+- ``<name>_sim.c/.h``: the whole fixed-step Runge-Kutta loop with message routing, table-driven (tables grow
+  with N, code does not), for one run or a batch of runs in one call (:mod:`stlgen.sim_plan`);
+- ``<name>_lanes.c/.h``: the simulation's structure-of-arrays kernels (:mod:`stlgen.lanes`), one per agent
+  structure and phase, with the time functions apart;
 - ``manifest.json``: content hash, versions, compile flags, sizes.
 
 Nothing from a spec reaches the C text except through :func:`c_identifier` / :func:`c_comment` or as a number.
@@ -31,13 +33,18 @@ import jinja2
 
 from . import __version__
 from .errors import SpecError
+from .lanes import lane_declaration, lane_kernel
 from .laws import Kernel, Layout, SystemLaws, make_layout, task_roles
 from .names import C_KEYWORDS, c_identifier, c_names, problem_c_name  # noqa: F401  (re-exported)
+from .sim_plan import Group, Plan, make_plan
 
 #: compile flags of the strict IEEE profile (default; bit-reproducible, used by the parity tests)
 STRICT_FLAGS = ("-std=c99", "-O2", "-g0", "-fno-fast-math", "-fno-math-errno")
 #: opt-in fast profile (results differ at the 1e-14 level)
-FAST_FLAGS = ("-std=c99", "-O3", "-g0", "-march=native", "-ffast-math", "-fno-builtin-cos")
+#: (-fno-builtin-cos: gcc's sin + cos -> sincos fusion would block vectorisation; -fopenmp-simd and STLGEN_SIMD:
+#: the lane kernels' `#pragma omp simd` loops, calling glibc's vector libm)
+FAST_FLAGS = ("-std=c99", "-O3", "-g0", "-march=native", "-ffast-math", "-fno-builtin-cos", "-fopenmp-simd",
+              "-DSTLGEN_SIMD")
 #: what the golden files and the test suite compile with
 WARNING_FLAGS = ("-std=c99", "-Wall", "-Wextra", "-Werror", "-pedantic")
 
@@ -225,12 +232,13 @@ def generate(laws: SystemLaws, *, embedded: bool | None = None, precision: str =
         return None if k is None else kcodes[k.key + k.kind]
 
     layout = make_layout(laws.design)
-    routing = _routing_tables(laws, layout)
+    routing = _routing_tables(laws, layout, cname)
     sizes = _sim_sizes(laws, layout, routing)
-    kernel_headers = sorted({f"{kc.file_stem}.h" for kc in kcodes.values()})
+    kernel_headers: list[str] = []   # the simulation's: the lane kernels replace the structures' kernels there
     dctx, ddoc = _disturbance(problem, cname, env, pre, files, kernel_headers, precision)
+    sim_sources: tuple[str, ...] = ()
     if precision == "double":
-        _render_sim(env, pre, laws, cname, sizes, routing.tables, dctx, ddoc, kernel_headers, kc_of, files)
+        sim_sources = _render_sim(env, pre, problem, cname, sizes, routing, dctx, ddoc, kernel_headers, files)
     prefixes, agent_sources = ({}, [])
     deploy_sources: tuple[str, ...] = ()
     if embedded:
@@ -247,7 +255,7 @@ def generate(laws: SystemLaws, *, embedded: bool | None = None, precision: str =
     files["manifest.json"] = json.dumps(manifest, indent=2, sort_keys=True) + "\n"
     return GeneratedCode(
         name=problem.name, cname=cname, files=files, manifest=manifest, content_hash=content_hash,
-        sim_sources=((f"{cname}_sim.c",) + kernel_sources) if precision == "double" else (),
+        sim_sources=sim_sources,
         agent_sources=tuple(agent_sources) + kernel_sources,
         sim_header=f"{cname}_sim.h", agent_prefixes=prefixes, layout=layout, precision=precision,
         deploy_sources=(deploy_sources + tuple(agent_sources) + kernel_sources) if deploy_sources else (),
@@ -291,27 +299,16 @@ def _render_kernel(env: jinja2.Environment, pre: str, kc: KernelCode, files: dic
 
 @dataclass(frozen=True)
 class _Routing:
-    """The simulation's routing tables (data that grows with N) and the sizes the loop's buffers need."""
+    """The simulation's data plan (:mod:`stlgen.sim_plan`): its tables (data that grows with N), the template
+    context of every lane group and the lane kernels they call (code that grows with the agent structures)."""
 
+    plan: Plan
     tables: tuple[dict, ...]
+    groups: tuple[dict, ...]
+    lanes: tuple[tuple[str, str], ...]   # (symbol, C source) of every lane kernel, in first-use order
     n_terms: int
-    max_gather: int
-
-
-_TABLE_DOCS = {
-    "PEER_START": "per agent: first entry in PEER_INDEX", "PEER_INDEX": "z index of each peer estimate x_hat_r^l",
-    "RELAY_START": "per agent: first entry in RELAY_INDEX", "RELAY_INDEX": "z index of each relayed state x_r",
-    "OBSERVER_P_START": "per agent: first observer parameter",
-    "OBSERVER_P": "observer parameters (rho0, rho_inf, decay)",
-    "NB_START": "per task: first entry in NB_INDEX", "NB_INDEX": "z index of each communicated task neighbour state",
-    "EST_START": "per task: first entry in EST_INDEX", "EST_INDEX": "z index of each own estimate the task uses",
-    "TASK_P_START": "per task: first task parameter", "TASK_P": "task parameters (see the agents' files)",
-    "TERM_START": "per task: first entry in TERM_DEST", "TERM_DEST": "terms-buffer index of each term component sent",
-    "X_OFFSET": "per agent: offset of x_i in z", "XHAT_OFFSET": "per agent: offset of x_hat^i in z",
-    "U_OFFSET": "per agent: offset of u_i", "TERMS_IN_START": "per agent: offset of its received terms",
-    "TASK_AGENT": "agent index of each task", "STATE_AGENT": "agent of each state component",
-    "ESTIMATE_AGENT": "estimating agent of each estimate component",
-}
+    n_observer_p: int
+    n_task_p: int
 
 
 def _terms_in_start(laws: SystemLaws) -> tuple[dict[str, int], int]:
@@ -324,97 +321,142 @@ def _terms_in_start(laws: SystemLaws) -> tuple[dict[str, int], int]:
     return start, to
 
 
-def _observer_routing(laws: SystemLaws, layout: Layout, tab: dict[str, list], gathers: list[int]) -> None:
-    """Per agent: where in z its peers' estimates and the relayed states are (eq. (observer dynamics))."""
-    an = laws.design.analysis
-    n_of = {a.id: a.n for a in laws.design.problem.agents}
+def _observer_routing(laws: SystemLaws) -> tuple[list[float], dict[str, int]]:
+    """The observer parameters (rho0, rho_inf, decay per estimate, eq. (observer dynamics)), agent after agent,
+    and where each agent's first one is."""
+    values: list[float] = []
+    start: dict[str, int] = {}
     for al in laws.agents:
-        a = al.agent
-        tab["PEER_START"].append(len(tab["PEER_INDEX"]))
-        tab["RELAY_START"].append(len(tab["RELAY_INDEX"]))
-        tab["OBSERVER_P_START"].append(len(tab["OBSERVER_P"]))
-        p0, q0 = len(tab["PEER_INDEX"]), len(tab["RELAY_INDEX"])
-        for r in an.estimates[a]:
-            inp = an.estimator_inputs[(a, r)]
-            for peer in inp.peers:
-                tab["PEER_INDEX"] += [layout.estimates[(peer, r)] + c for c in range(n_of[r])]
-            for _l in inp.relays:
-                tab["RELAY_INDEX"] += [layout.x_offset[r] + c for c in range(n_of[r])]
-        gathers += [len(tab["PEER_INDEX"]) - p0, len(tab["RELAY_INDEX"]) - q0]
-        tab["OBSERVER_P"] += list(al.observer_params)
-    for k in ("PEER", "RELAY"):
-        tab[f"{k}_START"].append(len(tab[f"{k}_INDEX"]))
-    tab["OBSERVER_P_START"].append(len(tab["OBSERVER_P"]))
+        start[al.agent] = len(values)
+        values += [float(v) for v in al.observer_params]
+    return values, start
 
 
-def _task_routing(laws: SystemLaws, layout: Layout, terms_in_start: dict[str, int], tab: dict[str, list],
-                  gathers: list[int]) -> None:
-    """Per task: where its neighbours' states and its own estimates are, and where each term it sends goes."""
-    design = laws.design
-    an = design.analysis
-    n_of = {a.id: a.n for a in design.problem.agents}
+def _task_routing(laws: SystemLaws, layout: Layout) -> tuple[list[float], dict[str, int]]:
+    """The task parameters, task after task, and where each task's first one is."""
+    values: list[float] = []
+    start: dict[str, int] = {}
     for a in layout.tasks:
-        al = laws.of(a)
-        comm, est = task_roles(design, a)
-        for k in ("NB", "EST"):
-            tab[f"{k}_START"].append(len(tab[f"{k}_INDEX"]))
-        tab["TASK_P_START"].append(len(tab["TASK_P"]))
-        tab["TERM_START"].append(len(tab["TERM_DEST"]))
-        for b in comm[1:]:
-            tab["NB_INDEX"] += [layout.x_offset[b] + c for c in range(n_of[b])]
-        for r in est:
-            tab["EST_INDEX"] += [layout.estimates[(a, r)] + c for c in range(n_of[r])]
-        for b in comm:
-            slot = an.term_sources[b].index(a)
-            tab["TERM_DEST"] += [terms_in_start[b] + slot * n_of[b] + c for c in range(n_of[b])]
-        gathers += [sum(n_of[b] for b in comm[1:]), sum(n_of[r] for r in est), sum(n_of[b] for b in comm)]
-        tab["TASK_P"] += list(al.task_params)
-    for k in ("NB", "EST"):
-        tab[f"{k}_START"].append(len(tab[f"{k}_INDEX"]))
-    tab["TASK_P_START"].append(len(tab["TASK_P"]))
-    tab["TERM_START"].append(len(tab["TERM_DEST"]))
+        start[a] = len(values)
+        values += [float(v) for v in laws.of(a).task_params]
+    return values, start
 
 
-def _routing_tables(laws: SystemLaws, layout: Layout) -> _Routing:
-    """Every table of the generated simulation, in the order they are written, each with its sentinel."""
+def _fixed_tables(laws: SystemLaws, layout: Layout, observer_p: list[float], task_p: list[float]) -> list[dict]:
+    """The tables every simulation has (parameters, offsets, the agent of each row), each with its sentinel."""
     problem, an = laws.design.problem, laws.design.analysis
-    agents = problem.agent_ids
+    agents, index = layout.agents, problem.agent_index
     n_of = {a.id: a.n for a in problem.agents}
+    return [
+        {"name": "OBSERVER_P", "ctype": "double", "data": observer_p + [0.0],
+         "doc": "observer parameters (rho0, rho_inf, decay per estimate), agent after agent"},
+        {"name": "TASK_P", "ctype": "double", "data": task_p + [0.0],
+         "doc": "task parameters (see the agents' files), task after task"},
+        {"name": "XHAT_OFFSET", "ctype": "int", "data": [layout.xhat_offset[a] for a in agents] + [layout.n_z],
+         "doc": "per agent: offset of x_hat^i in z"},
+        {"name": "TASK_AGENT", "ctype": "int", "data": [index[a] for a in layout.tasks] + [0],
+         "doc": "agent index of each task"},
+        {"name": "STATE_AGENT", "ctype": "int", "data": [index[a] for a in agents for _ in range(n_of[a])] + [0],
+         "doc": "agent of each state component"},
+        {"name": "ESTIMATE_AGENT", "ctype": "int",
+         "data": [index[a] for a in agents for r in an.estimates[a] for _ in range(n_of[r])] + [0],
+         "doc": "estimating agent of each estimate component"},
+    ]
+
+
+def _routing_tables(laws: SystemLaws, layout: Layout, cname: str) -> _Routing:
+    """Every table of the generated simulation, in the order they are written, and its lane groups."""
     terms_in_start, n_terms = _terms_in_start(laws)
-    tab: dict[str, list] = {k: [] for k in _TABLE_DOCS}
-    gathers = [1]
-    _observer_routing(laws, layout, tab, gathers)
-    _task_routing(laws, layout, terms_in_start, tab, gathers)
-    tab["X_OFFSET"] = [layout.x_offset[a] for a in agents] + [layout.n_x]
-    tab["XHAT_OFFSET"] = [layout.xhat_offset[a] for a in agents] + [layout.n_z]
-    tab["U_OFFSET"] = [layout.u_offset[a] for a in agents] + [layout.n_u]
-    tab["TERMS_IN_START"] = [terms_in_start[a] for a in agents] + [n_terms]
-    index = problem.agent_index
-    tab["TASK_AGENT"] = [index[a] for a in layout.tasks] + [0]
-    tab["STATE_AGENT"] = [index[a] for a in agents for _ in range(n_of[a])] + [0]
-    tab["ESTIMATE_AGENT"] = [index[a] for a in agents for r in an.estimates[a] for _ in range(n_of[r])] + [0]
-    tables = []
-    for name, doc in _TABLE_DOCS.items():
-        is_float = name.endswith("_P")
-        values = [float(v) for v in tab[name]] if is_float else [int(v) for v in tab[name]]
-        values = values + ([0.0] if is_float else [0])  # sentinel: no zero-length arrays in C99
-        tables.append({"name": name, "ctype": "double" if is_float else "int", "data": values, "doc": doc})
-    return _Routing(tables=tuple(tables), n_terms=n_terms, max_gather=max(gathers))
+    observer_p, observer_p_start = _observer_routing(laws)
+    task_p, task_p_start = _task_routing(laws, layout)
+    plan = make_plan(laws, layout, terms_in_start, observer_p_start, task_p_start)
+    tables = _fixed_tables(laws, layout, observer_p, task_p)
+    lanes: dict[str, tuple[str, str]] = {}   # serialized function -> (symbol, C source)
+    groups = tuple(_lane_group(g, layout, cname, lanes, tables) for g in plan.groups)
+    xi_start, xi_from = [0], []
+    for sources in plan.consensus:
+        xi_from += list(sources)
+        xi_start.append(len(xi_from))
+    tables.append({"name": "XI_START", "ctype": "int", "data": xi_start + [0],
+                   "doc": "per estimate component: first entry in XI_FROM"})
+    tables.append({"name": "XI_FROM", "ctype": "int", "data": xi_from + [0],
+                   "doc": "z row of each peer estimate and relayed state an estimate component is compared with"})
+    return _Routing(plan=plan, tables=tuple(tables), groups=groups, lanes=tuple(lanes.values()), n_terms=n_terms,
+                    n_observer_p=len(observer_p), n_task_p=len(task_p))
+
+
+#: where each output of a lane group goes: the derivative, the observer errors, the frame (terms), diagnostics, u
+_OUT_BUFFER = {"xhat_dot": "dz", "error": "obs", "terms": "frame", "funnel_error": "diag", "robustness": "diag",
+               "funnel": "diag", "u": "u", "xdot": "dz"}
+_LANE_ARGS = {"observer": ("xi", "rho"), "observer_time": (),
+              "task": ("funnel", "x_own", "x_neighbors", "xhat_task", "p"), "actuation": ("x_own", "terms_in", "w")}
+_LANE_RESULTS = {"observer": ("xhat_dot", "error"), "observer_time": (),
+                 "task": ("terms", "funnel_error", "robustness"), "actuation": ("u", "xdot")}
+
+
+def _lane_symbol(fn: ca.Function, what: str, cname: str, lanes: dict[str, tuple[str, str]]) -> str:
+    """The lane kernel of ``fn`` (one per distinct function), written on first use."""
+    key = fn.serialize()
+    if key not in lanes:
+        symbol = f"{cname}_lane{len(lanes)}_{what}"
+        lanes[key] = (symbol, lane_kernel(fn, symbol))
+    return lanes[key][0]
+
+
+def _lane_group(g: Group, layout: Layout, cname: str, lanes: dict[str, tuple[str, str]], tables: list[dict]) -> dict:
+    """The template context of one lane group; appends its gather, scatter and parameter tables to ``tables``."""
+    names = ([] if g.kind == "observer" else [layout.tasks[k] for k in g.slots] if g.kind == "task"
+             else [layout.agents[k] for k in g.slots])
+    args = {a: f"frame + {g.rows[a]}L * runs" for a in _LANE_ARGS[g.kind]}
+    results = {r: f"frame + {g.rows[r]}L * runs" for r in _LANE_RESULTS[g.kind]}
+    gx = {"index": g.index, "kind": g.kind, "m": len(g.slots), "rows": g.rows, "comps": g.comps,
+          "users": ", ".join(c_comment(a) for a in names),
+          "stage_symbol": _lane_symbol(g.stage, g.kind, cname, lanes) if g.stage is not None else None,
+          "time_symbol": _lane_symbol(g.time, g.kind + "_time", cname, lanes) if g.time is not None else None,
+          "time_out": {"observer_time": "rho", "task": "funnel"}.get(g.kind),
+          "gathers": [], "scatters": [], "p_table": None}
+    for name, rows in g.gathers.items():
+        if rows and _contiguous(rows):    # already in place: the kernel reads the source rows themselves
+            args[name] = f"frame + {rows[0]}L * runs"
+        elif rows:
+            t = f"G{g.index}_{name.upper()}_FROM"
+            tables.append({"name": t, "ctype": "int", "data": list(rows) + [0],
+                           "doc": f"group {g.index}: frame row feeding each {name} row"})
+            gx["gathers"].append({"row": g.rows[name], "table": t, "n": len(rows)})
+    for name, rows in g.scatters.items():
+        if rows and name in results and _contiguous(rows):  # the kernel writes the destination itself
+            results[name] = f"{_OUT_BUFFER[name]} + {rows[0]}L * runs"
+        elif rows:
+            t = f"G{g.index}_{name.upper()}_TO"
+            tables.append({"name": t, "ctype": "int", "data": list(rows) + [0],
+                           "doc": f"group {g.index}: destination row of each {name} row"})
+            gx["scatters"].append({"row": g.rows[name], "table": t, "n": len(rows), "out": _OUT_BUFFER[name]})
+    if g.params:
+        gx["p_table"] = f"G{g.index}_P"
+        tables.append({"name": gx["p_table"], "ctype": "int", "data": list(g.params) + [0],
+                       "doc": f"group {g.index}: parameter-table index of each parameter row"})
+    return dict(gx, args=list(args.values()), results=list(results.values()))
+
+
+def _contiguous(rows) -> bool:
+    """Rows r, r + 1, r + 2, ...: a buffer that needs no copy."""
+    return all(b == rows[0] + k for k, b in enumerate(rows))
 
 
 def _sim_sizes(laws: SystemLaws, layout: Layout, routing: _Routing) -> dict[str, int]:
-    """The simulation's sizes, including the length of the caller's work array."""
-    kernel_work = max([1] + [k.function.sz_w() for k in laws.kernels])
+    """The simulation's sizes, including the length of the caller's work array (per run of a batch)."""
     for k in laws.kernels:
         if k.function.sz_iw() != 0:
             raise RuntimeError(f"kernel {k.kind} needs integer work memory, which the templates do not provide")
     n_diag = 3 * len(layout.tasks)
     n_obs = layout.n_z - layout.n_x
-    rhs_work = routing.n_terms + 3 * routing.max_gather + kernel_work
-    work = 6 * layout.n_z + 2 * layout.n_u + layout.n_x + 2 * (n_diag + 1) + 2 * (n_obs + 1) + rhs_work
+    # frame, z and k1..k4, u twice, diag twice, obs twice, alive + the batch's bad flags, one run's w
+    work = routing.plan.frame_rows + 5 * layout.n_z + 2 * layout.n_u + 2 * (n_diag + 1) + 2 * (n_obs + 1) + 2 \
+        + layout.n_x
     return {"n_agents": len(layout.agents), "n_z": layout.n_z, "n_x": layout.n_x, "n_u": layout.n_u,
             "n_w": layout.n_x, "n_tasks": len(layout.tasks), "n_obs": n_obs, "work": work,
-            "n_terms": routing.n_terms, "max_gather": routing.max_gather, "kernel_work": kernel_work}
+            "n_terms": routing.n_terms, "n_observer_p": routing.n_observer_p, "n_task_p": routing.n_task_p,
+            "frame_rows": routing.plan.frame_rows}
 
 
 def _disturbance(problem, cname: str, env: jinja2.Environment, pre: str, files: dict[str, str],
@@ -422,13 +464,16 @@ def _disturbance(problem, cname: str, env: jinja2.Environment, pre: str, files: 
     """The disturbance's template context and its description; an ``expression`` disturbance gets a kernel."""
     dist = problem.disturbance
     dctx = {"kind": dist.kind, "bound": float(dist.bound), "hold": dist.hold, "frequency": float(dist.frequency),
-            "kernel": None, "values": [list(row) for row in dist.values]}
+            "kernel": None, "values": [list(row) for row in dist.values], "work": 1,
+            # drawn once per step (not at every Runge-Kutta stage): only kinds that depend on the step alone
+            "per_step": dist.kind in ("none", "uniform")}
     if dist.kind == "expression":
         dk = _disturbance_kernel(problem)
         kc = KernelCode(dk, f"{cname}_disturbance_kernel", "kernel_disturbance", ("all",))
         _render_kernel(env, pre, kc, files, precision)
         kernel_headers.append("kernel_disturbance.h")
         dctx["kernel"] = kc.symbol
+        dctx["work"] = max(1, dk.function.sz_w())
     ddoc = {
         "none": "none.",
         "uniform": f"uniform in [-{dist.bound:g}, {dist.bound:g}] per component (SplitMix64 of seed, hold index, "
@@ -442,23 +487,26 @@ def _disturbance(problem, cname: str, env: jinja2.Environment, pre: str, files: 
     return dctx, ddoc
 
 
-def _render_sim(env, pre, laws: SystemLaws, cname: str, sizes, tables, dctx, ddoc, kernel_headers, kc_of,
-                files: dict[str, str]) -> None:
-    """<name>_sim.h/.c: the plants and the whole fixed-step loop with message routing."""
-    problem = laws.design.problem
+def _render_sim(env, pre, problem, cname: str, sizes, routing: _Routing, dctx, ddoc, kernel_headers,
+                files: dict[str, str]) -> tuple[str, ...]:
+    """<name>_sim.h/.c (the whole fixed-step loop with message routing, one run or a batch) and <name>_lanes.c/.h
+    (its lane kernels); returns the simulation's source files."""
     macro = cname.upper()
-    sim_h = f"{cname}_sim.h"
+    sim_h, lanes_h = f"{cname}_sim.h", f"{cname}_lanes.h"
     files[sim_h] = env.get_template("sim.h.j2").render(
         preamble=pre, problem_display=c_comment(problem.name), macro=macro, prefix=cname, sizes=sizes,
         disturbance_doc=ddoc)
     files[f"{cname}_sim.c"] = env.get_template("sim.c.j2").render(
-        preamble=pre, header=sim_h, kernel_headers=kernel_headers, prefix=cname, macro=macro, sizes=sizes,
-        tables=list(tables), disturbance=dctx,
-        observer_kernels=[kc_of(al.observer).symbol if al.observer else "0" for al in laws.agents],
-        task_kernels=[kc_of(laws.of(a).task).symbol for a in make_layout(laws.design).tasks],
-        input_kernels=[kc_of(al.input).symbol for al in laws.agents],
-        plant_kernels=[kc_of(al.plant).symbol for al in laws.agents],
-    )
+        preamble=pre, header=sim_h, lanes_header=lanes_h, kernel_headers=kernel_headers, prefix=cname, macro=macro,
+        sizes=sizes, tables=list(routing.tables), disturbance=dctx, plan=routing.plan, groups=list(routing.groups))
+    files[lanes_h] = (f"{pre}\n/* Lane kernels of the simulation (stlgen.lanes): one per agent structure and phase. */"
+                      "\n"
+                      f"#ifndef {macro}_LANES_H\n#define {macro}_LANES_H\n\n"
+                      + "".join(lane_declaration(symbol) + "\n" for symbol, _ in routing.lanes)
+                      + f"\n#endif /* {macro}_LANES_H */\n")
+    files[f"{cname}_lanes.c"] = (f"{pre}\n#include <math.h>\n#include \"{lanes_h}\"\n\n"
+                                 + "\n".join(body for _, body in routing.lanes))
+    return (f"{cname}_sim.c", f"{cname}_lanes.c") + (("kernel_disturbance.c",) if kernel_headers else ())
 
 
 def _render_agents(env, pre, laws: SystemLaws, cname: str, aname: Mapping[str, str], kc_of,

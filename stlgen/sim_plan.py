@@ -1,0 +1,170 @@
+"""The generated simulation's data plan: which agents are evaluated together, and where every number lives.
+
+The simulation evaluates the closed loop of Section 4 (eqs. (observer dynamics), (agent's input), (agent's
+dynamic)) in three phases per Runge-Kutta stage: observers, task terms, actuation (input and plant together, so
+g(x_i) is evaluated once). In each phase the agents that share a kernel form one *lane group*, evaluated by one
+lane kernel (:mod:`stlgen.lanes`) over ``slots x runs`` lanes; the observers go further: every coordinate of every
+estimator (the paper's Kronecker extension, one consensus error xi_r^i per coordinate) is one lane of a single
+coordinate kernel, whatever the agent. Everything is stored in rows of ``runs`` doubles (one per run of a
+batch); a group's input of ``c`` components is ``c x slots`` consecutive rows, so its lanes are contiguous. The
+*frame* holds the stage's state z, the disturbance w, the task terms and every group's buffers; gather tables
+say which frame row feeds which input row, scatter tables where each output row goes (contiguous ones need
+neither: the kernel reads or writes them in place).
+
+Time functions (rho_r^i(t) of the observers, Gamma_psi(t) of the tasks: they depend on t alone) are one more lane
+kernel per group, evaluated once per distinct stage time into the group's time rows (RK4 has two distinct stage
+times per step), which the stage kernels read.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import casadi as ca
+
+from .laws import SystemLaws, actuation, observer_coordinate_function, task_roles
+
+
+@dataclass(frozen=True)
+class Group:
+    """One lane group: ``kind`` "observer" | "task" | "actuation", the agents (or tasks) in slot order, the
+    stage and time functions, and the first frame row of each buffer."""
+
+    kind: str
+    index: int
+    slots: tuple[int, ...]          # agent indices (observer, actuation) or task indices (task)
+    stage: ca.Function | None
+    time: ca.Function | None
+    rows: dict                      # buffer name -> first frame row
+    comps: dict                     # buffer name -> components
+    gathers: dict                   # input buffer name -> frame rows feeding it (component-major, slot-minor)
+    scatters: dict                  # output buffer name -> destination rows (component-major, slot-minor)
+    params: tuple[int, ...] = ()    # index in the run's parameter table of each parameter row
+
+
+@dataclass(frozen=True)
+class Plan:
+    groups: tuple[Group, ...]
+    frame_rows: int
+    z_row: int
+    w_row: int
+    terms_row: int
+    n_terms: int
+    consensus: tuple[tuple[int, ...], ...]  # per estimate component: the z rows its own estimate is compared with
+    xi_row: int                              # first frame row of the consensus errors xi (one per component)
+
+
+def _slot_major(per_slot: list[list[int]]) -> tuple[int, ...]:
+    """Rows component-major, slot-minor from one list of rows per slot (all of one length)."""
+    if not per_slot:
+        return ()
+    n = len(per_slot[0])
+    return tuple(per_slot[s][c] for c in range(n) for s in range(len(per_slot)))
+
+
+def make_plan(laws: SystemLaws, layout, terms_in_start: dict, observer_p_start: dict, task_p_start: dict) -> Plan:
+    design = laws.design
+    problem, an = design.problem, design.analysis
+    agents = layout.agents
+    index = {a: k for k, a in enumerate(agents)}
+    n_of = {a.id: a.n for a in problem.agents}
+    z_row, w_row = 0, layout.n_z
+    terms_row = w_row + layout.n_w
+    n_terms = sum(n_of[a] * len(an.term_sources[a]) for a in agents)
+    next_row = terms_row + n_terms
+    groups: list[Group] = []
+    xi_row = 0
+
+    def allocate(comps: dict, m: int) -> dict:
+        nonlocal next_row
+        rows = {}
+        for name, c in comps.items():
+            rows[name] = next_row
+            next_row += c * m
+        return rows
+
+    def grouped(items, key):
+        order: dict = {}
+        for it in items:
+            order.setdefault(key(it), []).append(it)
+        return list(order.values())
+
+    # 1. observers: the funnels rho_r^i(t), one time-only group per observer kernel; then every coordinate of every
+    #    estimator as one lane of the coordinate kernel, its consensus error xi computed by the simulation
+    with_obs = [al for al in laws.agents if al.observer is not None]
+    rho_row_of: dict[tuple[str, int], int] = {}   # (agent, estimate number) -> frame row of its rho
+    for members in grouped(with_obs, lambda al: al.observer.key):
+        k = members[0].observer
+        m = len(members)
+        tf = k.time_function
+        comps = {"t": 1, "p": tf.nnz_in(1), "rho": tf.nnz_out(0)}
+        rows = allocate(comps, m)
+        for s_, al in enumerate(members):
+            for c in range(comps["rho"]):
+                rho_row_of[(al.agent, c)] = rows["rho"] + c * m + s_
+        params = _slot_major([[observer_p_start[al.agent] + c for c in range(comps["p"])] for al in members])
+        groups.append(Group("observer_time", len(groups), tuple(index[al.agent] for al in members), None, tf, rows,
+                            comps, {}, {}, params))
+    consensus: list[tuple[int, ...]] = []          # per estimate row k: the frame rows it is compared with
+    rho_rows: list[int] = []
+    for al in with_obs:
+        a = al.agent
+        for q, r in enumerate(an.estimates[a]):
+            inp = an.estimator_inputs[(a, r)]
+            for c in range(n_of[r]):
+                consensus.append(tuple([layout.estimates[(peer, r)] + c for peer in inp.peers]
+                                       + [layout.x_offset[r] + c for _relay in inp.relays]))
+                rho_rows.append(rho_row_of[(a, q)])
+    if consensus:
+        f = observer_coordinate_function(design.gain)
+        n = len(consensus)
+        comps = {"xi": 1, "rho": 1, "xhat_dot": 1, "error": 1}
+        rows = allocate(comps, n)
+        xi_row = rows["xi"]
+        groups.append(Group("observer", len(groups), tuple(range(n)), f, None, rows, comps,
+                            {"rho": tuple(rho_rows)},
+                            {"xhat_dot": tuple(layout.n_x + k for k in range(n)), "error": tuple(range(n))}))
+
+    # 2. task terms, one group per task kernel
+    tasks = [(j, a) for j, a in enumerate(layout.tasks)]
+    for members in grouped(tasks, lambda ja: laws.of(ja[1]).task.key):
+        k = laws.of(members[0][1]).task
+        m = len(members)
+        f, tf = k.stage_function, k.time_function
+        comps = {"t": 1, "p": tf.nnz_in(1), "funnel": 1, "x_own": f.nnz_in(1), "x_neighbors": f.nnz_in(2),
+                 "xhat_task": f.nnz_in(3), "terms": f.nnz_out(0), "funnel_error": 1, "robustness": 1}
+        rows = allocate(comps, m)
+        own, nb, est, dest = [], [], [], []
+        for _j, a in members:
+            comm, est_agents = task_roles(design, a)
+            own.append([layout.x_offset[a] + c for c in range(n_of[a])])
+            nb.append([layout.x_offset[b] + c for b in comm[1:] for c in range(n_of[b])])
+            est.append([layout.estimates[(a, r)] + c for r in est_agents for c in range(n_of[r])])
+            dest.append([terms_row + terms_in_start[b] + an.term_sources[b].index(a) * n_of[b] + c
+                         for b in comm for c in range(n_of[b])])
+        params = _slot_major([[task_p_start[a] + c for c in range(comps["p"])] for _j, a in members])
+        scat = {"terms": _slot_major(dest), "funnel_error": tuple(3 * j for j, _a in members),
+                "robustness": tuple(3 * j + 1 for j, _a in members), "funnel": tuple(3 * j + 2 for j, _a in members)}
+        groups.append(Group("task", len(groups), tuple(j for j, _a in members), f, tf, rows, comps,
+                            {"x_own": _slot_major(own), "x_neighbors": _slot_major(nb), "xhat_task": _slot_major(est)},
+                            scat, params))
+
+    # 3. actuation (input and plant), one group per pair of kernels
+    for members in grouped(laws.agents, lambda al: (al.input.key, al.plant.key)):
+        f = actuation(members[0].input, members[0].plant)
+        m = len(members)
+        comps = {"x_own": f.nnz_in(0), "terms_in": f.nnz_in(1), "w": f.nnz_in(2), "u": f.nnz_out(0),
+                 "xdot": f.nnz_out(1)}
+        rows = allocate(comps, m)
+        x, tin, w, u, xdot = [], [], [], [], []
+        for al in members:
+            a = al.agent
+            xs = [layout.x_offset[a] + c for c in range(n_of[a])]
+            x.append(xs)
+            tin.append([terms_row + terms_in_start[a] + c for c in range(comps["terms_in"])])
+            w.append([w_row + o for o in xs])
+            u.append([layout.u_offset[a] + c for c in range(comps["u"])])
+            xdot.append(xs)
+        groups.append(Group("actuation", len(groups), tuple(index[al.agent] for al in members), f, None, rows, comps,
+                            {"x_own": _slot_major(x), "terms_in": _slot_major(tin), "w": _slot_major(w)},
+                            {"u": _slot_major(u), "xdot": _slot_major(xdot)}))
+    return Plan(tuple(groups), next_row, z_row, w_row, terms_row, n_terms, tuple(consensus), xi_row)
