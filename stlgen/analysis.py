@@ -1,8 +1,8 @@
 """Graph analysis (Sections 2.2-2.5): task graph, clusters, cluster-induced graph, k, k-hop sets, observer coupling.
 
 ``analyse(problem) -> Analysis`` computes everything the later stages need from the graphs, and the report of
-Assumptions 2-4 (the paper's numbering). It never raises on a failed assumption; :func:`require_assumptions` does, with an error that
-names the agents or edges at fault.
+Assumptions 2-4 (the paper's numbering). It never raises on a failed assumption; :func:`require_assumptions` does,
+with an error that names the agents or edges at fault.
 """
 from __future__ import annotations
 
@@ -181,8 +181,8 @@ def analyse(problem: Problem) -> Analysis:
                 pass
     k = max(hops.values()) if hops else 1
 
-    # N_i^{k-hop}: agents at communication distance 2..k (docs/design-rules.md: the shortest-distance reading); the BFS stops
-    # at depth k, so the cost is N times the size of a k-neighbourhood, not N^2.
+    # N_i^{k-hop}: agents at communication distance 2..k (docs/design-rules.md: the shortest-distance reading); the BFS
+    # stops at depth k, so the cost is N times the size of a k-neighbourhood, not N^2.
     khop = {}
     for i in agents:
         near = nx.single_source_shortest_path_length(comm, i, cutoff=k)
@@ -210,12 +210,12 @@ def analyse(problem: Problem) -> Analysis:
         idx = {i: n for n, i in enumerate(ests)}
         m = np.zeros((len(ests), len(ests)))
         for i in ests:
-            peers = tuple(l for l in comm_nb[i] if l != i and l in idx)
-            relays = tuple(l for l in comm_nb[i] if l != i and l in comm_nb[r])
+            peers = tuple(nb for nb in comm_nb[i] if nb != i and nb in idx)
+            relays = tuple(nb for nb in comm_nb[i] if nb != i and nb in comm_nb[r])
             inputs[(i, r)] = EstimatorInputs(i, r, peers, relays)
-            for l in peers:
+            for peer in peers:
                 m[idx[i], idx[i]] += 1.0
-                m[idx[i], idx[l]] -= 1.0
+                m[idx[i], idx[peer]] -= 1.0
             m[idx[i], idx[i]] += len(relays)
         lam = float(np.min(np.linalg.eigvalsh(m)))
         observers[r] = ObserverCoupling(r, ests, tuple(tuple(float(v) for v in row) for row in m), lam)
@@ -258,11 +258,12 @@ def _graph_assumptions(agents, comm, task, clusters, cluster_of, comm_nb, task_n
     # Assumption 2: G_C connected and undirected (undirected by construction).
     components = list(nx.connected_components(comm))
     if len(components) == 1:
-        checks.append(AssumptionCheck(2, "G_C connected, undirected", True, f"{comm.number_of_edges()} edges, connected"))
+        checks.append(AssumptionCheck(2, "G_C connected, undirected", True,
+                                      f"{comm.number_of_edges()} edges, connected"))
     else:
         parts = " | ".join("{" + ", ".join(sorted(c, key=agents.index)) + "}" for c in components)
-        checks.append(AssumptionCheck(2, "G_C connected, undirected", False,
-                                      f"the communication graph falls apart into {len(components)} components: {parts}"))
+        checks.append(AssumptionCheck(2, "G_C connected, undirected", False, "the communication graph falls apart "
+                                      f"into {len(components)} components: {parts}"))
     # Assumption 3: G_T acyclic, self-loops allowed.
     no_loops = nx.DiGraph(task)
     no_loops.remove_edges_from(nx.selfloop_edges(no_loops))
@@ -283,8 +284,8 @@ def _graph_assumptions(agents, comm, task, clusters, cluster_of, comm_nb, task_n
                                       "task edges inside a cluster without a communication edge: "
                                       + ", ".join(f"{i} \u2192 {j}" for i, j in bad)))
     else:
-        checks.append(AssumptionCheck(4, "intra-cluster task neighbours communicate", True,
-                                      f"{len(clusters)} clusters, every intra-cluster task edge is a communication edge"))
+        checks.append(AssumptionCheck(4, "intra-cluster task neighbours communicate", True, f"{len(clusters)} "
+                                      "clusters, every intra-cluster task edge is a communication edge"))
     return tuple(checks)
 
 

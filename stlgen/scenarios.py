@@ -281,7 +281,7 @@ def _initial_state(seed: int, i: int, center: list[float], scale: float) -> list
     direction = [rng.gauss(0.0, 1.0) for _ in center]
     norm = math.sqrt(sum(v * v for v in direction)) or 1.0
     radius = scale * rng.uniform(*INITIAL_OFFSET)
-    return [_round(c + radius * v / norm) for c, v in zip(center, direction)]
+    return [_round(c + radius * v / norm) for c, v in zip(center, direction, strict=True)]
 
 
 def _estimate(seed: int, i: int, r: int, truth: list[float]) -> list[float]:
@@ -294,7 +294,7 @@ def _vector(v) -> str:
 
 
 def _offset(a: list[float], b: list[float]) -> list[float]:
-    return [_round(x - y) for x, y in zip(a, b)]
+    return [_round(x - y) for x, y in zip(a, b, strict=True)]
 
 
 def _geometry_scale(lay: _Layout, estimators: dict[int, list[int]]) -> float:
@@ -313,11 +313,11 @@ def _geometry_scale(lay: _Layout, estimators: dict[int, list[int]]) -> float:
         near_r = set(lay.adjacency[r])
         m = np.zeros((len(ests), len(ests)))
         for i in ests:
-            for l in lay.adjacency[i]:
-                if l in index:        # a peer: L_r
+            for nb in lay.adjacency[i]:
+                if nb in index:        # a peer: L_r
                     m[index[i], index[i]] += 1.0
-                    m[index[i], index[l]] -= 1.0
-                if l in near_r:       # a common neighbour that hears r: H_r
+                    m[index[i], index[nb]] -= 1.0
+                if nb in near_r:       # a common neighbour that hears r: H_r
                     m[index[i], index[i]] += 1.0
         lam = float(np.linalg.eigvalsh(m)[0])
         n_r = _dimension(lay.models[r - 1])
@@ -358,8 +358,8 @@ def scenario(kind: str, agents: int, *, hops: int = 2, heterogeneous: bool = Fal
         estimators[r] = sorted(i for i, d in _distances(lay.adjacency, r, k).items() if d >= 2)
     scale = _geometry_scale(lay, estimators)
 
-    centers = [None] + [_target(i, _dimension(lay.models[i - 1]), scale) for i in range(1, n + 1)]
-    x0 = [None] + [_initial_state(seed, i, centers[i], scale) for i in range(1, n + 1)]
+    centers = {i: _target(i, _dimension(lay.models[i - 1]), scale) for i in range(1, n + 1)}
+    x0 = {i: _initial_state(seed, i, centers[i], scale) for i in range(1, n + 1)}
     bounds = [_round(scale * scale * v) for v in (TARGET_BOUND, FORMATION_BOUND, ESTIMATED_BOUND)]
 
     agent_specs = []

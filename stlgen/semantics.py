@@ -142,7 +142,8 @@ def predicate_values(form: PredicateForm, states: Mapping[str, np.ndarray]) -> n
         _check_dimension(y, form.offset, form.other, what)
         return form.bound - _norm_term(x - y - d, form.squared)
     if isinstance(form, Linear):
-        total = 0.0
+        (T,) = lengths
+        total = np.zeros(T)
         for agent, coef in form.coefficients:
             x = signals[agent]
             total = total + x @ _check_dimension(x, coef, agent, what)
@@ -206,7 +207,7 @@ def _check_times(times: np.ndarray, length: int | None = None) -> tuple[np.ndarr
     return t, 1e-9 * max(1.0, spacing)
 
 
-def _window_indices(times: np.ndarray, lo: float, hi: float, tol: float):
+def _window_indices(times: np.ndarray, lo: float | np.ndarray, hi: float | np.ndarray, tol: float):
     """Index range [i0, i1) of the samples t_k with lo - tol <= t_k <= hi + tol (vectorised in lo, hi)."""
     i0 = np.searchsorted(times, np.asarray(lo) - tol, side="left")
     i1 = np.searchsorted(times, np.asarray(hi) + tol, side="right")
@@ -311,7 +312,8 @@ def evaluate(formula: Formula, times: np.ndarray, states: Mapping[str, np.ndarra
     if i1 <= i0:
         raise _empty_window(formula, lo, hi)
     conjuncts = []
-    for lit, row in zip(formula.body.literals, values):
+    # psi = true has no literal and one row of +inf (no conjunct to report), so the lengths differ there
+    for lit, row in zip(formula.body.literals, values, strict=not formula.body.trivial):
         part = row[i0:i1]
         k = int(np.argmin(part))
         conjuncts.append(ConjunctEvaluation(lit.text, float(part[k]), float(t[i0 + k])))

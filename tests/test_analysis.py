@@ -6,13 +6,12 @@ import math
 import casadi as ca
 import numpy as np
 import pytest
+from helpers import EDGES, X0, case_study, integrator_agent, paper_agent
 
 from stlgen import stl
 from stlgen.analysis import analyse, require_assumptions
 from stlgen.errors import AssumptionError, SpecError, TaskGraphCycleError
 from stlgen.model import Problem, Task
-
-from helpers import EDGES, X0, case_study, integrator_agent, paper_agent
 
 
 def test_case_study_clusters_k_and_khop_sets():
@@ -114,9 +113,10 @@ def test_assumption_4_intra_cluster_task_without_communication():
 
 
 def test_heterogeneous_state_sizes():
-    agents = (paper_agent("a", (0.0, 0.0)), integrator_agent("b", (1.0, 2.0, 3.0)), integrator_agent("c", (0.5, 0.5, 0.5)),
-              integrator_agent("d", (4.0, 4.0, 4.0)))
-    tasks = [Task("b", stl.always(1, 2, stl.near("b", "d", 30.0, dimension=3), stl.ball("b", [0, 0, 0], 20.0, squared=True))),
+    agents = (paper_agent("a", (0.0, 0.0)), integrator_agent("b", (1.0, 2.0, 3.0)),
+              integrator_agent("c", (0.5, 0.5, 0.5)), integrator_agent("d", (4.0, 4.0, 4.0)))
+    tasks = [Task("b", stl.always(1, 2, stl.near("b", "d", 30.0, dimension=3),
+                                  stl.ball("b", [0, 0, 0], 20.0, squared=True))),
              Task("a", stl.always(1, 2, stl.ball("a", [1, 1], 2.0)))]
     p = Problem("het", agents, (("a", "b"), ("b", "c"), ("c", "d")), tuple(tasks))
     an = analyse(p)

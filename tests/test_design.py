@@ -7,18 +7,18 @@ import math
 import casadi as ca
 import numpy as np
 import pytest
-from hypothesis import given, settings, strategies as st
+from helpers import case_study, slow_observer
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from stlgen import stl
 from stlgen.analysis import analyse
 from stlgen.design import ErrorBound, Tightening, design
-from stlgen.tightening import tightening_for as _tightening_for
 from stlgen.errors import AssumptionError
 from stlgen.laws import build_laws
 from stlgen.model import TaskDesign
 from stlgen.semantics import literal_values, smooth_min
-
-from helpers import case_study, slow_observer
+from stlgen.tightening import tightening_for as _tightening_for
 
 
 @pytest.fixture(scope="module")
@@ -57,7 +57,7 @@ def test_error_bound_formula(paper_design):
 
 def test_funnels_meet_the_tuning_rules(paper_design):
     bounds = paper_design.error_bounds
-    for a, td in paper_design.tasks.items():
+    for td in paper_design.tasks.values():
         p = len(td.conjuncts)
         assert max(0.0, td.initial_robustness) < td.rho_max < td.rho_opt
         t = np.linspace(0, 10, 5001)
@@ -100,7 +100,7 @@ def test_observer_alone_keeps_errors_inside_delta(paper_design):
         for r in an.estimates[i]:
             own.append(zh[offs[(i, r)]:offs[(i, r)] + 2])
             inp = an.estimator_inputs[(i, r)]
-            peers += [zh[offs[(l, r)]:offs[(l, r)] + 2] for l in inp.peers]
+            peers += [zh[offs[(peer, r)]:offs[(peer, r)] + 2] for peer in inp.peers]
             relays += [truth(r, t) for _ in inp.relays]
         out = al.observer.function(t, ca.vertcat(*own), ca.vertcat(*peers) if peers else ca.SX(0, 1),
                                    ca.vertcat(*relays) if relays else ca.SX(0, 1), al.observer_params)
@@ -202,9 +202,9 @@ def test_tightening_saturates_beyond_the_radius():
 
 def test_initial_state_near_the_target_keeps_e0_away_from_the_upper_edge():
     """A task that starts close to rho_max must not start at e(0) ~ 0 (huge first input): gamma_inf is capped."""
-    from stlgen.model import Problem, Task
-
     from helpers import integrator_agent
+
+    from stlgen.model import Problem, Task
 
     a = integrator_agent("a", (0.4, 0.3))
     b = integrator_agent("b", (0.9, 0.2))

@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from helpers import EXAMPLE
 
 from stlgen.analysis import analyse
 from stlgen.build import build
@@ -13,8 +14,6 @@ from stlgen.laws import build_laws
 from stlgen.reference import run_reference
 from stlgen.simulate import run_compiled
 from stlgen.spec import load_spec_text
-
-from helpers import EXAMPLE
 
 BASE = EXAMPLE.read_text()
 OBS = "observer: {decay: 10, floor: 0.03}"

@@ -217,7 +217,10 @@ def _random_case(rng, operator):
     literals = [_random_literal(rng) for _ in range(rng.integers(1, 4))]
     ka = int(rng.integers(0, 12))
     kb = ka + int(rng.integers(0, 15))
-    sec = lambda k: round(k * dt, 10)  # decimal window bounds; the sample times k * dt are not all exact
+
+    def sec(k):  # decimal window bounds; the sample times k * dt are not all exact
+        return round(k * dt, 10)
+
     if operator == "G":
         formula, text, end = stl.always(sec(ka), sec(kb), *literals), f"always[{ka}:{kb}]", kb
     elif operator == "F":
@@ -283,7 +286,10 @@ def test_window_tolerance_includes_a_sample_off_by_rounding():
 
 def _brute_force(formula, times, rho):
     """Literal reading of Section 2.1 on samples, loops and exact comparisons (windows away from samples)."""
-    inside = lambda lo, hi: [k for k in range(len(times)) if lo <= times[k] <= hi]
+
+    def inside(lo, hi):
+        return [k for k in range(len(times)) if lo <= times[k] <= hi]
+
     if isinstance(formula, stl.Always):
         return min(rho[k] for k in inside(formula.a, formula.b))
     if isinstance(formula, stl.Eventually):

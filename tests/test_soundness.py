@@ -21,12 +21,13 @@ from scipy.optimize import brentq, minimize, minimize_scalar
 from stlgen import stl
 from stlgen.analysis import analyse
 from stlgen.design import ErrorBound, design
-from stlgen.tightening import tightening_for as _tightening_for
 from stlgen.reference_bounds import literal_value
 from stlgen.semantics import smooth_min
 from stlgen.stl import smooth_min_sx
+from stlgen.tightening import tightening_for as _tightening_for
 
-SETTINGS = settings(max_examples=300, deadline=None, database=None, derandomize=True, suppress_health_check=list(HealthCheck))
+SETTINGS = settings(max_examples=300, deadline=None, database=None, derandomize=True,
+                    suppress_health_check=list(HealthCheck))
 coordinate = st.floats(-5.0, 5.0, allow_nan=False)
 point = st.tuples(coordinate, coordinate).map(np.array)
 

@@ -160,7 +160,8 @@ def test_base_loads_with_every_section():
 BAD_INPUTS = [
     # (description, old, new, line marker, words the message must contain)
     ("unknown top-level key", "name: small", "name: small\nnmae: typo", "nmae:", ["nmae"]),
-    ("unknown agent key", "    model: unicycle\n    initial_state: [0, 1]", "    model: unicycle\n    intial_state: [0, 1]",
+    ("unknown agent key", "    model: unicycle\n    initial_state: [0, 1]",
+     "    model: unicycle\n    intial_state: [0, 1]",
      "intial_state", ["intial_state", "initial_state"]),
     ("unknown model key", "    input: 2", "    inputs: 2", "inputs:", ["inputs"]),
     ("unknown simulation key", "save_every: 5,", "save_evry: 5,", "save_evry", ["save_evry"]),
@@ -168,22 +169,26 @@ BAD_INPUTS = [
     ("unknown conjunct key", "gamma_inf: 0.5", "gamma_infinity: 0.5", "gamma_infinity", ["gamma_infinity"]),
     ("unknown disturbance key", "seed: 7}", "seed: 7, sed: 3}", "sed: 3", ["sed"]),
     ("key not for this kind", "seed: 7}", "seed: 7, frequency: 3}", "frequency", ["frequency", "uniform"]),
-    ("initial_state length", "initial_state: [1, 0]", "initial_state: [1, 0, 3]", "[1, 0, 3]", ["agent 2", "3 components"]),
+    ("initial_state length", "initial_state: [1, 0]", "initial_state: [1, 0, 3]", "[1, 0, 3]",
+     ["agent 2", "3 components"]),
     ("f length", 'f: ["0.1*px", "-py"]', 'f: ["0.1*px"]', 'f: ["0.1*px"]', ["unicycle", "f has 1"]),
     ("g rows", 'g: [[1, 0], [0, "cos(px)"]]', "g: [[1, 0]]", "g: [[1, 0]]", ["unicycle", "g has 1 rows"]),
     ("g row length", 'g: [[1, 0], [0, "cos(px)"]]', 'g: [[1, 0], [0]]', "g: [[1, 0], [0]]", ["g[1]", "input has 2"]),
-    ("initial estimate length", "value: [0.5, 0.5]", "value: [0.5]", "value: [0.5]", ["agent 3", "agent 1", "1 components"]),
+    ("initial estimate length", "value: [0.5, 0.5]", "value: [0.5]",
+     "value: [0.5]", ["agent 3", "agent 1", "1 components"]),
     ("edge to missing agent", "[[1, 2], [2, 3]]", "[[1, 2], [2, 9]]", "[2, 9]", ["(2, 9)", "'9'"]),
     ("self-edge", "[[1, 2], [2, 3]]", "[[1, 2], [2, 2]]", "communication:", ["(2, 2)", "self-edge"]),
     ("duplicate edge", "[[1, 2], [2, 3]]", "[[1, 2],\n  [2, 3],\n  [3, 2]]", "[3, 2]", ["(3, 2)", "twice"]),
     ("duplicate agent id", "  - id: 3", "  - id: 2", None, ["duplicate agent id '2'"]),
-    ("unknown agent in formula", "norm(x[2] - x[3]) <= 3", "norm(x[2] - x[8]) <= 3", "x[8]", ["'8'", "norm(x[2] - x[8]) <= 3"]),
+    ("unknown agent in formula", "norm(x[2] - x[3]) <= 3", "norm(x[2] - x[8]) <= 3",
+     "x[8]", ["'8'", "norm(x[2] - x[8]) <= 3"]),
     ("a > b", 'task: "F[0,2]', 'task: "F[3,2]', "F[3,2]", ["agent 2", "a > b"]),
     ("negation of a conjunction", 'task: "F[0,2] norm(x[2] - x[3]) <= 3"',
      'task: "F[0,2] !(norm(x[2] - x[3]) <= 3 & x[2][0] <= 1)"', "!(norm", ["agent 2", "negation", "fragment"]),
     ("unparsable expression", '"-py"', '"-py +* 2"', "-py +* 2", ["unicycle", "f[1]", "cannot parse"]),
     ("unknown name in expression", '"-py"', '"-pz"', '"-pz"', ["f[1]", "'pz'", "px, py"]),
-    ("unknown model", "  - id: 2\n    model: unicycle", "  - id: 2\n    model: bicycle", "bicycle", ["bicycle", "unicycle"]),
+    ("unknown model", "  - id: 2\n    model: unicycle", "  - id: 2\n    model: bicycle",
+     "bicycle", ["bicycle", "unicycle"]),
     ("missing required key", "name: small\n", "", None, ["name"]),
     ("not a number", "bound: 0.5", "bound: lots", "lots", ["bound", "number"]),
     ("bool is not a number", "t_end: 2,", "t_end: yes,", "t_end: yes", ["t_end"]),
@@ -198,11 +203,13 @@ BAD_INPUTS = [
     ("observer for unknown agent", "observers: {3:", "observers: {6:", "observers: {6:", ["'6'"]),
     ("bad observer gain", "floor: 0.05}", "floor: 0.05, gain: fancy}", "fancy", ["gain", "fancy"]),
     ("bad smoothness", "smoothness: 3", "smoothness: 0", "smoothness: 0", ["smoothness"]),
-    ("estimate of self", "{estimator: 1, estimated: 3", "{estimator: 3, estimated: 3", "estimator: 3", ["agent 3", "own state"]),
+    ("estimate of self", "{estimator: 1, estimated: 3", "{estimator: 3, estimated: 3",
+     "estimator: 3", ["agent 3", "own state"]),
     ("task without own state", "norm(x[2] - x[3]) <= 3", "norm(x[3] - [0, 0]) <= 3", "norm(x[3] - [0, 0])",
      ["agent 2", "x[2]", "Assumption 7"]),
     ("duplicate key", "  smoothness: 3", "  smoothness: 3\n  smoothness: 4", "smoothness: 4", ["smoothness", "twice"]),
-    ("wrong type", "communication: [[1, 2], [2, 3]]", "communication: {1: 2}", "communication:", ["communication", "list"]),
+    ("wrong type", "communication: [[1, 2], [2, 3]]", "communication: {1: 2}",
+     "communication:", ["communication", "list"]),
     ("edge not a pair", "[[1, 2], [2, 3]]", "[[1, 2], [2, 3, 1]]", "[2, 3, 1]", ["pair"]),
     ("state name reserved", "state: [px, py]", "state: [px, sin]", "state: [px, sin]", ["sin", "reserved"]),
     ("YAML syntax error", "  - id: 3\n", "  - id: 3\n  - : : [\n", None, ["invalid YAML"]),
@@ -266,7 +273,8 @@ def test_load_spec_not_utf8(tmp_path):
         load_spec(path)
 
 
-@pytest.mark.parametrize("text", ["", "   \n# only a comment\n", "- a\n- b\n", "just a string", "name: x\n---\nname: y\n"])
+@pytest.mark.parametrize("text", ["", "   \n# only a comment\n", "- a\n- b\n", "just a string",
+                                  "name: x\n---\nname: y\n"])
 def test_not_a_spec(text):
     with pytest.raises(SpecError):
         load_spec_text(text)
@@ -312,7 +320,8 @@ HETERO = textwrap.dedent(
 
 def test_heterogeneous_spec_loads():
     p = load_spec_text(HETERO)
-    assert [(a.id, a.n, a.m, a.model) for a in p.agents] == [("ground", 2, 2, "planar"), ("7", 3, 1, ""), ("drone", 3, 3, "")]
+    assert [(a.id, a.n, a.m, a.model) for a in p.agents] == [("ground", 2, 2, "planar"), ("7", 3, 1, ""),
+                                                             ("drone", 3, 3, "")]
     f7 = p.task_of("7").formula
     assert isinstance(f7, stl.EventuallyAlways)
     lits = f7.body.literals
@@ -494,7 +503,7 @@ def test_well_formed_specs_round_trip(case):
     text, doc, expected = case
     p = load_spec_text(text)
     assert p.agent_ids == tuple(str(a["id"]) for a in doc["agents"])
-    for a, entry in zip(p.agents, doc["agents"]):
+    for a, entry in zip(p.agents, doc["agents"], strict=True):
         assert a.initial_state == tuple(float(v) for v in entry["initial_state"])
         assert a.n == len(entry["state"])
     assert p.communication == tuple((str(u), str(v)) for u, v in doc["communication"])
