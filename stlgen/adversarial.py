@@ -120,7 +120,7 @@ def sinusoid_family(problem: Problem, bound: float | None = None, dt: float | No
 
 def _task_gradient(problem: Problem, design, agent: str) -> tuple[tuple[str, ...], ca.Function]:
     """(agents of the task, x_agents -> d rho^psi / d x for each) with the smooth minimum of the design."""
-    task = problem.task_of(agent)
+    task = problem.required_task(agent)
     agents = tuple(a.id for a in problem.agents if a.id in task.formula.body.agents)
     states = {a: ca.SX.sym(f"x{k}", problem.agent(a).n) for k, a in enumerate(agents)}
     rho = smooth_min_sx(ca.vertcat(*[literal_expression(lit, states) for lit in task.formula.body.literals]),

@@ -129,7 +129,7 @@ def _holds(design, result) -> tuple[bool, str]:
 def _attempt(comp: Compiled, guard: StepSizeGuard, comparison, h: float, every: int, kw: dict, tolerance: float,
              room_share: float) -> Attempt:
     """One candidate dt: the spec's run, then (if it holds) the comparison pair and its error estimate."""
-    run = run_compiled(comp.design, comp.built, dt=h, save_every=every, **kw)
+    run = run_compiled(comp.design, comp.built_module, dt=h, save_every=every, **kw)
     local = min(along_run(comp.design, guard, run), key=lambda b: b.limit, default=None)
     seen, why = _holds(comp.design, run)
     if not seen:
@@ -171,7 +171,9 @@ def certify_step_size(comp: Compiled, *, dt: float | None = None, t_end: float |
             pair.append(comparison_module(comp, h, profile=profile, cache_dir=cache_dir))
         return pair[0]
 
-    begin, h, attempts, stopped, failed, last = time.perf_counter(), guard.suggested_dt, [], None, None, 0.0
+    attempts: list[Attempt] = []
+    failed: RunAt | None = None  # the last run that left a funnel
+    begin, h, stopped, last = time.perf_counter(), guard.suggested_dt, None, 0.0
     for _ in range(max_halvings + 1):
         started = time.perf_counter()
         if attempts and started - begin + 2.0 * last > budget_s:  # the next attempt runs twice the steps
@@ -190,9 +192,10 @@ def certify_step_size(comp: Compiled, *, dt: float | None = None, t_end: float |
         if att.violation:
             now = RunAt(h, att.status, False, att.violation, att.reason)
             if failed is not None and same_way(failed, now, comp.design):
-                stopped = (f"design failure: dt = {failed.dt:g} and dt = {h:g} leave the {now.violation['kind']} "
-                           f"funnel of agent {now.violation['agent']} at t = {failed.violation['t']:.4g} and "
-                           f"{now.violation['t']:.4g}")
+                assert failed.violation is not None, "failed is only ever set to a run with a violation"
+                stopped = (f"design failure: dt = {failed.dt:g} and dt = {h:g} leave the {att.violation['kind']} "
+                           f"funnel of agent {att.violation['agent']} at t = {failed.violation['t']:.4g} and "
+                           f"{att.violation['t']:.4g}")
                 break
             failed = now
         h = h / 2

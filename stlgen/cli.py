@@ -371,7 +371,7 @@ def build_cmd(spec: str, profile: str, cache_dir: str | None, precision: str) ->
     tm = _timings()
     problem = tm.measure("load", _load, spec)
     comp = compile_problem(problem, timings=tm, profile=profile, cache_dir=cache_dir, precision=precision)
-    b = comp.built
+    b = comp.built_module
     click.echo(f"module {b.module.__name__}")
     click.echo(f"cache {b.path} ({'cached' if b.cached else 'built'}, flags {' '.join(b.flags)})")
     click.echo("timings: " + ", ".join(f"{k} {v:.3f} s" for k, v in tm.stages.items()))
@@ -442,9 +442,9 @@ def simulate(spec, backend, out_dir, t_end, dt, seed, save_every, method, profil
         kwargs = dict(dt=step, t_end=t_end, save_every=save_every, method=method, seed=seed)
         if deploy:
             kwargs.pop("method")
-            return run_deployment(comp.design, comp.built, exchange_period=exchange_period, **kwargs)
+            return run_deployment(comp.design, comp.built_module, exchange_period=exchange_period, **kwargs)
         if backend == "c":
-            return run_compiled(comp.design, comp.built, **kwargs)
+            return run_compiled(comp.design, comp.built_module, **kwargs)
         from .reference import run_reference
 
         return run_reference(comp.design, progress=progress, **kwargs)
@@ -494,7 +494,7 @@ def _deviation_from_double(problem, result, ver, kwargs, exchange_period, profil
     from .verify import verify
 
     comp = compile_problem(problem, profile=profile, precision="double", target="deploy")
-    ref = run_deployment(comp.design, comp.built, exchange_period=exchange_period, **kwargs)
+    ref = run_deployment(comp.design, comp.built_module, exchange_period=exchange_period, **kwargs)
     n = min(ref.t.size, result.t.size)
     x_dev = max((float(np.max(np.abs(result.x[a][:n] - ref.x[a][:n]))) for a in ref.x), default=0.0)
     rob = {tv.agent: tv.min_robustness for tv in verify(comp.design, ref).tasks}

@@ -46,8 +46,8 @@ def run_demo(out_dir: str | Path, *, spec: str | Path | None = None, echo=print,
     results.adopt(out / "generated" / "manifest.json", owned=False)
     cert = tm.measure("step size", certify_step_size, comp)
     dt = cert.recommended_dt  # None: the spec's dt, and the classification below says why it fails
-    result = tm.measure("simulate", run_compiled, comp.design, comp.built, dt=dt)
-    verdict = classify_violation(comp.design, result, lambda h: run_compiled(comp.design, comp.built, dt=h),
+    result = tm.measure("simulate", run_compiled, comp.design, comp.built_module, dt=dt)
+    verdict = classify_violation(comp.design, result, lambda h: run_compiled(comp.design, comp.built_module, dt=h),
                                  guard_dt=cert.guard.suggested_dt)
     ver = tm.measure("verify", verify, comp.design, result)
     start = time.perf_counter()

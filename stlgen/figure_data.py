@@ -279,7 +279,7 @@ class FunnelSeries:
 
 def funnel_series(design: Design, result, agent: str) -> FunnelSeries:
     td = design.tasks[agent]
-    task = design.problem.task_of(agent)
+    task = design.problem.required_task(agent)
     return FunnelSeries(agent, result.t, np.asarray(result.robustness_estimated[agent]),
                         td.rho_max - np.asarray(result.tightened_funnel[agent]), float(td.rho_max),
                         np.asarray(result.e[agent]), formula_window(task.formula))

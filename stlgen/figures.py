@@ -195,7 +195,7 @@ def _draw_estimated(ax, s: EstimatedRobustnessSeries, result) -> None:
 def _conjunct_colours(design: Design, focus: str, colours) -> list:
     """Each conjunct of the focus agent's task in the colour of the other agent it involves (x_4 in ||x_2 - x_4||),
     or of the focus agent for a conjunct of its own state only: the same colours as panels (a) and (b)."""
-    literals = design.problem.task_of(focus).formula.body.literals
+    literals = design.problem.required_task(focus).formula.body.literals
     return [colours[next((a for a in reversed(lit.agents) if a != focus), focus)] for lit in literals]
 
 

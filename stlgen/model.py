@@ -238,14 +238,14 @@ class TaskDesign:
 class DesignOptions:
     """Options of the design stage (:mod:`stlgen.design`).
 
-    ``smoothness`` is eta of the smooth min; ``None`` (default) derives it per task so that ln(p)/eta takes at
-    most a tenth of rho^max (:func:`stlgen.task_design.smoothness_for`). ``rho_max_fraction`` places rho^max at that fraction of rho^opt
-    (raised toward rho^opt if the initial robustness lies above it). ``margin_fraction`` sets r as a fraction of
-    rho^max - max rho^t over the window. ``initial_slack`` is the head room of Gamma(0) over the distance of
-    the initial robustness from rho^max. ``observer_scope``: ``"task"`` (default) runs the k-hop PPSO only for
-    the agents some task estimates (with all their k-hop estimators, which the consensus couples); ``"all"``
-    runs an estimator for every k-hop neighbour, as the paper states it. Both give the same estimates of the
-    agents tasks use.
+    ``smoothness`` is eta of the smooth min; ``None`` (default) derives it per task so that ln(p)/eta takes at most
+    a tenth of rho^max (:func:`stlgen.task_design.smoothness_for`). ``rho_max_fraction`` places rho^max at that
+    fraction of rho^opt (raised toward rho^opt if the initial robustness lies above it). ``margin_fraction`` sets r
+    as a fraction of rho^max - max rho^t over the window. ``initial_slack`` is the head room of Gamma(0) over the
+    distance of the initial robustness from rho^max. ``observer_scope``: ``"task"`` (default) runs the k-hop PPSO
+    only for the agents some task estimates (with all their k-hop estimators, which the consensus couples);
+    ``"all"`` runs an estimator for every k-hop neighbour, as the paper states it. Both give the same estimates of
+    the agents tasks use.
     """
 
     smoothness: float | None = None
@@ -322,6 +322,13 @@ class Problem:
     def task_of(self, agent_id: str) -> Task | None:
         return self._task_by_agent.get(agent_id)
 
+    def required_task(self, agent_id: str) -> Task:
+        """The task of an agent that must have one (a tasked agent of the design); an error naming it if not."""
+        task = self._task_by_agent.get(agent_id)
+        if task is None:
+            raise ValueError(f"agent {agent_id!r} has no task")
+        return task
+
     def initial_estimate(self, estimator: str, estimated: str) -> tuple[float, ...]:
         """x_hat_r^i(0): given explicitly, or the estimator's own initial state ("own"), or zero ("zero")."""
         if (estimator, estimated) in self.initial_estimates:
@@ -383,10 +390,11 @@ def validate_problem(p: Problem) -> None:
         if i not in ids or r not in ids:
             raise SpecError(f"initial estimate ({i}, {r}) names an unknown agent")
         if len(est) != ids[r].n:
-            raise SpecError(f"initial estimate of agent {r} by agent {i} has {len(est)} components, expected {ids[r].n}")
+            raise SpecError(f"initial estimate of agent {r} by agent {i} has {len(est)} components, "
+                            f"expected {ids[r].n}")
     if p.default_estimate not in ("own", "zero"):
         raise SpecError(f"default_estimate {p.default_estimate!r} must be 'own' or 'zero'")
-    for aid, expr in p.disturbance.expressions.items():
+    for aid in p.disturbance.expressions:
         if aid not in ids:
             raise SpecError(f"disturbance expression for unknown agent {aid!r}")
     if any(a.controller != "gradient" for a in p.agents):
@@ -406,7 +414,8 @@ def check_literal_dimensions(lit, ids: Mapping[str, Agent], owner: str) -> None:
     where = f"task of agent {owner}: predicate {lit.text!r}"
     if isinstance(form, Ball):
         if len(form.center) != ids[form.agent].n:
-            raise SpecError(f"{where}: centre has {len(form.center)} components, x[{form.agent}] has {ids[form.agent].n}")
+            raise SpecError(f"{where}: centre has {len(form.center)} components, "
+                            f"x[{form.agent}] has {ids[form.agent].n}")
     elif isinstance(form, Relative):
         na, no = ids[form.agent].n, ids[form.other].n
         if na != no:
@@ -416,5 +425,6 @@ def check_literal_dimensions(lit, ids: Mapping[str, Agent], owner: str) -> None:
     elif isinstance(form, Linear):
         for agent, coef in form.coefficients:
             if len(coef) != ids[agent].n:
-                raise SpecError(f"{where}: coefficients of x[{agent}] have {len(coef)} components, expected {ids[agent].n}")
+                raise SpecError(f"{where}: coefficients of x[{agent}] have {len(coef)} components, "
+                                f"expected {ids[agent].n}")
     del Negation

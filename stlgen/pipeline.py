@@ -41,6 +41,14 @@ class Compiled:
     code: GeneratedCode
     built: BuiltModule | None
 
+    @property
+    def built_module(self) -> BuiltModule:
+        """The compiled module, for the runs; a clear error when this was compiled with ``do_build=False``."""
+        if self.built is None:
+            raise ValueError(f"problem {self.problem.name!r} was compiled without a build (do_build=False): "
+                             "there is no module to run")
+        return self.built
+
 
 def load(path: str | Path) -> Problem:
     from .spec import load_spec

@@ -95,7 +95,7 @@ def _tightening(design: Design, tight, t: sp.Symbol) -> sp.Expr:
 def task_law(design: Design, i: str, lay, n_of) -> TaskLaw:
     """The conjuncts of agent ``i``'s task, their tightened funnels and gradients, lambdified."""
     td = design.tasks[i]
-    task = design.problem.task_of(i)
+    task = design.problem.required_task(i)
     comm, est = task_roles(design, i)
     t = sp.Symbol("t", real=True)
     states: dict[str, list] = {}

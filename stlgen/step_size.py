@@ -116,7 +116,7 @@ def _gain_function(design: Design, owner: str) -> ca.Function:
     problem, td = design.problem, design.tasks[owner]
     driven, estimated = task_roles(design, owner)
     states = {b: ca.SX.sym(f"x_{k}", problem.agent(b).n) for k, b in enumerate((*driven, *estimated))}
-    literals = problem.task_of(owner).formula.body.literals
+    literals = problem.required_task(owner).formula.body.literals
     par = ca.SX.sym("p", sum(len(literal_numbers(lit)) for lit in literals))
     values, pos = [], 0
     for lit in literals:
@@ -137,7 +137,7 @@ def _structure(design: Design, owner: str) -> tuple:
     roles = {b: ("d", k) for k, b in enumerate(driven)} | {b: ("e", k) for k, b in enumerate(estimated)}
     return (design.tasks[owner].smoothness, tuple(problem.agent(b).n for b in (*driven, *estimated)),
             tuple(id(problem.agent(b).input_matrix) for b in driven),
-            tuple(literal_shape(lit, roles) for lit in problem.task_of(owner).formula.body.literals))
+            tuple(literal_shape(lit, roles) for lit in problem.required_task(owner).formula.body.literals))
 
 
 def _columns(parts: list[np.ndarray]) -> np.ndarray:
@@ -162,7 +162,7 @@ def _task_gains(design: Design, steps: int = 80) -> dict[str, dict[str, float]]:
         z = _columns([np.concatenate([problem.agent(b).initial_state for b in d]).astype(float) for d, _ in roles])
         fixed = _columns([np.concatenate([problem.initial_estimate(a, b) for b in e] or [np.zeros(0)]).astype(float)
                        for a, (_, e) in zip(owners, roles, strict=True)])
-        par = _columns([np.array([v for lit in problem.task_of(a).formula.body.literals for v in literal_numbers(lit)],
+        par = _columns([np.array([v for lit in problem.required_task(a).formula.body.literals for v in literal_numbers(lit)],
                               dtype=float) for a in owners])
         rho_max = np.array([design.tasks[a].rho_max for a in owners])
         max_len = 0.02 * (1.0 + np.max(np.abs(z), axis=0))
@@ -269,7 +269,7 @@ def _gain_along(design: Design, owner: str, result, functions: dict) -> np.ndarr
     n = result.t.size
     x = np.hstack([result.x[b] for b in driven]).T
     xhat = np.hstack([result.xhat[(owner, b)] for b in estimated]).T if estimated else np.zeros((0, n))
-    literals = design.problem.task_of(owner).formula.body.literals
+    literals = design.problem.required_task(owner).formula.body.literals
     par = np.array([v for lit in literals for v in literal_numbers(lit)], dtype=float)
     key = _structure(design, owner)
     if key not in functions:

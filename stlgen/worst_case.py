@@ -40,7 +40,7 @@ def _simulate(problem: Problem, member: Member, dt, t_end, profile, cache_dir):
     from .simulate import run_compiled
 
     compiled = compile_problem(replace(problem, disturbance=member.disturbance), profile=profile, cache_dir=cache_dir)
-    result = run_compiled(compiled.design, compiled.built, dt=dt, t_end=t_end)
+    result = run_compiled(compiled.design, compiled.built_module, dt=dt, t_end=t_end)
     return _outcome(member, compiled.design, result), compiled, result
 
 
