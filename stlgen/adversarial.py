@@ -134,9 +134,9 @@ def _gradient_signs(problem: Problem, design, task_agent: str, t: np.ndarray, x,
     agents outside the task."""
     agents, grad = _task_gradient(problem, design, task_agent)
     offsets, pos = {}, 0
-    for a in problem.agents:
-        offsets[a.id] = pos
-        pos += a.n
+    for agent in problem.agents:
+        offsets[agent.id] = pos
+        pos += agent.n
     traj = {a: np.column_stack([np.interp(knots, t, x[a][:, c]) for c in range(problem.agent(a).n)])
             for a in agents}
     signs = np.zeros((knots.size, pos))

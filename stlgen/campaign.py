@@ -15,7 +15,7 @@ import os
 import statistics
 import sys
 from collections import Counter, deque
-from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from typing import Callable, Protocol, Sequence
 
 __all__ = ["Executor", "Progress", "chunk_size", "execute", "local_executor"]
@@ -74,7 +74,7 @@ def execute(executor: Executor, pending: Sequence[tuple[int, int]], size: int | 
         for worker, rows in batch:
             on_batch(worker, rows)
             warm.extend(r["wall_time_s"] for r in (rows[1:] or rows))
-        more = []
+        more: list[Chunk] = []
         while todo and outstanding + len(more) < 2 * executor.slots:
             n = size or chunk_size(statistics.median(warm), len(todo), executor.slots)
             more.append(take(n))
@@ -97,6 +97,8 @@ def _init(job) -> None:
 def _local_chunk(runs, seeds) -> tuple[str, list[dict]]:
     from .montecarlo import run_chunk
 
+    if _JOB is None:
+        raise RuntimeError("a local worker ran a chunk before its initializer set the job")
     return f"pid {os.getpid()}", run_chunk(_JOB, runs, seeds)
 
 
@@ -129,7 +131,8 @@ class _Pool:
         import multiprocessing as mp
 
         method = "forkserver" if "forkserver" in mp.get_all_start_methods() else "spawn"
-        self.slots, self.chunks, self.running = jobs, 0, set()
+        self.slots, self.chunks = jobs, 0
+        self.running: set[Future] = set()
         self.pool = ProcessPoolExecutor(max_workers=jobs, mp_context=mp.get_context(method), initializer=_init,
                                         initargs=(job,))
 
@@ -163,7 +166,7 @@ class Progress:
     def __init__(self, total: int, rows: list[dict], enabled: bool | None):
         from tqdm import tqdm
 
-        self.counts = Counter()
+        self.counts: Counter[str] = Counter()
         self.workers: Counter = Counter()
         for r in rows:
             self._count(r)

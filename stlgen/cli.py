@@ -285,7 +285,8 @@ def _print_design(d) -> None:
     from .remark import check_controllers
 
     for a, c in check_controllers(d.problem).items():
-        how = "exact" if c.exact else f"numerical over the initial state and the box {[list(b) for b in c.region]}"
+        how = ("exact" if c.exact or c.region is None
+               else f"numerical over the initial state and the box {[list(b) for b in c.region]}")
         click.echo(f"controller of agent {a}: remark (u = -s sum of the terms), s = {c.sign:+d}, g definite ({how}), "
                    f"min |eigenvalue| = {c.min_abs_eigenvalue:.4g}")
     click.echo("assumptions:")

@@ -57,7 +57,8 @@ def environment() -> dict:
     from . import __version__
 
     return {"stlgen": __version__, "stlgen sources": _source_digest(), "python": sys.implementation.cache_tag,
-            "casadi": casadi.__version__, "cffi": cffi.__version__, "numpy": numpy.__version__}
+            "casadi": casadi.__version__,  # type: ignore[attr-defined]  # at run time; casadi's stubs omit it
+            "cffi": cffi.__version__, "numpy": numpy.__version__}
 
 
 def _compiler() -> tuple[str | None, str | None]:

@@ -97,6 +97,7 @@ def classify_violation(design: Design, result: SimulationResult, rerun: Callable
     if result.status not in CLASSIFIED:
         return None
     first = _run_at(design, result)
+    left_at = (first.violation or {}).get("t", float("nan"))  # a classified status always names its time
     runs = [first]
     trials = [result.dt / 2, result.dt / 4]
     if guard_dt is not None and guard_dt < result.dt / 4 * (1 - 1e-9):
@@ -105,7 +106,7 @@ def classify_violation(design: Design, result: SimulationResult, rerun: Callable
         prev, now = runs[-1], _run_at(design, rerun(h))
         runs.append(now)
         if now.holds:
-            return ViolationClass("step_size", f"step-size failure: funnel left at t = {first.violation['t']:.4g} "
+            return ViolationClass("step_size", f"step-size failure: funnel left at t = {left_at:.4g} "
                                   f"with dt = {first.dt:g}; holds at dt = {h:g} — use --dt auto or dt <= {h:g}",
                                   tuple(runs), h)
         if now.status == "ok":

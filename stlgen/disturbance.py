@@ -15,10 +15,14 @@ same expressions in the same order (no fused multiply-add under -std=c99), so bo
 from __future__ import annotations
 
 import math
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from .model import Disturbance
+
+if TYPE_CHECKING:
+    import casadi as ca
 
 MASK = (1 << 64) - 1
 
@@ -62,7 +66,7 @@ class DisturbanceSource:
         self.agents = tuple(agents)
         self.n = sum(a.n for a in self.agents)
         self._cache: tuple[int, np.ndarray] | None = None
-        self._expr = None
+        self._expr: ca.Function | None = None
         self._table = np.array(disturbance.values, dtype=float) if disturbance.values else np.zeros((0, self.n))
         if disturbance.kind == "expression":
             import casadi as ca
@@ -87,6 +91,8 @@ class DisturbanceSource:
             return self._interpolated(t)
         if kind == "sinusoidal":
             return self.d.bound * np.sin(self.d.frequency * t + np.arange(self.n, dtype=float))
+        if self._expr is None:
+            raise ValueError(f"disturbance kind {kind!r} has no sampler")
         return np.array(self._expr(t)).reshape(-1)
 
     def _knot(self, h: int) -> np.ndarray:
@@ -95,6 +101,7 @@ class DisturbanceSource:
         return uniform_draw(self.seed, h, self.n, self.d.bound)
 
     def _interpolated(self, t: float) -> np.ndarray:
+        assert self.d.hold is not None, "Disturbance requires a hold for interpolated and table kinds"
         u = t / self.d.hold
         knot = math.floor(u)
         s = u - knot

@@ -297,7 +297,7 @@ class FunnelErrorSeries:
     def worst(self) -> tuple[str, float]:
         """The agent whose e^psi came closest to the edge of (-1, 0), and that distance (negative: it left)."""
         margins = {a: float(np.min(np.minimum(v + 1.0, -v))) for a, v in self.e.items() if v.size}
-        agent = min(margins, key=margins.get)
+        agent = min(margins, key=lambda a: margins[a])
         return agent, margins[agent]
 
 
@@ -359,4 +359,4 @@ def design_series(design: Design, agent: str, t: np.ndarray | None = None) -> De
     delta = {r: design.error_bounds[r].value(t) for r in estimated}
     return DesignSeries(agent, t, tuple(c.text for c in td.conjuncts), gamma, tight, gamma - tight,
                         td.tightened_funnel(t, design.error_bounds), delta, float(td.rho_max), float(td.t_star),
-                        tuple(td.window))
+                        (td.window[0], td.window[1]))

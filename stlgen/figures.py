@@ -182,8 +182,11 @@ def _draw_estimated(ax, s: EstimatedRobustnessSeries, result) -> None:
     if s.t.size:  # the whole funnel, from its lower edge at t = 0 up to rho_max
         ax.set_ylim(*plot.padded(float(min(np.min(s.lower), np.min(s.minimum), np.min(s.smooth))),
                                  float(max(s.rho_max, np.max(s.minimum))), 0.04, 0.08))
-        _window_inset(ax, s.t, s.window, (s.lower, s.minimum, s.smooth), s.rho_max,
-                      lambda ins: (plot.shade_window(ins, s.window, label=None), _estimated_lines(ins, s, False)))
+        def draw_inset(ins):
+            plot.shade_window(ins, s.window, label=None)
+            _estimated_lines(ins, s, False)
+
+        _window_inset(ax, s.t, s.window, (s.lower, s.minimum, s.smooth), s.rho_max, draw_inset)
     ax.set_xlabel("t [s]")
     ax.set_ylabel(f"estimated robustness ({PREDICATE})")
     ax.set_title(f"(c) minimum estimated robustness of $\\phi_{{{s.focus}}}$ in its funnel", fontsize=10)
@@ -354,8 +357,11 @@ def _draw_funnel(fig, design: Design, s: FunnelSeries, result) -> None:
     plot.mark_stop(top, stop_time(result))
     if s.t.size:  # the whole funnel: its lower edge at t = 0 is not clipped
         top.set_ylim(*plot.padded(float(min(np.min(s.lower), np.min(s.robustness))), s.rho_max, 0.04, 0.08))
-        _window_inset(top, s.t, s.window, (s.lower, s.robustness), s.rho_max,
-                      lambda ins: (plot.shade_window(ins, s.window, label=None), _funnel_lines(ins, s, False)))
+        def draw_inset(ins):
+            plot.shade_window(ins, s.window, label=None)
+            _funnel_lines(ins, s, False)
+
+        _window_inset(top, s.t, s.window, (s.lower, s.robustness), s.rho_max, draw_inset)
     top.set_title(f"task of agent {s.agent}: {design.tasks[s.agent].formula_text}", fontsize=8, loc="left",
                   wrap=True)
     top.set_ylabel(f"robustness ({PREDICATE})", fontsize=9)

@@ -102,6 +102,7 @@ def observer_design(problem: Problem, analysis: Analysis):
             f"{speed_ratio:.3g} x the funnel's shrink rate -rho'(0) (rho0 = {funnels[speed_pair].rho0:.4g})",
             margin=speed_ratio - 1.0, time=0.0))
     if funnels:
+        assert worst_pair is not None, "every funnel has a ratio xi(0) / rho(0) >= 0, so one is the worst"
         i, r = worst_pair
         checks.append(AssumptionCheck(
             9, "observer initialisation |xi(0)| < rho(0)", worst_ratio < 1.0,

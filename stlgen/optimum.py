@@ -81,6 +81,8 @@ def _half_spaces_unbounded(problem: Problem, literals) -> bool:
     rows = []
     for lit in literals:
         form = form_of(lit)
+        if not isinstance(form, Linear):
+            raise TypeError(f"half-space check of a {type(form).__name__} conjunct {lit.text!r}: only linear ones")
         sign = -1.0 if isinstance(lit, Negation) else 1.0
         row = np.zeros(pos)
         for a, coef in form.coefficients:

@@ -118,7 +118,8 @@ _TEMPORAL_INSIDE = re.compile(r"(&|\||\band\b|\bor\b|!|~|\bnot\b)\s*\(?\s*(G|F|a
 def _syntax_error(text: str, err: UnexpectedInput, what: str, start: str) -> SpecError:
     column = getattr(err, "column", None)
     if isinstance(err, UnexpectedCharacters):
-        found = f"character {text[err.pos_in_stream]!r}" if 0 <= err.pos_in_stream < len(text) else "character"
+        pos = err.pos_in_stream
+        found = f"character {text[pos]!r}" if pos is not None and 0 <= pos < len(text) else "character"
         expected = _describe_terminals(err.allowed or (), start)
     elif isinstance(err, UnexpectedToken):
         tok = err.token
@@ -376,7 +377,9 @@ class _FormulaBuilder:
     def interval(self, node: Tree, op: str) -> tuple[float, float]:
         values = []
         for b in node.children:
-            v = _number_token(b.children[0], self.what)
+            tok = b.children[0]
+            assert isinstance(tok, Token), "the grammar makes each bound of an interval one NUMBER token"
+            v = _number_token(tok, self.what)
             values.append(-v if b.data == "negative_bound" else v)
         a, b = values
         if a < 0:
@@ -529,7 +532,7 @@ class _NormPattern:
         """Ball / Relative if ``node`` is norm(d), norm(d)^2 or dot(d, d) with d = +-x[i] (-+ x[j]) + constant."""
         ev = self.ev
         node = _strip_pos(node)
-        squared = None
+        squared = False  # set with arg below; unused when arg stays None
         arg = None
         if _is_call(node, "norm", 1):
             squared, arg = False, node.children[1].children[0]

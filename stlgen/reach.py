@@ -26,8 +26,8 @@ from .stl import literal_expression, smooth_min_sx
 
 #: extreme points of R_H sampled per task (random directions, plus the coordinate directions)
 DIRECTIONS = 16
-_IPOPT = {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes", "ipopt.max_iter": 300,
-          "error_on_fail": False}
+_IPOPT: dict[str, bool | int | float | str] = {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes",
+                                               "ipopt.max_iter": 300, "error_on_fail": False}
 
 
 @dataclass(frozen=True)

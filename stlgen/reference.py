@@ -116,9 +116,11 @@ class ReferenceLaws:
                 task=task_law(design, i, lay, n_of) if i in design.tasks else None)
         self._n_terms = _route_terms(design, lay, self.agents, n_of)
         self._order = [self.agents[a] for a in lay.agents]
-        self._observers = [r for r in self._order if r.observer is not None]
+        self._observers = [(r, r.observer) for r in self._order if r.observer is not None]
         self._n_z, self._n_x, self._n_u, self._n_obs = lay.n_z, lay.n_x, lay.n_u, lay.n_obs
-        self._tasks = [self.agents[a] for a in lay.tasks]
+        self._tasks = [(r, r.task) for r in (self.agents[a] for a in lay.tasks) if r.task is not None]
+        if len(self._tasks) != len(lay.tasks):
+            raise ValueError("the layout lists a tasked agent without a task law")
         self._state_agent = [idx_of[a] for a in lay.agents for _ in range(n_of[a])]
         self._estimate_agent = [idx_of[a] for a in lay.agents for r in an.estimates[a] for _ in range(n_of[r])]
 
@@ -128,8 +130,7 @@ class ReferenceLaws:
         dz = [0.0] * self._n_z
         obs = [0.0] * self._n_obs
         n_x = self._n_x
-        for ref in self._observers:
-            law = ref.observer
+        for ref, law in self._observers:
             out = law.function(t, *law.gather(zl))
             nh, o = law.n_hat, law.xhat_offset
             dz[o:o + nh] = out[:nh]
@@ -140,10 +141,9 @@ class ReferenceLaws:
                     if not abs(e) < 1.0:
                         raise _Violation(2, t, ref.index, c, e)
         terms = [0.0] * self._n_terms
-        diag = []
-        for ref in self._tasks:
-            law = ref.task
-            tt, e, rho_hat, g_psi = law.combine(law.function(t, *law.gather(zl)))
+        diag: list[float] = []
+        for ref, task_law in self._tasks:
+            tt, e, rho_hat, g_psi = task_law.combine(task_law.function(t, *task_law.gather(zl)))
             if check and not -1.0 < e < 0.0:
                 raise _Violation(1, t, ref.index, -1, e)
             diag += (e, rho_hat, g_psi)
@@ -287,7 +287,7 @@ def run_reference(design: Design, *, dt: float | None = None, t_end: float | Non
     finally:
         bar.close()
     wall = time.perf_counter() - start
-    violation = describe_violation(design, status, *violation_args) if status else None
+    violation = describe_violation(design, status, *violation_args) if status and violation_args else None
     return _wrap(design, "reference", dt, t_end, steps, step, method, seed, wall, t_out[:saved], z_out[:saved],
                  u_out[:saved], w_out[:saved], diag_out[:saved], obs_out[:saved], STATUS.get(status, "error"),
                  violation)

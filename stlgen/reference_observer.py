@@ -51,7 +51,9 @@ def _performance(design: Design, i: str, r: str, t: sp.Symbol) -> sp.Expr:
 def _argument_indices(design: Design, i: str, lay, layout) -> list[int]:
     """z indices of the arguments, in the kernel's order: own estimates, peers' estimates, relayed states."""
     inputs = design.analysis.estimator_inputs
-    own_idx, peer_idx, relay_idx = [], [], []
+    own_idx: list[int] = []
+    peer_idx: list[int] = []
+    relay_idx: list[int] = []
     for r, n, _np, _nq in layout:
         o = lay.estimates[(i, r)]
         own_idx += range(o, o + n)

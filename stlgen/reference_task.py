@@ -104,7 +104,7 @@ def task_law(design: Design, i: str, lay, n_of) -> TaskLaw:
     for a in est:
         states[a] = [sp.Symbol(f"xhat_{a}_{c}", real=True) for c in range(n_of[a])]
     # the symbols get safe names for lambdify (agent ids may be any text)
-    safe = {}
+    safe: dict[sp.Symbol, sp.Symbol] = {}
     for a in (*comm, *est):
         for s in states[a]:
             safe[s] = sp.Symbol(f"s{len(safe)}", real=True)
@@ -118,7 +118,7 @@ def task_law(design: Design, i: str, lay, n_of) -> TaskLaw:
     grads = [sp.diff(rho, s) for rho in rhos for s in comm_syms]
     exprs = [sp.sympify(e).xreplace(safe) for e in (*rhos, *gammas, *grads)]
     args = [t] + [safe[s] for a in (*comm, *est) for s in states[a]]
-    idx = []
+    idx: list[int] = []
     for a in comm:
         idx += range(lay.x_offset[a], lay.x_offset[a] + n_of[a])
     for a in est:

@@ -248,7 +248,7 @@ class _Values(_Nodes):
         if integer:
             if as_float != int(as_float):
                 raise self.error(node, f"{what}: expected an integer, got {_short(str(node.value))!r}")
-            result = int(value)
+            result: int | float = int(value)
         else:
             result = as_float
         if check is not None and not check[0](result):

@@ -151,7 +151,8 @@ def _task_gains(design: Design, steps: int = 80) -> dict[str, dict[str, float]]:
     The path starts at the initial states (the owner's estimates for estimated agents, which stay there) and
     follows the gradient of rho^psi in the driven agents' states until rho^psi = rho^max (the funnel keeps
     rho^psi below rho^max) or the gradient vanishes. Tasks of one structure ascend together (one mapped call)."""
-    problem, groups = design.problem, {}
+    problem = design.problem
+    groups: dict[tuple, list[str]] = {}
     for owner in design.tasks:
         groups.setdefault(_structure(design, owner), []).append(owner)
     out: dict[str, dict[str, float]] = {}
@@ -160,10 +161,11 @@ def _task_gains(design: Design, steps: int = 80) -> dict[str, dict[str, float]]:
         roles = [task_roles(design, a) for a in owners]
 
         z = _columns([np.concatenate([problem.agent(b).initial_state for b in d]).astype(float) for d, _ in roles])
-        fixed = _columns([np.concatenate([problem.initial_estimate(a, b) for b in e] or [np.zeros(0)]).astype(float)
-                       for a, (_, e) in zip(owners, roles, strict=True)])
-        par = _columns([np.array([v for lit in problem.required_task(a).formula.body.literals for v in literal_numbers(lit)],
-                              dtype=float) for a in owners])
+        fixed = _columns([np.concatenate([np.asarray(problem.initial_estimate(a, b), dtype=float) for b in e]
+                                         or [np.zeros(0)]).astype(float)
+                          for a, (_, e) in zip(owners, roles, strict=True)])
+        par = _columns([np.array([v for lit in problem.required_task(a).formula.body.literals
+                                  for v in literal_numbers(lit)], dtype=float) for a in owners])
         rho_max = np.array([design.tasks[a].rho_max for a in owners])
         max_len = 0.02 * (1.0 + np.max(np.abs(z), axis=0))
         best = None
@@ -177,6 +179,7 @@ def _task_gains(design: Design, steps: int = 80) -> dict[str, dict[str, float]]:
             safe = np.where(active, norm2, 1.0)
             step = np.where(active, np.minimum(0.25 * gap / safe, max_len / np.sqrt(safe)), 0.0)
             z = z + step * gr
+        assert best is not None, "the ascent evaluates the gains at least once (steps >= 1)"
         for k, (a, (driven, _)) in enumerate(zip(owners, roles, strict=True)):
             out[a] = {b: float(best[j, k]) for j, b in enumerate(driven)}
     return out
@@ -283,9 +286,10 @@ def along_run(design: Design, guard: StepSizeGuard, result) -> tuple[StiffnessBo
     reached instead of the funnels' centres, the gradient gains at the run's states, the funnels' widths at the
     same times (uncoupled; lambda_max(M_r) for the observers). Tells how close the run's step was to the
     stability edge."""
-    real_axis, out, functions = REAL_AXIS[guard.method], [], {}
+    real_axis, out = REAL_AXIS[guard.method], []
+    functions: dict[str, object] = {}
     for b in guard.bounds:
-        if b.kind == "task" and result.e.get(b.agent) is not None and result.e[b.agent].size:
+        if b.kind == "task" and b.agent is not None and result.e.get(b.agent) is not None and result.e[b.agent].size:
             e = np.clip(result.e[b.agent], -1 + 1e-9, -1e-9)
             gain = _gain_along(design, b.agent, result, functions)
             lam = task_slope(e) * gain / result.tightened_funnel[b.agent] ** 2

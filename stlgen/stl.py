@@ -321,11 +321,12 @@ def predicate_expression(
         return bound - (ca.dot(v, v) if form.squared else guarded_norm(v))
     if isinstance(form, Linear):
         b = nums.get("b", form.offset)
-        total = 0
         coefs = nums.get("coefficients")
-        for idx, (agent, coef) in enumerate(form.coefficients):
-            a = coefs[idx] if coefs is not None else ca.DM(coef)
-            total = total + ca.dot(a, states[agent])
+        terms = [ca.dot(coefs[idx] if coefs is not None else ca.DM(coef), states[agent])
+                 for idx, (agent, coef) in enumerate(form.coefficients)]
+        total = terms[0]  # a linear predicate has at least one coefficient vector
+        for term in terms[1:]:
+            total = total + term
         return b - total
     if isinstance(form, General):
         return form.function(*[states[a] for a in form.agents])
@@ -379,6 +380,7 @@ def literal_shape(literal: Literal, roles: Mapping[str, object]) -> tuple:
     """What code built from a literal depends on besides its numbers: the form, negation, the roles of its agents
     (``roles`` maps agent id -> role) and, for norms, squared or not; for general predicates their function."""
     form = form_of(literal)
+    extra: tuple[object, ...]
     if isinstance(form, General):
         extra = (form.function.serialize(),)
     elif isinstance(form, (Ball, Relative)):

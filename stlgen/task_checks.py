@@ -36,7 +36,8 @@ def _gamma_positive(problem: Problem, td, literals, bounds) -> list[AssumptionCh
 
 
 def _concavity(td, literals) -> AssumptionCheck:
-    kinds, concave = [], True
+    kinds: list[str] = []
+    concave: bool | None = True  # None: a general predicate, concavity assumed
     for lit in literals:
         form = form_of(lit)
         if isinstance(form, Linear):

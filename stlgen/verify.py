@@ -94,8 +94,8 @@ def verify(design: Design, result: SimulationResult) -> Verification:
             continue
         conj = tuple(ConjunctVerdict(c.predicate, float(c.min_robustness), float(c.t_min),
                                      bool(estimated.get(c.predicate, False))) for c in ev.conjuncts)
-        verdicts.append(TaskVerdict(task.agent, text, tuple(ev.window), float(ev.robustness), float(ev.t_min),
-                                    bool(ev.satisfied), conj))
+        verdicts.append(TaskVerdict(task.agent, text, (ev.window[0], ev.window[1]), float(ev.robustness),
+                                    float(ev.t_min), bool(ev.satisfied), conj))
     for task in problem.trivial_tasks:  # psi = true: robustness +inf on any trajectory, no funnel was designed
         verdicts.append(TaskVerdict(task.agent, task.text or task.formula.text, semantics.stl.window(task.formula),
                                     None, None, True, (), reason="trivially true (psi = true, robustness +inf)"))

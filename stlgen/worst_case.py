@@ -48,12 +48,13 @@ def _outcome(member: Member, design, result) -> MemberOutcome:
     from .verify import verify
 
     ver = verify(design, result)
-    scored = [tv for tv in ver.tasks if tv.min_robustness is not None]
-    worst = min(scored, key=lambda tv: tv.min_robustness) if scored else None
+    scored = [(tv.min_robustness, tv.agent) for tv in ver.tasks if tv.min_robustness is not None]
+    worst = min(scored, key=lambda pair: pair[0]) if scored else None  # (lowest robustness, its agent)
     reason = None
     if result.violation:
         reason = result.violation["message"]
     elif not ver.observer_ok:
+        assert ver.observer_worst is not None, "a failed observer bound names its estimator"
         i, r = ver.observer_worst
         reason = f"observer bound violated: ||x~_{r}^{i}|| / delta = {ver.observer_max_ratio:.4g}"
     else:
@@ -63,8 +64,8 @@ def _outcome(member: Member, design, result) -> MemberOutcome:
                 f"min robustness {failed[0].min_robustness:.4g} at t = {failed[0].t_min:.4g}"
                 if failed[0].min_robustness is not None else str(failed[0].reason))
     return MemberOutcome(member.family, member.name, result.status, bool(ver.satisfied),
-                         None if worst is None else float(worst.min_robustness),
-                         None if worst is None else worst.agent, reason,
+                         None if worst is None else float(worst[0]),
+                         None if worst is None else worst[1], reason,
                          tuple((tv.agent, None if tv.min_robustness is None else float(tv.min_robustness))
                                for tv in ver.tasks))
 
@@ -102,7 +103,7 @@ def run_worst_case(problem: Problem, *, families=FAMILIES, bound: float | None =
         pairs += [(m, o) for m, (o, _traj) in zip(members, results, strict=True)]
         members = [gradient_member(problem, compiled.design, m.task, m.sense, traj, bound, stage=m.stage + 1)
                    for m, (_o, traj) in zip(members, results, strict=True)
-                   if m.family == "gradient" and traj is not None]
+                   if m.family == "gradient" and m.task is not None and m.sense is not None and traj is not None]
         if not members:
             break
     return nominal, pairs
