@@ -130,9 +130,9 @@ class ReferenceLaws:
         dz = [0.0] * self._n_z
         obs = [0.0] * self._n_obs
         n_x = self._n_x
-        for ref, law in self._observers:
-            out = law.function(t, *law.gather(zl))
-            nh, o = law.n_hat, law.xhat_offset
+        for ref, observer in self._observers:
+            out = observer.function(t, *observer.gather(zl))
+            nh, o = observer.n_hat, observer.xhat_offset
             dz[o:o + nh] = out[:nh]
             errs = out[nh:]
             obs[o - n_x:o - n_x + nh] = errs
@@ -142,8 +142,8 @@ class ReferenceLaws:
                         raise _Violation(2, t, ref.index, c, e)
         terms = [0.0] * self._n_terms
         diag: list[float] = []
-        for ref, task_law in self._tasks:
-            tt, e, rho_hat, g_psi = task_law.combine(task_law.function(t, *task_law.gather(zl)))
+        for ref, law in self._tasks:
+            tt, e, rho_hat, g_psi = law.combine(law.function(t, *law.gather(zl)))
             if check and not -1.0 < e < 0.0:
                 raise _Violation(1, t, ref.index, -1, e)
             diag += (e, rho_hat, g_psi)
