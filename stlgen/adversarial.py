@@ -120,7 +120,7 @@ def sinusoid_family(problem: Problem, bound: float | None = None, dt: float | No
 
 def _task_gradient(problem: Problem, design, agent: str) -> tuple[tuple[str, ...], ca.Function]:
     """(agents of the task, x_agents -> d rho^psi / d x for each) with the smooth minimum of the design."""
-    task = problem.task_of(agent)
+    task = problem.required_task(agent)
     agents = tuple(a.id for a in problem.agents if a.id in task.formula.body.agents)
     states = {a: ca.SX.sym(f"x{k}", problem.agent(a).n) for k, a in enumerate(agents)}
     rho = smooth_min_sx(ca.vertcat(*[literal_expression(lit, states) for lit in task.formula.body.literals]),
@@ -134,9 +134,9 @@ def _gradient_signs(problem: Problem, design, task_agent: str, t: np.ndarray, x,
     agents outside the task."""
     agents, grad = _task_gradient(problem, design, task_agent)
     offsets, pos = {}, 0
-    for a in problem.agents:
-        offsets[a.id] = pos
-        pos += a.n
+    for agent in problem.agents:
+        offsets[agent.id] = pos
+        pos += agent.n
     traj = {a: np.column_stack([np.interp(knots, t, x[a][:, c]) for c in range(problem.agent(a).n)])
             for a in agents}
     signs = np.zeros((knots.size, pos))

@@ -285,7 +285,8 @@ def _print_design(d) -> None:
     from .remark import check_controllers
 
     for a, c in check_controllers(d.problem).items():
-        how = "exact" if c.exact else f"numerical over the initial state and the box {[list(b) for b in c.region]}"
+        how = ("exact" if c.exact or c.region is None
+               else f"numerical over the initial state and the box {[list(b) for b in c.region]}")
         click.echo(f"controller of agent {a}: remark (u = -s sum of the terms), s = {c.sign:+d}, g definite ({how}), "
                    f"min |eigenvalue| = {c.min_abs_eigenvalue:.4g}")
     click.echo("assumptions:")
@@ -371,7 +372,7 @@ def build_cmd(spec: str, profile: str, cache_dir: str | None, precision: str) ->
     tm = _timings()
     problem = tm.measure("load", _load, spec)
     comp = compile_problem(problem, timings=tm, profile=profile, cache_dir=cache_dir, precision=precision)
-    b = comp.built
+    b = comp.built_module
     click.echo(f"module {b.module.__name__}")
     click.echo(f"cache {b.path} ({'cached' if b.cached else 'built'}, flags {' '.join(b.flags)})")
     click.echo("timings: " + ", ".join(f"{k} {v:.3f} s" for k, v in tm.stages.items()))
@@ -442,9 +443,9 @@ def simulate(spec, backend, out_dir, t_end, dt, seed, save_every, method, profil
         kwargs = dict(dt=step, t_end=t_end, save_every=save_every, method=method, seed=seed)
         if deploy:
             kwargs.pop("method")
-            return run_deployment(comp.design, comp.built, exchange_period=exchange_period, **kwargs)
+            return run_deployment(comp.design, comp.built_module, exchange_period=exchange_period, **kwargs)
         if backend == "c":
-            return run_compiled(comp.design, comp.built, **kwargs)
+            return run_compiled(comp.design, comp.built_module, **kwargs)
         from .reference import run_reference
 
         return run_reference(comp.design, progress=progress, **kwargs)
@@ -494,7 +495,7 @@ def _deviation_from_double(problem, result, ver, kwargs, exchange_period, profil
     from .verify import verify
 
     comp = compile_problem(problem, profile=profile, precision="double", target="deploy")
-    ref = run_deployment(comp.design, comp.built, exchange_period=exchange_period, **kwargs)
+    ref = run_deployment(comp.design, comp.built_module, exchange_period=exchange_period, **kwargs)
     n = min(ref.t.size, result.t.size)
     x_dev = max((float(np.max(np.abs(result.x[a][:n] - ref.x[a][:n]))) for a in ref.x), default=0.0)
     rob = {tv.agent: tv.min_robustness for tv in verify(comp.design, ref).tasks}
