@@ -24,6 +24,8 @@ SOUND = "tests/test_soundness.py"
 E2E = ("tests/test_operators_e2e.py::test_operator_designed_compiled_simulated_in_both_backends_and_verified",
        "tests/test_operators_e2e.py::test_eventually_always_needs_its_whole_inner_window")
 DESIGN = (CHECK, SOUND, "tests/test_design.py")
+PAPER = "tests/test_assumptions_paper.py"
+GENERATED = "tests/test_generated_problems.py"
 ANALYSIS = ("tests/test_analysis.py", CHECK)
 LAWS = ("tests/test_reference.py", "tests/test_codegen.py", *E2E)
 SEMANTICS = ("tests/test_semantics.py", "tests/test_verify.py", SOUND)
@@ -35,8 +37,11 @@ def _m(name, file, original, replacement, tests, why):
     return Mutant(name, file, original, replacement, tuple(tests), why)
 
 
-D, A, L, S, ST, V = ("stlgen/design.py", "stlgen/analysis.py", "stlgen/laws.py", "stlgen/stl.py",
-                     "stlgen/semantics.py", "stlgen/verify.py")
+A, L, S, ST, V = "stlgen/analysis.py", "stlgen/laws.py", "stlgen/stl.py", "stlgen/semantics.py", "stlgen/verify.py"
+# the design stage, one module per concept of the paper (stlgen/design.py only assembles them)
+OD, TG, FN, TD, TC, OP = ("stlgen/observer_design.py", "stlgen/tightening.py", "stlgen/funnels.py",
+                          "stlgen/task_design.py", "stlgen/task_checks.py", "stlgen/optimum.py")
+EX, RE, WP = "stlgen/existence.py", "stlgen/reach.py", "stlgen/well_posedness.py"
 
 MUTANTS: tuple[Mutant, ...] = (
     # --- the seven of issue 13's table -------------------------------------------------------------------------
@@ -45,50 +50,66 @@ MUTANTS: tuple[Mutant, ...] = (
     _m("smooth_min_mean", ST, "total = np.sum(np.exp(-eta * (v - shift)), axis=axis, keepdims=True)",
        "total = np.mean(np.exp(-eta * (v - shift)), axis=axis, keepdims=True)", SEMANTICS,
        "smooth min with the mean: no longer a lower bound"),
-    _m("observer_decay_0.8", D, "funnels[(i, r)] = ObserverFunnel(i, r, float(rho0), o.floor, o.decay, xi0)",
+    _m("observer_decay_0.8", OD, "funnels[(i, r)] = ObserverFunnel(i, r, float(rho0), o.floor, o.decay, xi0)",
        "funnels[(i, r)] = ObserverFunnel(i, r, float(rho0), o.floor, 0.8 * o.decay, xi0)", DESIGN,
        "observer funnel decays slower than the error bound assumes"),
-    _m("fg_inner_window_one_instant", D, "t_star, wdw = t1 + formula.c, (t1 + formula.c, t1 + formula.d)",
-       "t_star, wdw = t1 + formula.d, (t1 + formula.d, t1 + formula.d)",
+    _m("fg_inner_window_one_instant", TD, "return t1 + formula.c, (t1 + formula.c, t1 + formula.d)",
+       "return t1 + formula.d, (t1 + formula.d, t1 + formula.d)",
        (CHECK + "::test_every_operator_obeys_every_rule", CHECK, *E2E),
        "F[a,b]G[c,d] enforced at one instant instead of on [t*+c, t*+d]"),
-    _m("negated_ball_concave", D, 'kinds.append("negated norm ball (not concave)")\n            concave = False',
-       'kinds.append("negated norm ball (not concave)")\n            concave = True', DESIGN,
-       "a negated ball reported concave (Assumption 7 passes)"),
-    _m("lipschitz_halved", D, "tuple((a, float(form.lipschitz)) for a in used)",
+    _m("negated_ball_concave", TC, 'kinds.append(f"negated norm ball {lit.text!r} (convex, not concave)")\n'
+       "            concave = False",
+       'kinds.append(f"negated norm ball {lit.text!r} (convex, not concave)")\n            concave = True', DESIGN,
+       "a negated ball reported concave (Assumption 7 (i) passes)"),
+    _m("lipschitz_halved", TG, "tuple((a, float(form.lipschitz)) for a in used)",
        "tuple((a, 0.5 * float(form.lipschitz)) for a in used)", (SOUND, *DESIGN),
        "Lipschitz tightening halved (unsound)"),
-    _m("outside_ball_minus", D, "return 2.0 * self.radius * d + d * d", "return 2.0 * self.radius * d - d * d",
+    _m("outside_ball_minus", FN, "return 2.0 * self.radius * d + d * d", "return 2.0 * self.radius * d - d * d",
        (SOUND, *DESIGN), "ball seen from outside: 2 R delta - delta^2 instead of + (unsound)"),
-    # --- design.py: bounds and tightenings -----------------------------------------------------------------------
-    _m("ball_unsaturated", D, "return self.radius**2 - np.maximum(self.radius - d, 0.0) ** 2",
+    # --- design stage: bounds and tightenings (funnels, tightening, observer_design) -----------------------------
+    _m("ball_unsaturated", FN, "return self.radius**2 - np.maximum(self.radius - d, 0.0) ** 2",
        "return 2.0 * self.radius * d - d * d", DESIGN, "2 R d - d^2 beyond d = R (falls below R^2: unsound)"),
-    _m("linear_weight_inf_norm", D, "float(np.linalg.norm(coef[a]))", "float(np.max(np.abs(coef[a])))", DESIGN,
+    _m("linear_weight_inf_norm", TG, "float(np.linalg.norm(coef[a]))", "float(np.max(np.abs(coef[a])))", DESIGN,
        "half-space weight by the max norm instead of the 2-norm (unsound)"),
-    _m("norm_ball_untightened", D, 'if not form.squared:\n            return Tightening("lipschitz", 0.0, w)',
+    _m("norm_ball_untightened", TG, 'if not form.squared:\n            return Tightening("lipschitz", 0.0, w)',
        'if not form.squared:\n            return Tightening("none", 0.0, ())', DESIGN,
        "non-squared norms of estimated agents not tightened"),
-    _m("error_bound_no_sqrt_n", D, "scale=math.sqrt(n_r) / coupling.lambda_min,", "scale=1.0 / coupling.lambda_min,",
+    _m("error_bound_no_sqrt_n", OD, "scale=math.sqrt(n_r) / coupling.lambda_min,", "scale=1.0 / coupling.lambda_min,",
        DESIGN, "delta_r without the sqrt(n_r) of the coordinates"),
-    _m("observer_rho0_inside", D, "(1.0 + o.margin) * xi0 + o.floor", "o.margin * xi0 + o.floor", DESIGN,
+    _m("observer_rho0_inside", OD, "(1.0 + o.margin) * xi0 + o.floor", "o.margin * xi0 + o.floor", DESIGN,
        "rho(0) below the initial consensus error (Assumption 9)"),
-    _m("consensus_relay_estimate", D, "xi += own - np.array(problem.agent(r).initial_state)",
+    _m("consensus_relay_estimate", OD, "xi += own - np.array(problem.agent(r).initial_state)",
        "xi += own - np.array(problem.initial_estimate(_l, r))", DESIGN,
        "xi(0) with the relay's estimate instead of the relayed true state"),
-    # --- design.py: windows, rho_max, verdicts -------------------------------------------------------------------
-    _m("always_t_star_b", D, "t_star = formula.a if explicit.t_star is None else explicit.t_star",
+    # --- design stage: windows, rho_max, verdicts (task_design, optimum, task_checks, observer_design) -----------
+    _m("always_t_star_b", TD, "t_star = formula.a if explicit.t_star is None else explicit.t_star",
        "t_star = formula.b if explicit.t_star is None else explicit.t_star", DESIGN, "G[a,b] with t* = b"),
-    _m("eventually_window_a", D, "wdw = (t_star, t_star)", "wdw = (formula.a, formula.a)", (CHECK, *E2E),
-       "F[a,b]: T_wdw at a while the funnel reaches at t*"),
-    _m("rho_max_above_opt", D, "rho_max = problem.design.rho_max_fraction * rho_opt", "rho_max = 1.2 * rho_opt",
+    _m("eventually_window_a", TD, "return t_star, (t_star, t_star)", "return t_star, (formula.a, formula.a)",
+       (CHECK, *E2E), "F[a,b]: T_wdw at a while the funnel reaches at t*"),
+    _m("rho_max_above_opt", TD, "rho_max = problem.design.rho_max_fraction * top", "rho_max = 1.2 * rho_opt",
        DESIGN, "rho_max above rho_opt"),
-    _m("ball_optimum_doubled", D, "        return form.bound\n", "        return 2.0 * form.bound\n", DESIGN,
-       "rho_opt of a ball overstated"),
-    _m("verdict_assumption_8", D, "bool(np.all(rho_max - worst_rt > 0))", "True", DESIGN,
-       "Assumption 8 never fails"),
-    _m("verdict_gamma_positive", D, "bool(np.all(gpsi > 0))", "True", DESIGN, "Assumption 6 never fails"),
-    _m("verdict_initialisation", D, "bool(-1.0 < e0 < 0.0)", "True", DESIGN, "Assumption 9 (task) never fails"),
-    _m("verdict_observer_init", D, "worst_ratio < 1.0,", "True,", DESIGN, "Assumption 9 (observer) never fails"),
+    _m("ball_optimum_doubled", OP, "        return float(form.bound)\n", "        return 2.0 * float(form.bound)\n",
+       DESIGN, "rho_opt of a ball overstated"),
+    _m("verdict_assumption_8", TC, "bool(np.all(td.rho_max - worst_rt > 0))", "True", DESIGN,
+       "Assumption 8 (rho_max above the tightening in T_wdw) never fails"),
+    _m("verdict_gamma_positive", TC, "bool(np.all(gpsi > 0))", "True", DESIGN, "Assumption 6 never fails"),
+    _m("verdict_initialisation", TC, "bool(-1.0 < e0 < 0.0)", "True", DESIGN, "Assumption 9 (task) never fails"),
+    _m("verdict_observer_init", OD, "worst_ratio < 1.0,", "True,", DESIGN, "Assumption 9 (observer) never fails"),
+    # --- design stage: the soundness checks (existence, reach, optimum, well_posedness) --------------------------
+    _m("existence_gram_always_passes", EX, "bool(lams[worst] > 1e-9)", "True", PAPER,
+       "Assumption 1 (ii): a state-dependent g g^T singular somewhere in the box passes"),
+    _m("existence_constant_gram_always_passes", EX, "return AssumptionCheck(1, title, lam > 0,",
+       "return AssumptionCheck(1, title, True,", PAPER,
+       "Assumption 1 (ii): a constant singular g g^T passes"),
+    _m("reach_max_over_extreme_points", RE, "worst = min(worst, -float(best[\"f\"]))",
+       "worst = max(worst, -float(best[\"f\"])) if math.isfinite(worst) else -float(best[\"f\"])",
+       (PAPER, *DESIGN), "Assumption 7 (i) reach: max instead of min over the extreme points of R_H (optimistic)"),
+    _m("optimum_failed_status_accepted", OP, "if stats.get(\"success\") and not on_box and math.isfinite(val)",
+       "if not on_box and math.isfinite(val)", (PAPER, *DESIGN),
+       "rho_opt from an IPOPT solve that failed (its last iterate taken as the sup)"),
+    _m("well_posed_always", WP, "    if moving is None:\n        return AssumptionCheck(7, title, True,",
+       "    if True:\n        return AssumptionCheck(7, title, True,", (PAPER, *DESIGN, GENERATED),
+       "Assumption 7 (iii): every conjunction of balls / half-spaces reported well-posed"),
     # --- analysis.py ----------------------------------------------------------------------------------------------
     _m("khop_includes_neighbours", A, "if d >= 2], order)", "if d >= 1], order)", ANALYSIS,
        "k-hop set with the direct neighbours"),
