@@ -96,10 +96,10 @@ MUTANTS: tuple[Mutant, ...] = (
     _m("verdict_initialisation", TC, "bool(-1.0 < e0 < 0.0)", "True", DESIGN, "Assumption 9 (task) never fails"),
     _m("verdict_observer_init", OD, "worst_ratio < 1.0,", "True,", DESIGN, "Assumption 9 (observer) never fails"),
     # --- design stage: the soundness checks (existence, reach, optimum, well_posedness) --------------------------
-    _m("existence_gram_always_passes", EX, "bool(lams[worst] > 1e-9)", "True", PAPER,
+    _m("existence_gram_always_passes", EX, "bool(lams[worst] > 1e-9)", "True", (PAPER,),
        "Assumption 1 (ii): a state-dependent g g^T singular somewhere in the box passes"),
     _m("existence_constant_gram_always_passes", EX, "return AssumptionCheck(1, title, lam > 0,",
-       "return AssumptionCheck(1, title, True,", PAPER,
+       "return AssumptionCheck(1, title, True,", (PAPER,),
        "Assumption 1 (ii): a constant singular g g^T passes"),
     _m("reach_max_over_extreme_points", RE, "worst = min(worst, -float(best[\"f\"]))",
        "worst = max(worst, -float(best[\"f\"])) if math.isfinite(worst) else -float(best[\"f\"])",

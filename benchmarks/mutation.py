@@ -82,8 +82,10 @@ def run_mutant(m: Mutant, out: Path, budget: float, files: list[str], cache: Pat
         target.write_text(target.read_text().replace(m.original, m.replacement, 1))
         junit = copy / "junit.xml"
         env = {**os.environ, "PYTHONPATH": str(copy), "STLGEN_CACHE": str(cache), "PYTHONDONTWRITEBYTECODE": "1"}
-        cmd = [sys.executable, "-m", "pytest", "-x", "-q", "-p", "no:cacheprovider", f"--junitxml={junit}",
-               *m.tests]
+        # --runxfail: an xfail test is run as a plain test, so a stale strict xfail that now passes (XPASS) is not
+        # counted as a kill of every mutant that reaches it
+        cmd = [sys.executable, "-m", "pytest", "-x", "-q", "--runxfail", "-p", "no:cacheprovider",
+               f"--junitxml={junit}", *m.tests]
         start = time.perf_counter()
         try:
             proc = subprocess.run(cmd, cwd=copy, env=env, capture_output=True, text=True, timeout=budget)
