@@ -165,3 +165,14 @@ def test_derived_smoothness_leaves_most_of_rho_max():
     d = design(p, analyse(p))
     td = d.tasks["a"]
     assert math.log(2) / td.smoothness <= 0.1 * td.rho_max + 1e-12
+
+
+def test_window_tightening_failure_is_the_task_line_itself():
+    """Assumption 8's own line (rho_max - max over T_wdw of rho^t > 0, tasks' checks) fails for a slow observer, not
+    only the line that compares the reach with the tightening."""
+    p = load_spec_text(HUB.replace("observer: {decay: 10, floor: 0.03}", "observer: {decay: 0.2, floor: 0.3}"),
+                       filename="hub.yaml")
+    d = design(p, analyse(p), strict=False)
+    own = [c for c in d.assumptions if c.number == 8 and c.title == "task of agent h: rho_max - max over T_wdw of "
+           "rho^t > 0"]
+    assert len(own) == 1 and own[0].holds is False and own[0].margin < 0
