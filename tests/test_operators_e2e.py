@@ -234,7 +234,8 @@ def test_simulate_command_method_option_in_both_backends(tmp_path, cache, method
         out = tmp_path / backend
         proc = _stlgen("simulate", EXAMPLE, "--backend", backend, "--out", out, "--t-end", "0.05", "--method", method,
                        cwd=tmp_path, cache_dir=cache)
-        assert proc.returncode == 0, proc.stderr
+        # the run completes; the 0.05 s horizon ends before the tasks' window, so simulate exits 1
+        assert proc.returncode == 1 and "not reached" in proc.stdout, proc.stderr
         report = json.loads((out / "report.json").read_text())
         assert report["method"] == method and report["steps_done"] == 500 and report["status"] == "ok"
         runs[backend] = np.load(out / "trajectory.npz")
