@@ -54,16 +54,15 @@ class Reach:
 
 
 def held_agents(problem, analysis, owner: str) -> tuple[str, ...]:
-    """The task's agents outside the owner's cluster, closed under the agents their own tasks use."""
+    """The task's agents outside the owner's cluster, and the agents their own tasks use (one level: fewer
+    constraints only enlarge the region, so stopping there is conservative and keeps the check local)."""
     cluster = analysis.cluster_of[owner]
     held: list[str] = [a for a in problem.task_of(owner).formula.body.agents if analysis.cluster_of[a] != cluster]
-    k = 0
-    while k < len(held):
-        t = problem.task_of(held[k])
-        for a in (t.formula.body.agents if t is not None else ()):
-            if a not in held and analysis.cluster_of[a] != cluster:
-                held.append(a)
-        k += 1
+    for a in tuple(held):
+        t = problem.task_of(a)
+        for b in (t.formula.body.agents if t is not None else ()):
+            if b not in held and analysis.cluster_of[b] != cluster:
+                held.append(b)
     return tuple(held)
 
 

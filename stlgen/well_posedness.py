@@ -16,6 +16,10 @@ from .model import Problem
 from .stl import Ball, Linear, Negation, Relative, form_of
 
 
+#: the largest set of agents a task depends on (transitively) for which the joint check of (iii) runs
+MAX_CLOSURE = 40
+
+
 def _rows(problem: Problem, literals, offsets, size):
     eq, ub = [], []
     for lit in literals:
@@ -51,6 +55,8 @@ def _unbounded_ray(problem: Problem, literals) -> list[str] | None:
         offsets[a] = size
         size += problem.agent(a).n
     eq, ub = _rows(problem, literals, offsets, size)
+    if eq and np.linalg.matrix_rank(np.array(eq)) == size:
+        return None  # the equalities alone leave no direction: bounded, no LP needed
     for k in range(size):
         for sign in (1.0, -1.0):
             c = np.zeros(size)
@@ -92,6 +98,10 @@ def check_well_posed(problem: Problem, owner: str, literals) -> AssumptionCheck:
     if moving is None:
         return AssumptionCheck(7, title, True, "exact: the recession cone of every super-level set is {0}")
     together, others = _downstream_literals(problem, owner)
+    if len(others) > MAX_CLOSURE:
+        return AssumptionCheck(7, title, None, f"not checked: not alone (agents {', '.join(moving)} can move "
+                               f"together), and the tasks it depends on involve {len(others)} agents (more than "
+                               f"{MAX_CLOSURE}, the size this exact check is run for)")
     if all(isinstance(form_of(lit), (Ball, Relative, Linear)) for lit in together) \
             and _unbounded_ray(problem, together) is None:
         return AssumptionCheck(7, title, True, f"exact: not alone (agents {', '.join(moving)} can move together), but "
