@@ -73,7 +73,7 @@ def problems(draw):
           suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large])
 @given(problems())
 def test_design_ok_is_never_followed_by_a_funnel_violation(tmp_path_factory, problem):
-    cache = tmp_path_factory.getbasetemp() / "cache"
+    cache = tmp_path_factory.mktemp("generated-cache")  # its own build cache: no other test shares it
     try:
         comp = compile_problem(problem, cache_dir=cache)
     except AssumptionError as err:
