@@ -163,8 +163,12 @@ def test_broken_and_incompatible_workers_are_named_before_any_work(tmp_path):
             assert res.returncode == 4, res.stderr
             assert "BuildError: 1 of 1 dask workers cannot build" in res.stderr and bad_cc in res.stderr
             assert "no-such-cc" in res.stderr and not out.exists()
-            # a worker that cannot import stlgen at all (no PYTHONPATH, started elsewhere)
-            c.add_worker(nthreads=1, env={"PYTHONPATH": ""}, cwd=tmp_path)
+            # a worker that cannot import stlgen at all: started elsewhere, with a path entry that shadows an installed
+            # stlgen (as in a fresh venv where stlgen is installed) by a package that cannot be imported
+            shadow = tmp_path / "no-stlgen" / "stlgen"
+            shadow.mkdir(parents=True)
+            (shadow / "__init__.py").write_text('raise ModuleNotFoundError("No module named \'stlgen\'", name="stlgen")\n')
+            c.add_worker(nthreads=1, env={"PYTHONPATH": str(shadow.parent)}, cwd=tmp_path)
             (no_stlgen,) = set(client.scheduler_info(n_workers=-1)["workers"]) - {bad_cc}
             res = _cli("montecarlo", str(EXAMPLE), "--runs", "4", "--out", str(out), "--scheduler", c.address)
             assert res.returncode == 2, res.stderr
