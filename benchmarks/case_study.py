@@ -33,15 +33,15 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from casadi_peer import build_peer  # noqa: E402
+from casadi_peer import build_peer
 
-from stlgen.closed_loop import casadi_rk4, initial_state  # noqa: E402
-from stlgen.codegen import FAST_FLAGS  # noqa: E402
-from stlgen.disturbance import DisturbanceSource  # noqa: E402
-from stlgen.pipeline import compile_problem  # noqa: E402
-from stlgen.reference import ReferenceLaws, run_reference  # noqa: E402
-from stlgen.simulate import run_compiled  # noqa: E402
-from stlgen.spec import load_spec  # noqa: E402
+from stlgen.closed_loop import casadi_rk4, initial_state
+from stlgen.codegen import FAST_FLAGS
+from stlgen.disturbance import DisturbanceSource
+from stlgen.pipeline import compile_problem
+from stlgen.reference import ReferenceLaws, run_reference
+from stlgen.simulate import run_compiled
+from stlgen.spec import load_spec
 
 PEER_FLAGS = {"strict": ["-O3"], "fast": [f for f in FAST_FLAGS if f not in ("-std=c99", "-g0")]}
 

@@ -24,11 +24,11 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "tests"))
 
-from stlgen.pipeline import compile_problem  # noqa: E402
-from stlgen.resources import measure  # noqa: E402
-from stlgen.simulate import run_deployment  # noqa: E402
-from stlgen.spec import load_spec  # noqa: E402
-from stlgen.verify import verify  # noqa: E402
+from stlgen.pipeline import compile_problem
+from stlgen.resources import measure
+from stlgen.simulate import run_deployment
+from stlgen.spec import load_spec
+from stlgen.verify import verify
 
 EXAMPLE = ROOT / "examples" / "zaccherini2025.yaml"
 M4F = ["-mcpu=cortex-m4", "-mthumb", "-mfloat-abi=hard", "-mfpu=fpv4-sp-d16", "-std=c99", "-O2", "-fno-math-errno"]

@@ -21,13 +21,13 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from case_study import machine  # noqa: E402
+from case_study import machine
 
-from stlgen.montecarlo import run_seed  # noqa: E402
-from stlgen.pipeline import compile_problem  # noqa: E402
-from stlgen.simulate import run_compiled, run_compiled_batch  # noqa: E402
-from stlgen.spec import load_spec  # noqa: E402
-from stlgen.verify import verify  # noqa: E402
+from stlgen.montecarlo import run_seed
+from stlgen.pipeline import compile_problem
+from stlgen.simulate import run_compiled, run_compiled_batch
+from stlgen.spec import load_spec
+from stlgen.verify import verify
 
 
 def campaign(comp, seeds, batch: int) -> dict:

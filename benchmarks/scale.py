@@ -233,7 +233,7 @@ def main() -> None:
                                                               / by_n[50]["strict_ns_per_agent_step"])
     for k, v in summary.items():
         print(f"{k}: {v:.3g}")
-    from case_study import machine  # noqa: E402
+    from case_study import machine
 
     args.out_dir.mkdir(parents=True, exist_ok=True)
     out = args.out_dir / "scale.json"

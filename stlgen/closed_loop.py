@@ -32,8 +32,8 @@ def stacked_rhs(laws: SystemLaws) -> ca.Function:
         o = lay.estimates[(i, r)]
         return z[o:o + n_of[r]]
 
-    dz = [None] * lay.n_z
-    received = {a: [None] * len(an.term_sources[a]) for a in lay.agents}
+    dz: list[ca.SX | None] = [None] * lay.n_z
+    received: dict[str, list[ca.SX | None]] = {a: [None] * len(an.term_sources[a]) for a in lay.agents}
     errors = []
     for al in laws.agents:
         i = al.agent
@@ -64,13 +64,14 @@ def stacked_rhs(laws: SystemLaws) -> ca.Function:
     us = []
     for al in laws.agents:
         i = al.agent
-        terms_in = ca.vertcat(*received[i]) if received[i] else ca.SX(0, 1)
+        terms_in = ca.vertcat(*_complete(received[i], f'terms received by agent {i}')) if received[i] else ca.SX(0, 1)
         u = al.input.function(x(i), terms_in)
         us.append(u)
         xdot = al.plant.function(x(i), u, w[lay.x_offset[i]:lay.x_offset[i] + n_of[i]])
         for k in range(n_of[i]):
             dz[lay.x_offset[i] + k] = xdot[k]
-    return ca.Function("closed_loop", [t, z, w], [ca.vertcat(*dz), ca.vertcat(*us), ca.vertcat(*errors)],
+    return ca.Function("closed_loop", [t, z, w],
+                       [ca.vertcat(*_complete(dz, "closed-loop derivative")), ca.vertcat(*us), ca.vertcat(*errors)],
                        ["t", "z", "w"], ["dz", "u", "e"])
 
 
@@ -176,8 +177,9 @@ def check_step_size(laws: SystemLaws, dt: float, *, max_states: int = 3000, warn
         else:  # a NaN/inf at t = 0: the run itself stops at its first step naming the agent
             stiffness, limit = math.nan, math.inf
     check = StepSizeCheck(stiffness, limit, obs, obs_limit, dt)
-    if warn and not check.ok:
-        warnings.warn(step_size_message(check), stacklevel=2)
+    message = step_size_message(check)
+    if warn and message is not None:
+        warnings.warn(message, stacklevel=2)
     return check
 
 
@@ -205,3 +207,11 @@ def casadi_rk4(laws: SystemLaws, dt: float, steps: int) -> ca.Function:
     k4 = f(t + dt, z + dt * k3, w)[0]
     step = ca.Function("rk4_step", [z, t, w], [z + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)], {"cse": True})
     return step.mapaccum("rk4_mapaccum", steps)
+
+
+def _complete(parts: list[ca.SX | None], what: str) -> list[ca.SX]:
+    """Every row of a stacked expression, or an error naming the rows no agent wrote (a layout bug)."""
+    missing = [k for k, part in enumerate(parts) if part is None]
+    if missing:
+        raise AssertionError(f"{what}: rows {missing} were never assigned")
+    return [part for part in parts if part is not None]

@@ -44,6 +44,12 @@ class Kernel:
     time_function: ca.Function | None = None
     stage_function: ca.Function | None = None
 
+    def split(self) -> tuple[ca.Function, ca.Function]:
+        """(time function, stage function) of an observer or task kernel; an error naming the kernel if it has none."""
+        if self.time_function is None or self.stage_function is None:
+            raise ValueError(f"the {self.kind} kernel {self.key} is not split at its time values")
+        return self.time_function, self.stage_function
+
 
 @dataclass(frozen=True, eq=False)
 class AgentLaws:
@@ -109,9 +115,9 @@ def make_layout(design: Design) -> Layout:
             est_off[(a, r)] = off
             off += n_of[r]
     u_off, uo = {}, 0
-    for a in problem.agents:
-        u_off[a.id] = uo
-        uo += a.m
+    for agent in problem.agents:
+        u_off[agent.id] = uo
+        uo += agent.m
     tasks = tuple(a for a in agents if a in design.tasks)
     return Layout(agents=agents, x_offset=x_off, xhat_offset=xh_off, estimates=est_off, u_offset=u_off,
                   tasks=tasks, n_x=n_x, n_z=off, n_u=uo, n_w=n_x, n_obs=off - n_x)
@@ -201,8 +207,8 @@ def build_observer(layout, gain: str, funnels: tuple = ()) -> Kernel:
         rho = rho_of_t[k]
         own = xhat[oh:oh + n]
         xi = ca.SX.zeros(n)                                            # xi_r^i, per coordinate
-        for l in range(np_):
-            xi += own - peers[op + l * n: op + (l + 1) * n]
+        for peer in range(np_):
+            xi += own - peers[op + peer * n: op + (peer + 1) * n]
         for q in range(nq):
             xi += own - relays[oq + q * n: oq + (q + 1) * n]
         dot, e = observer_coordinate(xi, rho, gain)
@@ -218,7 +224,7 @@ def build_observer(layout, gain: str, funnels: tuple = ()) -> Kernel:
         [ca.vertcat(*dots) if dots else ca.SX(0, 1), ca.vertcat(*errs) if errs else ca.SX(0, 1)],
         ["rho", "xhat", "peer_estimates", "relayed_states"], ["xhat_dot", "observer_error"], {"cse": True})
     f = ca.Function(
-        "observer", [t, xhat, peers, relays, par], stage_f(time_f(t, par), xhat, peers, relays),
+        "observer", [t, xhat, peers, relays, par], stage_f.call([time_f(t, par), xhat, peers, relays]),
         ["t", "xhat", "peer_estimates", "relayed_states", "p"], ["xhat_dot", "observer_error"],
         {"cse": True})
     shape = tuple((n, p, q) for _r, n, p, q in layout)
@@ -241,9 +247,9 @@ def task_parameters(design: Design, i: str) -> np.ndarray:
     """Numbers of agent i's task kernel: rho_max, eta; per conjunct its predicate numbers, (gamma0, gamma_inf,
     decay), its tightening radius and weights; per estimated agent its error-bound coefficients."""
     td = design.tasks[i]
-    task = design.problem.task_of(i)
+    task = design.problem.required_task(i)
     vals = [td.rho_max, td.smoothness]
-    for lit, cd in zip(task.formula.body.literals, td.conjuncts):
+    for lit, cd in zip(task.formula.body.literals, td.conjuncts, strict=True):
         vals += literal_numbers(lit)
         vals += [cd.funnel.gamma0, cd.funnel.gamma_inf, cd.funnel.decay]
         if cd.tightening.kind != "none":
@@ -257,20 +263,20 @@ def task_parameters(design: Design, i: str) -> np.ndarray:
 
 
 def _task_signature(design: Design, i: str):
-    task = design.problem.task_of(i)
+    task = design.problem.required_task(i)
     td = design.tasks[i]
     comm, est = task_roles(design, i)
     roles = {a: ("c", k) for k, a in enumerate(comm)}
     roles.update({a: ("e", k) for k, a in enumerate(est)})
     dims = tuple(design.problem.agent(a).n for a in comm) + tuple(design.problem.agent(a).n for a in est)
     lits = [literal_shape(lit, roles) + (cd.tightening.kind, tuple(roles[a] for a, _w in cd.tightening.weights))
-            for lit, cd in zip(task.formula.body.literals, td.conjuncts)]
+            for lit, cd in zip(task.formula.body.literals, td.conjuncts, strict=True)]
     return (dims, len(comm), len(est), tuple(lits), tuple(_serial(design.error_bounds[a].funnel) for a in est))
 
 
 def build_task(design: Design, i: str) -> Kernel:
     problem = design.problem
-    task = problem.task_of(i)
+    task = problem.required_task(i)
     td: AgentTaskDesign = design.tasks[i]
     comm, est = task_roles(design, i)
     dims = {a: problem.agent(a).n for a in (*comm, *est)}
@@ -294,7 +300,7 @@ def build_task(design: Design, i: str) -> Kernel:
     rho_max, eta = par[0], par[1]
     pos = 2
     rhos, gammas, tight_specs = [], [], []
-    for lit, cd in zip(task.formula.body.literals, td.conjuncts):
+    for lit, cd in zip(task.formula.body.literals, td.conjuncts, strict=True):
         nums, pos = numbers_symbols(lit, par, pos, dims.__getitem__)
         rhos.append(literal_expression(lit, states, nums))
         g0, ginf, decay = par[pos], par[pos + 1], par[pos + 2]
@@ -321,16 +327,19 @@ def build_task(design: Design, i: str) -> Kernel:
         deltas[a] = scale * ca.sqrt(quad * ex * ex + lin * ex + const)  # delta_r(t)
     assert pos == n_par, (pos, n_par)
     tightened = []
-    for gamma, (kind, radius, weights) in zip(gammas, tight_specs):
+    for gamma, (kind, radius, weights) in zip(gammas, tight_specs, strict=True):
+        rt: ca.SX | float
         if kind == "none":
-            rt = 0
+            rt = 0.0
         else:
-            d = 0
+            d: ca.SX | float = 0.0
             for a, w in weights:
                 d = d + w * deltas[a]
             if kind == "radius_squared":
+                assert radius is not None, kind
                 rt = radius**2 - ca.fmax(radius - d, 0) ** 2
             elif kind == "radius_squared_outside":
+                assert radius is not None, kind
                 rt = 2 * radius * d + d * d
             else:
                 rt = d
@@ -432,11 +441,11 @@ def build_laws(design: Design) -> SystemLaws:
             shape = tuple((n, p, q) for _r, n, p, q in layout)  # which agents are estimated is data, not structure
             customs = observer_funnels_of(design, i)
             obs = shared(("observer", shape, design.gain, tuple(_serial(c) for c in customs)),
-                         lambda: build_observer(layout, design.gain, customs))
+                         functools.partial(build_observer, layout, design.gain, customs))
         task = None
         if i in design.tasks:
             sig = _task_signature(design, i)
-            task = shared(("task", sig), lambda: build_task(design, i))
+            task = shared(("task", sig), functools.partial(build_task, design, i))
         n_src = len(an.term_sources[i])
         dyn = (id(a.drift), id(a.input_matrix))
         if dyn not in model_keys:
@@ -444,10 +453,10 @@ def build_laws(design: Design) -> SystemLaws:
         mk = model_keys[dyn]
         if a.controller == "remark":
             sign = remark_signs[i].sign
-            inp = shared(("input", "remark", a.n, n_src, sign), lambda: build_input(a, n_src, sign))
+            inp = shared(("input", "remark", a.n, n_src, sign), functools.partial(build_input, a, n_src, sign))
         else:
-            inp = shared(("input", mk, n_src), lambda: build_input(a, n_src))
-        plant = shared(("plant", mk), lambda: build_plant(a))
+            inp = shared(("input", mk, n_src), functools.partial(build_input, a, n_src))
+        plant = shared(("plant", mk), functools.partial(build_plant, a))
         agents.append(AgentLaws(
             agent=i, observer=obs, observer_params=observer_parameters(design, i) if obs else np.zeros(0),
             task=task, task_params=task_parameters(design, i) if task else np.zeros(0), input=inp, plant=plant))
@@ -466,8 +475,11 @@ def same_structure(a: SystemLaws, b: SystemLaws) -> bool:
     """Whether two designs use the same kernels agent by agent (so one build serves both)."""
     if len(a.agents) != len(b.agents):
         return False
-    for x, y in zip(a.agents, b.agents):
+    for x, y in zip(a.agents, b.agents, strict=True):
         for kx, ky in ((x.observer, y.observer), (x.task, y.task), (x.input, y.input), (x.plant, y.plant)):
-            if (kx is None) != (ky is None) or (kx is not None and kx.key != ky.key):
+            if kx is None or ky is None:
+                if kx is not ky:
+                    return False
+            elif kx.key != ky.key:
                 return False
     return True

@@ -20,6 +20,7 @@ simulation's runs of a chunk share one design and go :data:`BATCH` per C call
 from __future__ import annotations
 
 import hashlib
+import importlib.util
 import json
 import math
 import os
@@ -28,7 +29,7 @@ import threading
 import time
 from dataclasses import dataclass, replace
 from pathlib import Path
-from typing import Callable, Mapping, Sequence
+from typing import TYPE_CHECKING, Any, Callable, Mapping, Sequence
 
 import numpy as np
 
@@ -45,6 +46,15 @@ from .montecarlo_output import (
 from .names import key_part
 from .outputs import check_output_dir
 from .results import ResultSet
+
+if TYPE_CHECKING:  # the worker imports these lazily, when it first builds its base
+    from .analysis import Analysis
+    from .build import BuiltModule
+    from .campaign import Executor
+    from .codegen import GeneratedCode
+    from .design import Design
+    from .laws import SystemLaws
+    from .model import Problem
 
 __all__ = ["DaskMissingError", "Job", "perturbed_problem", "replay", "run_chunk", "run_montecarlo", "run_seed"]
 
@@ -102,7 +112,7 @@ class Job:
 
     spec_text: str
     spec_name: str
-    code: object           # stlgen.codegen.GeneratedCode
+    code: GeneratedCode
     profile: str
     cache_dir: str | None  # None: the worker's own build cache (stlgen.cache.cache_root on that machine)
     dt: float | None
@@ -121,11 +131,11 @@ class Job:
 
 @dataclass(frozen=True)
 class _Base:
-    problem: object
-    analysis: object
-    design: object
-    laws: object
-    built: object
+    problem: Problem
+    analysis: Analysis
+    design: Design
+    laws: SystemLaws
+    built: BuiltModule
 
 
 _BASES: dict[str, _Base] = {}
@@ -196,7 +206,7 @@ def _batched(job: Job, base: _Base, pairs: Sequence[tuple[int, int]]) -> list[di
 
 def _run(job: Job, base: _Base, k: int, seed: int) -> dict:
     start = time.perf_counter()
-    row = {"run": k, "seed": seed}
+    row: dict[str, Any] = {"run": k, "seed": seed}
     try:
         row.update(_simulate(job, base, seed))
     except Exception as exc:  # a failed run must not end the campaign: record it
@@ -256,7 +266,7 @@ def _verdict(design, result) -> dict:
     reasons = []
     if result.violation:
         reasons.append(result.violation["message"])
-    elif not ver.observer_ok:
+    elif not ver.observer_ok and ver.observer_worst is not None:
         i, r = ver.observer_worst
         reasons.append(f"observer bound violated: ||x~_{r}^{i}|| / delta = {ver.observer_max_ratio:.4g}")
     for tv in ver.tasks:
@@ -274,12 +284,10 @@ def _verdict(design, result) -> dict:
 # Driver
 # ----------------------------------------------------------------------------------------------------------
 def _require_dask():
-    try:
-        import distributed  # noqa: F401
-    except ImportError as exc:
+    if importlib.util.find_spec("distributed") is None:
         raise DaskMissingError(
             "a dask scheduler was given but dask.distributed is not installed: pip install 'stlgen[dask]' "
-            "(or pip install 'dask[distributed]')") from exc
+            "(or pip install 'dask[distributed]')")
 
 
 def _campaign_record(spec_path: Path, text: str, *, base_seed, vary_initial, dt, t_end, profile) -> dict:
@@ -365,7 +373,7 @@ def run_montecarlo(spec, *, runs: int, jobs: int | None = None, out_dir, base_se
                                precision=precision, target=target)
         _warn_step_size(comp.laws, problem.simulation.dt if dt is None else dt)
         job = Job(text, str(spec_path), comp.code, profile,
-                  None if client is not None else str(comp.built.path.parent), dt, t_end, float(vary_initial),
+                  None if client is not None else str(comp.built_module.path.parent), dt, t_end, float(vary_initial),
                   target, exchange_period)
         tasks = [t.agent for t in problem.tasks]
         columns = csv_columns(tasks)
@@ -376,6 +384,7 @@ def run_montecarlo(spec, *, runs: int, jobs: int | None = None, out_dir, base_se
         start, cpu = time.perf_counter(), time.process_time()   # the driver's time: all of it from here on
         finished = {r["run"] for r in rows}
         pending = [(k, run_seed(base_seed, k)) for k in range(runs) if k not in finished]
+        executor: Executor
         if client is not None:
             from .cluster import dask_executor
 
@@ -419,6 +428,7 @@ def run_montecarlo(spec, *, runs: int, jobs: int | None = None, out_dir, base_se
         if path.is_file():
             results.adopt(path)
     results.commit("summary.json", summary)
+    assert results.committed is not None  # set by commit
     summary = results.committed
     _echo_summary(echo, problem.name, summary, runs, elapsed, out)
     return summary
@@ -468,11 +478,10 @@ def replay(spec, record: Mapping | str | os.PathLike, *, dt: float | None = None
     from .simulate import run_compiled
     from .spec import load_spec
 
-    if not isinstance(record, Mapping):
-        record = json.loads(Path(record).read_text(encoding="utf-8"))
+    data: Mapping = record if isinstance(record, Mapping) else json.loads(Path(record).read_text(encoding="utf-8"))
     problem = load_spec(spec)
-    if "initial_states" in record:
-        problem = _with_initial(problem, record)
+    if "initial_states" in data:
+        problem = _with_initial(problem, data)
     comp = compile_problem(problem, cache_dir=cache_dir)
-    return comp.design, run_compiled(comp.design, comp.built, dt=dt, t_end=t_end, seed=int(record["seed"]))
+    return comp.design, run_compiled(comp.design, comp.built_module, dt=dt, t_end=t_end, seed=int(data["seed"]))
 

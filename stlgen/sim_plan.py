@@ -126,10 +126,17 @@ def make_plan(laws: SystemLaws, layout, terms_in_start: dict, observer_p_start: 
 
     # 2. task terms, one group per task kernel
     tasks = [(j, a) for j, a in enumerate(layout.tasks)]
-    for members in grouped(tasks, lambda ja: laws.of(ja[1]).task.key):
+
+    def task_key(ja: tuple[int, str]) -> str:
+        kernel = laws.of(ja[1]).task
+        assert kernel is not None, ja[1]  # layout.tasks holds the tasked agents only
+        return kernel.key
+
+    for members in grouped(tasks, task_key):
         k = laws.of(members[0][1]).task
+        assert k is not None, members[0][1]
         m = len(members)
-        f, tf = k.stage_function, k.time_function
+        tf, f = k.split()
         comps = {"t": 1, "p": tf.nnz_in(1), "funnel": 1, "x_own": f.nnz_in(1), "x_neighbors": f.nnz_in(2),
                  "xhat_task": f.nnz_in(3), "terms": f.nnz_out(0), "funnel_error": 1, "robustness": 1}
         rows = allocate(comps, m)

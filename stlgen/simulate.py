@@ -11,7 +11,7 @@ import math
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Mapping, Sequence
+from typing import Any, Mapping, Sequence
 
 import numpy as np
 
@@ -21,6 +21,7 @@ from .design import Design
 from .errors import ResultMismatchError, SimulationError
 from .laws import SystemLaws, make_layout
 from .limits import check_run_memory, check_run_settings
+from .model import Problem
 from .names import npz_key
 from .results import ResultSet, load_results
 from .semantics import signal
@@ -126,7 +127,7 @@ def describe_violation(design: Design, status: int, t: float, agent_index: int, 
     elif status == 2:
         info["kind"] = "observer"
         off = 0
-        for r in an.estimates[agent]:
+        for r in (an.estimates[agent] if agent is not None else ()):
             n = design.problem.agent(r).n
             if index < off + n:
                 info["estimated"] = r
@@ -144,7 +145,8 @@ def describe_violation(design: Design, status: int, t: float, agent_index: int, 
     return info
 
 
-def run_settings(design: Design, dt=None, t_end=None, save_every=None, method=None, seed=None, *, labels=None):
+def run_settings(design: Design | Problem, dt=None, t_end=None, save_every=None, method=None, seed=None, *,
+                 labels=None):
     """The run's (dt, t_end, save_every, method, seed): the spec's settings unless overridden, all through the one
     check of :func:`stlgen.limits.check_run_settings` (an override is named as given, e.g. "dt override").
     ``design``: a Design, or the Problem itself (to check the settings before anything is compiled); ``labels``:
@@ -152,7 +154,7 @@ def run_settings(design: Design, dt=None, t_end=None, save_every=None, method=No
     if isinstance(dt, str) and dt.strip().lower() == "auto":
         raise SimulationError("dt 'auto' is resolved before the run: stlgen.certify.resolve_dt gives the step at "
                               "which the closed loop was seen to hold (stlgen simulate --dt auto)")
-    problem = getattr(design, "problem", design)
+    problem = design.problem if isinstance(design, Design) else design
     sim = problem.simulation
     given = {"dt": dt, "t_end": t_end, "save_every": save_every, "method": method, "seed": seed}
     names = {k: ((labels or {}).get(k, f"{k} override") if v is not None
@@ -413,7 +415,8 @@ def save(result: SimulationResult, out_dir, report: dict | None = None, *, resul
     rs = results if results is not None else ResultSet(out_dir, "simulate")
     arrays = trajectory_arrays(result)
     arrays["run_id"] = np.frombuffer(bytes.fromhex(rs.run_id), dtype=np.uint8)  # 16 bytes, numeric like the rest
-    traj = rs.write("trajectory.npz", lambda fh: np.savez_compressed(fh, **arrays))
+    payload: dict[str, Any] = arrays  # numpy's stubs would read a ``**`` of arrays as allow_pickle
+    traj = rs.write("trajectory.npz", lambda fh: np.savez_compressed(fh, **payload))
     rep = rs.commit("report.json", report if report is not None else result.report(), default=_json)
     return traj, rep
 

@@ -15,7 +15,6 @@ from .analysis import AssumptionCheck
 from .model import Problem
 from .stl import Ball, Linear, Negation, Relative, form_of
 
-
 #: the largest set of agents a task depends on (transitively) for which the joint check of (iii) runs
 MAX_CLOSURE = 40
 

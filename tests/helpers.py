@@ -35,7 +35,8 @@ EDGES = (("1", "2"), ("1", "3"), ("2", "3"), ("3", "4"), ("4", "5"))
 
 
 def case_study_tasks():
-    near = lambda a, b, c: stl.near(a, b, c, squared=True, dimension=2)  # noqa: E731
+    def near(a, b, c):
+        return stl.near(a, b, c, squared=True, dimension=2)
     return (
         Task("1", stl.always(1, 2, stl.ball("1", [0, 2], 7), near("1", "2", 26.75), near("1", "3", 70.05))),
         Task("2", stl.always(1, 2, near("2", "3", 26.75), near("2", "4", 70.05), near("2", "5", 70.05))),

@@ -85,7 +85,8 @@ def test_assumption_2_disconnected_graph_names_components():
 
 
 def test_assumption_3_cycle_names_agents():
-    near = lambda a, b: stl.near(a, b, 10.0, dimension=2)  # noqa: E731
+    def near(a, b):
+        return stl.near(a, b, 10.0, dimension=2)
     p = _problem(EDGES, [Task("2", stl.always(1, 2, near("2", "4"))), Task("4", stl.always(1, 2, near("4", "2")))])
     with pytest.raises(TaskGraphCycleError) as err:
         require_assumptions(analyse(p))
@@ -100,7 +101,8 @@ def test_self_loops_are_not_cycles():
 
 def test_assumption_4_intra_cluster_task_without_communication():
     # 1-2 and 2-3 communicate; 1's task uses 2 and 3, so 3 is in 1's cluster but 1 does not hear 3
-    near = lambda a, b: stl.near(a, b, 10.0, dimension=2)  # noqa: E731
+    def near(a, b):
+        return stl.near(a, b, 10.0, dimension=2)
     edges = [("1", "2"), ("2", "3"), ("3", "4"), ("4", "5")]
     p = _problem(edges, [Task("1", stl.always(1, 2, near("1", "2"), near("1", "3"))),
                          Task("2", stl.always(1, 2, near("2", "3")))])

@@ -18,7 +18,7 @@ import pytest
 
 distributed = pytest.importorskip("distributed")
 
-from stlgen.montecarlo import run_montecarlo  # noqa: E402
+from stlgen.montecarlo import run_montecarlo  # noqa: E402  (after the importorskip above)
 
 ROOT = Path(__file__).resolve().parent.parent
 EXAMPLE = ROOT / "examples" / "zaccherini2025.yaml"
@@ -167,7 +167,8 @@ def test_broken_and_incompatible_workers_are_named_before_any_work(tmp_path):
             # stlgen (as in a fresh venv where stlgen is installed) by a package that cannot be imported
             shadow = tmp_path / "no-stlgen" / "stlgen"
             shadow.mkdir(parents=True)
-            (shadow / "__init__.py").write_text('raise ModuleNotFoundError("No module named \'stlgen\'", name="stlgen")\n')
+            shadow_code = 'raise ModuleNotFoundError("No module named \'stlgen\'", name="stlgen")\n'
+            (shadow / "__init__.py").write_text(shadow_code)
             c.add_worker(nthreads=1, env={"PYTHONPATH": str(shadow.parent)}, cwd=tmp_path)
             (no_stlgen,) = set(client.scheduler_info(n_workers=-1)["workers"]) - {bad_cc}
             res = _cli("montecarlo", str(EXAMPLE), "--runs", "4", "--out", str(out), "--scheduler", c.address)

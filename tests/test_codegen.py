@@ -11,6 +11,7 @@ from pathlib import Path
 import casadi as ca
 import numpy as np
 import pytest
+from helpers import EXAMPLE, ROOT, case_study, paper_agent
 
 from stlgen import stl
 from stlgen.analysis import analyse
@@ -21,8 +22,6 @@ from stlgen.design import design
 from stlgen.errors import BuildError
 from stlgen.laws import build_laws, make_layout, observer_layout, task_roles
 from stlgen.model import Disturbance, Problem, Task
-
-from helpers import EXAMPLE, ROOT, case_study, paper_agent
 
 GOLDEN = ROOT / "generated" / "zaccherini2025"
 
@@ -96,8 +95,8 @@ def test_decentralization_is_structural(paper):
         for r in an.estimates[i]:
             allowed |= block_hat(i, r)
             inp = an.estimator_inputs[(i, r)]
-            for l in inp.peers:
-                allowed |= block_hat(l, r)
+            for peer in inp.peers:
+                allowed |= block_hat(peer, r)
             if inp.relays:
                 allowed |= block_x(r)
         o = lay.xhat_offset[i]
@@ -162,33 +161,38 @@ def test_compiled_agent_functions_match_casadi(paper, tmp_path):
 
             layout = observer_layout(d, i)
 
-            def make_obs(rng):
+            def make_obs(rng, layout=layout, params=al.observer_params):
                 own, peers, relays = [], [], []
                 for _r, nr, n_p, n_q in layout:
                     base = rng.normal(size=nr) * 3
                     own.append(base + rng.normal(size=nr) * 0.002)
                     peers += [base + rng.normal(size=nr) * 0.002 for _ in range(n_p)]
                     relays += [base + rng.normal(size=nr) * 0.002 for _ in range(n_q)]
-                cat = lambda parts: np.concatenate(parts) if parts else np.zeros(0)  # noqa: E731
-                return (rng.uniform(0, 2.5), cat(own), cat(peers), cat(relays), al.observer_params)
+                def cat(parts):
+                    return np.concatenate(parts) if parts else np.zeros(0)
+                return (rng.uniform(0, 2.5), cat(own), cat(peers), cat(relays), params)
 
             for args, ref in _random_points(f, make_obs, lambda o: np.all(np.abs(o[1]) < 1), rng):
                 t, xh, pe, rl, _ = args
                 out_dot, out_e = np.zeros(n_hat), np.zeros(n_hat)
-                st = getattr(lib, f"{prefix}_observer")(t, ptr(np.ascontiguousarray(xh)), ptr(np.ascontiguousarray(pe) if pe.size else np.zeros(1)),
-                                                       ptr(np.ascontiguousarray(rl) if rl.size else np.zeros(1)), ffi.NULL, ptr(out_dot), ptr(out_e))
+                peers_in = np.ascontiguousarray(pe) if pe.size else np.zeros(1)
+                relays_in = np.ascontiguousarray(rl) if rl.size else np.zeros(1)
+                st = getattr(lib, f"{prefix}_observer")(t, ptr(np.ascontiguousarray(xh)), ptr(peers_in), ptr(relays_in),
+                                                       ffi.NULL, ptr(out_dot), ptr(out_e))
                 assert st == 0
                 worst = max(worst, rel(out_dot, ref[0]), rel(out_e, ref[1]))
         if al.task is not None:
             f = al.task.function
             comm, est = task_roles(d, i)
             n_nb, n_est = f.nnz_in(2), f.nnz_in(3)
-            nb0 = np.concatenate([np.array(d.problem.agent(b).initial_state) for b in comm[1:]]) if comm[1:] else np.zeros(0)
-            est0 = np.concatenate([np.array(d.problem.initial_estimate(i, r)) for r in est]) if est else np.zeros(0)
+            nb0 = (np.concatenate([np.array(d.problem.agent(b).initial_state) for b in comm[1:]])
+                   if comm[1:] else np.zeros(0))
+            est0 = (np.concatenate([np.array(d.problem.initial_estimate(i, r)) for r in est])
+                    if est else np.zeros(0))
 
-            def make_task(rng):
+            def make_task(rng, x0=x0, nb0=nb0, est0=est0, n_nb=n_nb, n_est=n_est, params=al.task_params):
                 return (rng.uniform(0, 2.5), x0 + rng.normal(size=x0.size) * 0.5, nb0 + rng.normal(size=n_nb) * 0.5,
-                        est0 + rng.normal(size=n_est) * 0.5, al.task_params)
+                        est0 + rng.normal(size=n_est) * 0.5, params)
 
             # the C function takes the agent's whole estimate vector; place the task's estimates in it
             own = list(an.estimates[i])
@@ -201,7 +205,8 @@ def test_compiled_agent_functions_match_casadi(paper, tmp_path):
                     full[k:k + 2] = es[o:o + 2]
                     o += 2
                 terms, diag = np.zeros(f.nnz_out(0)), np.zeros(3)
-                st = getattr(lib, f"{prefix}_task_terms")(t, ptr(np.ascontiguousarray(x)), ptr(np.ascontiguousarray(nb) if nb.size else np.zeros(1)),
+                neighbours_in = np.ascontiguousarray(nb) if nb.size else np.zeros(1)
+                st = getattr(lib, f"{prefix}_task_terms")(t, ptr(np.ascontiguousarray(x)), ptr(neighbours_in),
                                                          ptr(full), ffi.NULL, ptr(terms), ptr(diag))
                 assert st == 0
                 worst = max(worst, rel(terms, ref[0]), rel(diag, np.concatenate(ref[1:])))
@@ -223,7 +228,8 @@ def test_task_terms_report_a_funnel_violation(paper, tmp_path):
     ffi, lib = built.ffi, built.lib
     x = np.array([40.0, 40.0])  # far outside every funnel
     terms, diag = np.zeros(2), np.zeros(3)
-    p = lambda a: ffi.cast("double *", ffi.from_buffer(a))  # noqa: E731
+    def p(a):
+        return ffi.cast("double *", ffi.from_buffer(a))
     st = getattr(lib, f"{code.agent_prefixes['3']}_task_terms")(1.0, p(x), p(np.zeros(1)), p(np.zeros(2)), ffi.NULL,
                                                                p(terms), p(diag))
     assert st == 1 and diag[0] < -1
@@ -279,7 +285,8 @@ def test_golden_files_match(tmp_path):
 
     code = compile_problem(load_spec(EXAMPLE), do_build=False).code
     on_disk = {p.name: p.read_text() for p in GOLDEN.iterdir() if p.is_file()}
-    assert set(on_disk) == set(code.files), "file set differs: run `stlgen generate examples/zaccherini2025.yaml --update`"
+    assert set(on_disk) == set(code.files), \
+        "file set differs: run `stlgen generate examples/zaccherini2025.yaml --update`"
     for name, text in code.files.items():
         assert on_disk[name] == text, f"{name} differs from the golden copy (refresh with --update after review)"
     _gcc_strict(GOLDEN, [p for p in code.files if p.endswith(".c")])

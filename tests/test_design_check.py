@@ -208,7 +208,8 @@ def test_generated_problems_obey_every_rule():
             assert not d.ok, (par, report.failures)
 
     run()
-    assert seen["problems"] == 40 and seen["designed"] >= 15 and seen["estimated"] >= 3, seen  # 4-9 estimated, by the hypothesis version
+    # 4-9 problems have an estimated agent, depending on the hypothesis version
+    assert seen["problems"] == 40 and seen["designed"] >= 15 and seen["estimated"] >= 3, seen
 
 
 def test_bounded_conjunction_of_half_spaces_gets_a_finite_rho_opt():

@@ -124,8 +124,9 @@ def test_generate_update_refreshes_a_copy_of_the_golden_files(tmp_path, cache):
     elsewhere = tmp_path / "elsewhere"
     elsewhere.mkdir()
     env = {**os.environ, "PYTHONPATH": str(tmp_path), "STLGEN_CACHE": str(cache)}
-    proc = subprocess.run([sys.executable, "-m", "stlgen", "generate", str(tmp_path / "examples" / "zaccherini2025.yaml"),
-                           "--update", "--force"], cwd=elsewhere, env=env, capture_output=True, text=True)
+    spec = str(tmp_path / "examples" / "zaccherini2025.yaml")
+    proc = subprocess.run([sys.executable, "-m", "stlgen", "generate", spec, "--update", "--force"],
+                          cwd=elsewhere, env=env, capture_output=True, text=True)
     assert proc.returncode == 0, proc.stderr
     assert f"to {copy}" in proc.stdout and not (elsewhere / "generated").exists()
     # the hand-edited agent_1.c needs --force; a file stlgen did not write is kept
@@ -162,7 +163,8 @@ def paper_agents(tmp_path_factory):
 def test_agent_status_codes_observer_violation_and_not_finite(paper_agents):
     comp, built = paper_agents
     ffi, lib, code = built.ffi, built.lib, comp.code
-    p = lambda a: ffi.cast("double *", ffi.from_buffer(a))  # noqa: E731
+    def p(a):
+        return ffi.cast("double *", ffi.from_buffer(a))
     prefix = code.agent_prefixes["2"]
     header = code.files["agent_2.h"]
     codes = {name: int(v) for name, v in re.findall(r"#define (STLGEN_[A-Z_]+) (\d+)", header)}

@@ -386,7 +386,7 @@ def test_deeply_nested_text(agents):
 
 def test_not_a_string(agents):
     with pytest.raises(SpecError, match="expected a string"):
-        parse_formula(42, agents, "1")  # type: ignore[arg-type]
+        parse_formula(42, agents, "1")  # type: ignore[arg-type]  # the wrong type is the test
 
 
 @pytest.mark.parametrize(

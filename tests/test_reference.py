@@ -173,7 +173,8 @@ def _task_args(d, lay, i, z):
     x_own = z[lay.x_offset[i]:lay.x_offset[i] + n_of[i]]
     nb = [z[lay.x_offset[a]:lay.x_offset[a] + n_of[a]] for a in comm[1:]]
     es = [z[lay.estimates[(i, a)]:lay.estimates[(i, a)] + n_of[a]] for a in est]
-    cat = lambda parts: np.concatenate(parts) if parts else np.zeros(0)  # noqa: E731
+    def cat(parts):
+        return np.concatenate(parts) if parts else np.zeros(0)
     return np.array(x_own), cat(nb), cat(es)
 
 

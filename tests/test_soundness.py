@@ -71,7 +71,8 @@ def _tally(counts, rho_hat, rho_t, rho_worst, scale, key="non-vacuous"):
 
 def _on_the_boundary(rho_hat_at, rho_t, direction):
     """lambda with rho_hat(x_hat + lambda w) - rho^t just above 0 (the hardest non-vacuous estimate), or None."""
-    g = lambda lam: rho_hat_at(lam * direction) - rho_t  # noqa: E731
+    def g(lam):
+        return rho_hat_at(lam * direction) - rho_t
     lams = np.linspace(0.0, 30.0, 301)
     vals = np.array([g(lam) for lam in lams])
     change = np.nonzero((vals[:-1] > 0) & (vals[1:] <= 0))[0]

@@ -196,11 +196,13 @@ def test_the_slopes_are_the_derivatives_of_J_eps(gain):
 
     h = 1e-6
     e = np.array([-0.95, -0.7, -0.5, -0.3, -0.05])
-    task = lambda e: -1 / (e * (1 + e)) * np.log(-(1 + e) / e)  # noqa: E731  J eps of the control funnel
+    def task(e):  # J eps of the control funnel
+        return -1 / (e * (1 + e)) * np.log(-(1 + e) / e)
     assert task_slope(e) == pytest.approx((task(e + h) - task(e - h)) / (2 * h), rel=1e-6)
     assert task_slope(-0.5) == pytest.approx(TASK_CENTRE_SLOPE)
     J = (lambda e: 2 / (1 - e * e)) if gain == "derivative" else (lambda e: np.log(2 / (1 - e * e)))
-    obs = lambda e: J(e) * np.log((1 + e) / (1 - e))  # noqa: E731
+    def obs(e):
+        return J(e) * np.log((1 + e) / (1 - e))
     e = np.array([-0.9, -0.4, 0.0, 0.3, 0.8])
     assert observer_slope(e, gain) == pytest.approx((obs(e + h) - obs(e - h)) / (2 * h), rel=1e-6, abs=1e-6)
     assert observer_slope(0.0, gain) == pytest.approx(OBSERVER_CENTRE_SLOPE[gain])
