@@ -74,6 +74,7 @@ _PREFIX_OPERATORS = {
 }
 _SYMBOL_OPERATORS = (("<->", "equivalence"), ("<=>", "equivalence"), ("->", "implication"), ("=>", "implication"))
 _PREFIX_BEFORE = re.compile(r"(?<![\w.\[\]'\"])([A-Za-z]+)\s*(\[\s*[-+]?[\d.eE+-]*\s*)?$")
+_LEADING_WORD = re.compile(r"\s*([A-Za-z]+)\s*[\[(]")
 _TEMPORAL_RULES = ("always", "eventually")
 
 
@@ -167,6 +168,11 @@ def _unsupported_operator(text: str, err: UnexpectedInput) -> str | None:
     before = _PREFIX_BEFORE.search(text[:pos])
     if before and before.group(1) in _PREFIX_OPERATORS:
         return _PREFIX_OPERATORS[before.group(1)]
+    leading = _LEADING_WORD.match(text)  # "U[1,2](...)", "X (...)": an operator where G or F must stand
+    if leading and leading.group(1) in _PREFIX_OPERATORS:
+        return _PREFIX_OPERATORS[leading.group(1)]
+    if leading and leading.group(1) in _INFIX_OPERATORS:
+        return _INFIX_OPERATORS[leading.group(1)] + " (a binary operator, here in front)"
     return None
 
 
@@ -315,7 +321,7 @@ def parse_formula(
     """The STL task ``text`` of agent ``owner`` as a formula of the paper's fragment.
 
     ``agents`` maps agent id -> :class:`~stlgen.model.Agent` (for state sizes and component names); ``lipschitz``
-    is attached to every :class:`~stlgen.stl.General` predicate (Assumption 4). Raises :class:`SpecError` for
+    is attached to every :class:`~stlgen.stl.General` predicate (Assumption 5). Raises :class:`SpecError` for
     syntax errors, unknown agents or names, dimension mismatches and anything outside the fragment.
     """
     owner = str(owner)

@@ -13,12 +13,12 @@ Sections 2.2-2.4 of the paper:
   its target (a squared ball, "containment"); every agent but the first of its segment also keeps a formation
   offset to its predecessor, a communication neighbour (a squared relative ball towards the lower index). These
   are the edges of G_T cap G_C, so each segment is one cluster C_l, and intra-cluster task neighbours communicate
-  (Assumption 3);
+  (Assumption 4);
 - the second agent of a segment also keeps an offset to an agent exactly ``hops`` communication hops away in an
   earlier segment: i - hops on the chain and the ring; on the grid the agent ``hops`` rows up, or else i - hops.
   It does not hear that agent, so the k-hop observer estimates it (k = hops, eq. (selection of k)) and the
   predicate is tightened (Example 1). Every task edge points to a lower index, so G_T and the cluster-induced
-  graph G' are acyclic (Assumption 2, Remark 1). ``hops = 1`` gives no estimated predicates (k = 1).
+  graph G' are acyclic (Assumption 3, Remark 1). ``hops = 1`` gives no estimated predicates (k = 1).
 
 So there are three task shapes -- first of a segment (containment), middle (containment and formation), with an
 estimated neighbour (containment, formation, estimated offset) -- and, per dynamics model and boundary position,

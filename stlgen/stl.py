@@ -10,7 +10,7 @@ need no funnel and no controller term.
 
 A predicate ``mu`` is ``P(x) >= 0`` for a continuously differentiable ``P`` of the states of one or more
 agents. Predicates carry their *form* (ball, relative ball, linear, general): the form decides the robustness
-tightening of Assumption 4 / Example 1 and the closed-form optimum rho^opt, and its numbers are the data that
+tightening of Assumption 5 / Example 1 and the closed-form optimum rho^opt, and its numbers are the data that
 lets agents of one structure share one generated kernel.
 
 The tree is plain immutable data. Semantics live elsewhere: exact robust semantics on sampled trajectories in
@@ -122,7 +122,7 @@ class General:
 
     ``function`` is a CasADi function of the involved agents' states (in the order of ``agents``) returning P.
     ``lipschitz`` bounds ||dP/dx_j|| over the well-posed set, for every agent j; it is the tightening
-    rho^t = lipschitz * sum_j delta_j when estimated states enter (Assumption 4). ``optimum`` is rho^opt if known.
+    rho^t = lipschitz * sum_j delta_j when estimated states enter (Assumption 5). ``optimum`` is rho^opt if known.
     """
 
     agents: tuple[str, ...]

@@ -405,6 +405,9 @@ def test_not_a_string(agents):
         ("G[0,1] next x[1][0] <= 1", "next"),
         ("H[0,1] x[1][0] <= 1", "historically"),
         ("G[0,1] once[0,1] x[1][0] <= 1", "once"),
+        ("U[1,2](norm(x[1]) <= 3)", "until (a binary operator, here in front)"),
+        ("X (norm(x[1]) <= 3)", "next"),
+        ("H[0,1](norm(x[1]) <= 3)", "historically"),
     ],
 )
 def test_operators_outside_the_fragment_are_named(agents, text, operator):
