@@ -412,8 +412,7 @@ def simulate(spec, backend, out_dir, t_end, dt, seed, save_every, method, profil
     from .diagnose import classify_violation
     from .outputs import check_output_dir
     from .pipeline import compile_problem
-    from .simulate import check_run, run_compiled, run_deployment, save
-    from .step_size import guard_step_size
+    from .simulate import check_run, run_compiled, run_deployment, run_warnings, save
     from .verify import verify
 
     check_output_dir(out_dir)
@@ -434,10 +433,9 @@ def simulate(spec, backend, out_dir, t_end, dt, seed, save_every, method, profil
         click.echo(f"dt auto: {cert.message()}", err=True)
         if run_dt is None:
             sys.exit(EXIT_FAILED)
-    guard = guard_step_size(comp.laws, problem.simulation.dt if run_dt is None else run_dt, t_end=t_end,
-                            method=method or problem.simulation.method)
-    if not guard.ok:
-        click.echo(f"warning: {guard.message()}", err=True)
+    guard, warnings = run_warnings(comp.laws, run_dt, t_end, method)
+    for message in warnings:
+        click.echo(f"warning: {message}", err=True)
 
     def run(step=run_dt, progress=True):
         kwargs = dict(dt=step, t_end=t_end, save_every=save_every, method=method, seed=seed)

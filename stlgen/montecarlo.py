@@ -340,7 +340,7 @@ def run_montecarlo(spec, *, runs: int, jobs: int | None = None, out_dir, base_se
     deployment harness (each agent's own step, messages held between exchanges)."""
     from .campaign import Progress, execute, local_executor
     from .pipeline import Timings, compile_problem
-    from .simulate import check_run
+    from .simulate import check_run, run_warnings
     from .spec import load_spec_text
 
     if scheduler is not None:
@@ -371,7 +371,8 @@ def run_montecarlo(spec, *, runs: int, jobs: int | None = None, out_dir, base_se
         target = "deploy" if precision == "single" or exchange_period is not None else "sim"
         comp = compile_problem(problem, timings=tm, profile=profile, cache_dir=cache_dir, do_build=client is None,
                                precision=precision, target=target)
-        _warn_step_size(comp.laws, problem.simulation.dt if dt is None else dt)
+        for message in run_warnings(comp.laws, dt, t_end)[1]:
+            print(f"warning: {message}", file=sys.stderr)
         job = Job(text, str(spec_path), comp.code, profile,
                   None if client is not None else str(comp.built_module.path.parent), dt, t_end, float(vary_initial),
                   target, exchange_period)
@@ -459,15 +460,6 @@ def _echo_summary(echo, name: str, summary: dict, runs: int, elapsed: float, out
     if len(summary["failing_runs"]) > 5:
         echo(f"  ... {len(summary['failing_runs']) - 5} more failing runs in summary.json")
     echo(f"wrote {out / 'runs.csv'}, {out / 'summary.json'}, {out / 'histogram.png'}")
-
-
-def _warn_step_size(laws, dt: float) -> None:
-    """The step-size warning ``stlgen simulate`` prints, on stderr (:func:`stlgen.step_size.guard_step_size`)."""
-    from .step_size import guard_step_size
-
-    guard = guard_step_size(laws, dt)
-    if not guard.ok:
-        print(f"warning: {guard.message()}", file=sys.stderr)
 
 
 def replay(spec, record: Mapping | str | os.PathLike, *, dt: float | None = None, t_end: float | None = None,

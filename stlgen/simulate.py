@@ -25,6 +25,8 @@ from .model import Problem
 from .names import npz_key
 from .results import ResultSet, load_results
 from .semantics import signal
+from .step_size import StepSizeGuard, guard_step_size
+from .stl import window
 
 METHODS = {"euler": 1, "rk2": 2, "rk4": 4}
 STATUS = {0: "ok", 1: "funnel_violation", 2: "funnel_violation", 3: "not_finite", 4: "kernel_failed",
@@ -175,6 +177,25 @@ def check_run(problem, dt=None, t_end=None, save_every=None, method=None, seed=N
     steps = int(round(settings[1] / settings[0]))
     check_run_memory(steps, settings[2], 1 + 2 * n_x + n_u + 3 * len(problem.tasks))
     return settings
+
+
+def run_warnings(laws: SystemLaws, dt: float | None = None, t_end: float | None = None,
+                 method: str | None = None) -> tuple[StepSizeGuard, list[str]]:
+    """What ``stlgen simulate`` and ``stlgen montecarlo`` warn about before a run, and the step-size guard: a step
+    above the a-priori stability guard (:func:`stlgen.step_size.guard_step_size`), and a horizon that ends before a
+    task's window T_wdw does (eq. (temporal formula)): such a task cannot be verified on the run."""
+    sim = laws.design.problem.simulation
+    horizon = sim.t_end if t_end is None else float(t_end)
+    guard = guard_step_size(laws, sim.dt if dt is None else float(dt), t_end=t_end, method=method or sim.method)
+    out = [] if guard.ok else [guard.message()]
+    short = [(task.agent, window(task.formula)) for task in laws.design.problem.tasks
+             if window(task.formula)[1] > horizon + 1e-12]
+    if short:
+        latest = max(end for _a, (_s, end) in short)
+        out.append(f"t_end = {horizon:g} ends before the window of the task of agent"
+                   f"{'s' if len(short) > 1 else ''} {', '.join(a for a, _w in short)} "
+                   f"(latest end {latest:g}): those tasks cannot be verified on this run; use t_end >= {latest:g}")
+    return guard, out
 
 
 def run_compiled(design: Design, built: BuiltModule, *, dt: float | None = None, t_end: float | None = None,

@@ -174,6 +174,18 @@ def test_montecarlo_counts_rejected_draws_and_warns_about_the_step(tmp_path, cac
     proc = run("montecarlo", EXAMPLE, "--runs", "1", "--jobs", "1", "--dt", "0.01", "--t-end", "0.1",
                "--out", tmp_path / "coarse", env=cache)
     assert "warning: dt = 0.01 exceeds the a-priori rk4 stability bound" in proc.stderr
+    horizon = "warning: t_end = 0.1 ends before the window of the task of agents 1, 2, 3, 4, 5 (latest end 2)"
+    assert horizon in proc.stderr
+
+
+def test_a_horizon_shorter_than_the_task_windows_is_warned_about_before_the_run(tmp_path, cache):
+    proc = run("simulate", EXAMPLE, "--out", tmp_path / "short", "--t-end", "1.5", env=cache)
+    assert proc.returncode == 1  # the tasks' windows [1, 2] are not over: not satisfied
+    assert ("warning: t_end = 1.5 ends before the window of the task of agents 1, 2, 3, 4, 5 (latest end 2): those "
+            "tasks cannot be verified on this run; use t_end >= 2") in proc.stderr
+    assert "exceeds" not in proc.stderr  # the spec's dt is within the guard
+    proc = run("simulate", EXAMPLE, "--out", tmp_path / "full", "--t-end", "2", env=cache)
+    assert "ends before the window" not in proc.stderr
 
 
 def _commands(command, path=()):
