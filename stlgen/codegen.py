@@ -501,7 +501,8 @@ def _render_sim(env, pre, problem, cname: str, sizes, routing: _Routing, dctx, d
         disturbance_doc=ddoc)
     files[f"{cname}_sim.c"] = env.get_template("sim.c.j2").render(
         preamble=pre, header=sim_h, lanes_header=lanes_h, kernel_headers=kernel_headers, prefix=cname, macro=macro,
-        sizes=sizes, tables=list(routing.tables), disturbance=dctx, plan=routing.plan, groups=list(routing.groups))
+        sizes=sizes, tables=list(routing.tables), disturbance=dctx, disturbance_doc=ddoc, plan=routing.plan,
+        groups=list(routing.groups))
     files[lanes_h] = (f"{pre}\n/* Lane kernels of the simulation (stlgen.lanes): one per agent structure and phase. */"
                       "\n"
                       f"#ifndef {macro}_LANES_H\n#define {macro}_LANES_H\n\n"

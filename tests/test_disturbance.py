@@ -67,6 +67,29 @@ def test_c_and_python_apply_the_same_disturbance(dist, tmp_path):
         assert np.array_equal(res_c.w[a], res_r.w[a])
 
 
+@pytest.mark.parametrize("dist", [
+    Disturbance("sinusoidal", 2.0, frequency=7.0),
+    Disturbance("uniform", 6.0, seed=11, hold=0.0025),
+    _expression_disturbance(),
+    Disturbance("uniform_interpolated", 6.0, seed=11, hold=0.0025),
+    _table_disturbance(),
+], ids=["sinusoidal", "uniform-hold", "expression", "uniform-interpolated", "table"])
+def test_the_deployment_harness_applies_the_same_disturbance(dist, tmp_path):
+    """The harness of the agents' own files draws w from the one disturbance template the simulation uses."""
+    from stlgen.pipeline import compile_problem
+    from stlgen.simulate import run_deployment
+
+    p = dataclasses.replace(case_study(), disturbance=dist)
+    comp = compile_problem(p, target="deploy", cache_dir=tmp_path)
+    dep = run_deployment(comp.design, comp.built_module, t_end=0.01, seed=dist.seed)
+    assert dep.t.size > 10
+    src = DisturbanceSource(dist, p.agents)
+    dt = p.simulation.dt
+    stacked = np.column_stack([dep.w[a.id] for a in p.agents])
+    expected = np.array([src(t, int(round(t / dt)), dt) for t in dep.t])
+    assert np.any(expected != 0) and np.array_equal(stacked, expected)
+
+
 def test_interpolated_uniform_is_continuous_bounded_and_passes_through_the_held_draws():
     """Assumption 1 (iii) literally: w continuous in t and |w| <= bound; at the knots it equals the held draws."""
     hold, bound, dt = 0.01, 6.0, 1e-4
