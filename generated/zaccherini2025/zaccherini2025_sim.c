@@ -546,6 +546,7 @@ static unsigned long long splitmix64(unsigned long long x)
     return x ^ (x >> 31);
 }
 
+/* The disturbance during plant step `step` at time t: uniform in [-6, 6] per component (SplitMix64 of seed, hold index, component), held over each step. */
 void zaccherini2025_disturbance(double t, long step, double dt, unsigned long long seed, double *w)
 {
     int k;
