@@ -75,6 +75,30 @@ def test_failed_optimum_solve_is_an_error_not_a_number():
     assert err.value.number == 7 and "task of agent a" in str(err.value) and "could not be computed" in str(err.value)
 
 
+def test_an_ipopt_solve_that_did_not_succeed_inside_the_box_gives_no_rho_opt(monkeypatch):
+    """The solver's own status decides: an interior last iterate of a failed solve is not the sup (Assumption 7)."""
+    import stlgen.optimum as optimum
+
+    a, b = integrator("a", (0, 0)), integrator("b", (4, 0))
+    lits = (stl.ball("a", [0, 0], 4.0, squared=True), stl.near("a", "b", 2.0, squared=True, dimension=2),
+            stl.ball("b", [2, 0], 3.0, squared=True))
+    p = Problem("opt", (a, b), (("a", "b"),), (Task("a", stl.always(1, 2, *lits)),))
+    real = optimum._solver(p, lits, 2.0)
+
+    class StoppedEarly:  # the real solve, reported as IPOPT reports an iteration limit
+        def __call__(self, **kwargs):
+            return real(**kwargs)
+
+        def stats(self):
+            return {**real.stats(), "success": False, "return_status": "Maximum_Iterations_Exceeded"}
+
+    monkeypatch.setattr(optimum, "_solver", lambda *args: StoppedEarly())
+    with pytest.raises(AssumptionError) as err:
+        robustness_optimum(p, lits, 2.0, np.array([0.0, 0.0, 4.0, 0.0]), "task of agent a")
+    assert err.value.number == 7 and "task of agent a" in str(err.value)
+    assert "Maximum_Iterations_Exceeded" in str(err.value)
+
+
 def test_numerical_optimum_matches_a_grid_and_respects_the_closed_form_bound():
     a, b = integrator("a", (0, 0)), integrator("b", (4, 0))
     lits = (stl.ball("a", [0, 0], 4.0, squared=True), stl.near("a", "b", 2.0, squared=True, dimension=2),
