@@ -200,3 +200,27 @@ def test_window_tightening_failure_is_the_task_line_itself():
     own = [c for c in d.assumptions if c.number == 8 and c.title == "task of agent h: rho_max - max over T_wdw of "
            "rho^t > 0"]
     assert len(own) == 1 and own[0].holds is False and own[0].margin < 0
+
+
+def test_well_posedness_verdicts_of_assumption_7_iii():
+    """(iii) exactly for balls, relative balls and half-spaces: bounded alone; bounded only with the tasks the task
+    depends on (Remark after Assumption 7); and not well-posed at all (a translation keeps the robustness)."""
+    from stlgen.well_posedness import check_well_posed
+
+    a, b = integrator("a", (0, 0)), integrator("b", (3, 0))
+    ball = stl.ball("a", [1, 1], 4.0, squared=True)
+    near = stl.near("a", "b", 2.0, squared=True, dimension=2)
+    half = stl.linear({"a": [1.0, 0.0]}, 2.0)
+
+    alone = Problem("w1", (a, b), (("a", "b"),), (Task("a", stl.always(1, 2, ball)),))
+    check = check_well_posed(alone, "a", (ball,))
+    assert check.number == 7 and check.holds is True and "recession cone" in check.detail
+
+    tasks = (Task("a", stl.always(1, 2, near)), Task("b", stl.always(1, 2, stl.ball("b", [3, 0], 4.0, squared=True))))
+    joint = Problem("w2", (a, b), (("a", "b"),), tasks)
+    check = check_well_posed(joint, "a", (near,))
+    assert check.holds is True and "not alone" in check.detail and "agents a, b can move together" in check.detail
+
+    free = Problem("w3", (a, b), (("a", "b"),), (Task("a", stl.always(1, 2, near, half)),))
+    check = check_well_posed(free, "a", (near, half))
+    assert check.holds is None and "exact: not well-posed" in check.detail and "psi^Bound" in check.detail
