@@ -29,6 +29,7 @@ from .stl import (
     Negation,
     Relative,
     form_of,
+    literal_agents,
     literal_expression,
     literal_numbers,
     literal_shape,
@@ -59,15 +60,6 @@ def literal_optimum(literal) -> float:
     if isinstance(form, General) and form.optimum is not None:
         return float(form.optimum)
     return math.nan
-
-
-def literal_agents(literals) -> list[str]:
-    agents: list[str] = []
-    for lit in literals:
-        for a in lit.agents:
-            if a not in agents:
-                agents.append(a)
-    return agents
 
 
 def _half_spaces_unbounded(problem: Problem, literals) -> bool:

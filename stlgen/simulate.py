@@ -210,27 +210,14 @@ def run_compiled(design: Design, built: BuiltModule, *, dt: float | None = None,
     steps = int(round(t_end / dt))
     lay = built.code.layout
     check_run_memory(steps, save_every, 1 + lay.n_z + lay.n_u + lay.n_w + 3 * len(lay.tasks) + lay.n_obs)
-    n_s = steps // save_every + 1
     ffi, lib = built.ffi, built.lib
     p = built.code.cname
     z0 = np.ascontiguousarray(initial_state(design), dtype=float)
-    t = np.zeros(n_s)
-    z = np.zeros((n_s, lay.n_z))
-    u = np.zeros((n_s, lay.n_u))
-    w = np.zeros((n_s, lay.n_w))
-    diag = np.zeros((n_s, max(3 * len(lay.tasks), 1)))
-    obs = np.zeros((n_s, max(lay.n_obs, 1)))
+    t, z, u, w, diag, obs = _saved_arrays(lay, steps // save_every + 1)
     work = np.zeros(lay.work)
     out = ffi.new(f"{p}_outcome *")
-    obs_p = task_p = ffi.NULL
-    keep = []
-    if parameters is not None:
-        from .laws import parameter_tables
-
-        tables = [np.ascontiguousarray(a, dtype=float) for a in parameter_tables(parameters)]
-        keep = [np.concatenate([a, [0.0]]) for a in tables]
-        obs_p = ffi.cast("double *", ffi.from_buffer(keep[0]))
-        task_p = ffi.cast("double *", ffi.from_buffer(keep[1]))
+    keep = _parameter_rows(parameters)  # kept alive over the call
+    obs_p, task_p = (ffi.cast("double *", ffi.from_buffer(a)) if a is not None else ffi.NULL for a in keep)
 
     def ptr(a):
         return ffi.cast("double *", ffi.from_buffer(a))
@@ -245,6 +232,24 @@ def run_compiled(design: Design, built: BuiltModule, *, dt: float | None = None,
     return _wrap(design, "c", dt, t_end, steps, int(out.step), method, seed, wall, t[:saved], z[:saved], u[:saved],
                  w[:saved], diag[:saved, :3 * len(lay.tasks)], obs[:saved, :lay.n_obs],
                  STATUS.get(status, "error"), violation)
+
+
+def _saved_arrays(lay, n_saved: int) -> tuple[np.ndarray, ...]:
+    """The arrays a compiled run writes its saved samples into: t, z, u, w, task diagnostics, observer errors."""
+    return (np.zeros(n_saved), np.zeros((n_saved, lay.n_z)), np.zeros((n_saved, lay.n_u)),
+            np.zeros((n_saved, lay.n_w)), np.zeros((n_saved, max(3 * len(lay.tasks), 1))),
+            np.zeros((n_saved, max(lay.n_obs, 1))))
+
+
+def _parameter_rows(parameters: "SystemLaws | None") -> tuple[np.ndarray | None, np.ndarray | None]:
+    """The OBSERVER_P and TASK_P tables of another design of the same structure, each padded by one number so
+    that an empty table still has an address; (None, None): the compiled-in tables."""
+    if parameters is None:
+        return None, None
+    from .laws import parameter_tables
+
+    obs, task = (np.concatenate([np.ascontiguousarray(a, dtype=float), [0.0]]) for a in parameter_tables(parameters))
+    return obs, task
 
 
 def run_compiled_batch(design: Design, built: BuiltModule, seeds, *, initial_states=None,
@@ -352,24 +357,15 @@ def run_deployment(design: Design, built: BuiltModule, *, exchange_period: float
     periods = int(round(t_end / period))
     save_periods = max(1, int(round(save_every / period_steps)))
     lay = built.code.layout
-    n_s = periods // save_periods + 1
+    check_run_memory(periods * period_steps, save_periods * period_steps,
+                     1 + lay.n_z + lay.n_u + lay.n_w + 3 * len(lay.tasks) + lay.n_obs)
     ffi, lib = built.ffi, built.lib
     p = built.code.cname
     z0 = np.ascontiguousarray(initial_state(design), dtype=float)
-    t = np.zeros(n_s)
-    z = np.zeros((n_s, lay.n_z))
-    u = np.zeros((n_s, lay.n_u))
-    w = np.zeros((n_s, lay.n_w))
-    diag = np.zeros((n_s, max(3 * len(lay.tasks), 1)))
-    obs = np.zeros((n_s, max(lay.n_obs, 1)))
+    t, z, u, w, diag, obs = _saved_arrays(lay, periods // save_periods + 1)
     out = ffi.new(f"{p}_deploy_outcome *")
-    obs_p = task_p = ffi.NULL
-    keep = []
-    if parameters is not None:
-        from .laws import parameter_tables
-
-        keep = [np.concatenate([np.ascontiguousarray(a, dtype=float), [0.0]]) for a in parameter_tables(parameters)]
-        obs_p, task_p = (ffi.cast("double *", ffi.from_buffer(a)) for a in keep)
+    keep = _parameter_rows(parameters)  # kept alive over the call
+    obs_p, task_p = (ffi.cast("double *", ffi.from_buffer(a)) if a is not None else ffi.NULL for a in keep)
 
     def ptr(a):
         return ffi.cast("double *", ffi.from_buffer(a))

@@ -192,6 +192,16 @@ class Top:
 TRUE = Top()
 
 
+def literal_agents(literals) -> tuple[str, ...]:
+    """The agents of ``literals``, in the order of their first appearance (the order states are stacked in)."""
+    seen: list[str] = []
+    for lit in literals:
+        for a in lit.agents:
+            if a not in seen:
+                seen.append(a)
+    return tuple(seen)
+
+
 @dataclass(frozen=True)
 class Conjunction:
     """``psi = psi_1 and ... and psi_p``; each conjunct a (possibly negated) predicate. ``top``: the formula also
@@ -214,12 +224,7 @@ class Conjunction:
 
     @property
     def agents(self) -> tuple[str, ...]:
-        seen: list[str] = []
-        for lit in self.literals:
-            for a in lit.agents:
-                if a not in seen:
-                    seen.append(a)
-        return tuple(seen)
+        return literal_agents(self.literals)
 
     @property
     def text(self) -> str:

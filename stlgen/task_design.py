@@ -22,9 +22,9 @@ from .analysis import Analysis
 from .errors import AssumptionError, SpecError
 from .funnels import ControlFunnel, ErrorBound, Tightening
 from .model import Problem, TaskDesign
-from .optimum import literal_agents, literal_optimum, robustness_optimum
+from .optimum import literal_optimum, robustness_optimum
 from .semantics import literal_values, smooth_min
-from .stl import Always, Eventually, EventuallyAlways
+from .stl import Always, Eventually, EventuallyAlways, literal_agents
 from .tightening import tightening_for
 
 #: the smooth-min slack ln(p)/eta may take at most this share of rho^max when eta is derived

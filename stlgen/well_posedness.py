@@ -13,7 +13,7 @@ from scipy.optimize import linprog
 
 from .analysis import AssumptionCheck
 from .model import Problem
-from .stl import Ball, Linear, Negation, Relative, form_of
+from .stl import Ball, Linear, Negation, Relative, form_of, literal_agents
 
 #: the largest set of agents a task depends on (transitively) for which the joint check of (iii) runs
 MAX_CLOSURE = 40
@@ -46,9 +46,7 @@ def _rows(problem: Problem, literals, offsets, size):
 
 def _unbounded_ray(problem: Problem, literals) -> list[str] | None:
     """The agents moved by a non-zero recession direction of the conjunction, or None if it is bounded."""
-    agents: list[str] = []
-    for lit in literals:
-        agents += [a for a in lit.agents if a not in agents]
+    agents = literal_agents(literals)
     offsets, size = {}, 0
     for a in agents:
         offsets[a] = size

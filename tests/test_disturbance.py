@@ -35,13 +35,18 @@ def _table_disturbance():
     return Disturbance("table", 6.0, hold=0.003, values=tuple(map(tuple, rng.uniform(-6, 6, (7, 10)))))
 
 
-@pytest.mark.parametrize("dist", [
+#: one disturbance of every kind but none (uniform held over several steps)
+KINDS = [
     Disturbance("sinusoidal", 2.0, frequency=7.0),
     Disturbance("uniform", 6.0, seed=11, hold=0.0025),
     _expression_disturbance(),
     Disturbance("uniform_interpolated", 6.0, seed=11, hold=0.0025),
     _table_disturbance(),
-], ids=["sinusoidal", "uniform-hold", "expression", "uniform-interpolated", "table"])
+]
+KIND_IDS = ["sinusoidal", "uniform-hold", "expression", "uniform-interpolated", "table"]
+
+
+@pytest.mark.parametrize("dist", KINDS, ids=KIND_IDS)
 def test_c_and_python_apply_the_same_disturbance(dist, tmp_path):
     p = dataclasses.replace(case_study(), disturbance=dist)
     d = design(p, analyse(p))
@@ -67,13 +72,7 @@ def test_c_and_python_apply_the_same_disturbance(dist, tmp_path):
         assert np.array_equal(res_c.w[a], res_r.w[a])
 
 
-@pytest.mark.parametrize("dist", [
-    Disturbance("sinusoidal", 2.0, frequency=7.0),
-    Disturbance("uniform", 6.0, seed=11, hold=0.0025),
-    _expression_disturbance(),
-    Disturbance("uniform_interpolated", 6.0, seed=11, hold=0.0025),
-    _table_disturbance(),
-], ids=["sinusoidal", "uniform-hold", "expression", "uniform-interpolated", "table"])
+@pytest.mark.parametrize("dist", KINDS, ids=KIND_IDS)
 def test_the_deployment_harness_applies_the_same_disturbance(dist, tmp_path):
     """The harness of the agents' own files draws w from the one disturbance template the simulation uses."""
     from stlgen.pipeline import compile_problem
