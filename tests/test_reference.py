@@ -199,11 +199,13 @@ def test_observer_matches_casadi(cs, trajectory):
         assert checked >= 25, (i, checked)
 
 
-def test_observer_derivative_gain_matches_casadi(trajectory):
-    opts = DesignOptions(observer=ObserverOptions(gain="derivative"))
+@pytest.mark.parametrize("gain", ["derivative", "printed"])
+def test_observer_gain_matches_casadi(trajectory, gain):
+    """Both gains J(e) of eq. (observer dynamics): the default (derivative) and the paper's printed ln(2/(1-e^2))."""
+    opts = DesignOptions(observer=ObserverOptions(gain=gain))
     p = case_study_est(0.5, design=opts)
     d = make_design(p, analyse(p))
-    assert d.gain == "derivative"
+    assert d.gain == gain
     laws, ref, lay = build_laws(d), ReferenceLaws(d), make_layout(d)
     rng = np.random.default_rng(2)
     checked = 0
