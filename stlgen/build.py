@@ -35,7 +35,12 @@ from .errors import BuildError
 
 __all__ = ["BuiltModule", "PROFILES", "build", "cache_root", "compiler_version"]
 
-PROFILES = {"strict": STRICT_FLAGS, "fast": FAST_FLAGS + ("-fno-finite-math-only",)}  # keep the NaN/Inf checks
+PROFILES = {"strict": STRICT_FLAGS, "fast": FAST_FLAGS}
+#: the per-agent files and the deployment harness check with isfinite(), which -ffinite-math-only folds away, so
+#: their fast builds keep NaN/Inf semantics. Not the simulation: its checks read the bits of the doubles, and
+#: -fno-finite-math-only there would undefine __FAST_MATH__, which hides glibc's vector libm (libmvec) declarations
+#: from the lane kernels and makes every exp, log, ... a scalar call (2.5x slower at N = 5000)
+KEEP_NAN_CHECKS = ("-fno-finite-math-only",)
 WRAPPER_FLAGS = ("-O1", "-g0", "-fPIC", "-fno-strict-aliasing", "-fwrapv", "-DNDEBUG")
 _LOADED: dict[str, ModuleType] = {}
 _LOCK = threading.Lock()                    # guards _LOADED and _KEY_LOCKS
@@ -150,7 +155,7 @@ def build(code: GeneratedCode, *, target: str = "sim", profile: str = "strict",
     if profile not in PROFILES:
         raise BuildError(f"unknown compile profile {profile!r} (strict, fast)")
     sources, include, cdef = _target(code, target)
-    flags = PROFILES[profile]
+    flags = PROFILES[profile] + (KEEP_NAN_CHECKS if profile == "fast" and target != "sim" else ())
     cc = _compiler()
     key = hashlib.sha256("\0".join([
         code.content_hash, target, " ".join(flags), compiler_version(cc), sys.implementation.cache_tag,

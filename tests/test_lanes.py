@@ -2,6 +2,8 @@
 batched C call equal run by run to single runs, runs that fail alone."""
 from __future__ import annotations
 
+import platform
+
 import casadi as ca
 import numpy as np
 import pytest
@@ -171,6 +173,17 @@ def test_fast_profile_batch_agrees_with_strict(paper):
     for s, f in zip(strict, quick, strict=True):
         assert s.ok and f.ok
         assert max(float(np.max(np.abs(s.x[a] - f.x[a]))) for a in s.x) < 1e-8
+
+
+@pytest.mark.skipif(platform.machine() != "x86_64" or platform.system() != "Linux", reason="glibc's libmvec: x86_64")
+def test_fast_simulation_calls_the_vector_libm_and_the_agents_keep_their_nan_checks(paper):
+    """glibc declares libmvec's variants (_ZGV...) only under __FAST_MATH__, which -fno-finite-math-only undefines:
+    the fast simulation (checks on bits) must not get it, the per-agent files (isfinite checks) must."""
+    _, _, code, _, fast = paper
+    assert "-fno-finite-math-only" not in fast.flags
+    assert b"_ZGV" in next(fast.path.glob("*.so")).read_bytes()
+    agents = build(code, target="agents", profile="fast", cache_dir=fast.path.parent)
+    assert "-fno-finite-math-only" in agents.flags
 
 
 def test_batch_needs_seeds(paper):
