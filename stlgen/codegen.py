@@ -36,7 +36,7 @@ from .errors import SpecError
 from .lanes import lane_declaration, lane_kernel
 from .laws import Kernel, Layout, SystemLaws, make_layout, task_roles
 from .names import C_KEYWORDS, c_identifier, c_names, problem_c_name  # noqa: F401  (re-exported)
-from .sim_plan import Group, Plan, make_plan
+from .sim_plan import Group, Plan, indexed_context, make_plan
 
 #: compile flags of the strict IEEE profile (default; bit-reproducible, used by the parity tests)
 STRICT_FLAGS = ("-std=c99", "-O2", "-g0", "-fno-fast-math", "-fno-math-errno")
@@ -394,12 +394,13 @@ _LANE_RESULTS = {"observer": ("xhat_dot", "error"), "observer_time": (),
                  "task": ("terms", "funnel_error", "robustness"), "actuation": ("u", "xdot")}
 
 
-def _lane_symbol(fn: ca.Function, what: str, cname: str, lanes: dict[str, tuple[str, str]]) -> str:
-    """The lane kernel of ``fn`` (one per distinct function), written on first use."""
-    key = fn.serialize()
+def _lane_symbol(fn: ca.Function, what: str, cname: str, lanes: dict[str, tuple[str, str]],
+                 gathered: frozenset[int] = frozenset(), scattered: frozenset[int] = frozenset()) -> str:
+    """The lane kernel of ``fn`` (one per distinct function and indexed inputs/outputs), written on first use."""
+    key = fn.serialize() + repr((sorted(gathered), sorted(scattered)))
     if key not in lanes:
-        symbol = f"{cname}_lane{len(lanes)}_{what}"
-        lanes[key] = (symbol, lane_kernel(fn, symbol))
+        symbol = f"{cname}_lane{len(lanes)}_{what}" + ("_indexed" if gathered or scattered else "")
+        lanes[key] = (symbol, lane_kernel(fn, symbol, gathered, scattered))
     return lanes[key][0]
 
 
@@ -422,7 +423,7 @@ def _lane_group(g: Group, layout: Layout, cname: str, lanes: dict[str, tuple[str
             t = f"G{g.index}_{name.upper()}_FROM"
             tables.append({"name": t, "ctype": "int", "data": list(rows) + [0],
                            "doc": f"group {g.index}: frame row feeding each {name} row"})
-            gx["gathers"].append({"row": g.rows[name], "table": t, "n": len(rows)})
+            gx["gathers"].append({"row": g.rows[name], "table": t, "n": len(rows), "name": name})
     for name, rows in g.scatters.items():
         if rows and name in results and _contiguous(rows):  # the kernel writes the destination itself
             results[name] = f"{_OUT_BUFFER[name]} + {rows[0]}L * runs"
@@ -430,7 +431,10 @@ def _lane_group(g: Group, layout: Layout, cname: str, lanes: dict[str, tuple[str
             t = f"G{g.index}_{name.upper()}_TO"
             tables.append({"name": t, "ctype": "int", "data": list(rows) + [0],
                            "doc": f"group {g.index}: destination row of each {name} row"})
-            gx["scatters"].append({"row": g.rows[name], "table": t, "n": len(rows), "out": _OUT_BUFFER[name]})
+            gx["scatters"].append({"row": g.rows[name], "table": t, "n": len(rows), "out": _OUT_BUFFER[name],
+                                   "name": name, "kernel_output": name in results})
+    indexed_context(gx, g, args, results, lambda gathered, scattered: _lane_symbol(
+        g.stage, g.kind, cname, lanes, gathered, scattered), _OUT_BUFFER)
     if g.params:
         gx["p_table"] = f"G{g.index}_P"
         tables.append({"name": gx["p_table"], "ctype": "int", "data": list(g.params) + [0],
@@ -502,7 +506,8 @@ def _render_sim(env, pre, problem, cname: str, sizes, routing: _Routing, dctx, d
     files[lanes_h] = (f"{pre}\n/* Lane kernels of the simulation (stlgen.lanes): one per agent structure and phase. */"
                       "\n"
                       f"#ifndef {macro}_LANES_H\n#define {macro}_LANES_H\n\n"
-                      + "".join(lane_declaration(symbol) + "\n" for symbol, _ in routing.lanes)
+                      + "".join(lane_declaration(symbol, symbol.endswith("_indexed")) + "\n"
+                                for symbol, _ in routing.lanes)
                       + f"\n#endif /* {macro}_LANES_H */\n")
     files[f"{cname}_lanes.c"] = (f"{pre}\n#include <math.h>\n#include \"{lanes_h}\"\n\n"
                                  + "\n".join(body for _, body in routing.lanes))

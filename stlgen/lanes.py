@@ -45,13 +45,24 @@ def _literal(value: float) -> str:
     return text if ("e" in text or "." in text) else text + ".0"
 
 
-def lane_declaration(symbol: str) -> str:
+def lane_declaration(symbol: str, indexed: bool = False) -> str:
+    if indexed:
+        return (f"void {symbol}(long lanes, const double *const *arg, const int *const *from, double *const *res, "
+                "const int *const *to);")
     return f"void {symbol}(long lanes, const double *const *arg, double *const *res);"
 
 
-def lane_kernel(f: ca.Function, symbol: str) -> str:
+def lane_kernel(f: ca.Function, symbol: str, gathered: frozenset[int] = frozenset(),
+                scattered: frozenset[int] = frozenset()) -> str:
     """C source of ``void symbol(long lanes, const double *const *arg, double *const *res)`` evaluating
-    the SX function ``f`` lane by lane (arg[k][c * lanes + i] is nonzero c of input k in lane i)."""
+    the SX function ``f`` lane by lane (arg[k][c * lanes + i] is nonzero c of input k in lane i).
+
+    Indexed form (``gathered`` inputs or ``scattered`` outputs given): ``void symbol(long lanes, const double
+    *const *arg, const int *const *from, double *const *res, const int *const *to)`` reads nonzero c of a gathered
+    input k in lane i at arg[k][from[k][c * lanes + i]] and writes a scattered output k at res[k][to[k][c * lanes
+    + i]]: the lane loop loads through the index tables itself (vector gathers and scatters in the fast profile)
+    instead of the caller copying into contiguous buffers first. The same operations on the same values: the
+    results are those of the plain form, bit for bit."""
     if not f.is_a("SXFunction"):
         raise SpecError(f"lane kernel {symbol}: {f.name()} is not an SX function")
     n_in, n_out = f.n_in(), f.n_out()
@@ -64,11 +75,13 @@ def lane_kernel(f: ca.Function, symbol: str) -> str:
         outs = f.instruction_output(k)
         if op == ca.OP_INPUT:
             used_in.add(ins[0])
-            body.append(f"w{outs[0]} = a{ins[0]}[{ins[1]} * lanes + i];")
+            at = f"g{ins[0]}[{ins[1]} * lanes + i]" if ins[0] in gathered else f"{ins[1]} * lanes + i"
+            body.append(f"w{outs[0]} = a{ins[0]}[{at}];")
             temps.add(outs[0])
         elif op == ca.OP_OUTPUT:
             used_out.add(outs[0])
-            body.append(f"r{outs[0]}[{outs[1]} * lanes + i] = w{ins[0]};")
+            at = f"s{outs[0]}[{outs[1]} * lanes + i]" if outs[0] in scattered else f"{outs[1]} * lanes + i"
+            body.append(f"r{outs[0]}[{at}] = w{ins[0]};")
         elif op == ca.OP_CONST:
             body.append(f"w{outs[0]} = {_literal(f.instruction_constant(k))};")
             temps.add(outs[0])
@@ -82,12 +95,22 @@ def lane_kernel(f: ca.Function, symbol: str) -> str:
             raise SpecError(f"lane kernel {symbol}: CasADi operation {op} has no C form here")
     sig = ", ".join(f"{f.name_in(k)}[{f.nnz_in(k)}]" for k in range(n_in)) + " -> " + ", ".join(
         f"{f.name_out(k)}[{f.nnz_out(k)}]" for k in range(n_out))
+    indexed = bool(gathered or scattered)
+    params = ("long lanes, const double *const *arg, const int *const *from, double *const *res, const int *const *to"
+              if indexed else "long lanes, const double *const *arg, double *const *res")
     head: list[str] = []
     for k in range(n_in):
         if k in used_in:
             head.append(f"    const double *restrict a{k} = arg[{k}];")
+            if k in gathered:
+                head.append(f"    const int *restrict g{k} = from[{k}];")
     for k in range(n_out):
         head.append(f"    double *restrict r{k} = res[{k}];")
+        if k in scattered:
+            head.append(f"    const int *restrict s{k} = to[{k}];")
+    if indexed:
+        head.append("    (void)from;")
+        head.append("    (void)to;")
     head.append("    long i;")
     if not used_in:
         head.append("    (void)arg;")
@@ -108,13 +131,13 @@ def lane_kernel(f: ca.Function, symbol: str) -> str:
         "#if defined(STLGEN_SIMD) && defined(__x86_64__)",
         f"/* {WIDE_LANES} lanes or more: 8 doubles per vector (AVX-512 where the target has it) */",
         '__attribute__((target("prefer-vector-width=512"), noinline))',
-        f"static void {symbol}_wide(long lanes, const double *const *arg, double *const *res)", "{",
+        f"static void {symbol}_wide({params})", "{",
         *head, "#pragma omp simd", *loop, "}", "#endif", "",
-        f"void {symbol}(long lanes, const double *const *arg, double *const *res)", "{",
+        f"void {symbol}({params})", "{",
         *head,
         "#if defined(STLGEN_SIMD) && defined(__x86_64__)",
         f"    if (lanes >= {WIDE_LANES}) {{",
-        f"        {symbol}_wide(lanes, arg, res);",
+        f"        {symbol}_wide(lanes, arg, {'from, res, to' if indexed else 'res'});",
         "        return;",
         "    }",
         "#endif",

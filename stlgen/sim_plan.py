@@ -21,7 +21,11 @@ from dataclasses import dataclass
 
 import casadi as ca
 
+from .lanes import WIDE_LANES
 from .laws import SystemLaws, actuation, observer_coordinate_function, task_roles
+
+#: a single run's lane group of at least this many slots reads and writes through its tables (no copies)
+INDEXED_LANES = WIDE_LANES
 
 
 @dataclass(frozen=True)
@@ -168,3 +172,29 @@ def make_plan(laws: SystemLaws, layout, terms_in_start: dict, observer_p_start: 
                             {"x_own": _slot_major(x), "terms_in": _slot_major(tin), "w": _slot_major(w)},
                             {"u": _slot_major(u), "xdot": _slot_major(xdot)}))
     return Plan(tuple(groups), next_row, z_row, w_row, terms_row, n_terms, tuple(consensus), xi_row)
+
+
+def indexed_context(gx: dict, g: Group, args: dict, results: dict, symbol_of, out_buffer: dict) -> None:
+    """The single-run form of a lane group's call, into ``gx["indexed"]`` (None when nothing is copied).
+
+    A single run (runs = 1) needs no buffers for the inputs that are gathered or the outputs that are scattered:
+    the indexed lane kernel (:func:`stlgen.lanes.lane_kernel`) reads such an input at frame[from[k]] and writes
+    such an output at out[to[k]] itself, through the group's gather and scatter tables. ``args`` and ``results``
+    map every input and output (kernel order) to its C pointer in the copying (batch) form; ``symbol_of(gathered,
+    scattered)`` gives the indexed kernel's symbol for those input and output positions. Groups of fewer than
+    ``INDEXED_LANES`` slots keep copying: with a lane or two, vector gathers cost more than the copies."""
+    from_table = {x["name"]: x["table"] for x in gx["gathers"]}
+    to_table = {x["name"]: x["table"] for x in gx["scatters"] if x["kernel_output"]}
+    if g.stage is None or not (from_table or to_table) or len(g.slots) < INDEXED_LANES:
+        gx["indexed"] = None
+        return
+    names_in, names_out = list(args), list(results)
+    gathered = frozenset(k for k, n in enumerate(names_in) if n in from_table)
+    scattered = frozenset(k for k, n in enumerate(names_out) if n in to_table)
+    gx["indexed"] = {
+        "symbol": symbol_of(gathered, scattered),
+        "args": ["frame" if n in from_table else args[n] for n in names_in],
+        "from": [from_table.get(n, "0") for n in names_in],
+        "results": [out_buffer[n] if n in to_table else results[n] for n in names_out],
+        "to": [to_table.get(n, "0") for n in names_out],
+    }

@@ -240,3 +240,66 @@ def test_a_batched_chunk_gives_the_rows_of_single_runs(tmp_path):
     for b, s in zip(batched, single, strict=True):
         assert {k: v for k, v in b.items() if k not in timing} == {k: v for k, v in s.items() if k not in timing}
     assert all(r["status"] == "ok" for r in batched)
+
+
+@pytest.fixture(scope="module")
+def chain(tmp_path_factory):
+    """A chain of 40 agents: lane groups of 12 to 48 slots, those of 16 or more read through their tables."""
+    from stlgen.scenarios import scenario_problem
+
+    p = scenario_problem("chain", 40)
+    d = design(p, analyse(p))
+    laws = build_laws(d)
+    code = generate(laws)
+    cache = tmp_path_factory.mktemp("cache")
+    return d, laws, code, build(code, cache_dir=cache), build(code, cache_dir=cache, profile="fast")
+
+
+def test_large_groups_of_a_single_run_read_and_write_through_their_tables(chain):
+    _, _, code, _, _ = chain
+    sim = code.files[f"{code.cname}_sim.c"]
+    lanes = code.files[f"{code.cname}_lanes.c"]
+    calls = [line for line in sim.splitlines() if "_indexed(" in line]
+    assert calls and all("L, arg, from, res, to);" in line for line in calls)
+    assert "[g1[" in lanes or "[g2[" in lanes  # an input loaded through its gather table
+    assert "[s0[" in lanes                     # an output stored through its scatter table
+
+
+def test_indexed_rhs_is_the_stacked_closed_loop_bit_for_bit(chain):
+    d, laws, code, built, _ = chain
+    lay = code.layout
+    ffi, lib = built.ffi, built.lib
+    rng = np.random.default_rng(5)
+    z = initial_state(d) + rng.uniform(-1e-3, 1e-3, lay.n_z)
+    w = rng.uniform(-1, 1, lay.n_x)
+    dz, u = np.zeros(lay.n_z), np.zeros(lay.n_u)
+    diag, obs, work = np.zeros(3 * len(lay.tasks)), np.zeros(max(lay.n_obs, 1)), np.zeros(lay.work)
+    out = ffi.new(f"{code.cname}_outcome *")
+
+    def p(a):
+        return ffi.cast("double *", ffi.from_buffer(a))
+
+    getattr(lib, f"{code.cname}_rhs")(0.21, p(z), p(w), p(dz), p(u), p(diag), p(obs), ffi.NULL, ffi.NULL, p(work),
+                                      out)
+    ref_dz, ref_u, ref_e = (np.array(v).ravel() for v in stacked_rhs(laws)(0.21, z, w))
+    np.testing.assert_array_equal(dz, ref_dz)
+    np.testing.assert_array_equal(u, ref_u)
+    np.testing.assert_array_equal(diag[0::3], ref_e)
+
+
+def test_indexed_single_runs_are_the_copying_batch_bit_for_bit_and_fast_stays_close(chain):
+    d, _, _, built, fast = chain
+    batch = run_compiled_batch(d, built, [5, 6], t_end=0.1)
+    quick = run_compiled(d, fast, seed=5, t_end=0.1)
+    for seed, r in zip([5, 6], batch, strict=True):
+        s = run_compiled(d, built, seed=seed, t_end=0.1)
+        assert s.ok and (r.status, r.steps_done) == (s.status, s.steps_done)
+        for a in s.x:
+            np.testing.assert_array_equal(r.x[a], s.x[a])
+            np.testing.assert_array_equal(r.u[a], s.u[a])
+        for k in s.xhat:
+            np.testing.assert_array_equal(r.xhat[k], s.xhat[k])
+        for a in s.e:
+            np.testing.assert_array_equal(r.e[a], s.e[a])
+    s = run_compiled(d, built, seed=5, t_end=0.1)
+    assert quick.ok and max(float(np.max(np.abs(quick.x[a] - s.x[a]))) for a in s.x) < 1e-8
