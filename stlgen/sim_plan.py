@@ -22,7 +22,7 @@ from dataclasses import dataclass
 import casadi as ca
 
 from .lanes import WIDE_LANES
-from .laws import SystemLaws, actuation, observer_coordinate_function, task_roles
+from .laws import SystemLaws, actuation, build_input, observer_coordinate_function, task_roles
 
 #: a single run's lane group of at least this many slots reads and writes through its tables (no copies)
 INDEXED_LANES = WIDE_LANES
@@ -55,6 +55,7 @@ class Plan:
     n_terms: int
     consensus: tuple[tuple[int, ...], ...]  # per estimate component: the z rows its own estimate is compared with
     xi_row: int                              # first frame row of the consensus errors xi (one per component)
+    pad_row: int = -1                        # frame row holding -0.0, the missing terms of padded actuation (or -1)
 
 
 def _slot_major(per_slot: list[list[int]]) -> tuple[int, ...]:
@@ -77,6 +78,7 @@ def make_plan(laws: SystemLaws, layout, terms_in_start: dict, observer_p_start: 
     next_row = terms_row + n_terms
     groups: list[Group] = []
     xi_row = 0
+    pad_row = -1
 
     def allocate(comps: dict, m: int) -> dict:
         nonlocal next_row
@@ -152,9 +154,21 @@ def make_plan(laws: SystemLaws, layout, terms_in_start: dict, observer_p_start: 
                             {"x_own": _slot_major(own), "x_neighbors": _slot_major(nb), "xhat_task": _slot_major(est)},
                             scat, params))
 
-    # 3. actuation (input and plant), one group per pair of kernels
-    for members in grouped(laws.agents, lambda al: (al.input.key, al.plant.key)):
-        f = actuation(members[0].input, members[0].plant)
+    # 3. actuation (input and plant), one group per model: agents of one model that receive different numbers of
+    #    task terms share one kernel for the largest number, the missing terms being read from a row of -0.0
+    #    (x + -0.0 is x for every double x, so every sum, hence u_i and x_i', is bit for bit the agent's own)
+    def model_of(al):
+        return ("model", al.plant.key) if problem.agent(al.agent).controller != "remark" else (al.input.key,)
+
+    for members in grouped(laws.agents, model_of):
+        n_src = max(len(an.term_sources[al.agent]) for al in members)
+        inp = members[0].input
+        if any(len(an.term_sources[al.agent]) != n_src for al in members):
+            inp = build_input(problem.agent(members[0].agent), n_src)
+            if pad_row < 0:
+                pad_row = next_row
+                next_row += 1
+        f = actuation(inp, members[0].plant)
         m = len(members)
         comps = {"x_own": f.nnz_in(0), "terms_in": f.nnz_in(1), "w": f.nnz_in(2), "u": f.nnz_out(0),
                  "xdot": f.nnz_out(1)}
@@ -164,14 +178,16 @@ def make_plan(laws: SystemLaws, layout, terms_in_start: dict, observer_p_start: 
             a = al.agent
             xs = [layout.x_offset[a] + c for c in range(n_of[a])]
             x.append(xs)
-            tin.append([terms_row + terms_in_start[a] + c for c in range(comps["terms_in"])])
+            own_terms = n_of[a] * len(an.term_sources[a])
+            tin.append([terms_row + terms_in_start[a] + c if c < own_terms else pad_row
+                        for c in range(comps["terms_in"])])
             w.append([w_row + o for o in xs])
             u.append([layout.u_offset[a] + c for c in range(comps["u"])])
             xdot.append(xs)
         groups.append(Group("actuation", len(groups), tuple(index[al.agent] for al in members), f, None, rows, comps,
                             {"x_own": _slot_major(x), "terms_in": _slot_major(tin), "w": _slot_major(w)},
                             {"u": _slot_major(u), "xdot": _slot_major(xdot)}))
-    return Plan(tuple(groups), next_row, z_row, w_row, terms_row, n_terms, tuple(consensus), xi_row)
+    return Plan(tuple(groups), next_row, z_row, w_row, terms_row, n_terms, tuple(consensus), xi_row, pad_row)
 
 
 def indexed_context(gx: dict, g: Group, args: dict, results: dict, symbol_of, out_buffer: dict) -> None:

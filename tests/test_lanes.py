@@ -73,6 +73,10 @@ def test_plan_routes_every_state_once(paper):
     coordinates = [g for g in plan.groups if g.kind == "observer"]
     assert len(coordinates) == 1 and len(coordinates[0].slots) == lay.n_obs
     assert len(plan.consensus) == lay.n_obs and all(plan.consensus)
+    # one model, agents receiving 1 to 3 task terms: one actuation kernel, the missing terms read from -0.0
+    actuation = [g for g in plan.groups if g.kind == "actuation"]
+    assert len(actuation) == 1 and len(actuation[0].slots) == len(lay.agents) and plan.pad_row >= 0
+    assert plan.pad_row in actuation[0].gathers["terms_in"]
 
 
 def _starts(d, laws, lay):
