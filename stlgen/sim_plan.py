@@ -24,8 +24,12 @@ import casadi as ca
 from .lanes import WIDE_LANES
 from .laws import SystemLaws, actuation, build_input, observer_coordinate_function, task_roles
 
-#: a single run's lane group of at least this many slots reads and writes through its tables (no copies)
+#: a single run's lane group of at least this many slots reads and writes through its tables (no copies); the
+#: observer coordinate kernel is a dozen operations, whose one gathered input pays off from 32 lanes on (measured:
+#: the case study's 20 observer lanes run 3 % faster copying, a chain of 50 agents' 16-17 task lanes 15 % faster
+#: indexed)
 INDEXED_LANES = WIDE_LANES
+INDEXED_OBSERVER_LANES = 2 * WIDE_LANES
 
 
 @dataclass(frozen=True)
@@ -198,10 +202,12 @@ def indexed_context(gx: dict, g: Group, args: dict, results: dict, symbol_of, ou
     such an output at out[to[k]] itself, through the group's gather and scatter tables. ``args`` and ``results``
     map every input and output (kernel order) to its C pointer in the copying (batch) form; ``symbol_of(gathered,
     scattered)`` gives the indexed kernel's symbol for those input and output positions. Groups of fewer than
-    ``INDEXED_LANES`` slots keep copying: with a lane or two, vector gathers cost more than the copies."""
+    ``INDEXED_LANES`` slots (observers: ``INDEXED_OBSERVER_LANES``) keep copying: with a few lanes, vector gathers
+    cost more than the copies."""
     from_table = {x["name"]: x["table"] for x in gx["gathers"]}
     to_table = {x["name"]: x["table"] for x in gx["scatters"] if x["kernel_output"]}
-    if g.stage is None or not (from_table or to_table) or len(g.slots) < INDEXED_LANES:
+    least = INDEXED_OBSERVER_LANES if g.kind == "observer" else INDEXED_LANES
+    if g.stage is None or not (from_table or to_table) or len(g.slots) < least:
         gx["indexed"] = None
         return
     names_in, names_out = list(args), list(results)
