@@ -438,7 +438,7 @@ def _lane_group(g: Group, layout: Layout, cname: str, lanes: dict[str, tuple[str
     if g.params:
         gx["p_table"] = f"G{g.index}_P"
         tables.append({"name": gx["p_table"], "ctype": "int", "data": list(g.params) + [0],
-                       "doc": f"group {g.index}: parameter-table index of each parameter row"})
+                       "doc": f"group {g.index}: parameter-table index of each slot's first parameter"})
     return dict(gx, args=list(args.values()), results=list(results.values()))
 
 

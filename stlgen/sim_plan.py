@@ -46,7 +46,7 @@ class Group:
     comps: dict                     # buffer name -> components
     gathers: dict                   # input buffer name -> frame rows feeding it (component-major, slot-minor)
     scatters: dict                  # output buffer name -> destination rows (component-major, slot-minor)
-    params: tuple[int, ...] = ()    # index in the run's parameter table of each parameter row
+    params: tuple[int, ...] = ()    # index in the run's parameter table of each slot's first parameter
 
 
 @dataclass(frozen=True)
@@ -111,7 +111,7 @@ def make_plan(laws: SystemLaws, layout, terms_in_start: dict, observer_p_start: 
         for s_, al in enumerate(members):
             for c in range(comps["rho"]):
                 rho_row_of[(al.agent, c)] = rows["rho"] + c * m + s_
-        params = _slot_major([[observer_p_start[al.agent] + c for c in range(comps["p"])] for al in members])
+        params = tuple(observer_p_start[al.agent] for al in members) if comps["p"] else ()
         groups.append(Group("observer_time", len(groups), tuple(index[al.agent] for al in members), None, tf, rows,
                             comps, {}, {}, params))
     consensus: list[tuple[int, ...]] = []          # per estimate row k: the frame rows it is compared with
@@ -151,7 +151,7 @@ def make_plan(laws: SystemLaws, layout, terms_in_start: dict, observer_p_start: 
             est.append([layout.estimates[(a, r)] + c for r in est_agents for c in range(n_of[r])])
             dest.append([terms_row + terms_in_start[b] + an.term_sources[b].index(a) * n_of[b] + c
                          for b in comm for c in range(n_of[b])])
-        params = _slot_major([[task_p_start[a] + c for c in range(comps["p"])] for _j, a in members])
+        params = tuple(task_p_start[a] for _j, a in members) if comps["p"] else ()
         scat = {"terms": _slot_major(dest), "funnel_error": tuple(3 * j for j, _a in members),
                 "robustness": tuple(3 * j + 1 for j, _a in members), "funnel": tuple(3 * j + 2 for j, _a in members)}
         groups.append(Group("task", len(groups), tuple(j for j, _a in members), f, tf, rows, comps,
