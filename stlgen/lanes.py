@@ -7,6 +7,8 @@ straight-line loop over the lanes. The lanes are the agents of one structure, ti
 the parameter input). In the fast profile the loop carries ``#pragma omp simd`` and gcc maps exp, log, sin, ...
 to glibc's vector libm; in the strict profile it is a plain scalar loop performing exactly the IEEE operations
 of CasADi's own generated C, in the same order, so its results are bit-for-bit those of the CasADi kernel.
+An *indexed* kernel reads some inputs and writes some outputs through index tables inside the lane loop (a single
+run's large lane groups: no copies into contiguous buffers; vector gathers and scatters in the fast profile).
 """
 from __future__ import annotations
 

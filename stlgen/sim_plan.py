@@ -9,7 +9,9 @@ coordinate kernel, whatever the agent. Everything is stored in rows of ``runs`` 
 batch); a group's input of ``c`` components is ``c x slots`` consecutive rows, so its lanes are contiguous. The
 *frame* holds the stage's state z, the disturbance w, the task terms and every group's buffers; gather tables
 say which frame row feeds which input row, scatter tables where each output row goes (contiguous ones need
-neither: the kernel reads or writes them in place).
+neither: the kernel reads or writes them in place). A single run's large groups skip the buffers: their indexed
+lane kernels read and write through the same tables (:func:`indexed_context`). Agents of one model share one
+actuation group; those that receive fewer task terms read the missing ones from a frame row of -0.0.
 
 Time functions (rho_r^i(t) of the observers, Gamma_psi(t) of the tasks: they depend on t alone) are one more lane
 kernel per group, evaluated once per distinct stage time into the group's time rows (RK4 has two distinct stage
@@ -166,13 +168,13 @@ def make_plan(laws: SystemLaws, layout, terms_in_start: dict, observer_p_start: 
 
     for members in grouped(laws.agents, model_of):
         n_src = max(len(an.term_sources[al.agent]) for al in members)
-        inp = members[0].input
+        input_kernel = members[0].input
         if any(len(an.term_sources[al.agent]) != n_src for al in members):
-            inp = build_input(problem.agent(members[0].agent), n_src)
+            input_kernel = build_input(problem.agent(members[0].agent), n_src)
             if pad_row < 0:
                 pad_row = next_row
                 next_row += 1
-        f = actuation(inp, members[0].plant)
+        f = actuation(input_kernel, members[0].plant)
         m = len(members)
         comps = {"x_own": f.nnz_in(0), "terms_in": f.nnz_in(1), "w": f.nnz_in(2), "u": f.nnz_out(0),
                  "xdot": f.nnz_out(1)}
