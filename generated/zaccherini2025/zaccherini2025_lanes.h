@@ -14,7 +14,5 @@ void zaccherini2025_lane7_task(long lanes, const double *const *arg, double *con
 void zaccherini2025_lane8_task_time(long lanes, const double *const *arg, double *const *res);
 void zaccherini2025_lane9_task(long lanes, const double *const *arg, double *const *res);
 void zaccherini2025_lane10_actuation(long lanes, const double *const *arg, double *const *res);
-void zaccherini2025_lane11_actuation(long lanes, const double *const *arg, double *const *res);
-void zaccherini2025_lane12_actuation(long lanes, const double *const *arg, double *const *res);
 
 #endif /* ZACCHERINI2025_LANES_H */

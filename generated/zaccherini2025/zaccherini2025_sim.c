@@ -15,7 +15,7 @@
  * evaluated together by one lane kernel over slots x runs lanes, an input of c components being c x slots rows.
  * Tables are data, not code: they grow with N, the code grows with the number of agent structures.
  */
-#define FRAME_ROWS 307L
+#define FRAME_ROWS 320L
 #define N_Z ZACCHERINI2025_N_Z
 #define N_X 10
 #define N_U ZACCHERINI2025_N_U
@@ -65,15 +65,13 @@ static const int ESTIMATE_AGENT[11] = {
     0, 0, 0, 0, 1, 1,
     1, 1, 2, 2, 0
 };
-/* group 0: parameter-table index of each parameter row */
-static const int G0_P[13] = {
-    0, 6, 1, 7, 2, 8,
-    3, 9, 4, 10, 5, 11,
-    0
+/* group 0: parameter-table index of each slot's first parameter */
+static const int G0_P[3] = {
+    0, 6, 0
 };
-/* group 1: parameter-table index of each parameter row */
-static const int G1_P[4] = {
-    12, 13, 14, 0
+/* group 1: parameter-table index of each slot's first parameter */
+static const int G1_P[2] = {
+    12, 0
 };
 /* group 2: frame row feeding each rho row */
 static const int G2_RHO_FROM[11] = {
@@ -89,12 +87,9 @@ static const int G3_TERMS_TO[7] = {
 static const int G3_FUNNEL_TO[2] = {
     2, 0
 };
-/* group 3: parameter-table index of each parameter row */
-static const int G3_P[21] = {
-    0, 1, 2, 3, 4, 5,
-    6, 7, 8, 9, 10, 11,
-    12, 13, 14, 15, 16, 17,
-    18, 19, 0
+/* group 3: parameter-table index of each slot's first parameter */
+static const int G3_P[2] = {
+    0, 0
 };
 /* group 4: destination row of each terms row */
 static const int G4_TERMS_TO[5] = {
@@ -104,14 +99,9 @@ static const int G4_TERMS_TO[5] = {
 static const int G4_FUNNEL_TO[2] = {
     5, 0
 };
-/* group 4: parameter-table index of each parameter row */
-static const int G4_P[35] = {
-    20, 21, 22, 23, 24, 25,
-    26, 27, 28, 29, 30, 31,
-    32, 33, 34, 35, 36, 37,
-    38, 39, 40, 41, 42, 43,
-    44, 45, 46, 47, 48, 49,
-    50, 51, 52, 53, 0
+/* group 4: parameter-table index of each slot's first parameter */
+static const int G4_P[2] = {
+    20, 0
 };
 /* group 5: frame row feeding each x_own row */
 static const int G5_X_OWN_FROM[5] = {
@@ -133,61 +123,46 @@ static const int G5_ROBUSTNESS_TO[3] = {
 static const int G5_FUNNEL_TO[3] = {
     8, 14, 0
 };
-/* group 5: parameter-table index of each parameter row */
-static const int G5_P[17] = {
-    54, 70, 55, 71, 56, 72,
-    57, 73, 58, 74, 59, 75,
-    60, 76, 61, 77, 0
+/* group 5: parameter-table index of each slot's first parameter */
+static const int G5_P[3] = {
+    54, 70, 0
 };
 /* group 6: destination row of each funnel row */
 static const int G6_FUNNEL_TO[2] = {
     11, 0
 };
-/* group 6: parameter-table index of each parameter row */
-static const int G6_P[9] = {
-    62, 63, 64, 65, 66, 67,
-    68, 69, 0
+/* group 6: parameter-table index of each slot's first parameter */
+static const int G6_P[2] = {
+    62, 0
 };
 /* group 7: frame row feeding each x_own row */
-static const int G7_X_OWN_FROM[5] = {
-    0, 6, 1, 7, 0
+static const int G7_X_OWN_FROM[11] = {
+    0, 2, 4, 6, 8, 1,
+    3, 5, 7, 9, 0
 };
 /* group 7: frame row feeding each terms_in row */
-static const int G7_TERMS_IN_FROM[5] = {
-    30, 42, 31, 43, 0
+static const int G7_TERMS_IN_FROM[31] = {
+    30, 32, 36, 42, 44, 31,
+    33, 37, 43, 45, 249, 34,
+    38, 249, 46, 249, 35, 39,
+    249, 47, 249, 249, 40, 249,
+    249, 249, 249, 41, 249, 249,
+    0
 };
 /* group 7: frame row feeding each w row */
-static const int G7_W_FROM[5] = {
-    20, 26, 21, 27, 0
+static const int G7_W_FROM[11] = {
+    20, 22, 24, 26, 28, 21,
+    23, 25, 27, 29, 0
 };
 /* group 7: destination row of each u row */
-static const int G7_U_TO[5] = {
-    0, 6, 1, 7, 0
+static const int G7_U_TO[11] = {
+    0, 2, 4, 6, 8, 1,
+    3, 5, 7, 9, 0
 };
 /* group 7: destination row of each xdot row */
-static const int G7_XDOT_TO[5] = {
-    0, 6, 1, 7, 0
-};
-/* group 8: frame row feeding each x_own row */
-static const int G8_X_OWN_FROM[5] = {
-    2, 8, 3, 9, 0
-};
-/* group 8: frame row feeding each terms_in row */
-static const int G8_TERMS_IN_FROM[9] = {
-    32, 44, 33, 45, 34, 46,
-    35, 47, 0
-};
-/* group 8: frame row feeding each w row */
-static const int G8_W_FROM[5] = {
-    22, 28, 23, 29, 0
-};
-/* group 8: destination row of each u row */
-static const int G8_U_TO[5] = {
-    2, 8, 3, 9, 0
-};
-/* group 8: destination row of each xdot row */
-static const int G8_XDOT_TO[5] = {
-    2, 8, 3, 9, 0
+static const int G7_XDOT_TO[11] = {
+    0, 2, 4, 6, 8, 1,
+    3, 5, 7, 9, 0
 };
 /* per estimate component: first entry in XI_FROM */
 static const int XI_START[12] = {
@@ -266,18 +241,32 @@ static int inside_task_funnel(double e)
 /* parameter rows of every group, for run b, from its tables (observer_p, task_p: NULL = the compiled-in ones) */
 static void load_parameters(double *frame, long runs, long b, const double *observer_p, const double *task_p)
 {
-    long k;
+    long s, c;
     const double *op = observer_p ? observer_p : OBSERVER_P;
     const double *tp = task_p ? task_p : TASK_P;
     (void)op;
     (void)tp;
-    (void)k;
-    for (k = 0; k < 12; ++k) frame[(50L + k) * runs + b] = op[G0_P[k]];
-    for (k = 0; k < 3; ++k) frame[(67L + k) * runs + b] = op[G1_P[k]];
-    for (k = 0; k < 20; ++k) frame[(112L + k) * runs + b] = tp[G3_P[k]];
-    for (k = 0; k < 34; ++k) frame[(148L + k) * runs + b] = tp[G4_P[k]];
-    for (k = 0; k < 16; ++k) frame[(199L + k) * runs + b] = tp[G5_P[k]];
-    for (k = 0; k < 8; ++k) frame[(230L + k) * runs + b] = tp[G6_P[k]];
+    (void)s;
+    (void)c;
+    frame[249L * runs + b] = -0.0; /* the missing task terms of padded actuation lanes */
+    for (s = 0; s < 2; ++s) {
+        for (c = 0; c < 6; ++c) frame[(50L + c * 2L + s) * runs + b] = op[G0_P[s] + c];
+    }
+    for (s = 0; s < 1; ++s) {
+        for (c = 0; c < 3; ++c) frame[(67L + c * 1L + s) * runs + b] = op[G1_P[s] + c];
+    }
+    for (s = 0; s < 1; ++s) {
+        for (c = 0; c < 20; ++c) frame[(112L + c * 1L + s) * runs + b] = tp[G3_P[s] + c];
+    }
+    for (s = 0; s < 1; ++s) {
+        for (c = 0; c < 34; ++c) frame[(148L + c * 1L + s) * runs + b] = tp[G4_P[s] + c];
+    }
+    for (s = 0; s < 2; ++s) {
+        for (c = 0; c < 8; ++c) frame[(199L + c * 2L + s) * runs + b] = tp[G5_P[s] + c];
+    }
+    for (s = 0; s < 1; ++s) {
+        for (c = 0; c < 8; ++c) frame[(230L + c * 1L + s) * runs + b] = tp[G6_P[s] + c];
+    }
 }
 
 /* time functions (rho_r^i(t) of the observers, Gamma_psi(t) of the tasks) at t, into every group's time rows */
@@ -327,6 +316,17 @@ static void time_functions(double *frame, long runs, double t)
 static void consensus(double *frame, long runs)
 {
     long k, j, b;
+    if (runs == 1) {
+        for (k = 0; k < N_OBS; ++k) {
+            const double own = frame[N_X + k];
+            double xi = 0.0;
+            j = XI_START[k];
+            if (j < XI_START[k + 1]) xi = own - frame[XI_FROM[j]];
+            for (++j; j < XI_START[k + 1]; ++j) xi = xi + (own - frame[XI_FROM[j]]);
+            frame[71L + k] = xi;
+        }
+        return;
+    }
     for (k = 0; k < N_OBS; ++k) {
         const double *own = frame + (N_X + k) * runs;
         double *xi = frame + (71L + k) * runs;
@@ -351,6 +351,10 @@ static void stage(double *frame, long runs, double *dz, double *u, double *diag,
 {
     const double *arg[5];
     double *res[3];
+    const int *from[5];
+    const int *to[3];
+    (void)from;
+    (void)to;
     (void)dz;
     (void)u;
     (void)diag;
@@ -421,39 +425,18 @@ static void stage(double *frame, long runs, double *dz, double *u, double *diag,
     zaccherini2025_lane9_task(1L * runs, arg, res);
     scatter(frame, runs, 238L, diag, G6_FUNNEL_TO, 1);
 
-    /* group 7: actuation of 2 agent(s) (1, 4) */
-    gather(frame, runs, 249L, G7_X_OWN_FROM, 4);
-    gather(frame, runs, 253L, G7_TERMS_IN_FROM, 4);
-    gather(frame, runs, 257L, G7_W_FROM, 4);
-    arg[0] = frame + 249L * runs;
-    arg[1] = frame + 253L * runs;
-    arg[2] = frame + 257L * runs;
-    res[0] = frame + 261L * runs;
-    res[1] = frame + 265L * runs;
-    zaccherini2025_lane10_actuation(2L * runs, arg, res);
-    scatter(frame, runs, 261L, u, G7_U_TO, 4);
-    scatter(frame, runs, 265L, dz, G7_XDOT_TO, 4);
-
-    /* group 8: actuation of 2 agent(s) (2, 5) */
-    gather(frame, runs, 269L, G8_X_OWN_FROM, 4);
-    gather(frame, runs, 273L, G8_TERMS_IN_FROM, 8);
-    gather(frame, runs, 281L, G8_W_FROM, 4);
-    arg[0] = frame + 269L * runs;
-    arg[1] = frame + 273L * runs;
-    arg[2] = frame + 281L * runs;
-    res[0] = frame + 285L * runs;
-    res[1] = frame + 289L * runs;
-    zaccherini2025_lane11_actuation(2L * runs, arg, res);
-    scatter(frame, runs, 285L, u, G8_U_TO, 4);
-    scatter(frame, runs, 289L, dz, G8_XDOT_TO, 4);
-
-    /* group 9: actuation of 1 agent(s) (3) */
-    arg[0] = frame + 4L * runs;
-    arg[1] = frame + 36L * runs;
-    arg[2] = frame + 24L * runs;
-    res[0] = u + 4L * runs;
-    res[1] = dz + 4L * runs;
-    zaccherini2025_lane12_actuation(1L * runs, arg, res);
+    /* group 7: actuation of 5 agent(s) (1, 2, 3, 4, 5) */
+    gather(frame, runs, 250L, G7_X_OWN_FROM, 10);
+    gather(frame, runs, 260L, G7_TERMS_IN_FROM, 30);
+    gather(frame, runs, 290L, G7_W_FROM, 10);
+    arg[0] = frame + 250L * runs;
+    arg[1] = frame + 260L * runs;
+    arg[2] = frame + 290L * runs;
+    res[0] = frame + 300L * runs;
+    res[1] = frame + 310L * runs;
+    zaccherini2025_lane10_actuation(5L * runs, arg, res);
+    scatter(frame, runs, 300L, u, G7_U_TO, 10);
+    scatter(frame, runs, 310L, dz, G7_XDOT_TO, 10);
 }
 
 static void fail(zaccherini2025_outcome *out, int status, double t, int agent, int index, double value)
