@@ -9,7 +9,9 @@ coordinate kernel, whatever the agent. Everything is stored in rows of ``runs`` 
 batch); a group's input of ``c`` components is ``c x slots`` consecutive rows, so its lanes are contiguous. The
 *frame* holds the stage's state z, the disturbance w, the task terms and every group's buffers; gather tables
 say which frame row feeds which input row, scatter tables where each output row goes (contiguous ones need
-neither: the kernel reads or writes them in place).
+neither: the kernel reads or writes them in place). A single run's large groups skip the buffers: their indexed
+lane kernels read and write through the same tables (:func:`indexed_context`). Agents of one model share one
+actuation group; those that receive fewer task terms read the missing ones from a frame row of -0.0.
 
 Time functions (rho_r^i(t) of the observers, Gamma_psi(t) of the tasks: they depend on t alone) are one more lane
 kernel per group, evaluated once per distinct stage time into the group's time rows (RK4 has two distinct stage
@@ -21,7 +23,15 @@ from dataclasses import dataclass
 
 import casadi as ca
 
-from .laws import SystemLaws, actuation, observer_coordinate_function, task_roles
+from .lanes import WIDE_LANES
+from .laws import SystemLaws, actuation, build_input, observer_coordinate_function, task_roles
+
+#: a single run's lane group of at least this many slots reads and writes through its tables (no copies); the
+#: observer coordinate kernel is a dozen operations, whose one gathered input pays off from 32 lanes on (measured:
+#: the case study's 20 observer lanes run 3 % faster copying, a chain of 50 agents' 16-17 task lanes 15 % faster
+#: indexed)
+INDEXED_LANES = WIDE_LANES
+INDEXED_OBSERVER_LANES = 2 * WIDE_LANES
 
 
 @dataclass(frozen=True)
@@ -38,7 +48,7 @@ class Group:
     comps: dict                     # buffer name -> components
     gathers: dict                   # input buffer name -> frame rows feeding it (component-major, slot-minor)
     scatters: dict                  # output buffer name -> destination rows (component-major, slot-minor)
-    params: tuple[int, ...] = ()    # index in the run's parameter table of each parameter row
+    params: tuple[int, ...] = ()    # index in the run's parameter table of each slot's first parameter
 
 
 @dataclass(frozen=True)
@@ -51,6 +61,7 @@ class Plan:
     n_terms: int
     consensus: tuple[tuple[int, ...], ...]  # per estimate component: the z rows its own estimate is compared with
     xi_row: int                              # first frame row of the consensus errors xi (one per component)
+    pad_row: int = -1                        # frame row holding -0.0, the missing terms of padded actuation (or -1)
 
 
 def _slot_major(per_slot: list[list[int]]) -> tuple[int, ...]:
@@ -73,6 +84,7 @@ def make_plan(laws: SystemLaws, layout, terms_in_start: dict, observer_p_start: 
     next_row = terms_row + n_terms
     groups: list[Group] = []
     xi_row = 0
+    pad_row = -1
 
     def allocate(comps: dict, m: int) -> dict:
         nonlocal next_row
@@ -101,7 +113,7 @@ def make_plan(laws: SystemLaws, layout, terms_in_start: dict, observer_p_start: 
         for s_, al in enumerate(members):
             for c in range(comps["rho"]):
                 rho_row_of[(al.agent, c)] = rows["rho"] + c * m + s_
-        params = _slot_major([[observer_p_start[al.agent] + c for c in range(comps["p"])] for al in members])
+        params = tuple(observer_p_start[al.agent] for al in members) if comps["p"] else ()
         groups.append(Group("observer_time", len(groups), tuple(index[al.agent] for al in members), None, tf, rows,
                             comps, {}, {}, params))
     consensus: list[tuple[int, ...]] = []          # per estimate row k: the frame rows it is compared with
@@ -148,16 +160,28 @@ def make_plan(laws: SystemLaws, layout, terms_in_start: dict, observer_p_start: 
             est.append([layout.estimates[(a, r)] + c for r in est_agents for c in range(n_of[r])])
             dest.append([terms_row + terms_in_start[b] + an.term_sources[b].index(a) * n_of[b] + c
                          for b in comm for c in range(n_of[b])])
-        params = _slot_major([[task_p_start[a] + c for c in range(comps["p"])] for _j, a in members])
+        params = tuple(task_p_start[a] for _j, a in members) if comps["p"] else ()
         scat = {"terms": _slot_major(dest), "funnel_error": tuple(3 * j for j, _a in members),
                 "robustness": tuple(3 * j + 1 for j, _a in members), "funnel": tuple(3 * j + 2 for j, _a in members)}
         groups.append(Group("task", len(groups), tuple(j for j, _a in members), f, tf, rows, comps,
                             {"x_own": _slot_major(own), "x_neighbors": _slot_major(nb), "xhat_task": _slot_major(est)},
                             scat, params))
 
-    # 3. actuation (input and plant), one group per pair of kernels
-    for members in grouped(laws.agents, lambda al: (al.input.key, al.plant.key)):
-        f = actuation(members[0].input, members[0].plant)
+    # 3. actuation (input and plant), one group per model: agents of one model that receive different numbers of
+    #    task terms share one kernel for the largest number, the missing terms being read from a row of -0.0
+    #    (x + -0.0 is x for every double x, so every sum, hence u_i and x_i', is bit for bit the agent's own)
+    def model_of(al):
+        return ("model", al.plant.key) if problem.agent(al.agent).controller != "remark" else (al.input.key,)
+
+    for members in grouped(laws.agents, model_of):
+        n_src = max(len(an.term_sources[al.agent]) for al in members)
+        input_kernel = members[0].input
+        if any(len(an.term_sources[al.agent]) != n_src for al in members):
+            input_kernel = build_input(problem.agent(members[0].agent), n_src)
+            if pad_row < 0:
+                pad_row = next_row
+                next_row += 1
+        f = actuation(input_kernel, members[0].plant)
         m = len(members)
         comps = {"x_own": f.nnz_in(0), "terms_in": f.nnz_in(1), "w": f.nnz_in(2), "u": f.nnz_out(0),
                  "xdot": f.nnz_out(1)}
@@ -167,11 +191,41 @@ def make_plan(laws: SystemLaws, layout, terms_in_start: dict, observer_p_start: 
             a = al.agent
             xs = [layout.x_offset[a] + c for c in range(n_of[a])]
             x.append(xs)
-            tin.append([terms_row + terms_in_start[a] + c for c in range(comps["terms_in"])])
+            own_terms = n_of[a] * len(an.term_sources[a])
+            tin.append([terms_row + terms_in_start[a] + c if c < own_terms else pad_row
+                        for c in range(comps["terms_in"])])
             w.append([w_row + o for o in xs])
             u.append([layout.u_offset[a] + c for c in range(comps["u"])])
             xdot.append(xs)
         groups.append(Group("actuation", len(groups), tuple(index[al.agent] for al in members), f, None, rows, comps,
                             {"x_own": _slot_major(x), "terms_in": _slot_major(tin), "w": _slot_major(w)},
                             {"u": _slot_major(u), "xdot": _slot_major(xdot)}))
-    return Plan(tuple(groups), next_row, z_row, w_row, terms_row, n_terms, tuple(consensus), xi_row)
+    return Plan(tuple(groups), next_row, z_row, w_row, terms_row, n_terms, tuple(consensus), xi_row, pad_row)
+
+
+def indexed_context(gx: dict, g: Group, args: dict, results: dict, symbol_of, out_buffer: dict) -> None:
+    """The single-run form of a lane group's call, into ``gx["indexed"]`` (None when nothing is copied).
+
+    A single run (runs = 1) needs no buffers for the inputs that are gathered or the outputs that are scattered:
+    the indexed lane kernel (:func:`stlgen.lanes.lane_kernel`) reads such an input at frame[from[k]] and writes
+    such an output at out[to[k]] itself, through the group's gather and scatter tables. ``args`` and ``results``
+    map every input and output (kernel order) to its C pointer in the copying (batch) form; ``symbol_of(gathered,
+    scattered)`` gives the indexed kernel's symbol for those input and output positions. Groups of fewer than
+    ``INDEXED_LANES`` slots (observers: ``INDEXED_OBSERVER_LANES``) keep copying: with a few lanes, vector gathers
+    cost more than the copies."""
+    from_table = {x["name"]: x["table"] for x in gx["gathers"]}
+    to_table = {x["name"]: x["table"] for x in gx["scatters"] if x["kernel_output"]}
+    least = INDEXED_OBSERVER_LANES if g.kind == "observer" else INDEXED_LANES
+    if g.stage is None or not (from_table or to_table) or len(g.slots) < least:
+        gx["indexed"] = None
+        return
+    names_in, names_out = list(args), list(results)
+    gathered = frozenset(k for k, n in enumerate(names_in) if n in from_table)
+    scattered = frozenset(k for k, n in enumerate(names_out) if n in to_table)
+    gx["indexed"] = {
+        "symbol": symbol_of(gathered, scattered),
+        "args": ["frame" if n in from_table else args[n] for n in names_in],
+        "from": [from_table.get(n, "0") for n in names_in],
+        "results": [out_buffer[n] if n in to_table else results[n] for n in names_out],
+        "to": [to_table.get(n, "0") for n in names_out],
+    }
