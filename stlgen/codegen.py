@@ -436,8 +436,11 @@ def _lane_group(g: Group, layout: Layout, cname: str, lanes: dict[str, tuple[str
                            "doc": f"group {g.index}: destination row of each {name} row"})
             gx["scatters"].append({"row": g.rows[name], "table": t, "n": len(rows), "out": _OUT_BUFFER[name],
                                    "name": name, "kernel_output": name in results})
-    indexed_context(gx, g, args, results, lambda gathered, scattered: _lane_symbol(
-        g.stage, g.kind, cname, lanes, gathered, scattered), _OUT_BUFFER)
+    def indexed_symbol(gathered: frozenset[int], scattered: frozenset[int]) -> str:
+        assert g.stage is not None  # indexed_context asks only for groups with a stage kernel
+        return _lane_symbol(g.stage, g.kind, cname, lanes, gathered, scattered)
+
+    indexed_context(gx, g, args, results, indexed_symbol, _OUT_BUFFER)
     if g.params:
         gx["p_table"] = f"G{g.index}_P"
         tables.append({"name": gx["p_table"], "ctype": "int", "data": list(g.params) + [0],
