@@ -5,9 +5,12 @@ disturbance of the runs computed inside the loop (the uniform SplitMix64 draws o
 each step), ``jax.lax.scan`` over the steps, ``jax.vmap`` over the runs and ``jax.jit`` over the whole. float64.
 This is what a user writes who takes the CasADi expressions to JAX and ``vmap``s the loop over Monte Carlo runs.
 
-    loop = build_jax_peer(laws, dt, bound); z_final = loop(seeds, z0, steps)   # seeds: B uint64, z0: B x n_z
+    peer = build_jax_peer(laws, dt, disturbance); z_final = peer(seeds, z0, steps)   # seeds: B, z0: B x n_z
 """
 from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Callable
 
 import casadi as ca
 import jax
@@ -90,18 +93,41 @@ def uniform_draw(seed, index, n: int, bound: float):
     return bound * (2.0 * ((r >> jnp.uint64(11)).astype(jnp.float64) * 2.0**-53) - 1.0)
 
 
-def build_jax_peer(laws, dt: float, bound: float, *, save_every: int | None = None):
-    """The jitted, vmapped loop: run(seeds[B] uint64, z0[B, n_z], steps) -> z after ``steps`` RK4 steps [B, n_z]
-    (with ``save_every``: z every ``save_every`` steps, [B, steps // save_every, n_z]). Run b draws the disturbance
-    of seed b, held over each step (``disturbance: {kind: uniform, hold: null}``), t = step * dt as in the C loop."""
+@dataclass(frozen=True)
+class JaxPeer:
+    """The jitted, vmapped loop: ``peer(seeds[B], z0[B, n_z], steps)`` -> z after ``steps`` RK4 steps [B, n_z], or
+    with ``save_every``, z after every ``save_every`` steps [B, steps // save_every, n_z]."""
+
+    batched: Callable
+    save_every: int | None
+
+    def arguments(self, seeds, z0) -> tuple:
+        return jnp.asarray(np.asarray(seeds, dtype=np.uint64)), jnp.asarray(np.asarray(z0, dtype=float))
+
+    def lower(self, seeds, z0, steps: int):
+        """``jax.jit``'s lowering for these shapes (``.compile()`` it to time the compile apart)."""
+        return self.batched.lower(*self.arguments(seeds, z0), int(steps))
+
+    def __call__(self, seeds, z0, steps: int):
+        if self.save_every is not None and steps % self.save_every:
+            raise ValueError(f"steps = {steps} is not a multiple of save_every = {self.save_every}")
+        return self.batched(*self.arguments(seeds, z0), int(steps))
+
+
+def build_jax_peer(laws, dt: float, disturbance, *, save_every: int | None = None) -> JaxPeer:
+    """The JAX peer of ``laws`` at step ``dt``. Run b draws the disturbance of seed b as the C simulation does
+    (``disturbance``: the spec's, kind ``uniform`` held over each step, or ``none``), t = step * dt."""
     from casadi_peer import rk4_step
 
-    step_fn = jax_function(rk4_step(laws, dt))
-    n_w = rk4_step(laws, dt).nnz_in(2)
+    if disturbance.kind not in ("uniform", "none") or (disturbance.kind == "uniform" and disturbance.hold is not None):
+        raise ValueError(f"the JAX peer draws uniform disturbances held over each step only, not {disturbance}")
+    step = rk4_step(laws, dt)
+    step_fn, n_w = jax_function(step), step.nnz_in(2)
 
     def one_step(seed, z, s):
         t = s.astype(jnp.float64) * dt
-        w = uniform_draw(seed, s, n_w, bound)
+        # hold: null, so the draw's index is the step (stlgen.disturbance.hold_index)
+        w = jnp.zeros(n_w) if disturbance.kind == "none" else uniform_draw(seed, s, n_w, disturbance.bound)
         return step_fn(z, jnp.reshape(t, (1,)), w)[0]
 
     def one_run(seed, z0, steps: int):
@@ -119,26 +145,15 @@ def build_jax_peer(laws, dt: float, bound: float, *, save_every: int | None = No
         _, zs = jax.lax.scan(block, z0, jnp.arange(steps // save_every, dtype=jnp.int64))
         return zs
 
-    batched = jax.jit(jax.vmap(one_run, in_axes=(0, 0, None)), static_argnums=2)
-
-    def arguments(seeds, z0):
-        return jnp.asarray(np.asarray(seeds, dtype=np.uint64)), jnp.asarray(np.asarray(z0, dtype=float))
-
-    def run(seeds, z0, steps: int):
-        if save_every is not None and steps % save_every:
-            raise ValueError(f"steps = {steps} is not a multiple of save_every = {save_every}")
-        return batched(*arguments(seeds, z0), int(steps))
-
-    run.arguments = arguments
-    run.lower = lambda seeds, z0, steps: batched.lower(*arguments(seeds, z0), int(steps))
-    return run
+    return JaxPeer(jax.jit(jax.vmap(one_run, in_axes=(0, 0, None)), static_argnums=2), save_every)
 
 
 def stlgen_states(results, layout) -> np.ndarray:
     """z of each saved sample of each stlgen run [runs, samples, n_z], in the closed loop's order (true states, then
     every estimate)."""
-    return np.stack([np.concatenate([r.x[a] for a in layout.agents] + [r.xhat[k] for k in layout.estimates], axis=1)
-                     for r in results])
+    parts = sorted([(layout.x_offset[a], "x", a) for a in layout.agents]
+                   + [(off, "xhat", k) for k, off in layout.estimates.items()])
+    return np.stack([np.concatenate([getattr(r, kind)[key] for _off, kind, key in parts], axis=1) for r in results])
 
 
 def trajectory_difference(compiled, seeds, steps: int, save_every: int) -> dict:
@@ -149,7 +164,7 @@ def trajectory_difference(compiled, seeds, steps: int, save_every: int) -> dict:
 
     first = next(iter(compiled.values()))
     design, dt = first.design, first.design.problem.simulation.dt
-    peer = build_jax_peer(first.laws, dt, design.problem.disturbance.bound, save_every=save_every)
+    peer = build_jax_peer(first.laws, dt, design.problem.disturbance, save_every=save_every)
     z_jax = np.asarray(peer(seeds, np.stack([initial_state(design)] * len(seeds)), steps))
     out = {}
     for name, comp in compiled.items():

@@ -53,7 +53,7 @@ def one_scope(problem, scope: str, args) -> dict:
           f"stlgen over the horizon (every {args.save_every} steps, 2 runs), max |z| difference: strict "
           f"{check['strict']:.2e}, fast {check['fast']:.2e}",
           flush=True)
-    peer = build_jax_peer(laws, dt, q.disturbance.bound)
+    peer = build_jax_peer(laws, dt, q.disturbance)
     rows = []
     for b in args.sizes:
         seeds = [run_seed(0, k) for k in range(b)]

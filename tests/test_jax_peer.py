@@ -62,3 +62,11 @@ def test_case_study_trajectory_follows_the_compiled_loop():
     comp = compile_problem(load_spec(ROOT / "examples" / "zaccherini2025.yaml"), profile="strict")
     diff = jax_peer.trajectory_difference({"strict": comp}, [run_seed(0, 0), run_seed(0, 5)], 300, 100)
     assert diff["strict"] < 1e-11  # rounding only (XLA's exp/log/tanh are not glibc's); a wrong law is off by > 1e-6
+
+
+def test_a_disturbance_the_peer_cannot_draw_is_refused_by_name():
+    from stlgen.model import Disturbance
+
+    for d in (Disturbance("sinusoidal", 1.0, 0), Disturbance("uniform", 6.0, 1, hold=0.01)):
+        with pytest.raises(ValueError, match=d.kind):
+            jax_peer.build_jax_peer(None, 1e-4, d)
