@@ -22,7 +22,7 @@ import numpy as np
 
 from .analysis import Analysis, AssumptionCheck, require_assumptions
 from .errors import AssumptionError
-from .existence import check_existence
+from .existence import RegionIndex, check_existence
 from .funnels import ControlFunnel, ErrorBound, ObserverFunnel, Tightening, exponential, time_derivative, time_function
 from .model import Problem, TaskDesign
 from .observer_design import observer_design
@@ -128,9 +128,10 @@ def design(problem: Problem, analysis: Analysis, *, strict: bool = True) -> Desi
     grid = np.linspace(0.0, max(problem.simulation.t_end, 1e-9), 4001)
     tasks: dict[str, AgentTaskDesign] = {}
     lines: dict[str, list[AssumptionCheck]] = {}
-    budget = _SampleBudget(REACH_SAMPLED_TASKS)
+    budget, regions = _SampleBudget(REACH_SAMPLED_TASKS), RegionIndex(problem)
     for t in leaves_first(problem, analysis):  # downstream clusters are final when an upstream task needs them
-        tasks[t.agent], lines[t.agent] = _task_within_reach(problem, analysis, t, bounds, grid, tasks, budget)
+        tasks[t.agent], lines[t.agent] = _task_within_reach(problem, analysis, t, bounds, grid, tasks, budget,
+                                                            regions)
     ordered = {t.agent: tasks[t.agent] for t in problem.tasks}
     checks += [c for t in problem.tasks for c in lines[t.agent]]
     result = Design(
@@ -158,14 +159,15 @@ class _SampleBudget:
 REACH_SAMPLED_TASKS = 8
 
 
-def _task_within_reach(problem: Problem, analysis: Analysis, task, bounds, grid, designs, budget: _SampleBudget):
+def _task_within_reach(problem: Problem, analysis: Analysis, task, bounds, grid, designs, budget: _SampleBudget,
+                       regions: RegionIndex):
     """Design ``task``; then Assumption 7 (i)'s gradient clause (:mod:`stlgen.reach`): if the agent cannot reach
     rho^max while the agents of other clusters follow their tasks, design again with rho^max below the reach."""
     explicit = problem.design.tasks.get(task.agent, TaskDesign())
     td, lines = task_design(problem, analysis, task, bounds, grid, explicit)
     window = grid[(grid >= td.window[0]) & (grid <= td.window[1])]
     found = task_reach(problem, analysis, task, td, designs, bounds, window if window.size else grid[-1:],
-                       sample=budget.take)
+                       sample=budget.take, regions=regions)
     tag = f"task of agent {task.agent}"
     if found is None:
         return td, lines + [AssumptionCheck(7, f"{tag}: (i) d rho / d x_{task.agent} = 0 only at the maximum", True,

@@ -49,24 +49,45 @@ def _operations(f: ca.Function) -> set[int]:
     return {int(f.instruction_id(k)) for k in range(f.n_instructions())}
 
 
-def region_of(problem: Problem, agents: tuple[Agent, ...]) -> Region:
+class RegionIndex:
+    """Which ball and relative-ball conjuncts, and which initial estimates, concern each agent: gathered in one pass
+    over the tasks, so that the region of every agent of a large problem does not walk every task again."""
+
+    def __init__(self, problem: Problem):
+        self.problem = problem
+        self.forms: list = []
+        self.of_agent: dict[str, list[int]] = {a.id: [] for a in problem.agents}
+        for t in problem.tasks:
+            for lit in t.formula.body.literals:
+                form = form_of(lit)
+                if isinstance(form, (Ball, Relative)):
+                    for a in {form.agent, getattr(form, "other", form.agent)}:
+                        self.of_agent.setdefault(a, []).append(len(self.forms))
+                    self.forms.append(form)
+        self.estimates_of: dict[str, list[tuple[str, str]]] = {a.id: [] for a in problem.agents}
+        for (i, r) in problem.initial_estimates:
+            self.estimates_of.setdefault(r, []).append((i, r))
+
+
+def region_of(problem: Problem, agents: tuple[Agent, ...], index: RegionIndex | None = None) -> Region:
     """A box containing the agents' initial states, every estimate of them, and the centres of the balls of every
-    task they appear in (with the radius), widened by half its size and by 1 in every coordinate."""
+    task they appear in (with the radius), widened by half its size and by 1 in every coordinate. ``index``: the
+    problem's :class:`RegionIndex`, when many regions of one problem are asked for."""
+    index = RegionIndex(problem) if index is None else index
     n = agents[0].n
     pts = [np.array(a.initial_state, dtype=float) for a in agents]
     ids = {a.id for a in agents}
-    for t in problem.tasks:
-        for lit in t.formula.body.literals:
-            form = form_of(lit)
-            if isinstance(form, Ball) and form.agent in ids and len(form.center) == n:
-                c = np.array(form.center)
-                pts += [c - form.radius, c + form.radius]
-            if isinstance(form, Relative) and (form.agent in ids or form.other in ids):
-                anchor = problem.agent(form.other if form.agent in ids else form.agent).initial_state
-                if len(anchor) == n:
-                    pts += [np.array(anchor) - form.radius, np.array(anchor) + form.radius]
-    for (i, r) in problem.initial_estimates:
-        if r in ids:
+    for k in sorted({k for a in ids for k in index.of_agent.get(a, ())}):
+        form = index.forms[k]
+        if isinstance(form, Ball) and form.agent in ids and len(form.center) == n:
+            c = np.array(form.center)
+            pts += [c - form.radius, c + form.radius]
+        if isinstance(form, Relative) and (form.agent in ids or form.other in ids):
+            anchor = problem.agent(form.other if form.agent in ids else form.agent).initial_state
+            if len(anchor) == n:
+                pts += [np.array(anchor) - form.radius, np.array(anchor) + form.radius]
+    for a in sorted(ids):
+        for (i, r) in index.estimates_of.get(a, ()):
             pts.append(np.array(problem.initial_estimate(i, r), dtype=float))
     arr = np.vstack(pts)
     lo, hi = arr.min(axis=0), arr.max(axis=0)
@@ -90,7 +111,7 @@ def _lipschitz(model: str, agents: tuple[Agent, ...]) -> AssumptionCheck:
                            "exact: every primitive is C^1 or Lipschitz")
 
 
-def _gram(problem: Problem, model: str, agents: tuple[Agent, ...]) -> AssumptionCheck:
+def _gram(problem: Problem, model: str, agents: tuple[Agent, ...], index: RegionIndex) -> AssumptionCheck:
     a = agents[0]
     names = ", ".join(x.id for x in agents)
     title = f"(ii) g g^T positive definite for model {model!r} (agents {names})"
@@ -103,7 +124,7 @@ def _gram(problem: Problem, model: str, agents: tuple[Agent, ...]) -> Assumption
     if not ca.depends_on(ca.vec(g), x):
         lam = float(np.min(np.linalg.eigvalsh(np.array(gram(np.zeros(a.n))))))
         return AssumptionCheck(1, title, lam > 0, f"exact (constant g): lambda_min(g g^T) = {lam:.4g}", margin=lam)
-    box = region_of(problem, agents)
+    box = region_of(problem, agents, index)
     rng = np.random.default_rng(0)
     lo, hi = np.array(box.lower), np.array(box.upper)
     pts = np.vstack([lo + (hi - lo) * rng.random((GRAM_SAMPLES, a.n)),
@@ -138,10 +159,11 @@ def check_existence(problem: Problem) -> tuple[AssumptionCheck, ...]:
     for a in problem.agents:
         models.setdefault(a.model or f"of agent {a.id}", []).append(a)
     checks: list[AssumptionCheck] = []
+    index = RegionIndex(problem)
     for model, agents in models.items():
         group = tuple(agents)
         checks.append(_lipschitz(model, group))
-        checks.append(_gram(problem, model, group))
+        checks.append(_gram(problem, model, group, index))
     checks.append(_disturbance(problem))
     return tuple(checks)
 

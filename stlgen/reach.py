@@ -22,7 +22,7 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
-from .existence import region_of
+from .existence import RegionIndex, region_of
 from .stl import (
     Ball,
     Linear,
@@ -199,9 +199,11 @@ def reach_lower_bound(problem, task, td, free, held, cons, x_free: np.ndarray) -
     return min(_conjunct_floor(lit, xs, balls) for lit in lits) - math.log(len(lits)) / td.smoothness
 
 
-def task_reach(problem, analysis, task, td, designs, bounds, window_grid, sample=lambda: True) -> Reach | None:
+def task_reach(problem, analysis, task, td, designs, bounds, window_grid, sample=lambda: True,
+               regions: RegionIndex | None = None) -> Reach | None:
     """reach_i of ``task`` (designed as ``td``), or None when every agent of the task is in the owner's cluster.
-    ``sample()`` is asked before the sampled search (a budget); refused, the value is NaN (not checked)."""
+    ``sample()`` is asked before the sampled search (a budget); refused, the value is NaN (not checked).
+    ``regions``: the problem's :class:`stlgen.existence.RegionIndex` (built here when not given)."""
     owner = task.agent
     held = held_agents(problem, analysis, owner)
     if not held:
@@ -211,7 +213,8 @@ def task_reach(problem, analysis, task, td, designs, bounds, window_grid, sample
     dims = {a: problem.agent(a).n for a in (*free, *held)}
     cons = held_constraints(problem, held, designs, bounds, window_grid)
     inner, push = _solvers(literals, [lit for lit, _ in cons], free, held, dims)
-    boxes = [region_of(problem, (problem.agent(a),)) for a in held]
+    regions = RegionIndex(problem) if regions is None else regions
+    boxes = [region_of(problem, (problem.agent(a),), regions) for a in held]
     lo = np.concatenate([b.lower for b in boxes])
     hi = np.concatenate([b.upper for b in boxes])
     levels = np.array([lv for _, lv in cons])
