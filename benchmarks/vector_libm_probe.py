@@ -23,7 +23,7 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
 import stlgen.build as build  # noqa: E402
-from stlgen.codegen import FAST_FLAGS  # noqa: E402
+from stlgen.codegen import FAST_FLAGS
 from stlgen.montecarlo import run_seed  # noqa: E402
 from stlgen.pipeline import compile_problem  # noqa: E402
 from stlgen.simulate import run_compiled_batch  # noqa: E402
