@@ -20,14 +20,18 @@ from stlgen.sim_plan import make_plan
 from stlgen.simulate import run_compiled, run_compiled_batch
 
 
-@pytest.fixture(scope="module")
-def paper(tmp_path_factory):
-    p = case_study()
-    d = design(p, analyse(p))
+def _compiled(problem, tmp_path_factory):
+    """(design, laws, code, strict build, fast build) of ``problem``."""
+    d = design(problem, analyse(problem))
     laws = build_laws(d)
     code = generate(laws)
     cache = tmp_path_factory.mktemp("cache")
     return d, laws, code, build(code, cache_dir=cache), build(code, cache_dir=cache, profile="fast")
+
+
+@pytest.fixture(scope="module")
+def paper(tmp_path_factory):
+    return _compiled(case_study(), tmp_path_factory)
 
 
 def test_kernels_are_their_time_part_composed_with_their_stage(paper):
@@ -251,12 +255,7 @@ def chain(tmp_path_factory):
     """A chain of 40 agents: lane groups of 12 to 48 slots, those of 16 or more read through their tables."""
     from stlgen.scenarios import scenario_problem
 
-    p = scenario_problem("chain", 40)
-    d = design(p, analyse(p))
-    laws = build_laws(d)
-    code = generate(laws)
-    cache = tmp_path_factory.mktemp("cache")
-    return d, laws, code, build(code, cache_dir=cache), build(code, cache_dir=cache, profile="fast")
+    return _compiled(scenario_problem("chain", 40), tmp_path_factory)
 
 
 def test_large_groups_of_a_single_run_read_and_write_through_their_tables(chain):
