@@ -27,6 +27,7 @@ import warnings
 from pathlib import Path
 
 from .errors import BuildError
+from .outputs import process_alive, sha256_file
 
 MARKER = "COMPLETE"
 KEY_FILE = "cache.key"
@@ -82,14 +83,6 @@ def _secret(root: Path) -> bytes:
     return data
 
 
-def _digest(path: Path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as fh:
-        for block in iter(lambda: fh.read(1 << 20), b""):
-            h.update(block)
-    return h.hexdigest()
-
-
 def _mac(root: Path, module_name: str, files: dict[str, str]) -> str:
     body = json.dumps({"module": module_name, "files": files}, sort_keys=True).encode()
     return hmac.new(_secret(root), body, hashlib.sha256).hexdigest()
@@ -97,7 +90,7 @@ def _mac(root: Path, module_name: str, files: dict[str, str]) -> str:
 
 def seal(root: Path, folder: Path, module_name: str) -> None:
     """Write ``folder/COMPLETE``: the digest of every file in ``folder``, sealed (the last step of a build)."""
-    files = {p.relative_to(folder).as_posix(): _digest(p) for p in sorted(folder.rglob("*")) if p.is_file()}
+    files = {p.relative_to(folder).as_posix(): sha256_file(p) for p in sorted(folder.rglob("*")) if p.is_file()}
     text = json.dumps({"module": module_name, "files": files, "mac": _mac(root, module_name, files)}, indent=1)
     (folder / MARKER).write_text(text + "\n", encoding="utf-8")
 
@@ -123,7 +116,7 @@ def verify(root: Path, entry: Path, module_name: str) -> tuple[Path | None, str 
     if present != set(files):
         return None, f"its files differ from the record ({', '.join(sorted(present ^ set(files))[:3])})"
     for rel, want in files.items():
-        if _digest(entry / rel) != want:
+        if sha256_file(entry / rel) != want:
             return None, f"{rel} does not match its recorded SHA-256 digest (truncated or modified)"
     modules = [rel for rel in files if rel.startswith(module_name) and rel.endswith((".so", ".pyd"))]
     if len(modules) != 1:
@@ -166,16 +159,6 @@ def rebuild_warning(entry: Path, reason: str) -> None:
     warnings.warn(f"cache entry {entry} is not trusted: {reason}; rebuilding it", CacheWarning, stacklevel=4)
 
 
-def _alive(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:
-        return True
-    return True
-
-
 def clean_stale(root: Path, *, now: float | None = None) -> list[Path]:
     """Remove the ``tmp-*`` folders of builds that can no longer finish; return them."""
     now = time.time() if now is None else now
@@ -187,7 +170,7 @@ def clean_stale(root: Path, *, now: float | None = None) -> list[Path]:
         except OSError:
             continue
         m = _TMP_NAME.match(p.name)
-        dead = m is not None and m.group(2) == host and not _alive(int(m.group(1)))
+        dead = m is not None and m.group(2) == host and not process_alive(int(m.group(1)))
         if dead or age > STALE_AFTER_S:
             shutil.rmtree(p, ignore_errors=True)
             removed.append(p)

@@ -20,7 +20,6 @@ from __future__ import annotations
 import ctypes
 import errno
 import glob
-import hashlib
 import json
 import os
 import shutil
@@ -28,7 +27,7 @@ from pathlib import Path
 from typing import Mapping
 
 from .errors import OutputError
-from .outputs import atomic_write, check_output_dir, point, temporary_name
+from .outputs import atomic_write, check_output_dir, point, process_alive, sha256_file, temporary_name
 
 MANIFEST = "manifest.json"
 
@@ -61,10 +60,6 @@ def _entries(target: Path) -> list[str]:
     return sorted(out)
 
 
-def _digest(path: Path) -> str:
-    return hashlib.sha256(path.read_bytes()).hexdigest()
-
-
 def _plan(target: Path, files: Mapping[str, str], force: bool) -> tuple[list[str], list[str]]:
     """(files to keep, own files to drop) for writing ``files`` into the existing folder ``target``."""
     present = _entries(target)
@@ -77,7 +72,7 @@ def _plan(target: Path, files: Mapping[str, str], force: bool) -> tuple[list[str
                               "(same-named files are replaced, the others kept)")
         owned = {}
     mine = [p for p in present if p in owned]
-    edited = [p for p in mine if owned[p] and p != MANIFEST and _digest(target / p) != owned[p]]
+    edited = [p for p in mine if owned[p] and p != MANIFEST and sha256_file(target / p) != owned[p]]
     clash = [p for p in present if p not in owned and p in files]
     if not force and (edited or clash):
         what = ([f"{p} (edited since stlgen wrote it)" for p in edited]
@@ -189,16 +184,6 @@ def _exchange(a: Path, b: Path) -> bool:
     raise OSError(err, os.strerror(err), str(b))
 
 
-def _alive(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:
-        return True
-    return True
-
-
 def _recover(target: Path) -> None:
     """Clean what a killed run left beside ``target``: its temporary folders are removed; an old version
     renamed away is put back if ``target`` is missing (the kill came between the two renames)."""
@@ -208,7 +193,7 @@ def _recover(target: Path) -> None:
     for p in parent.glob(f".{glob.escape(target.name)}.*-*-*"):
         kind, _, rest = p.name[len(target.name) + 2:].partition("-")
         pid = rest.split("-", 1)[0]
-        if kind not in ("tmp", "old") or not pid.isdigit() or (int(pid) != os.getpid() and _alive(int(pid))):
+        if kind not in ("tmp", "old") or not pid.isdigit() or (int(pid) != os.getpid() and process_alive(int(pid))):
             continue
         if kind == "old" and not target.exists():
             os.rename(p, target)

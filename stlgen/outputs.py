@@ -18,7 +18,7 @@ from typing import Callable
 
 from .errors import OutputError
 
-__all__ = ["HOOK", "atomic_write", "check_output_dir", "file_mode", "sha256_file"]
+__all__ = ["HOOK", "atomic_write", "check_output_dir", "file_mode", "process_alive", "sha256_file"]
 
 #: called with the name of each point where a kill would leave a partial state (tests); None in normal runs
 HOOK: Callable[[str], None] | None = None
@@ -38,6 +38,17 @@ def file_mode() -> int:
 
 def oserror(err: OSError, what: str, path) -> OutputError:
     return OutputError(f"cannot {what} {path}: {err.strerror or err}")
+
+
+def process_alive(pid: int) -> bool:
+    """Whether process ``pid`` of this machine still runs (the owner of a temporary folder or a lock)."""
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
 
 
 def sha256_file(path: Path) -> str:

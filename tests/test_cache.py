@@ -26,6 +26,7 @@ from stlgen.codegen import generate
 from stlgen.design import design
 from stlgen.errors import BuildError
 from stlgen.laws import build_laws
+from stlgen.outputs import sha256_file
 from stlgen.spec import load_spec
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -84,7 +85,7 @@ def test_a_damaged_or_planted_module_is_refused_and_rebuilt(code, tmp_path, faul
     else:  # a marker listing the right digests of the files present, but not sealed with this cache's key
         record = json.loads((good.path / "COMPLETE").read_text())
         damage(so, original[:-16] + b"\x90" * 16)
-        record["files"][so.name] = cache._digest(so)
+        record["files"][so.name] = sha256_file(so)
         record["mac"] = "0" * 64
         (good.path / "COMPLETE").write_text(json.dumps(record))
     path, reason = verify(root, good.path, name)

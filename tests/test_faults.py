@@ -93,7 +93,7 @@ def folder_is_consistent(target: Path) -> dict:
     assert owned is not None, f"{target} has no stlgen manifest"
     for rel, digest in owned.items():
         if digest:
-            assert generated_folder._digest(target / rel) == digest, rel
+            assert outputs.sha256_file(target / rel) == digest, rel
     return owned
 
 
