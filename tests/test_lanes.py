@@ -29,6 +29,20 @@ def _compiled(problem, tmp_path_factory):
     return d, laws, code, build(code, cache_dir=cache), build(code, cache_dir=cache, profile="fast")
 
 
+def _assert_same_run(r, s):
+    """Batch run ``r`` is bit for bit the single run ``s``: states, disturbance, inputs, estimates, funnel errors
+    and true robustness."""
+    for a in s.x:
+        np.testing.assert_array_equal(r.x[a], s.x[a])
+        np.testing.assert_array_equal(r.w[a], s.w[a])
+        np.testing.assert_array_equal(r.u[a], s.u[a])
+    for k in s.xhat:
+        np.testing.assert_array_equal(r.xhat[k], s.xhat[k])
+    for a in s.e:
+        np.testing.assert_array_equal(r.e[a], s.e[a])
+        np.testing.assert_array_equal(r.robustness_true[a], s.robustness_true[a])
+
+
 @pytest.fixture(scope="module")
 def paper(tmp_path_factory):
     return _compiled(case_study(), tmp_path_factory)
@@ -130,15 +144,7 @@ def test_batch_runs_are_the_single_runs_bit_for_bit_in_strict(paper):
     for seed, r in zip(seeds, batch, strict=True):
         s = run_compiled(d, built, seed=seed, t_end=0.3)
         assert (r.status, r.steps_done, r.seed) == (s.status, s.steps_done, seed)
-        for a in s.x:
-            np.testing.assert_array_equal(r.x[a], s.x[a])
-            np.testing.assert_array_equal(r.w[a], s.w[a])
-            np.testing.assert_array_equal(r.u[a], s.u[a])
-        for k in s.xhat:
-            np.testing.assert_array_equal(r.xhat[k], s.xhat[k])
-        for a in s.e:
-            np.testing.assert_array_equal(r.e[a], s.e[a])
-            np.testing.assert_array_equal(r.robustness_true[a], s.robustness_true[a])
+        _assert_same_run(r, s)
     assert not np.array_equal(batch[0].w["1"], batch[1].w["1"])  # the seeds really differ
 
 
@@ -294,15 +300,10 @@ def test_indexed_single_runs_are_the_copying_batch_bit_for_bit_and_fast_stays_cl
     d, _, _, built, fast = chain
     batch = run_compiled_batch(d, built, [5, 6], t_end=0.1)
     quick = run_compiled(d, fast, seed=5, t_end=0.1)
+    singles = {seed: run_compiled(d, built, seed=seed, t_end=0.1) for seed in (5, 6)}
     for seed, r in zip([5, 6], batch, strict=True):
-        s = run_compiled(d, built, seed=seed, t_end=0.1)
+        s = singles[seed]
         assert s.ok and (r.status, r.steps_done) == (s.status, s.steps_done)
-        for a in s.x:
-            np.testing.assert_array_equal(r.x[a], s.x[a])
-            np.testing.assert_array_equal(r.u[a], s.u[a])
-        for k in s.xhat:
-            np.testing.assert_array_equal(r.xhat[k], s.xhat[k])
-        for a in s.e:
-            np.testing.assert_array_equal(r.e[a], s.e[a])
-    s = run_compiled(d, built, seed=5, t_end=0.1)
+        _assert_same_run(r, s)
+    s = singles[5]
     assert quick.ok and max(float(np.max(np.abs(quick.x[a] - s.x[a]))) for a in s.x) < 1e-8
