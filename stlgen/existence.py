@@ -61,7 +61,7 @@ class RegionIndex:
             for lit in t.formula.body.literals:
                 form = form_of(lit)
                 if isinstance(form, (Ball, Relative)):
-                    for a in {form.agent, getattr(form, "other", form.agent)}:
+                    for a in ((form.agent, form.other) if isinstance(form, Relative) else (form.agent,)):
                         self.of_agent.setdefault(a, []).append(len(self.forms))
                     self.forms.append(form)
         self.estimates_of: dict[str, list[tuple[str, str]]] = {a.id: [] for a in problem.agents}

@@ -188,10 +188,10 @@ def run_warnings(laws: SystemLaws, dt: float | None = None, t_end: float | None 
     horizon = sim.t_end if t_end is None else float(t_end)
     guard = guard_step_size(laws, sim.dt if dt is None else float(dt), t_end=t_end, method=method or sim.method)
     out = [] if guard.ok else [guard.message()]
-    short = [(task.agent, window(task.formula)) for task in laws.design.problem.tasks
-             if window(task.formula)[1] > horizon + 1e-12]
+    ends = {task.agent: window(task.formula)[1] for task in laws.design.problem.tasks}
+    short = [(a, end) for a, end in ends.items() if end > horizon + 1e-12]
     if short:
-        latest = max(end for _a, (_s, end) in short)
+        latest = max(end for _a, end in short)
         out.append(f"t_end = {horizon:g} ends before the window of the task of agent"
                    f"{'s' if len(short) > 1 else ''} {', '.join(a for a, _w in short)} "
                    f"(latest end {latest:g}): those tasks cannot be verified on this run; use t_end >= {latest:g}")
