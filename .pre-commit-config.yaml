@@ -14,3 +14,9 @@ repos:
         language: system
         types: [python]
         pass_filenames: false
+      - id: import-linter
+        name: import contracts (pyproject.toml [tool.importlinter])
+        entry: env PYTHONPATH=. lint-imports
+        language: system
+        types: [python]
+        pass_filenames: false

@@ -1,4 +1,5 @@
-"""The hand-written peer of the benchmarks: the same closed loop (``stlgen.closed_loop.stacked_rhs``, built from the
+"""The hand-written peer of the benchmarks: the same closed loop (``stlgen.laws.closed_loop.stacked_rhs``, built from
+the
 same CasADi kernels) as ONE CasADi function for a whole classic RK4 step, C from CasADi's own code generator,
 driven by a plain C ``for`` loop, compiled with gcc. This is what a user writes by hand with CasADi codegen.
 
@@ -47,8 +48,8 @@ double peer_run(const double *z0, const double *w, long steps, double dt, double
 
 def rk4_step(laws, dt: float) -> ca.Function:
     """z_{k+1} = RK4 step of the stacked closed loop, w held over the step (as the generated simulation)."""
-    from stlgen.closed_loop import stacked_rhs
-    from stlgen.laws import make_layout
+    from stlgen.laws.closed_loop import stacked_rhs
+    from stlgen.laws.layout import make_layout
 
     lay = make_layout(laws.design)
     f = stacked_rhs(laws)

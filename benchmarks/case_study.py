@@ -35,28 +35,42 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from casadi_peer import build_peer
 
-from stlgen.closed_loop import casadi_rk4, initial_state
-from stlgen.codegen import FAST_FLAGS
-from stlgen.disturbance import DisturbanceSource
+from stlgen.codegen.flags import FAST_FLAGS
+from stlgen.laws.closed_loop import casadi_rk4
+from stlgen.laws.layout import initial_state
 from stlgen.pipeline import compile_problem
-from stlgen.reference import ReferenceLaws, run_reference
-from stlgen.simulate import run_compiled
-from stlgen.spec import load_spec
+from stlgen.reference.simulate import ReferenceLaws, run_reference
+from stlgen.sim.compiled import run_compiled
+from stlgen.sim.disturbance import DisturbanceSource
+from stlgen.spec.reader import load_spec
 
 PEER_FLAGS = {"strict": ["-O3"], "fast": [f for f in FAST_FLAGS if f not in ("-std=c99", "-g0")]}
 
 
 def machine() -> dict:
-    cpu = ""
+    """The machine and the versions a figure was measured with: CPU, its widest vector extension (AVX-512, AVX2:
+    the strict and fast profiles' lane loops use it), compiler, Python, CasADi, numpy, stlgen, date and load."""
+    import datetime
+    import subprocess
+
+    from stlgen import __version__
+
+    cpu, flags = "", set()
     try:
         for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
+            if line.startswith("model name") and not cpu:
                 cpu = line.split(":", 1)[1].strip()
-                break
+            elif line.startswith(("flags", "Features")) and not flags:
+                flags = set(line.split(":", 1)[1].split())
     except OSError:
         pass
-    return {"cpu": cpu, "cores": os.cpu_count(), "python": platform.python_version(), "casadi": ca.__version__,
-            "numpy": np.__version__, "load_average": os.getloadavg()}
+    simd = next((name for flag, name in (("avx512f", "AVX-512"), ("avx2", "AVX2"), ("asimd", "NEON"), ("sse2", "SSE2"))
+                 if flag in flags), "unknown")
+    gcc = subprocess.run(["gcc", "--version"], capture_output=True, text=True).stdout.splitlines()[:1]
+    return {"date": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"), "cpu": cpu,
+            "simd": simd, "fma": "fma" in flags, "cores": os.cpu_count(), "gcc": gcc[0] if gcc else "",
+            "python": platform.python_version(), "casadi": ca.__version__, "numpy": np.__version__,
+            "stlgen": __version__, "load_average": os.getloadavg()}
 
 
 def variant(problem, scope: str, gain: str):

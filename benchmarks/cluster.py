@@ -64,7 +64,7 @@ def stop(procs) -> None:
 
 
 def campaign(scheduler, runs: int, t_end: float, out: Path, **kw) -> dict:
-    from stlgen.montecarlo import run_montecarlo
+    from stlgen.montecarlo.driver import run_montecarlo
 
     s = run_montecarlo(EXAMPLE, runs=runs, out_dir=out, scheduler=scheduler, t_end=t_end, echo=lambda _: None,
                        progress=False, **kw)

@@ -1,9 +1,11 @@
 """The JAX peer of the Monte Carlo benchmark: the same closed loop as ``casadi_peer.rk4_step`` (one CasADi SX function
-for a whole classic RK4 step of ``stlgen.closed_loop.stacked_rhs``, the same CasADi kernels), translated into
-``jax.numpy`` instruction by instruction from its SX algorithm (as ``stlgen.lanes`` translates it into C), with the
-disturbance of the runs computed inside the loop (the uniform SplitMix64 draws of ``stlgen.disturbance``, held over
-each step), ``jax.lax.scan`` over the steps, ``jax.vmap`` over the runs and ``jax.jit`` over the whole. float64.
-This is what a user writes who takes the CasADi expressions to JAX and ``vmap``s the loop over Monte Carlo runs.
+for a whole classic RK4 step of ``stlgen.laws.closed_loop.stacked_rhs``, the same CasADi kernels), translated into
+``jax.numpy`` instruction by instruction from its SX algorithm (as ``stlgen.codegen.lanes`` translates it into C),
+with the disturbance of the runs computed inside the loop (the uniform SplitMix64 draws of ``stlgen.sim.disturbance``,
+held over each step), ``jax.lax.scan`` over the steps and ``jax.jit`` over the whole, float64. Two layouts of the
+batch: ``trailing`` (the default, the strongest JAX gets here: no vmap, every array carries the B runs as its
+trailing axis, so every SX instruction is one elementwise operation on B doubles) and ``vmap`` (what a user writes
+who ``vmap``s the single-run loop over the Monte Carlo runs).
 
     peer = build_jax_peer(laws, dt, disturbance); z_final = peer(seeds, z0, steps)   # seeds: B, z0: B x n_z
 """
@@ -73,7 +75,7 @@ def jax_function(f: ca.Function):
                 work[res[0]] = _UNARY[op](work[ins[0]])
             else:
                 work[res[0]] = _BINARY[op](work[ins[0]], work[ins[1]])
-        return [jnp.stack(o) if o else jnp.zeros(0) for o in outs]
+        return [jnp.stack(jnp.broadcast_arrays(*o)) if o else jnp.zeros(0) for o in outs]
 
     return evaluate
 
@@ -86,16 +88,18 @@ def _splitmix64(x):
 
 
 def uniform_draw(seed, index, n: int, bound: float):
-    """``stlgen.disturbance.uniform_draw`` in jax: component k of hold interval ``index`` is bound (2 u - 1), u the top
-    53 bits of splitmix64(splitmix64(splitmix64(seed) ^ index) ^ k) / 2^53 (uint64 arithmetic wraps)."""
+    """``stlgen.sim.disturbance.uniform_draw`` in jax: component k of hold interval ``index`` is bound (2 u - 1), u the
+    top 53 bits of splitmix64(splitmix64(splitmix64(seed) ^ index) ^ k) / 2^53 (uint64 arithmetic wraps). ``seed``:
+    one seed (result: n values) or a row of B seeds (result: n x B, the runs as the trailing axis)."""
     base = _splitmix64(_splitmix64(seed) ^ index.astype(jnp.uint64))
-    r = _splitmix64(base ^ jnp.arange(n, dtype=jnp.uint64))
+    k = jnp.arange(n, dtype=jnp.uint64)
+    r = _splitmix64(base[None, :] ^ k[:, None]) if jnp.ndim(seed) else _splitmix64(base ^ k)
     return bound * (2.0 * ((r >> jnp.uint64(11)).astype(jnp.float64) * 2.0**-53) - 1.0)
 
 
 @dataclass(frozen=True)
 class JaxPeer:
-    """The jitted, vmapped loop: ``peer(seeds[B], z0[B, n_z], steps)`` -> z after ``steps`` RK4 steps [B, n_z], or
+    """The jitted loop: ``peer(seeds[B], z0[B, n_z], steps)`` -> z after ``steps`` RK4 steps [B, n_z], or
     with ``save_every``, z after every ``save_every`` steps [B, steps // save_every, n_z]."""
 
     batched: Callable
@@ -114,7 +118,8 @@ class JaxPeer:
         return self.batched(*self.arguments(seeds, z0), int(steps))
 
 
-def build_jax_peer(laws, dt: float, disturbance, *, save_every: int | None = None) -> JaxPeer:
+def build_jax_peer(laws, dt: float, disturbance, *, save_every: int | None = None,
+                   layout: str = "trailing") -> JaxPeer:
     """The JAX peer of ``laws`` at step ``dt``. Run b draws the disturbance of seed b as the C simulation does
     (``disturbance``: the spec's, kind ``uniform`` held over each step, or ``none``), t = step * dt."""
     from casadi_peer import rk4_step
@@ -126,7 +131,7 @@ def build_jax_peer(laws, dt: float, disturbance, *, save_every: int | None = Non
 
     def one_step(seed, z, s):
         t = s.astype(jnp.float64) * dt
-        # hold: null, so the draw's index is the step (stlgen.disturbance.hold_index)
+        # hold: null, so the draw's index is the step (stlgen.sim.disturbance.hold_index)
         w = jnp.zeros(n_w) if disturbance.kind == "none" else uniform_draw(seed, s, n_w, disturbance.bound)
         return step_fn(z, jnp.reshape(t, (1,)), w)[0]
 
@@ -145,7 +150,16 @@ def build_jax_peer(laws, dt: float, disturbance, *, save_every: int | None = Non
         _, zs = jax.lax.scan(block, z0, jnp.arange(steps // save_every, dtype=jnp.int64))
         return zs
 
-    return JaxPeer(jax.jit(jax.vmap(one_run, in_axes=(0, 0, None)), static_argnums=2), save_every)
+    if layout == "vmap":
+        return JaxPeer(jax.jit(jax.vmap(one_run, in_axes=(0, 0, None)), static_argnums=2), save_every)
+    if layout != "trailing":
+        raise ValueError(f"layout {layout!r}: 'trailing' or 'vmap'")
+
+    def trailing(seeds, z0, steps: int):   # B x n_z in and out; inside, every array has the runs as its last axis
+        out = one_run(seeds, z0.T, steps)
+        return out.T if save_every is None else jnp.transpose(out, (2, 0, 1))
+
+    return JaxPeer(jax.jit(trailing, static_argnums=2), save_every)
 
 
 def stlgen_states(results, layout) -> np.ndarray:
@@ -159,8 +173,8 @@ def stlgen_states(results, layout) -> np.ndarray:
 def trajectory_difference(compiled, seeds, steps: int, save_every: int) -> dict:
     """max |z_JAX - z_stlgen| over every ``save_every``-th step of ``steps``, per run of ``seeds``, against each
     build of ``compiled`` ({name: stlgen.pipeline.Compiled}, one structure), with the JAX peer of the first."""
-    from stlgen.closed_loop import initial_state
-    from stlgen.simulate import run_compiled_batch
+    from stlgen.laws.layout import initial_state
+    from stlgen.sim.compiled import run_compiled_batch
 
     first = next(iter(compiled.values()))
     design, dt = first.design, first.design.problem.simulation.dt

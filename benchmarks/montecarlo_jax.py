@@ -2,9 +2,11 @@
 on both sides (the same closed loop from the same CasADi expressions, the same agents, observer scope, dt, steps,
 classic RK4, the same uniform disturbance draws of each seed), in one process run:
 
-  (a) stlgen's batched C simulation (``stlgen.simulate.run_compiled_batch``: B runs in one C call), strict and fast;
+  (a) stlgen's batched C simulation (``stlgen.sim.compiled.run_compiled_batch``: B runs in one C call), strict and fast;
   (b) the JAX peer (``jax_peer.py``): the RK4 step translated instruction by instruction into jax.numpy, ``lax.scan``
-      over the steps, ``vmap`` over the B runs, ``jit``, float64; compile time excluded and reported on its own.
+      over the steps, ``jit``, float64, one thread (XLA_FLAGS set below unless given); the B runs as the trailing
+      axis of every array (``jax``, the strong peer) and ``vmap`` over the runs (``jax_vmap``); compile time
+      excluded and reported on its own.
 
 Simulation only on both sides (no verification; stlgen keeps its per-step funnel checks, JAX has none), only the
 final state kept. Times are CPU time of this process (all threads), min of ``--repeat`` round-robin repeats (medians
@@ -26,6 +28,8 @@ from pathlib import Path
 
 import numpy as np
 
+os.environ.setdefault("XLA_FLAGS", "--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1")
+
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(Path(__file__).resolve().parent))
@@ -34,11 +38,11 @@ import jax  # noqa: E402
 from case_study import machine  # noqa: E402
 from jax_peer import build_jax_peer, stlgen_states, trajectory_difference  # noqa: E402
 
-from stlgen.closed_loop import initial_state  # noqa: E402
-from stlgen.montecarlo import run_seed  # noqa: E402
+from stlgen.laws.layout import initial_state
 from stlgen.pipeline import compile_problem  # noqa: E402
-from stlgen.simulate import run_compiled_batch  # noqa: E402
-from stlgen.spec import load_spec  # noqa: E402
+from stlgen.rng import run_seed
+from stlgen.sim.compiled import run_compiled_batch  # noqa: E402
+from stlgen.spec.reader import load_spec  # noqa: E402
 
 PROFILES = ("strict", "fast")
 
@@ -53,23 +57,28 @@ def one_scope(problem, scope: str, args) -> dict:
           f"stlgen over the horizon (every {args.save_every} steps, 2 runs), max |z| difference: strict "
           f"{check['strict']:.2e}, fast {check['fast']:.2e}",
           flush=True)
-    peer = build_jax_peer(laws, dt, q.disturbance)
+    peers = {"jax": build_jax_peer(laws, dt, q.disturbance, layout="trailing"),
+             "jax_vmap": build_jax_peer(laws, dt, q.disturbance, layout="vmap")}
     rows = []
     for b in args.sizes:
         seeds = [run_seed(0, k) for k in range(b)]
         z0 = np.stack([initial_state(design)] * b)
-        w0, c0 = time.perf_counter(), time.process_time()
-        compiled = peer.lower(seeds, z0, steps).compile()
-        compile_wall, compile_cpu = time.perf_counter() - w0, time.process_time() - c0
-        jargs = peer.arguments(seeds, z0)
-        cpu = {k: [] for k in ("jax", *PROFILES)}
+        compiled, compile_wall, compile_cpu, jargs = {}, {}, {}, {}
+        for name, peer in peers.items():
+            w0, c0 = time.perf_counter(), time.process_time()
+            compiled[name] = peer.lower(seeds, z0, steps).compile()
+            compile_wall[name], compile_cpu[name] = time.perf_counter() - w0, time.process_time() - c0
+            jargs[name] = peer.arguments(seeds, z0)
+        cpu = {k: [] for k in (*peers, *PROFILES)}
         wall_jax, finals, done = [], {}, {}
         for _ in range(args.repeat):
-            w0, c0 = time.perf_counter(), time.process_time()
-            zf = compiled(*jargs).block_until_ready()
-            cpu["jax"].append(time.process_time() - c0)
-            wall_jax.append(time.perf_counter() - w0)
-            finals["jax"] = np.asarray(zf)
+            for name in peers:
+                w0, c0 = time.perf_counter(), time.process_time()
+                zf = compiled[name](*jargs[name]).block_until_ready()
+                cpu[name].append(time.process_time() - c0)
+                if name == "jax":
+                    wall_jax.append(time.perf_counter() - w0)
+                finals[name] = np.asarray(zf)
             for p in PROFILES:
                 c0 = time.process_time()
                 res = run_compiled_batch(design, comp[p].built, seeds, t_end=steps * dt, save_every=steps)
@@ -82,15 +91,16 @@ def one_scope(problem, scope: str, args) -> dict:
                "jax_us_per_run_step_wall_min": 1e6 * min(wall_jax) / (b * steps),
                "jax_compile_s": {"wall": compile_wall, "cpu": compile_cpu},
                "jax_over_stlgen": {p: us["jax"]["min"] / us[p]["min"] for p in PROFILES},
+               "jax_vmap_over_stlgen": {p: us["jax_vmap"]["min"] / us[p]["min"] for p in PROFILES},
                "runs_completed": done,
                "final_z_max_abs_diff_vs_strict": {k: float(np.max(np.abs(v - finals["strict"])))
                                                    for k, v in finals.items() if k != "strict"}}
         rows.append(row)
         diff = row["final_z_max_abs_diff_vs_strict"]
-        print(f"  B = {b:4d}: us per run-step  JAX {us['jax']['min']:7.3f}  stlgen strict {us['strict']['min']:6.3f}  "
-              f"fast {us['fast']['min']:6.3f};  JAX / stlgen: strict {row['jax_over_stlgen']['strict']:5.2f}x, fast "
-              f"{row['jax_over_stlgen']['fast']:5.2f}x;  JAX compile {compile_wall:.1f} s;  final z vs strict: JAX "
-              f"{diff['jax']:.1e}, fast {diff['fast']:.1e}",
+        print(f"  B = {b:4d}: us per run-step  JAX {us['jax']['min']:7.3f} (vmap {us['jax_vmap']['min']:7.3f})  stlgen "
+              f"strict {us['strict']['min']:6.3f}  fast {us['fast']['min']:6.3f};  JAX / stlgen: strict "
+              f"{row['jax_over_stlgen']['strict']:5.2f}x, fast {row['jax_over_stlgen']['fast']:5.2f}x;  JAX compile "
+              f"{compile_wall['jax']:.1f} s;  final z vs strict: JAX {diff['jax']:.1e}, fast {diff['fast']:.1e}",
               flush=True)
     return {"scope": scope, "gain": q.design.observer.gain, "states": comp["strict"].code.layout.n_z, "steps": steps,
             "dt": dt, "trajectory_max_abs_diff_jax_vs": check, "rows": rows}

@@ -1,5 +1,6 @@
 """Monte Carlo throughput on the case study (Section 5): B runs of one build in one C call
-(``stlgen.simulate.run_compiled_batch``, the runs as SIMD lanes), verification included (``stlgen.verify``), in
+(``stlgen.sim.compiled.run_compiled_batch``, the runs as SIMD lanes), verification included
+(``stlgen.verify.verdict``), in
 one process (``--jobs 1``). For each profile and batch size B: runs per second per core (CPU time) and per
 second of wall time, and the wall time per run (verification included) over a single run's loop time, measured
 in the same process. Then a campaign of ``--campaign`` runs timed end to end. Writes ``montecarlo.json`` into
@@ -23,11 +24,11 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from case_study import machine
 
-from stlgen.montecarlo import run_seed
 from stlgen.pipeline import compile_problem
-from stlgen.simulate import run_compiled, run_compiled_batch
-from stlgen.spec import load_spec
-from stlgen.verify import verify
+from stlgen.rng import run_seed
+from stlgen.sim.compiled import run_compiled, run_compiled_batch
+from stlgen.spec.reader import load_spec
+from stlgen.verify.verdict import verify
 
 
 def campaign(comp, seeds, batch: int) -> dict:

@@ -19,29 +19,36 @@ class Mutant:
     why: str
 
 
-CHECK = "tests/test_design_check.py"
-SOUND = "tests/test_soundness.py"
-E2E = ("tests/test_operators_e2e.py::test_operator_designed_compiled_simulated_in_both_backends_and_verified",
-       "tests/test_operators_e2e.py::test_eventually_always_needs_its_whole_inner_window")
-DESIGN = (CHECK, SOUND, "tests/test_design.py")
-PAPER = "tests/test_assumptions_paper.py"
-GENERATED = "tests/test_generated_problems.py"
-ANALYSIS = ("tests/test_analysis.py", CHECK)
-LAWS = ("tests/test_reference.py", "tests/test_codegen.py", *E2E)
-SEMANTICS = ("tests/test_semantics.py", "tests/test_verify.py", SOUND)
-VERIFY = ("tests/test_verify.py",
-          "tests/test_operators_e2e.py::test_verification_rejects_a_broken_observer_bound_and_a_failed_run", *E2E)
+CHECK = "tests/reference/test_design_check.py"
+SOUND = "tests/design/test_soundness.py"
+E2E = ("tests/e2e/test_operators_e2e.py::test_operator_designed_compiled_simulated_in_both_backends_and_verified",
+       "tests/e2e/test_operators_e2e.py::test_eventually_always_needs_its_whole_inner_window")
+DESIGN = (CHECK, SOUND, "tests/design/test_design.py")
+PAPER = "tests/design/test_assumptions_paper.py"
+GENERATED = "tests/e2e/test_generated_problems.py"
+DECIDE = "tests/design/test_assumptions_decide.py"
+ANALYSIS = ("tests/analysis/test_analysis.py", CHECK)
+LAWS = ("tests/reference/test_reference.py", "tests/codegen/test_codegen.py", *E2E)
+SEMANTICS = ("tests/stl/test_semantics.py", "tests/verify/test_verify.py", SOUND)
+VERIFY = ("tests/verify/test_verify.py",
+          "tests/e2e/test_operators_e2e.py::test_verification_rejects_a_broken_observer_bound_and_a_failed_run", *E2E)
 
 
 def _m(name, file, original, replacement, tests, why):
     return Mutant(name, file, original, replacement, tuple(tests), why)
 
 
-A, L, S, ST, V = "stlgen/analysis.py", "stlgen/laws.py", "stlgen/stl.py", "stlgen/semantics.py", "stlgen/verify.py"
-# the design stage, one module per concept of the paper (stlgen/design.py only assembles them)
-OD, TG, FN, TD, TC, OP = ("stlgen/observer_design.py", "stlgen/tightening.py", "stlgen/funnels.py",
-                          "stlgen/task_design.py", "stlgen/task_checks.py", "stlgen/optimum.py")
-EX, RE, WP = "stlgen/existence.py", "stlgen/reach.py", "stlgen/well_posedness.py"
+AS = "stlgen/analysis/assumptions.py"
+A, L, S, ST, V = ("stlgen/analysis/graphs.py", "stlgen/laws/kernels.py", "stlgen/stl/syntax.py",
+                  "stlgen/stl/semantics.py", "stlgen/verify/verdict.py")
+# the design stage, one module per concept of the paper (stlgen/design/assembly.py only assembles them)
+OD, TG, FN, TD, TC, OP = ("stlgen/design/observer.py", "stlgen/design/tightening.py", "stlgen/design/funnels.py",
+                          "stlgen/design/task.py", "stlgen/design/checks/task_checks.py", "stlgen/design/optimum.py")
+# the STL robustness in CasADi and the predicate forms; the laws' observer and task kernels
+RB, FO, LO, LT = "stlgen/stl/robustness.py", "stlgen/stl/forms.py", "stlgen/laws/observer.py", "stlgen/laws/task.py"
+EX, RE, WP = ("stlgen/design/checks/existence.py", "stlgen/design/checks/reach.py",
+              "stlgen/design/checks/well_posedness.py")
+DT = "stlgen/design/checks/determinant.py"
 
 MUTANTS: tuple[Mutant, ...] = (
     # --- the seven of issue 13's table -------------------------------------------------------------------------
@@ -74,7 +81,7 @@ MUTANTS: tuple[Mutant, ...] = (
     _m("norm_ball_untightened", TG, 'if not form.squared:\n            return Tightening("lipschitz", 0.0, w)',
        'if not form.squared:\n            return Tightening("none", 0.0, ())', DESIGN,
        "non-squared norms of estimated agents not tightened"),
-    _m("error_bound_no_sqrt_n", OD, "scale=math.sqrt(n_r) / coupling.lambda_min,", "scale=1.0 / coupling.lambda_min,",
+    _m("error_bound_no_sqrt_n", OD, "scale=math.sqrt(n_r) / lambda_min,", "scale=1.0 / lambda_min,",
        DESIGN, "delta_r without the sqrt(n_r) of the coordinates"),
     _m("observer_rho0_inside", OD, "(1.0 + o.margin) * xi0 + o.floor", "o.margin * xi0 + o.floor", DESIGN,
        "rho(0) below the initial consensus error (Assumption 9)"),
@@ -91,25 +98,27 @@ MUTANTS: tuple[Mutant, ...] = (
     _m("ball_optimum_doubled", OP, "        return float(form.bound)\n", "        return 2.0 * float(form.bound)\n",
        DESIGN, "rho_opt of a ball overstated"),
     _m("verdict_assumption_8", TC, "bool(np.all(td.rho_max - worst_rt > 0))", "True",
-       ("tests/test_assumptions_paper.py::test_window_tightening_failure_is_the_task_line_itself", *DESIGN),
+       ("tests/design/test_assumptions_paper.py::test_window_tightening_failure_is_the_task_line_itself", *DESIGN),
        "Assumption 8 (rho_max above the tightening in T_wdw) never fails"),
     _m("verdict_gamma_positive", TC, "bool(np.all(gpsi > 0))", "True", DESIGN, "Assumption 6 never fails"),
     _m("verdict_initialisation", TC, "bool(-1.0 < e0 < 0.0)", "True", DESIGN, "Assumption 9 (task) never fails"),
     _m("verdict_observer_init", OD, "worst_ratio < 1.0,", "True,", DESIGN, "Assumption 9 (observer) never fails"),
     # --- design stage: the soundness checks (existence, reach, optimum, well_posedness) --------------------------
-    _m("existence_gram_always_passes", EX, "bool(lams[worst] > 1e-9)", "True", (PAPER,),
-       "Assumption 1 (ii): a state-dependent g g^T singular somewhere in the box passes"),
-    _m("existence_constant_gram_always_passes", EX, "return AssumptionCheck(1, title, lam > 0,",
+    _m("existence_gram_always_passes", EX, "ok = bool(ratio > RELATIVE_FLOOR)", "ok = True", (PAPER,),
+       "Assumption 1 (ii): a state-dependent g g^T singular somewhere in the funnels' region passes"),
+    _m("existence_constant_gram_always_passes", EX, "return AssumptionCheck(1, title, ratio > RELATIVE_FLOOR,",
        "return AssumptionCheck(1, title, True,", (PAPER,),
        "Assumption 1 (ii): a constant singular g g^T passes"),
+    _m("determinant_zero_ignored", DT, "            return DeterminantCheck(False,", "            return None and (",
+       (DECIDE,), "Assumption 1 (ii): a zero of det(g g^T) crossing the region is not seen"),
     _m("reach_max_over_extreme_points", RE, "worst = min(worst, -float(best[\"f\"]))",
        "worst = max(worst, -float(best[\"f\"])) if math.isfinite(worst) else -float(best[\"f\"])",
        (PAPER, *DESIGN), "Assumption 7 (i) reach: max instead of min over the extreme points of R_H (optimistic)"),
     _m("optimum_failed_status_accepted", OP, "if stats.get(\"success\") and not on_box and math.isfinite(val)",
        "if not on_box and math.isfinite(val)", (PAPER, *DESIGN),
        "rho_opt from an IPOPT solve that failed (its last iterate taken as the sup)"),
-    _m("well_posed_always", WP, "    if moving is None:\n        return AssumptionCheck(7, title, True,",
-       "    if True:\n        return AssumptionCheck(7, title, True,", (PAPER, *DESIGN, GENERATED),
+    _m("well_posed_always", WP, "    if moving is None:\n        return \"bounded\", [], []",
+       "    if True:\n        return \"bounded\", [], []", (PAPER, *DESIGN, GENERATED),
        "Assumption 7 (iii): every conjunction of balls / half-spaces reported well-posed"),
     # --- analysis.py ----------------------------------------------------------------------------------------------
     _m("khop_includes_neighbours", A, "if d >= 2], order)", "if d >= 1], order)", ANALYSIS,
@@ -118,27 +127,27 @@ MUTANTS: tuple[Mutant, ...] = (
        "H_r doubled: lambda_min overstated, delta understated"),
     _m("lambda_max", A, "lam = float(np.min(np.linalg.eigvalsh(m)))", "lam = float(np.max(np.linalg.eigvalsh(m)))",
        ANALYSIS, "lambda_max instead of lambda_min"),
-    _m("verdict_connected", A, "if len(components) == 1:", "if len(components) >= 1:", ANALYSIS,
+    _m("verdict_connected", AS, "if len(components) == 1:", "if len(components) >= 1:", ANALYSIS,
        "Assumption 2 (connected G_C) never fails"),
-    _m("verdict_acyclic", A, "if nx.is_directed_acyclic_graph(no_loops):", "if True:", ANALYSIS,
+    _m("verdict_acyclic", AS, "if nx.is_directed_acyclic_graph(no_loops):", "if True:", ANALYSIS,
        "Assumption 3 (acyclic G_T) never fails"),
-    _m("verdict_intra_cluster", A, "cluster_of[j] == cluster_of[i] and j not in comm_nb[i]",
+    _m("verdict_intra_cluster", AS, "cluster_of[j] == cluster_of[i] and j not in comm_nb[i]",
        "cluster_of[j] != cluster_of[i] and j not in comm_nb[i]", ANALYSIS, "Assumption 4 checked across clusters"),
     _m("no_estimation", A, "tuple(j for j in task_nb[i] if j not in comm_nb[i])",
        "tuple(j for j in task_nb[i] if j not in comm_nb[i] and j == i)", ANALYSIS,
        "no task neighbour is estimated"),
     # --- stl.py ---------------------------------------------------------------------------------------------------
-    _m("ball_centre_sign", S, "v = states[form.agent] - c", "v = states[form.agent] + c", LAWS,
+    _m("ball_centre_sign", RB, "v = states[form.agent] - c", "v = states[form.agent] + c", LAWS,
        "symbolic ball around -c"),
-    _m("linear_sign", S, "return b - total", "return b + total", LAWS, "symbolic half-space with the wrong sign"),
-    _m("negation_dropped", S, "return -predicate_expression(literal.predicate.form, states, numbers)",
+    _m("linear_sign", RB, "return b - total", "return b + total", LAWS, "symbolic half-space with the wrong sign"),
+    _m("negation_dropped", RB, "return -predicate_expression(literal.predicate.form, states, numbers)",
        "return predicate_expression(literal.predicate.form, states, numbers)", LAWS, "symbolic negation dropped"),
-    _m("smooth_min_sx_mean", S, "return m - ca.log(ca.sum1(ca.exp(-eta * (values - m)))) / eta",
+    _m("smooth_min_sx_mean", RB, "return m - ca.log(ca.sum1(ca.exp(-eta * (values - m)))) / eta",
        "return m - ca.log(ca.sum1(ca.exp(-eta * (values - m))) / values.numel()) / eta", (SOUND, *LAWS),
        "symbolic smooth min with the mean"),
     _m("fg_semantic_window", S, "return (formula.a + formula.c, formula.b + formula.d)",
        "return (formula.a + formula.c, formula.b + formula.c)", SEMANTICS, "window of F[a,b]G[c,d] ends at b + c"),
-    _m("squared_radius", S, "    def radius(self) -> float:\n        return math.sqrt(self.bound) if self.squared "
+    _m("squared_radius", FO, "    def radius(self) -> float:\n        return math.sqrt(self.bound) if self.squared "
        "else self.bound\n\n    def describe(self) -> str:\n        c = ",
        "    def radius(self) -> float:\n        return self.bound if self.squared else self.bound\n\n"
        "    def describe(self) -> str:\n        c = ", DESIGN, "radius of a squared ball = its bound"),
@@ -159,12 +168,12 @@ MUTANTS: tuple[Mutant, ...] = (
     _m("verify_ignores_run_status", V, "satisfied = result.ok and observer_ok and", "satisfied = observer_ok and",
        VERIFY, "a failed run reported satisfied"),
     # --- laws.py --------------------------------------------------------------------------------------------------
-    _m("laws_outside_ball_minus", L, "rt = 2 * radius * d + d * d", "rt = 2 * radius * d - d * d", LAWS,
+    _m("laws_outside_ball_minus", LT, "return 2 * radius * d + d * d", "return 2 * radius * d - d * d", LAWS,
        "compiled tightening of a ball seen from outside with - d^2"),
-    _m("laws_observer_gain", L, "return ca.log(2.0 / (1.0 - e * e))", "return ca.log(2.0 / (1.0 + e * e))", LAWS,
+    _m("laws_observer_gain", LO, "return ca.log(2.0 / (1.0 - e * e))", "return ca.log(2.0 / (1.0 + e * e))", LAWS,
        "observer gain J(e) with 1 + e^2"),
-    _m("laws_task_jacobian_sign", L, "jac = -1.0 / (e * (e + 1.0))", "jac = 1.0 / (e * (e + 1.0))", LAWS,
+    _m("laws_task_jacobian_sign", LT, "jac = -1.0 / (e * (e + 1.0))", "jac = 1.0 / (e * (e + 1.0))", LAWS,
        "task transformation Jacobian with the wrong sign"),
-    _m("laws_gamma_plus_tightening", L, "tightened.append(gamma - rt)", "tightened.append(gamma + rt)", LAWS,
+    _m("laws_gamma_plus_tightening", LT, "tightened = [gamma - _tightening(", "tightened = [gamma + _tightening(", LAWS,
        "compiled Gamma_j = gamma_j + rho^t_j"),
 )

@@ -2,7 +2,7 @@
 modules, each applied alone to a temporary copy of the repository, then the relevant tests run there.
 
     python3 benchmarks/mutation.py --out /tmp/mutation [--jobs 1] [--budget 600] [--only NAME ...] [--check]
-    python3 benchmarks/mutation.py --out /tmp/mutation --mutmut stlgen/verify.py   # the automatic tool
+    python3 benchmarks/mutation.py --out /tmp/mutation --mutmut stlgen/verify/verdict.py   # the automatic tool
 
 A mutant is (file, exact original snippet, replacement): a snippet that is not found exactly once makes the
 mutant *not applicable* (printed as such, to be re-targeted after a refactoring). A mutant is *killed* when a test
@@ -131,7 +131,7 @@ def main(argv=None) -> int:
     if args.mutmut is not None:
         from mutmut_run import run_mutmut
 
-        return run_mutmut(ROOT, out, args.mutmut or ["stlgen/verify.py"], tracked_files())
+        return run_mutmut(ROOT, out, args.mutmut or ["stlgen/verify/verdict.py"], tracked_files())
     chosen = [m for m in MUTANTS if args.only is None or m.name in args.only]
     if args.check:
         for m in chosen:

@@ -18,13 +18,16 @@ from pathlib import Path
 
 #: the tests that exercise each module (mutmut runs only those covering a mutated function among them)
 TESTS_FOR = {
-    "stlgen/verify.py": ["tests/test_verify.py",
-                         "tests/test_operators_e2e.py::test_verification_rejects_a_broken_observer_bound_and_a_failed_run"],
-    "stlgen/semantics.py": ["tests/test_semantics.py", "tests/test_verify.py", "tests/test_soundness.py"],
-    "stlgen/stl.py": ["tests/test_semantics.py", "tests/test_parser.py", "tests/test_soundness.py"],
-    "stlgen/analysis.py": ["tests/test_analysis.py", "tests/test_design_check.py"],
-    "stlgen/design.py": ["tests/test_design.py", "tests/test_design_check.py", "tests/test_soundness.py"],
-    "stlgen/laws.py": ["tests/test_reference.py", "tests/test_codegen.py"],
+    "stlgen/verify/verdict.py": ["tests/verify/test_verify.py",
+                         "tests/e2e/test_operators_e2e.py::test_verification_rejects_a_broken_observer_bound_and_a_failed_run"],
+    "stlgen/stl/semantics.py": [
+        "tests/stl/test_semantics.py", "tests/verify/test_verify.py", "tests/design/test_soundness.py"],
+    "stlgen/stl/syntax.py": [
+        "tests/stl/test_semantics.py", "tests/spec/test_parser.py", "tests/design/test_soundness.py"],
+    "stlgen/analysis/graphs.py": ["tests/analysis/test_analysis.py", "tests/reference/test_design_check.py"],
+    "stlgen/design/assembly.py": [
+        "tests/design/test_design.py", "tests/reference/test_design_check.py", "tests/design/test_soundness.py"],
+    "stlgen/laws/kernels.py": ["tests/reference/test_reference.py", "tests/codegen/test_codegen.py"],
 }
 
 

@@ -2,18 +2,17 @@
 
     python benchmarks/parity_case_study.py OUT_DIR [--dt 1e-4] [--t-end 2.5] [--spec examples/zaccherini2025.yaml]
 
-Runs the compiled C simulation (``stlgen.simulate.run_compiled``) and the independent sympy/numpy reference
-(``stlgen.reference.run_reference``) with the same settings, prints the maximum absolute differences over all
+Runs the compiled C simulation (``stlgen.sim.compiled.run_compiled``) and the independent sympy/numpy reference
+(``stlgen.reference.simulate.run_reference``) with the same settings, prints the maximum absolute differences over all
 samples of x, x_hat and u (and of w, e^psi, the observer errors), the wall times and their ratio, and writes
 ``parity_case_study.json`` into OUT_DIR.
 
-The problem is read from ``examples/zaccherini2025.yaml`` (or ``--spec``) through :func:`stlgen.spec.load_spec`.
+The problem is read from ``examples/zaccherini2025.yaml`` (or ``--spec``) through :func:`stlgen.spec.reader.load_spec`.
 """
 from __future__ import annotations
 
 import argparse
 import json
-import os
 import platform
 import sys
 import tempfile
@@ -23,11 +22,16 @@ from pathlib import Path
 import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from case_study import machine  # noqa: E402
+
 DEFAULT_SPEC = ROOT / "examples" / "zaccherini2025.yaml"
 
 
 def load_problem(spec: Path):
-    from stlgen.spec import load_spec
+    from stlgen.spec.reader import load_spec
 
     return load_spec(spec), str(spec.relative_to(ROOT) if spec.is_relative_to(ROOT) else spec)
 
@@ -47,13 +51,14 @@ def main(argv=None) -> int:
     ap.add_argument("--no-progress", action="store_true")
     args = ap.parse_args(argv)
 
-    from stlgen.analysis import analyse
-    from stlgen.build import build
-    from stlgen.codegen import generate
-    from stlgen.design import design
-    from stlgen.laws import build_laws
-    from stlgen.reference import ReferenceLaws, run_reference
-    from stlgen.simulate import run_compiled
+    from stlgen.analysis.graphs import analyse
+    from stlgen.build.compile import PROFILES, build
+    from stlgen.codegen.flags import STRICT_FLAGS
+    from stlgen.codegen.generate import generate
+    from stlgen.design.assembly import design
+    from stlgen.laws.kernels import build_laws
+    from stlgen.reference.simulate import ReferenceLaws, run_reference
+    from stlgen.sim.compiled import run_compiled
 
     problem, source = load_problem(args.spec)
     d = design(problem, analyse(problem))
@@ -64,6 +69,9 @@ def main(argv=None) -> int:
         c_prepare = time.perf_counter() - t0
         kw = dict(dt=args.dt, t_end=args.t_end, save_every=args.save_every, method=args.method)
         c = run_compiled(d, built, **kw)
+        # the sensitivity run (docs/numerics.md, "Parity with the reference"): every transcendental one ulp off
+        PROFILES["strict-nudged"] = STRICT_FLAGS + ("-DSTLGEN_LIBM_NUDGE",)
+        nudged = run_compiled(d, build(built.code, profile="strict-nudged", cache_dir=cache), **kw)
     t0 = time.perf_counter()
     ref_laws = ReferenceLaws(d)
     r_prepare = time.perf_counter() - t0
@@ -84,6 +92,7 @@ def main(argv=None) -> int:
         "robustness_estimated": max_abs(cut(r.robustness_estimated), cut(c.robustness_estimated)),
         "tightened_funnel": max_abs(cut(r.tightened_funnel), cut(c.tightened_funnel)),
     }
+    sensitivity = {k: max_abs(getattr(nudged, k), getattr(c, k)) for k in ("x", "xhat", "u")}
     u_scale = max(float(np.max(np.abs(v))) for v in c.u.values())
     steps = max(c.steps_done, 1)
     result = {
@@ -94,13 +103,14 @@ def main(argv=None) -> int:
         "status": {"c": c.status, "reference": r.status},
         "steps_done": {"c": c.steps_done, "reference": r.steps_done},
         "max_abs_difference": diffs,
+        "sensitivity_run_max_abs_difference": sensitivity,
+        "reference_over_sensitivity": {k: diffs[k] / sensitivity[k] if sensitivity[k] else None for k in sensitivity},
         "max_abs_u": u_scale,
         "wall_time_s": {"c": c.wall_time_s, "reference": r.wall_time_s,
                         "c_prepare": c_prepare, "reference_prepare": r_prepare},
         "per_step_us": {"c": 1e6 * c.wall_time_s / steps, "reference": 1e6 * r.wall_time_s / max(r.steps_done, 1)},
         "ratio_reference_over_c": r.wall_time_s / c.wall_time_s if c.wall_time_s > 0 else None,
-        "machine": {"python": sys.version.split()[0], "platform": platform.platform(),
-                    "cpus": os.cpu_count(), "build_flags": list(built.flags)},
+        "machine": {**machine(), "platform": platform.platform(), "build_flags": list(built.flags)},
         "violation": {"c": c.violation, "reference": r.violation},
     }
     print(f"case study from {source}: dt = {c.dt:g}, t_end = {c.t_end:g}, {c.steps} {c.method} steps, "
@@ -109,6 +119,9 @@ def main(argv=None) -> int:
     for k, v in diffs.items():
         print(f"  max |reference - C| {k:22s} {v:.3e}")
     print(f"  (max |u| = {u_scale:.3g})")
+    for k, v in sensitivity.items():
+        print(f"  sensitivity run (every transcendental 1 ulp off): max |nudged - C| {k:5s} {v:.3e}, reference / "
+              f"sensitivity {diffs[k] / v if v else float('nan'):.2f}")
     print(f"wall time: C {c.wall_time_s:.4f} s ({result['per_step_us']['c']:.2f} us/step), reference "
           f"{r.wall_time_s:.2f} s ({result['per_step_us']['reference']:.0f} us/step), ratio "
           f"{result['ratio_reference_over_c']:.0f}x; preparation: C {c_prepare:.2f} s (laws + codegen + gcc), "

@@ -53,7 +53,7 @@ def exp_calibration(repeat: int = 7, calls: int = 20_000_000) -> dict:
     """ns per scalar libm exp call (a dependent sum, so calls do not overlap), strict profile flags."""
     import ctypes
 
-    from stlgen.codegen import STRICT_FLAGS
+    from stlgen.codegen.flags import STRICT_FLAGS
 
     with tempfile.TemporaryDirectory(prefix="stlgen-calibrate-") as tmp:
         src, so = Path(tmp) / "calibrate.c", Path(tmp) / "calibrate.so"
@@ -70,21 +70,21 @@ def exp_calibration(repeat: int = 7, calls: int = 20_000_000) -> dict:
 def one(n: int, kind: str, horizon: float, ref_steps: int, peer_steps: int, repeat: int) -> dict:
     import numpy as np
 
-    from stlgen.analysis import analyse
-    from stlgen.build import build
-    from stlgen.codegen import generate
-    from stlgen.design import design
-    from stlgen.laws import build_laws
-    from stlgen.simulate import run_compiled
+    from stlgen.analysis.graphs import analyse
+    from stlgen.build.compile import build
+    from stlgen.codegen.generate import generate
+    from stlgen.design.assembly import design
+    from stlgen.laws.kernels import build_laws
+    from stlgen.sim.compiled import run_compiled
 
     out: dict = {"agents": n, "kind": kind if n != 5 else "case study"}
     t0 = time.perf_counter()
     if n == 5:
-        from stlgen.spec import load_spec
+        from stlgen.spec.reader import load_spec
 
         problem = load_spec(ROOT / "examples" / "zaccherini2025.yaml")
     else:
-        from stlgen.scenarios import scenario_problem
+        from stlgen.spec.scenarios import scenario_problem
 
         problem = scenario_problem(kind, n)
     out["load_s"] = time.perf_counter() - t0
@@ -123,7 +123,7 @@ def one(n: int, kind: str, horizon: float, ref_steps: int, peer_steps: int, repe
 
         # (b) reference: sympy derivation per agent structure, numpy evaluation
         if ref_steps > 0 and n <= 500:
-            from stlgen.reference import ReferenceLaws, run_reference
+            from stlgen.reference.simulate import ReferenceLaws, run_reference
 
             t0 = time.perf_counter()
             ref = ReferenceLaws(d)
@@ -138,8 +138,9 @@ def one(n: int, kind: str, horizon: float, ref_steps: int, peer_steps: int, repe
 
         # (c) CasADi mapaccum RK4 (interpreted)
         if peer_steps > 0 and n <= 500:
-            from stlgen.closed_loop import casadi_rk4, initial_state
-            from stlgen.disturbance import DisturbanceSource
+            from stlgen.laws.closed_loop import casadi_rk4
+            from stlgen.laws.layout import initial_state
+            from stlgen.sim.disturbance import DisturbanceSource
 
             t0 = time.perf_counter()
             f = casadi_rk4(laws, dt, peer_steps)

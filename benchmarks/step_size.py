@@ -16,13 +16,13 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from stlgen.certify import certify_step_size
-from stlgen.closed_loop import check_step_size
+from stlgen.laws.closed_loop import check_step_size
 from stlgen.pipeline import compile_problem
-from stlgen.simulate import run_compiled
-from stlgen.spec import load_spec
-from stlgen.step_size import guard_step_size
-from stlgen.verify import verify
+from stlgen.sim.compiled import run_compiled
+from stlgen.spec.reader import load_spec
+from stlgen.verify.certify import certify_step_size
+from stlgen.verify.step_size import guard_step_size
+from stlgen.verify.verdict import verify
 
 SWEEP = (1e-3, 5e-4, 4e-4, 3e-4, 2e-4, 1e-4, 5e-5, 2.5e-5)
 

@@ -1,5 +1,6 @@
 """Does the fast profile call glibc's vector libm? The case study (Section 5) built in the fast profile with three
-flag sets, each in its own temporary build cache: the profile as it is (``stlgen.build.PROFILES["fast"]``), the same
+flag sets, each in its own temporary build cache: the profile as it is (``stlgen.build.compile.PROFILES["fast"]``), the
+same
 with ``-D__FAST_MATH__`` (glibc's <bits/math-vector.h> declares the SIMD variants of exp, log, sin, ... only under
 ``__FAST_MATH__``, which gcc leaves undefined with ``-fno-finite-math-only``), and ``FAST_FLAGS`` alone (no
 ``-fno-finite-math-only``: the NaN/Inf checks are no longer guaranteed). For each: the number of vector libm symbols
@@ -22,12 +23,12 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-import stlgen.build as build  # noqa: E402
-from stlgen.codegen import FAST_FLAGS
-from stlgen.montecarlo import run_seed  # noqa: E402
+import stlgen.build.compile as build  # noqa: E402
+from stlgen.codegen.flags import FAST_FLAGS
 from stlgen.pipeline import compile_problem  # noqa: E402
-from stlgen.simulate import run_compiled_batch  # noqa: E402
-from stlgen.spec import load_spec  # noqa: E402
+from stlgen.rng import run_seed
+from stlgen.sim.compiled import run_compiled_batch  # noqa: E402
+from stlgen.spec.reader import load_spec  # noqa: E402
 
 
 def vector_symbols(module_file: str) -> int:

@@ -1,4 +1,4 @@
 """``python -m stlgen``: the command line (see :mod:`stlgen.cli`)."""
-from .cli import main
+from stlgen.cli import main
 
 main()

@@ -1,29 +1,47 @@
 """Command line: ``stlgen check | design | generate | build | simulate | demo | montecarlo | scenario``.
 
 Exit codes: 0 success; 1 the run or the verification failed (funnel violated, value not finite, task not
-satisfied), or an internal error; 2 bad input (SpecError and its kinds, OutputError, an unusable path);
-3 an assumption of the paper fails (AssumptionError); 4 the C build failed. Every error is one line naming its
-kind; ``stlgen --debug`` shows the Python traceback and numpy's warnings instead.
+satisfied; ``design``: no step size was seen to hold), or an internal error; 2 bad input (SpecError and its
+kinds, OutputError, an unusable path, a folder in use by another stlgen); 3 an assumption of the paper fails
+(AssumptionError); 4 the C build failed. Every error is one line naming its kind (a line separator in an id or a
+path is printed escaped); ``stlgen --debug`` shows the Python traceback and numpy's warnings instead.
 """
 from __future__ import annotations
 
 import dataclasses
 import json
-import os
 import sys
 import warnings
 from pathlib import Path
 
 import click
 
-from . import __version__
-from .errors import AssumptionError, BuildError, OutputError, SimulationError, SpecError
+from stlgen import __version__
+from stlgen.errors import AssumptionError, BuildError, OutputError, SimulationError, SpecError
+from stlgen.problem.settings import INTEGRATORS
 
 EXIT_FAILED, EXIT_SPEC, EXIT_ASSUMPTION, EXIT_BUILD = 1, 2, 3, 4
-_PROFILE_HELP = "compile flags: strict (-O2, IEEE math, the tested one) or fast (-O3 -march=native -ffast-math)"
+_PROFILE_HELP = ("compile flags: strict (IEEE, stlgen's own libm: the same bits on every machine; the tested one) or "
+                 "fast (-ffast-math, glibc's vector libm)")
 #: the source checkout this module runs from (``generate --update`` writes its generated/<name>)
 SOURCE_ROOT = Path(__file__).resolve().parent.parent
 _OVERRIDES = {"dt": "--dt", "t_end": "--t-end", "save_every": "--save-every", "method": "--method", "seed": "--seed"}
+
+
+#: characters str.splitlines() breaks a line at: an id or a path carrying one is printed escaped (\u2028)
+_LINE_BREAKS: dict[int, str] = {ord(c): f"\\u{ord(c):04x}" for c in "\n\r\x0b\x0c\x1c\x1d\x1e\x85\u2028\u2029"}
+
+
+def _one_line(text: str) -> str:
+    return text.translate(_LINE_BREAKS)
+
+
+def _echo_error(text: str, *, keep_output: bool = False) -> None:
+    """One line (a BuildError's compiler output, ``keep_output``, follows it on its own lines)."""
+    head, sep, rest = text.partition("\n")
+    if not keep_output:
+        head, sep, rest = text, "", ""
+    click.echo(_one_line(head) + sep + rest, err=True)
 
 
 def _fail(exc: Exception) -> None:
@@ -38,21 +56,21 @@ def _fail(exc: Exception) -> None:
         code = EXIT_SPEC
     elif isinstance(exc, OSError):
         where = f": {exc.filename}" if exc.filename else ""
-        click.echo(f"OSError: {exc.strerror or exc}{where}", err=True)
+        _echo_error(f"OSError: {exc.strerror or exc}{where}")
         sys.exit(EXIT_SPEC)
     elif isinstance(exc, (MemoryError, RecursionError)):
         click.echo(f"{type(exc).__name__}: the input needs more memory or depth than this machine gives "
                    "(see the README's limits)", err=True)
         sys.exit(EXIT_SPEC)
     else:
-        click.echo(f"internal error: {type(exc).__name__}: {exc} (run with --debug for the traceback)", err=True)
+        _echo_error(f"internal error: {type(exc).__name__}: {exc} (run with --debug for the traceback)")
         sys.exit(EXIT_FAILED)
-    click.echo(f"{type(exc).__name__}: {exc}", err=True)
+    _echo_error(f"{type(exc).__name__}: {exc}", keep_output=isinstance(exc, BuildError))
     sys.exit(code)
 
 
 class _StepSize(click.ParamType):
-    """A positive step in seconds, or ``auto`` (the certified step, :func:`stlgen.certify.resolve_dt`)."""
+    """A positive step in seconds, or ``auto`` (the certified step, :func:`stlgen.verify.certify.resolve_dt`)."""
 
     name = "DT|auto"
 
@@ -71,7 +89,7 @@ class _StepSize(click.ParamType):
 
 
 def _load(spec: str):
-    from .spec import load_spec
+    from stlgen.spec.reader import load_spec
 
     return load_spec(spec)
 
@@ -99,7 +117,7 @@ def _stage(name: str) -> None:
 
 
 def _timings():
-    from .pipeline import Timings
+    from stlgen.pipeline import Timings
 
     return Timings(progress=_stage)
 
@@ -128,51 +146,13 @@ def main(debug: bool) -> None:
     """stlgen: observer-based controllers for multi-agent systems under STL, compiled to C."""
 
 
-def _print_analysis(problem, an) -> None:
-    click.echo(f"problem {problem.name}: {len(problem.agents)} agents, "
-               f"{len(problem.communication)} communication edges")
-    for n, c in enumerate(an.clusters):
-        click.echo(f"cluster C{n + 1}: {{{', '.join(c)}}}")
-    edges = ", ".join(f"C{u + 1} -> C{v + 1}" for u, v in sorted(an.cluster_graph.edges)) or "none"
-    click.echo(f"cluster-induced graph G': {edges}")
-    click.echo(f"k = {an.k}")
-    click.echo(f"per agent: N^C communication neighbours, N^T task neighbours, N^{an.k}-hop agents 2 to {an.k} hops"
-               " away, estimated in task = N^T minus N^C, observes = the agents whose state it estimates")
-
-    def agent_set(ids) -> str:
-        return "{" + ", ".join(ids) + "}"
-
-    for i in an.agents:
-        click.echo(f"agent {i}: N^C = {agent_set(an.comm_neighbors[i])}  N^T = {agent_set(an.task_neighbors[i])}"
-                   f"  N^{an.k}-hop = {agent_set(an.khop_neighbors[i])}"
-                   f"  estimated in task = {agent_set(an.estimated_in_task[i])}"
-                   f"  observes = {agent_set(an.estimates[i])}")
-    for r, c in an.observers.items():
-        click.echo(f"estimated agent {r}: estimators {agent_set(c.estimators)}, lambda_min(M_{r}) = {c.lambda_min:.6g}")
-
-
-def _when(time: float | None, t_end: float | None) -> str:
-    """`` at t = ...`` of a check's deciding time, saying so when it lies beyond the simulated horizon."""
-    if time is None:
-        return ""
-    if t_end is not None and time > t_end:
-        return f" at t = {time:.4g} (asymptotic: beyond the horizon t_end = {t_end:g}, the check covers t -> inf)"
-    return f" at t = {time:.4g}"
-
-
-def _print_assumptions(checks, t_end: float | None = None) -> None:
-    for c in checks:
-        mark = {True: "ok  ", False: "FAIL", None: "assumed"}[c.holds]
-        extra = f" [margin {c.margin:.4g}{_when(c.time, t_end)}]" if c.margin is not None else ""
-        click.echo(f"  Assumption {c.number} {mark} {c.title}: {c.detail}{extra}")
-
-
 @main.command()
 @click.argument("spec", type=click.Path(dir_okay=False))
 @click.option("--json", "as_json", is_flag=True, show_default=True, help="print the analysis as JSON")
 def check(spec: str, as_json: bool) -> None:
     """Parse and analyse SPEC: clusters, k, k-hop sets, lambda_min(M_r), Assumptions 1-3."""
-    from .analysis import analyse
+    from stlgen.analysis.graphs import analyse
+    from stlgen.workflows.report import print_analysis, print_assumptions
 
     tm = _timings()
     problem = tm.measure("load", _load, spec)
@@ -181,11 +161,11 @@ def check(spec: str, as_json: bool) -> None:
     if as_json:
         click.echo(json.dumps({"problem": problem.name, **an.as_dict()}, indent=2))
     else:
-        _print_analysis(problem, an)
+        print_analysis(problem, an)
         click.echo("assumptions:")
-        _print_assumptions(an.assumptions)
+        print_assumptions(an.assumptions)
     if failed:
-        click.echo(f"Assumption {failed[0].number} fails: {failed[0].detail}", err=True)
+        click.echo(_one_line(f"Assumption {failed[0].number} fails: {failed[0].detail}"), err=True)
         sys.exit(EXIT_ASSUMPTION)
 
 
@@ -200,11 +180,15 @@ def check(spec: str, as_json: bool) -> None:
               help="seconds the step-size search may spend simulating")
 def design_cmd(spec: str, as_json: bool, plot_dir: str | None, certify_dt: bool, dt_budget: float) -> None:
     """Design observer funnels, error bounds, tightenings and control funnels; report Assumptions 1-9."""
-    from .analysis import analyse, require_assumptions
-    from .design import design
+    from stlgen.analysis.graphs import analyse, require_assumptions
+    from stlgen.design.assembly import design
+    from stlgen.workflows.report import print_design
+    from stlgen.workflows.simulate_run import step_size_report
 
+    if not dt_budget >= 0:  # nan would never stop the search on its budget
+        raise SpecError(f"--dt-budget must be a number of seconds >= 0, got {dt_budget}")
     if plot_dir:
-        from .outputs import check_output_dir
+        from stlgen.files.atomic import check_output_dir
 
         check_output_dir(plot_dir, "--plot")
     tm = _timings()
@@ -212,85 +196,52 @@ def design_cmd(spec: str, as_json: bool, plot_dir: str | None, certify_dt: bool,
     an = tm.measure("check", analyse, problem)
     require_assumptions(an)
     d = tm.measure("design", design, problem, an, strict=False)
-    step = _step_size_report(problem, d, certify_dt, dt_budget) if d.ok else None
-    if as_json:
-        from .remark import check_controllers
+    step = step_size_report(problem, d, certify_dt, dt_budget) if d.ok else None
+    net = None
+    if problem.network is not None and d.ok:
+        from stlgen.design.network import network_design
 
+        net = tm.measure("network", network_design, d, problem.network)
+    if as_json:
         extra = {"recommended_dt": step["recommended_dt"], "step_size": step} if step else {}
+        extra["network"] = net.as_dict() if net is not None else None
         click.echo(json.dumps({"problem": problem.name, **d.as_dict(), **extra, "trivially_true_tasks": {
             t.agent: t.text or t.formula.text for t in problem.trivial_tasks}, "remark_controllers": {
-            a: dataclasses.asdict(c) for a, c in check_controllers(problem).items()}}, indent=2))
+            a: dataclasses.asdict(c) for a, c in d.controllers.items()}}, indent=2))
     else:
-        _print_design(d)
+        print_design(d)
         if step:
             click.echo(f"step size: {step['guard']['message']}")
             click.echo(f"step size: {step['message']}")
-    if plot_dir:
-        from .figures import design_figures
-        from .outputs import file_mode
+        if net is not None:
+            from stlgen.design.network.report import print_network
 
-        for p in tm.measure("figures", design_figures, d, plot_dir, progress=lambda n: _stage(f"figures: {n}")):
-            os.chmod(p, file_mode())  # figures' temporary files are private; the outputs are not
-            click.echo(f"wrote {p}", err=True)
-    from .design import HINTS, failure_message, root_cause
+            print_network(net, click.echo)
+    if plot_dir:
+        from stlgen.figures.design import design_figures
+        from stlgen.files.lock import folder_lock
+
+        with folder_lock(plot_dir, what="--plot"):  # one writer; the figures are written atomically, mode 0666 & ~umask
+            for p in tm.measure("figures", design_figures, d, plot_dir, progress=lambda n: _stage(f"figures: {n}")):
+                click.echo(f"wrote {p}", err=True)
+    from stlgen.design.assembly import HINTS, failure_message, root_cause
 
     c = root_cause(d.assumptions)
     if c is not None:
         hint = c.hint or HINTS.get(c.number)
-        click.echo(f"Assumption {c.number} fails: {failure_message(c, d.assumptions)}"
-                   + (f"; hint: {hint}" if hint else ""))
+        click.echo(_one_line(f"Assumption {c.number} fails: {failure_message(c, d.assumptions)}"
+                             + (f"; hint: {hint}" if hint else "")))
+        sys.exit(EXIT_ASSUMPTION)
+    if step and step.get("diagnosis"):
+        found = step["diagnosis"]
+        click.echo(f"Assumption {found['number']} fails (seen in simulation: {step['stopped']}): {found['message']}")
         sys.exit(EXIT_ASSUMPTION)
     if step and step["recommended_dt"] is None and step["certified"]:
         click.echo(f"design failure: no step size was seen to hold: {step['stopped']}")
         sys.exit(EXIT_FAILED)
-
-
-def _step_size_report(problem, d, certify_dt: bool, budget: float) -> dict:
-    """The a-priori guard, and with ``certify_dt`` the certified step (stlgen.certify), as one JSON-able dict."""
-    from .certify import certify_step_size
-    from .laws import build_laws
-    from .pipeline import compile_problem
-    from .step_size import guard_step_size
-
-    if not certify_dt:
-        guard = guard_step_size(build_laws(d), problem.simulation.dt, method=problem.simulation.method)
-        return {"recommended_dt": None, "certified": False, "guard": guard.as_dict(), "stopped": None,
-                "message": "not certified (--no-certify-dt): no simulation was run"}
-    cert = certify_step_size(compile_problem(problem), budget_s=budget,
-                             echo=lambda line: click.echo(f"step size: {line}", err=True))
-    return {"certified": True, **cert.as_dict()}
-
-
-def _print_design(d) -> None:
-    click.echo(f"smooth min eta = {d.smoothness:g}, observer gain J = {d.gain}")
-    for (i, r), f in d.observer_funnels.items():
-        click.echo(f"observer {i} of {r}: rho(t) = ({f.rho0:.4g} - {f.rho_inf:.4g}) exp(-{f.decay:g} t)"
-                   f" + {f.rho_inf:.4g}"
-                   f"   (max |xi(0)| = {f.initial_consensus_error:.4g})")
-    for r, b in d.error_bounds.items():
-        click.echo(f"error bound delta_{r}: {float(b.value(0.0)):.4g} at t = 0 -> {float(b.value(1e9)):.4g}")
-    for a, td in d.tasks.items():
-        click.echo(f"task of agent {a}: {td.formula_text}")
-        click.echo(f"  rho_max = {td.rho_max:.4g} (rho_opt = {td.rho_opt:.4g}), t* = {td.t_star:g}, window = "
-                   f"[{td.window[0]:g}, {td.window[1]:g}], margin r = {td.margin:.4g}, "
-                   f"rho_hat(0) = {td.initial_robustness:.4g}")
-        for c in td.conjuncts:
-            est = f"estimated ({', '.join(c.estimated_agents)})" if c.estimated else "communicated"
-            click.echo(f"  [{c.index + 1}] {c.text}: {est}; gamma = ({c.funnel.gamma0:.4g} - {c.funnel.gamma_inf:.4g}) "
-                       f"exp(-{c.funnel.decay:.4g} t) + {c.funnel.gamma_inf:.4g}; rho^t {c.tightening.kind}, "
-                       f"worst delta in window {c.worst_delta:.4g}, worst rho^t in window {c.worst_tightening:.4g}")
-    for t in d.problem.trivial_tasks:
-        click.echo(f"task of agent {t.agent}: {t.text or t.formula.text}: trivially true (psi = true, robustness +inf):"
-                   " no funnel, no controller term")
-    from .remark import check_controllers
-
-    for a, c in check_controllers(d.problem).items():
-        how = ("exact" if c.exact or c.region is None
-               else f"numerical over the initial state and the box {[list(b) for b in c.region]}")
-        click.echo(f"controller of agent {a}: remark (u = -s sum of the terms), s = {c.sign:+d}, g definite ({how}), "
-                   f"min |eigenvalue| = {c.min_abs_eigenvalue:.4g}")
-    click.echo("assumptions:")
-    _print_assumptions(d.assumptions, d.problem.simulation.t_end)
+    if net is not None and not net.certified:
+        click.echo(f"network not certified: {net.reason}")
+        sys.exit(EXIT_ASSUMPTION)
 
 
 @main.command()
@@ -304,18 +255,23 @@ def _print_design(d) -> None:
 @click.option("--precision", type=click.Choice(["double", "single"]), default="double", show_default=True,
               help="real type of the kernels and agents' files (single: float end to end)")
 @click.option("--firmware", "firmware_dir", type=click.Path(file_okay=False), default=None, show_default="none",
-              help="also write a Cortex-M4F firmware project (main.c, Makefile, the agents' files) into this folder")
-@click.option("--resources/--no-resources", default=True, show_default=True,
-              help="measure flash, RAM and stack per agent with arm-none-eabi-gcc (skipped if it is absent)")
+              help="also write a Cortex-M firmware project (start-up, linker script, board layer, main_<id>.c, "
+                   "hooks, Makefile, the agents' files) into this folder")
+@click.option("--board", "board_name", type=click.Choice(["mps2-an386", "generic-cortex-m4f"]),
+              default="generic-cortex-m4f", show_default=True,
+              help="the firmware's board (mps2-an386: the Cortex-M4F board qemu-system-arm models)")
+@click.option("--measure", "resources", is_flag=True, show_default=True,
+              help="measure each agent's flash, RAM, stack, instructions per tick and per packet on the board "
+                   "model (qemu-system-arm -M mps2-an386, the whole horizon) into manifest.json")
 @click.option("--force", is_flag=True, show_default=True,
               help="write into a folder stlgen did not create, or over hand-edited generated files "
                    "(files with other names are always kept)")
 def generate(spec: str, out_dir: str | None, update: bool, embedded: bool | None, precision: str,
-             firmware_dir: str | None, resources: bool, force: bool) -> None:
+             firmware_dir: str | None, board_name: str, resources: bool, force: bool) -> None:
     """Generate the C code of SPEC (kernels, per-agent files, simulation, manifest) without compiling it."""
-    from .codegen import write
-    from .outputs import check_output_dir
-    from .pipeline import compile_problem
+    from stlgen.codegen.generate import write
+    from stlgen.files.atomic import check_output_dir
+    from stlgen.pipeline import compile_problem
 
     if update and out_dir:
         raise OutputError("--update refreshes the golden files generated/<name> of the source tree; "
@@ -329,20 +285,20 @@ def generate(spec: str, out_dir: str | None, update: bool, embedded: bool | None
     comp = compile_problem(problem, timings=tm, do_build=False, embedded=embedded, precision=precision)
     code = comp.code
     if resources and code.agent_prefixes and not update:
-        from .resources import attach_resources, format_table
+        from stlgen.firmware.resources import attach_resources, format_table, missing_tools
 
+        if missing_tools():
+            raise OutputError(f"--measure needs {', '.join(missing_tools())} (apt-get install -y gcc-arm-none-eabi "
+                              "libnewlib-arm-none-eabi qemu-system-arm make)")
         code = attach_resources(comp.laws, code)
-        if "resources" in code.manifest:
-            click.echo(format_table(code.manifest["resources"]))
-        else:
-            click.echo("resources: skipped (arm-none-eabi-gcc not found)", err=True)
+        click.echo(format_table(code.manifest["resources"]))
     target = Path(out_dir) if out_dir else _golden_root(update) / code.cname
     write(code, target, force=force)
     click.echo(f"wrote {len(code.files)} files to {target} (content hash {code.content_hash[:16]})")
     if firmware_dir:
-        from .firmware import write_firmware
+        from stlgen.firmware.project import write_firmware
 
-        click.echo(f"wrote the firmware project {write_firmware(comp.laws, code, firmware_dir)}")
+        click.echo(f"wrote the firmware project {write_firmware(comp.laws, code, firmware_dir, board_name)}")
     click.echo("timings: " + ", ".join(f"{k} {v:.3f} s" for k, v in tm.stages.items()))
 
 
@@ -367,7 +323,7 @@ def _golden_root(update: bool) -> Path:
               help="real type of the generated code (single builds the deployment harness)")
 def build_cmd(spec: str, profile: str, cache_dir: str | None, precision: str) -> None:
     """Generate and compile SPEC's simulation; print the cache path and timings."""
-    from .pipeline import compile_problem
+    from stlgen.pipeline import compile_problem
 
     tm = _timings()
     problem = tm.measure("load", _load, spec)
@@ -392,7 +348,7 @@ def build_cmd(spec: str, profile: str, cache_dir: str | None, precision: str) ->
 @click.option("--seed", type=int, default=None, show_default="spec's disturbance.seed", help="disturbance seed")
 @click.option("--save-every", type=int, default=None, show_default="spec's simulation.save_every",
               help="keep every n-th step in trajectory.npz")
-@click.option("--method", type=click.Choice(["rk4", "rk2", "euler"]), default=None,
+@click.option("--method", type=click.Choice(list(INTEGRATORS)), default=None,
               show_default="spec's simulation.method", help="fixed-step integrator")
 @click.option("--profile", type=click.Choice(["strict", "fast"]), default="strict", show_default=True,
               help=_PROFILE_HELP)
@@ -408,98 +364,10 @@ def simulate(spec, backend, out_dir, t_end, dt, seed, save_every, method, profil
     """Simulate SPEC with the compiled C loop or the independent reference; write trajectory.npz, report.json.
 
     Exits 1 unless the run completed and every task is satisfied."""
-    from .certify import resolve_dt
-    from .diagnose import classify_violation
-    from .outputs import check_output_dir
-    from .pipeline import compile_problem
-    from .simulate import check_run, run_compiled, run_deployment, run_warnings, save
-    from .verify import verify
+    from stlgen.workflows.simulate_run import simulate_command
 
-    check_output_dir(out_dir)
-    tm = _timings()
-    problem = tm.measure("load", _load, spec)
-    if dt != "auto":  # before anything is compiled
-        check_run(problem, dt, t_end, save_every, method, seed, labels=_OVERRIDES)
-    deploy = backend == "c" and (precision == "single" or exchange_period is not None)
-    if backend == "reference" and (precision == "single" or exchange_period is not None):
-        raise SpecError("--precision single and --exchange-period run the compiled agents: use --backend c")
-    if deploy and dt == "auto":
-        raise SpecError("--dt auto is certified on the Runge-Kutta loop, not on the deployment: give --dt")
-    comp = compile_problem(problem, timings=tm, do_build=(backend == "c" or dt == "auto"), profile=profile,
-                           precision=precision, target="deploy" if deploy else "sim")
-    run_dt, cert = tm.measure("step size", resolve_dt, comp, dt, t_end=t_end, method=method, seed=seed,
-                              profile=profile, echo=lambda line: click.echo(f"dt auto: {line}", err=True))
-    if cert is not None:
-        click.echo(f"dt auto: {cert.message()}", err=True)
-        if run_dt is None:
-            sys.exit(EXIT_FAILED)
-    guard, warnings = run_warnings(comp.laws, run_dt, t_end, method)
-    for message in warnings:
-        click.echo(f"warning: {message}", err=True)
-
-    def run(step=run_dt, progress=True):
-        kwargs = dict(dt=step, t_end=t_end, save_every=save_every, method=method, seed=seed)
-        if deploy:
-            kwargs.pop("method")
-            return run_deployment(comp.design, comp.built_module, exchange_period=exchange_period, **kwargs)
-        if backend == "c":
-            return run_compiled(comp.design, comp.built_module, **kwargs)
-        from .reference import run_reference
-
-        return run_reference(comp.design, progress=progress, **kwargs)
-
-    result = tm.measure("simulate", run)
-    verdict = None
-    if classify:
-        verdict = tm.measure("classify", classify_violation, comp.design, result,
-                             lambda step: run(step, progress=False), guard_dt=guard.suggested_dt)
-    ver = tm.measure("verify", verify, comp.design, result)
-    report = {**result.report(), **ver.as_dict(), "timings_s": tm.stages, "step_size_guard": guard.as_dict(),
-              "step_size": cert.as_dict() if cert else None, "classification": verdict.as_dict() if verdict else None}
-    if deploy and precision == "single":
-        kwargs = dict(dt=run_dt, t_end=t_end, save_every=save_every, seed=seed)
-        report["deviation_from_double"] = _deviation_from_double(problem, result, ver, kwargs, exchange_period,
-                                                                 profile)
-        click.echo("single vs double (same deployment): " + ", ".join(
-            f"{k} {v:.3g}" for k, v in report["deviation_from_double"].items() if isinstance(v, float)))
-    traj, rep = save(result, out_dir, report)
-    v = result.violation
-    value = f"{v['value']:.4g}" if v and isinstance(v["value"], float) else (v or {}).get("value")
-    stop = f" at t = {v['t']:.6g} ({v['kind']}, agent {v['agent']}, value {value})" if v else ""
-    click.echo(f"{backend}: {result.status}{stop}, {result.steps_done} steps of dt = {result.dt:g} in "
-               f"{result.wall_time_s:.3f} s; observer max ||x~||/delta = {result.max_error_ratio():.4f}"
-               + (f"; {verdict.message}" if verdict else ""))
-    if result.violation:
-        click.echo(result.violation["message"], err=True)
-    for tv in ver.tasks:
-        if tv.min_robustness is None:
-            outcome = f"NOT satisfied ({tv.reason})" if tv.reached else str(tv.reason)
-            click.echo(f"  task of agent {tv.agent}: {outcome}")
-        else:
-            click.echo(f"  task of agent {tv.agent}: {'satisfied' if tv.satisfied else 'NOT satisfied'}, "
-                       f"min robustness {tv.min_robustness:.4g}")
-    click.echo(f"wrote {traj} and {rep}")
-    if result.ok and not ver.satisfied:
-        click.echo("not every task is satisfied", err=True)
-    sys.exit(0 if result.ok and ver.satisfied else EXIT_FAILED)
-
-
-def _deviation_from_double(problem, result, ver, kwargs, exchange_period, profile) -> dict:
-    """The same deployment run in double precision, and how far the single-precision run is from it."""
-    import numpy as np
-
-    from .pipeline import compile_problem
-    from .simulate import run_deployment
-    from .verify import verify
-
-    comp = compile_problem(problem, profile=profile, precision="double", target="deploy")
-    ref = run_deployment(comp.design, comp.built_module, exchange_period=exchange_period, **kwargs)
-    n = min(ref.t.size, result.t.size)
-    x_dev = max((float(np.max(np.abs(result.x[a][:n] - ref.x[a][:n]))) for a in ref.x), default=0.0)
-    rob = {tv.agent: tv.min_robustness for tv in verify(comp.design, ref).tasks}
-    rob_dev = max((abs(tv.min_robustness - rob[tv.agent]) for tv in ver.tasks
-                   if tv.min_robustness is not None and rob.get(tv.agent) is not None), default=0.0)
-    return {"double_status": ref.status, "max_state_deviation": x_dev, "max_min_robustness_deviation": rob_dev}
+    sys.exit(simulate_command(spec, backend, out_dir, t_end, dt, seed, save_every, method, profile, precision,
+                              exchange_period, classify, timings=_timings(), load=_load, labels=_OVERRIDES))
 
 
 @main.command()
@@ -512,7 +380,7 @@ def _deviation_from_double(problem, result, ver, kwargs, exchange_period, profil
               help="as generate --force, for the generated/ sub-folder")
 def demo(out_dir: str, spec: str | None, force: bool) -> None:
     """The paper's case study end to end: check, design, generate, build, simulate, verify, figures."""
-    from .demo import run_demo
+    from stlgen.workflows.demo import run_demo
 
     ok = run_demo(out_dir, spec=spec, echo=click.echo, progress=_stage, force=force)
     sys.exit(0 if ok else EXIT_FAILED)
@@ -547,7 +415,7 @@ def demo(out_dir: str, spec: str | None, force: bool) -> None:
 @click.option("--exchange-period", type=float, default=None, show_default="dt in single precision",
               help="run the deployment with messages exchanged every T s")
 @click.option("--worst-case", is_flag=True, default=False, show_default=True,
-              help="instead of random seeds, run every disturbance family at the bound (stlgen.adversarial)")
+              help="instead of random seeds, run every disturbance family at the bound (stlgen.montecarlo.adversarial)")
 @click.option("--family", "families", multiple=True, show_default=True,
               type=click.Choice(["constant", "bang_bang", "sinusoid", "gradient"]),
               help="run only this worst-case family (repeatable; implies --worst-case)")
@@ -558,11 +426,22 @@ def demo(out_dir: str, spec: str | None, force: bool) -> None:
 def montecarlo(spec, runs, jobs, out_dir, seed, vary_initial, scheduler, connect_timeout, chunk_size, resume,
                t_end, dt, profile, precision, exchange_period, worst_case, families, bound, gradient_passes) -> None:
     """Monte Carlo over disturbance seeds (and optionally initial states): CSV, satisfaction rates, histogram."""
-    from .cluster import ClusterError
-    from .montecarlo import run_montecarlo
+    from stlgen.limits import MAX_JOBS, MAX_PASSES, MAX_RUNS, check_count, check_exchange_period
+    from stlgen.montecarlo.cluster import ClusterError
+    from stlgen.montecarlo.driver import run_montecarlo
+
+    check_count(runs, MAX_RUNS, "--runs")  # before anything is allocated for them
+    if jobs is not None:
+        check_count(jobs, MAX_JOBS, "--jobs")
+    check_count(gradient_passes, MAX_PASSES, "--gradient-passes")
+    check_exchange_period(connect_timeout, "--connect-timeout")
+    if exchange_period is not None:
+        check_exchange_period(exchange_period)
+    if bound is not None:
+        check_exchange_period(bound, "--bound")  # the same check: a finite number > 0
 
     if worst_case or families:
-        from .worst_case import cli_worst_case
+        from stlgen.montecarlo.worst_case import cli_worst_case
 
         if vary_initial or scheduler:
             raise click.UsageError("--worst-case / --family run on local processes with the spec's initial states "
@@ -581,7 +460,7 @@ def montecarlo(spec, runs, jobs, out_dir, seed, vary_initial, scheduler, connect
                                  profile=profile, precision=precision, exchange_period=exchange_period,
                                  connect_timeout=connect_timeout, chunk_size=chunk_size or None, resume=resume)
     except ClusterError as exc:
-        click.echo(f"ClusterError: {exc}", err=True)
+        _echo_error(f"ClusterError: {exc}")
         sys.exit(EXIT_SPEC)
     sys.exit(0 if summary["all_satisfied"] else EXIT_FAILED)
 
@@ -598,7 +477,10 @@ def montecarlo(spec, runs, jobs, out_dir, seed, vary_initial, scheduler, connect
 @click.option("--seed", type=int, default=0, show_default=True, help="seed of the targets and initial states")
 def scenario(kind, agents, out_file, hops, heterogeneous, seed) -> None:
     """Write a scalable scenario spec (YAML) for benchmarks and tests."""
-    from .scenarios import write_scenario
+    from stlgen.limits import MAX_AGENTS, check_count
+    from stlgen.spec.scenarios import write_scenario
+
+    check_count(agents, MAX_AGENTS, "--agents")
 
     path = write_scenario(kind, agents, out_file, hops=hops, heterogeneous=heterogeneous, seed=seed)
     click.echo(f"wrote {path}")

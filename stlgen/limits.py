@@ -2,9 +2,12 @@
 
 Limits (checked before the work they guard starts; each breach is a :class:`~stlgen.errors.LimitError`, exit 2):
 
-- a spec file is at most :data:`MAX_SPEC_BYTES` (read no further: ``stlgen check /dev/zero`` stops at once);
+- a spec file is a regular file (a FIFO or a device is refused before a byte is read) of at most
+  :data:`MAX_SPEC_BYTES` (read no further);
 - one expression or task formula is at most :data:`MAX_TEXT_CHARS` characters and nests parentheses and
   brackets at most :data:`MAX_NESTING` deep;
+- a Monte Carlo campaign has at most :data:`MAX_RUNS` runs and :data:`MAX_JOBS` local workers, a spec or a
+  scenario at most :data:`MAX_AGENTS` agents, the worst-case gradient family at most :data:`MAX_PASSES` passes;
 - a run takes at most :data:`MAX_STEPS` steps, and the arrays it saves (samples x stored values x 8 bytes)
   at most :func:`max_run_bytes` (``$STLGEN_MAX_RUN_BYTES``, default 2 GiB).
 
@@ -17,15 +20,19 @@ from __future__ import annotations
 import math
 import os
 
-from .errors import LimitError, RunSettingsError
+from stlgen.errors import LimitError, RunSettingsError
+from stlgen.problem.settings import INTEGRATORS
 
 MAX_SPEC_BYTES = 16 * 2**20
 MAX_TEXT_CHARS = 20_000
 MAX_NESTING = 1000
 MAX_STEPS = 10**9
+MAX_RUNS = 10**6          # runs of one Monte Carlo campaign (each a row kept in memory and in runs.csv)
+MAX_AGENTS = 50_000       # agents of a spec or a scenario (a chain of 50,000 is a 12 MiB spec)
+MAX_JOBS = 1024           # local worker processes
+MAX_PASSES = 100          # passes of the worst-case gradient family
 SEED_LIMIT = 2**63
 DEFAULT_RUN_BYTES = 2 * 2**30
-INTEGRATORS = ("euler", "rk2", "rk4")
 
 
 def max_run_bytes() -> int:
@@ -98,6 +105,25 @@ def check_run_settings(dt, t_end, save_every, method, seed, *, names=None) -> tu
     if not 0 <= seed < SEED_LIMIT:
         raise RunSettingsError(f"{names['seed']} must be in [0, 2^63), got {seed}")
     return dt, t_end, save_every, method, seed, steps
+
+
+def check_exchange_period(value, name: str = "--exchange-period") -> float:
+    """A deployment's exchange period (or another positive setting, ``name``): a finite number > 0 (a period's
+    multiple of dt is checked with dt)."""
+    period = _number(value, name)
+    if not period > 0:
+        raise RunSettingsError(f"{name} must be > 0, got {period:g}")
+    return period
+
+
+def check_count(value, limit: int, name: str) -> int:
+    """A count the user asks for (runs, agents, passes): an integer in [1, limit], checked before anything is
+    allocated for it."""
+    count = _number(value, name, integer=True)
+    if not 1 <= count <= limit:
+        raise LimitError(f"{name} must be in [1, {limit}], got {count}" if count < 1 else
+                         f"{name} = {count} is more than the limit of {limit}")
+    return count
 
 
 def check_run_memory(steps: int, save_every: int, values_per_sample: int, what: str = "the run") -> int:

@@ -153,3 +153,15 @@ def split_npz_key(key: str, kinds: Mapping[str, int]) -> tuple[str, tuple[str, .
                 except ValueError:
                     continue
     raise ValueError(f"{key!r} is not a key of the given kinds")
+
+
+def shortened(text: str, limit: int) -> str:
+    """``text`` cut to ``limit`` characters (an ellipsis at the end), for the one-line error messages."""
+    return text if len(text) <= limit else text[: limit - 3] + "..."
+
+
+def symbol_fragment(text: str) -> str:
+    """An id as part of a CasADi symbol or function name (``x_<id>``, ``w_<id>``): letters, digits and ``_``. Not a
+    C identifier of the generated code (:func:`c_names` makes those, unique and length-limited)."""
+    return re.sub(r"[^A-Za-z0-9]+", "_", text).strip("_") or "agent"
+

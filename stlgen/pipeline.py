@@ -4,15 +4,14 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Callable
 
-from .analysis import Analysis, analyse
-from .build import BuiltModule, build
-from .codegen import GeneratedCode, generate
-from .design import Design, design
-from .laws import SystemLaws, build_laws
-from .model import Problem
+from stlgen.analysis.graphs import Analysis, analyse
+from stlgen.build.compile import BuiltModule, build
+from stlgen.codegen.generate import GeneratedCode, generate
+from stlgen.design.assembly import Design, design
+from stlgen.laws.kernels import SystemLaws, build_laws
+from stlgen.problem.problem import Problem
 
 
 @dataclass
@@ -48,12 +47,6 @@ class Compiled:
             raise ValueError(f"problem {self.problem.name!r} was compiled without a build (do_build=False): "
                              "there is no module to run")
         return self.built
-
-
-def load(path: str | Path) -> Problem:
-    from .spec import load_spec
-
-    return load_spec(path)
 
 
 def compile_problem(problem: Problem, *, timings: Timings | None = None, do_build: bool = True,

@@ -15,15 +15,24 @@
  * 2. The pure functions below it (zaccherini2025_agent_4_observer, _task_terms, _input) for callers that integrate
  *    and route messages themselves.
  *
- * Messages, one round per control period (zero-order hold between exchanges):
- *   start-up  zaccherini2025_agent_4_init(&s, &params); then two exchange rounds with dt = 0 (call
- *             zaccherini2025_agent_4_step(&s, 0, x, inbox_or_NULL, &outbox, u), broadcast the outbox, deliver), which
- *             fill the inbox with the neighbours' states, estimates, relayed states and task terms at t = 0;
- *             the statuses of these two rounds are to be ignored and u is not applied.
- *   period k  1. measure x_i(t_k); 2. zaccherini2025_agent_4_step(&s, dt, x, inbox, &outbox, u) with the messages
- *             delivered since the last call (NULL: none new, the last ones are held); 3. apply u over
- *             [t_k, t_k + dt); 4. broadcast the outbox to the communication neighbours (3, 5),
- *             which the network delivers, as laid out below, before their next step.
+ * Messages, one round per control period (zero-order hold between exchanges), as packets of
+ * zaccherini2025_protocol.h:
+ *   start-up  zaccherini2025_agent_4_init(&s, &params) (refused with STLGEN_DESIGN_MISMATCH if the parameters are not
+ *             the certified ones); zaccherini2025_agent_4_mailbox_init(&mb); then two exchange rounds at t = 0: collect,
+ *             zaccherini2025_agent_4_startup(&s, x, &inbox, &outbox), pack, broadcast. They fill the inbox with the
+ *             neighbours' states, estimates, relayed states and task terms at t = 0; nothing is integrated.
+ *   period k  1. measure x_i(t_k); 2. zaccherini2025_agent_4_collect(&mb, &inbox) (a consistent copy of what the radio
+ *             interrupt delivered); 3. zaccherini2025_agent_4_step(&s, dt, x, &inbox, &outbox, u); 4. apply u over
+ *             [t_k, t_k + dt) (u is always finite: the safe input below when the status says so);
+ *             5. zaccherini2025_agent_4_pack(&s, &outbox, &packet) and broadcast it to the communication neighbours
+ *             (3, 5). The radio interrupt calls zaccherini2025_agent_4_receive(&mb, &packet) per packet.
+ * Faults (named statuses of zaccherini2025_protocol.h): a sensor sample that is not finite or outside
+ * [x_min, x_max], a bad dt, a stale block (older than stale_periods periods), and a corrupt, foreign, duplicated,
+ * out-of-order or non-finite packet (refused by _receive, nothing copied) each give their status; a status other
+ * than STLGEN_OK, STLGEN_MESSAGE_INCONSISTENT and STLGEN_ESTIMATE_RESEEDED makes u the safe input (params.safe_input:
+ * STLGEN_SAFE_HOLD, the last finite u, or STLGEN_SAFE_ZERO). Messages that drive an observer error out of (-1, 1)
+ * while the last consistent ones do not are set aside; an estimate that is not finite or outside its funnel is
+ * re-seeded from the neighbours' messages. So no fault leaves a NaN in the agent or in what it sends.
  * Every agent starts its clock at t = 0 at the same instant: the funnels rho(t), gamma(t) are functions of time.
  * The spec integrates with dt = 0.0001 s. With held messages and Euler observers the control period must be
  * short: `stlgen simulate SPEC --precision double --exchange-period T` runs this very code sampled at T.
@@ -31,14 +40,8 @@
 #ifndef ZACCHERINI2025_AGENT_4_H
 #define ZACCHERINI2025_AGENT_4_H
 
-#ifndef STLGEN_STATUS_CODES
-#define STLGEN_STATUS_CODES
-#define STLGEN_OK 0                 /* all outputs valid */
-#define STLGEN_TASK_VIOLATION 1     /* funnel error e^psi left (-1, 0): the task funnel is violated */
-#define STLGEN_OBSERVER_VIOLATION 2 /* an observer error |e_r^i| reached 1: the observer funnel is violated */
-#define STLGEN_NOT_FINITE 3         /* an output is NaN or infinite */
-#define STLGEN_KERNEL_FAILED 4      /* the CasADi kernel reported an error */
-#endif
+#include <stdint.h>
+#include "zaccherini2025_protocol.h"
 
 /* Sizes (compile-time constants) */
 #define ZACCHERINI2025_AGENT_4_N_STATE 2            /* x_i */
@@ -57,6 +60,10 @@
 #define ZACCHERINI2025_AGENT_4_N_OUTBOX_TERMS 2    /* outbox.terms: to task neighbours other than itself */
 #define ZACCHERINI2025_AGENT_4_HAS_OBSERVER 0
 #define ZACCHERINI2025_AGENT_4_HAS_TASK 1
+#define ZACCHERINI2025_AGENT_4_INDEX 3              /* the agent's index in packets (spec order) */
+#define ZACCHERINI2025_AGENT_4_N_SENDERS 2          /* communication neighbours it hears */
+#define ZACCHERINI2025_AGENT_4_N_BLOCKS 2           /* inbox blocks (the copies listed below), each time-stamped */
+#define ZACCHERINI2025_AGENT_4_PAYLOAD 10            /* reals in its packets' payload */
 
 /*
  * Message layout (offsets in doubles; an array of length 1 whose size above is 0 is unused).
@@ -73,6 +80,8 @@
  * inbox of the runtime API, each block copied from one neighbour's outbox:
  *   states[0..1] <- agent 3's outbox.state[0..1]  (state of agent 3)
  *   states[2..3] <- agent 5's outbox.state[0..1]  (state of agent 5)
+ * packet payload of agent 4 (offsets in doubles): state [0..1], estimates at 2,
+ *   relayed at 2, terms at 6, relay stamps at 8 (10 in all)
  * outbox: state = x_i; estimates = xhat (layout above); relayed = inbox.states as last received;
  *   terms = the task terms to the other receivers:
  *   terms[0..1]  to agent 5
@@ -82,6 +91,8 @@ typedef struct {
     double peer_estimates[1];  /* layout of peer_estimates above */
     double relayed_states[1];  /* layout of relayed_states above */
     double terms[1];           /* from the task sources other than this agent */
+    double stamp[2];           /* per block (the copies above, in order): the clock at which its
+                                    value was sent, -1 if never received */
 } zaccherini2025_agent_4_inbox;
 
 typedef struct {
@@ -96,6 +107,12 @@ typedef struct {
     double xhat0[1];             /* initial estimates x_hat^i(0) (Assumption 9) */
     double observer_p[1];        /* rho0, rho_inf, decay per estimated agent */
     double task_p[8];           /* rho_max, eta; per conjunct: predicate numbers, gamma, tightening; bounds */
+    double x_min[2], x_max[2];   /* sensor range: a sample outside is refused (STLGEN_BAD_SENSOR) */
+    double dt_max;                    /* a dt above it is refused (STLGEN_BAD_DT) */
+    double stale_periods;             /* a block older than this many periods is stale */
+    int32_t safe_input;               /* STLGEN_SAFE_HOLD or STLGEN_SAFE_ZERO */
+    uint32_t design;                  /* the design that certified these numbers: ZACCHERINI2025_DESIGN_HASH */
+    uint32_t check;                   /* zaccherini2025_agent_4_params_check of the fields above */
 } zaccherini2025_agent_4_params;
 
 /* The agent's state, owned by the caller; written only by _init and _step. */
@@ -110,13 +127,44 @@ typedef struct {
     double diagnostics[3];            /* e^psi, rho_hat^psi, Gamma_psi of the last step (0 without a task) */
     int fault_index;                  /* which component failed in the last step (-1 if none) */
     double fault_value;               /* its value */
+    double x_min[2], x_max[2], dt_max, stale_periods;
+    int32_t safe_input;
+    int32_t started;                  /* 1 after _startup */
+    uint32_t seq;                     /* sequence number of the last packet packed */
+    uint32_t valid;                   /* outbox fields valid after the last step (ZACCHERINI2025_VALID_*) */
+    uint32_t faults;                  /* bit s set: status s occurred in the last call */
+    double t_out;                     /* the clock at which the outbox was filled */
+    double dt_last;                   /* the last good dt (replaces a bad one) */
+    double u_last[2];                 /* the last finite u (the held safe input) */
+    double relay_stamp[4];  /* stamps of the states relayed in the outbox */
+    zaccherini2025_agent_4_inbox good;         /* the last messages consistent with the observer funnels */
 } zaccherini2025_agent_4_state;
+
+/* The mailbox the radio interrupt writes (_receive) and the tick reads (_collect), under a sequence lock. */
+typedef struct {
+    volatile uint32_t lock;           /* odd while _receive writes */
+    uint32_t seq[2];              /* last sequence number accepted per sender */
+    double t[2];                 /* its time stamp */
+    uint32_t refused[STLGEN_N_STATUS]; /* packets refused, per status */
+    zaccherini2025_agent_4_inbox inbox;
+} zaccherini2025_agent_4_mailbox;
 
 /* The designed numbers of this mission. */
 extern const zaccherini2025_agent_4_params zaccherini2025_agent_4_DEFAULT_PARAMS;
 
-/* Clock to 0, estimates to params->xhat0, numbers copied, inbox zeroed. */
+/* The check of a parameter block (Fletcher-32 of its numbers, design hash included). */
+uint32_t zaccherini2025_agent_4_params_check(const zaccherini2025_agent_4_params *params);
+
+/* Clock to 0, estimates to params->xhat0, numbers copied, inbox stamps to -1 (never received). Refuses
+ * (STLGEN_DESIGN_MISMATCH) a block whose design is not ZACCHERINI2025_DESIGN_HASH or whose check is not its
+ * _params_check: a changed parameter block was not certified by this design. */
 int zaccherini2025_agent_4_init(zaccherini2025_agent_4_state *s, const zaccherini2025_agent_4_params *params);
+
+/* One start-up exchange round at t = 0 (call twice, exchanging packets in between): the held messages from
+ * inbox (NULL: none new), the outbox filled with x_own, the estimates and the task terms at t = 0. No u, no
+ * integration, the clock stays at 0. */
+int zaccherini2025_agent_4_startup(zaccherini2025_agent_4_state *s, const double *x_own, const zaccherini2025_agent_4_inbox *inbox,
+                                   zaccherini2025_agent_4_outbox *outbox);
 
 /*
  * One control period at the agent's clock t: observer (eq. (observer dynamics)), task terms and input
@@ -126,6 +174,20 @@ int zaccherini2025_agent_4_init(zaccherini2025_agent_4_state *s, const zaccherin
  */
 int zaccherini2025_agent_4_step(zaccherini2025_agent_4_state *s, double dt, const double *x_own,
                                 const zaccherini2025_agent_4_inbox *inbox, zaccherini2025_agent_4_outbox *outbox, double *u);
+
+/* The packet of the outbox filled by the last _startup or _step (sequence number advanced). */
+void zaccherini2025_agent_4_pack(zaccherini2025_agent_4_state *s, const zaccherini2025_agent_4_outbox *outbox, zaccherini2025_packet *packet);
+
+/* Mailbox empty: every stamp -1, no sequence number seen. */
+void zaccherini2025_agent_4_mailbox_init(zaccherini2025_agent_4_mailbox *mb);
+
+/* One received packet (interrupt context): checked (layout, check, sender, sequence, time stamp, finite
+ * payload) and, if accepted, its blocks copied into the mailbox with their time stamps. Returns STLGEN_OK or
+ * the reason it was refused (counted in mb->refused). */
+int zaccherini2025_agent_4_receive(zaccherini2025_agent_4_mailbox *mb, const zaccherini2025_packet *packet);
+
+/* A consistent copy of the mailbox's inbox (tick context); STLGEN_INBOX_BUSY if the interrupt kept writing. */
+int zaccherini2025_agent_4_collect(const zaccherini2025_agent_4_mailbox *mb, zaccherini2025_agent_4_inbox *inbox);
 
 /* Task terms, summands of eq. (agent's input); diagnostics = {e^psi, rho_hat^psi, Gamma_psi}. */
 int zaccherini2025_agent_4_task_terms(double t, const double *x_own, const double *x_neighbors, const double *xhat,

@@ -14,14 +14,15 @@
 #endif
 
 #include <math.h>
+#include "stlgen_libm.h"
 
-#ifndef casadi_real
-#define casadi_real double
-#endif
+#include "kernel_4_task.h"
 
-#ifndef casadi_int
-#define casadi_int int
-#endif
+/* CasADi's type names, in this file only: the project's own types */
+#undef casadi_real
+#define casadi_real zaccherini2025_real
+#undef casadi_int
+#define casadi_int zaccherini2025_int
 
 /* Add prefix to internal symbols */
 #define casadi_f0 CASADI_PREFIX(f0)

@@ -2,15 +2,32 @@
 #ifndef ZACCHERINI2025_K6_OBSERVER_H
 #define ZACCHERINI2025_K6_OBSERVER_H
 
-#ifndef casadi_real
-#define casadi_real double
-#endif
-#ifndef casadi_int
-#define casadi_int int
+#ifndef ZACCHERINI2025_TYPES
+#define ZACCHERINI2025_TYPES
+typedef double zaccherini2025_real;   /* the project's real (CasADi's casadi_real in its kernel files) */
+typedef int zaccherini2025_int;
 #endif
 
 /* (t[1], xhat[2], peer_estimates[4], relayed_states[2], p[3]) -> (xhat_dot[2], observer_error[2]) */
-int zaccherini2025_k6_observer(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem);
+int zaccherini2025_k6_observer(const zaccherini2025_real** arg, zaccherini2025_real** res, zaccherini2025_int* iw, zaccherini2025_real* w, int mem);
+
+/* CasADi's other functions of this kernel */
+void zaccherini2025_k6_observer__casadi_version(int* major, int* minor, int* patch);
+int zaccherini2025_k6_observer__casadi_int_size(void);
+int zaccherini2025_k6_observer__casadi_real_size(void);
+int zaccherini2025_k6_observer_checkout(void);
+void zaccherini2025_k6_observer_release(int mem);
+void zaccherini2025_k6_observer_incref(void);
+void zaccherini2025_k6_observer_decref(void);
+zaccherini2025_int zaccherini2025_k6_observer_n_in(void);
+zaccherini2025_int zaccherini2025_k6_observer_n_out(void);
+zaccherini2025_real zaccherini2025_k6_observer_default_in(zaccherini2025_int i);
+const char* zaccherini2025_k6_observer_name_in(zaccherini2025_int i);
+const char* zaccherini2025_k6_observer_name_out(zaccherini2025_int i);
+const zaccherini2025_int* zaccherini2025_k6_observer_sparsity_in(zaccherini2025_int i);
+const zaccherini2025_int* zaccherini2025_k6_observer_sparsity_out(zaccherini2025_int i);
+int zaccherini2025_k6_observer_work(zaccherini2025_int *sz_arg, zaccherini2025_int* sz_res, zaccherini2025_int *sz_iw, zaccherini2025_int *sz_w);
+int zaccherini2025_k6_observer_work_bytes(zaccherini2025_int *sz_arg, zaccherini2025_int* sz_res, zaccherini2025_int *sz_iw, zaccherini2025_int *sz_w);
 
 #define ZACCHERINI2025_K6_OBSERVER_N_IN 5
 #define ZACCHERINI2025_K6_OBSERVER_N_OUT 2

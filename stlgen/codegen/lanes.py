@@ -1,0 +1,150 @@
+"""Structure-of-arrays ("lane") C kernels written from a CasADi SX function's instruction list.
+
+A lane kernel evaluates one CasADi function for ``lanes`` independent argument sets at once: every input and
+output is a buffer of ``nnz`` rows of ``lanes`` doubles (component-major, lane-minor), and the body is one
+straight-line loop over the lanes. The lanes are the agents of one structure, times the runs of a batch
+(Section 4's laws are the same for every agent of a structure; only the numbers differ, and they come in as
+the parameter input). In the fast profile the loop carries ``#pragma omp simd`` and gcc maps exp, log, sin, ...
+to glibc's vector libm; in the strict profile it is a plain scalar loop performing exactly the IEEE operations
+of CasADi's own generated C, in the same order, so its results are bit-for-bit those of the CasADi kernel.
+An *indexed* kernel reads some inputs and writes some outputs through index tables inside the lane loop (a single
+run's large lane groups: no copies into contiguous buffers; vector gathers and scatters in the fast profile).
+"""
+from __future__ import annotations
+
+import casadi as ca
+
+from stlgen.errors import SpecError
+
+#: from this many lanes on, the fast profile runs the 8-doubles-per-vector variant of a lane kernel (fewer
+#: lanes run faster at 4 per vector: less remainder work)
+WIDE_LANES = 16
+
+_UNARY = {
+    ca.OP_NEG: "(-{0})", ca.OP_EXP: "exp({0})", ca.OP_LOG: "log({0})", ca.OP_SQRT: "sqrt({0})",
+    ca.OP_SQ: "({0}*{0})", ca.OP_TWICE: "(2.*{0})", ca.OP_SIN: "sin({0})", ca.OP_COS: "cos({0})",
+    ca.OP_TAN: "tan({0})", ca.OP_ASIN: "asin({0})", ca.OP_ACOS: "acos({0})", ca.OP_ATAN: "atan({0})",
+    ca.OP_NOT: "(!{0})", ca.OP_FLOOR: "floor({0})", ca.OP_CEIL: "ceil({0})", ca.OP_FABS: "fabs({0})",
+    ca.OP_SIGN: "({0}<0 ? -1. : ({0}>0 ? 1. : {0}))", ca.OP_ERF: "erf({0})", ca.OP_INV: "(1./{0})",
+    ca.OP_SINH: "sinh({0})", ca.OP_COSH: "cosh({0})", ca.OP_TANH: "tanh({0})", ca.OP_ASINH: "asinh({0})",
+    ca.OP_ACOSH: "acosh({0})", ca.OP_ATANH: "atanh({0})", ca.OP_LOG1P: "log1p({0})", ca.OP_EXPM1: "expm1({0})",
+    ca.OP_ASSIGN: "{0}",
+}
+_BINARY = {
+    ca.OP_ADD: "({0}+{1})", ca.OP_SUB: "({0}-{1})", ca.OP_MUL: "({0}*{1})", ca.OP_DIV: "({0}/{1})",
+    ca.OP_POW: "pow({0},{1})", ca.OP_CONSTPOW: "pow({0},{1})", ca.OP_LT: "({0}<{1})", ca.OP_LE: "({0}<={1})",
+    ca.OP_EQ: "({0}=={1})", ca.OP_NE: "({0}!={1})", ca.OP_AND: "({0}&&{1})", ca.OP_OR: "({0}||{1})",
+    ca.OP_FMOD: "fmod({0},{1})", ca.OP_COPYSIGN: "copysign({0},{1})", ca.OP_IF_ELSE_ZERO: "({0}?{1}:0)",
+    ca.OP_FMIN: "fmin({0},{1})", ca.OP_FMAX: "fmax({0},{1})", ca.OP_ATAN2: "atan2({0},{1})",
+    ca.OP_HYPOT: "hypot({0},{1})",
+}
+
+
+def _literal(value: float) -> str:
+    text = repr(float(value))
+    if text in ("nan", "inf", "-inf"):
+        raise SpecError(f"non-finite constant {text} cannot be written to C")
+    return text if ("e" in text or "." in text) else text + ".0"
+
+
+def lane_declaration(symbol: str, indexed: bool = False) -> str:
+    if indexed:
+        return (f"void {symbol}(long lanes, const double *const *arg, const int *const *from, double *const *res, "
+                "const int *const *to);")
+    return f"void {symbol}(long lanes, const double *const *arg, double *const *res);"
+
+
+def lane_kernel(  # noqa: C901  (one branch per SX operation kind; a table is next)
+        f: ca.Function, symbol: str, gathered: frozenset[int] = frozenset(),
+        scattered: frozenset[int] = frozenset()) -> str:
+    """C source of ``void symbol(long lanes, const double *const *arg, double *const *res)`` evaluating
+    the SX function ``f`` lane by lane (arg[k][c * lanes + i] is nonzero c of input k in lane i).
+
+    Indexed form (``gathered`` inputs or ``scattered`` outputs given): ``void symbol(long lanes, const double
+    *const *arg, const int *const *from, double *const *res, const int *const *to)`` reads nonzero c of a gathered
+    input k in lane i at arg[k][from[k][c * lanes + i]] and writes a scattered output k at res[k][to[k][c * lanes
+    + i]]: the lane loop loads through the index tables itself (vector gathers and scatters in the fast profile)
+    instead of the caller copying into contiguous buffers first. The same operations on the same values: the
+    results are those of the plain form, bit for bit."""
+    if not f.is_a("SXFunction"):
+        raise SpecError(f"lane kernel {symbol}: {f.name()} is not an SX function")
+    n_in, n_out = f.n_in(), f.n_out()
+    body: list[str] = []
+    used_in, used_out = set(), set()
+    temps: set[int] = set()
+    for k in range(f.n_instructions()):
+        op = f.instruction_id(k)
+        ins = f.instruction_input(k)
+        outs = f.instruction_output(k)
+        if op == ca.OP_INPUT:
+            used_in.add(ins[0])
+            at = f"g{ins[0]}[{ins[1]} * lanes + i]" if ins[0] in gathered else f"{ins[1]} * lanes + i"
+            body.append(f"w{outs[0]} = a{ins[0]}[{at}];")
+            temps.add(outs[0])
+        elif op == ca.OP_OUTPUT:
+            used_out.add(outs[0])
+            at = f"s{outs[0]}[{outs[1]} * lanes + i]" if outs[0] in scattered else f"{outs[1]} * lanes + i"
+            body.append(f"r{outs[0]}[{at}] = w{ins[0]};")
+        elif op == ca.OP_CONST:
+            body.append(f"w{outs[0]} = {_literal(f.instruction_constant(k))};")
+            temps.add(outs[0])
+        elif op in _UNARY:
+            body.append(f"w{outs[0]} = " + _UNARY[op].format(f"w{ins[0]}") + ";")
+            temps.add(outs[0])
+        elif op in _BINARY:
+            body.append(f"w{outs[0]} = " + _BINARY[op].format(f"w{ins[0]}", f"w{ins[1]}") + ";")
+            temps.add(outs[0])
+        else:
+            raise SpecError(f"lane kernel {symbol}: CasADi operation {op} has no C form here")
+    sig = ", ".join(f"{f.name_in(k)}[{f.nnz_in(k)}]" for k in range(n_in)) + " -> " + ", ".join(
+        f"{f.name_out(k)}[{f.nnz_out(k)}]" for k in range(n_out))
+    indexed = bool(gathered or scattered)
+    params = ("long lanes, const double *const *arg, const int *const *from, double *const *res, const int *const *to"
+              if indexed else "long lanes, const double *const *arg, double *const *res")
+    head: list[str] = []
+    for k in range(n_in):
+        if k in used_in:
+            head.append(f"    const double *restrict a{k} = arg[{k}];")
+            if k in gathered:
+                head.append(f"    const int *restrict g{k} = from[{k}];")
+    for k in range(n_out):
+        head.append(f"    double *restrict r{k} = res[{k}];")
+        if k in scattered:
+            head.append(f"    const int *restrict s{k} = to[{k}];")
+    if indexed:
+        head.append("    (void)from;")
+        head.append("    (void)to;")
+    head.append("    long i;")
+    if not used_in:
+        head.append("    (void)arg;")
+    for k in range(n_out):
+        if k not in used_out:
+            head.append(f"    (void)r{k};")
+    loop = ["    for (i = 0; i < lanes; ++i) {"]
+    if temps:
+        names = [f"w{j}" for j in sorted(temps)]
+        for j in range(0, len(names), 16):
+            loop.append("        double " + ", ".join(names[j:j + 16]) + ";")
+    loop += ["        " + s for s in body]
+    if not body:
+        loop.append("        (void)i;")
+    loop += ["    }"]
+    return "\n".join([
+        f"/* {symbol}: {sig} */",
+        "#if defined(STLGEN_SIMD) && defined(__x86_64__)",
+        f"/* {WIDE_LANES} lanes or more: 8 doubles per vector (AVX-512 where the target has it) */",
+        '__attribute__((target("prefer-vector-width=512"), noinline))',
+        f"static void {symbol}_wide({params})", "{",
+        *head, "#pragma omp simd", *loop, "}", "#endif", "",
+        f"void {symbol}({params})", "{",
+        *head,
+        "#if defined(STLGEN_SIMD) && defined(__x86_64__)",
+        f"    if (lanes >= {WIDE_LANES}) {{",
+        f"        {symbol}_wide(lanes, arg, {'from, res, to' if indexed else 'res'});",
+        "        return;",
+        "    }",
+        "#endif",
+        "#if defined(STLGEN_SIMD) || defined(STLGEN_OWN_LIBM)",
+        "#pragma omp simd",
+        "#endif",
+        *loop, "}", ""])

@@ -1,0 +1,255 @@
+"""The simulation target: <name>_sim.c/.h and <name>_lanes.c/.h, the routing tables of the messages between agents at
+every Runge-Kutta stage, the lane groups and the disturbance."""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import casadi as ca
+import jinja2
+
+from stlgen.codegen.c_text import (
+    c_comment,
+)
+from stlgen.codegen.kernels import KernelCode, _render_kernel
+from stlgen.codegen.lanes import lane_declaration, lane_kernel
+from stlgen.codegen.libm import LIBM_HEADER
+from stlgen.codegen.sim_plan import Group, Plan, indexed_context, make_plan
+from stlgen.laws.kernel import Kernel
+from stlgen.laws.kernels import SystemLaws
+from stlgen.laws.layout import Layout
+
+
+@dataclass(frozen=True)
+class _Routing:
+    """The simulation's data plan (:mod:`stlgen.codegen.sim_plan`): its tables (data that grows with N), the template
+    context of every lane group and the lane kernels they call (code that grows with the agent structures)."""
+
+    plan: Plan
+    tables: tuple[dict, ...]
+    groups: tuple[dict, ...]
+    lanes: tuple[tuple[str, str], ...]   # (symbol, C source) of every lane kernel, in first-use order
+    n_terms: int
+    n_observer_p: int
+    n_task_p: int
+
+
+def _terms_in_start(laws: SystemLaws) -> tuple[dict[str, int], int]:
+    """Offset of each agent's received task terms in the terms buffer, and the buffer's length."""
+    problem, an = laws.design.problem, laws.design.analysis
+    start, to = {}, 0
+    for a in problem.agent_ids:
+        start[a] = to
+        to += problem.agent(a).n * len(an.term_sources[a])
+    return start, to
+
+
+def _observer_routing(laws: SystemLaws) -> tuple[list[float], dict[str, int]]:
+    """The observer parameters (rho0, rho_inf, decay per estimate, eq. (observer dynamics)), agent after agent,
+    and where each agent's first one is."""
+    values: list[float] = []
+    start: dict[str, int] = {}
+    for al in laws.agents:
+        start[al.agent] = len(values)
+        values += [float(v) for v in al.observer_params]
+    return values, start
+
+
+def _task_routing(laws: SystemLaws, layout: Layout) -> tuple[list[float], dict[str, int]]:
+    """The task parameters, task after task, and where each task's first one is."""
+    values: list[float] = []
+    start: dict[str, int] = {}
+    for a in layout.tasks:
+        start[a] = len(values)
+        values += [float(v) for v in laws.of(a).task_params]
+    return values, start
+
+
+def _fixed_tables(laws: SystemLaws, layout: Layout, observer_p: list[float], task_p: list[float]) -> list[dict]:
+    """The tables every simulation has (parameters, offsets, the agent of each row), each with its sentinel."""
+    problem, an = laws.design.problem, laws.design.analysis
+    agents, index = layout.agents, problem.agent_index
+    n_of = {a.id: a.n for a in problem.agents}
+    return [
+        {"name": "OBSERVER_P", "ctype": "double", "data": observer_p + [0.0],
+         "doc": "observer parameters (rho0, rho_inf, decay per estimate), agent after agent"},
+        {"name": "TASK_P", "ctype": "double", "data": task_p + [0.0],
+         "doc": "task parameters (see the agents' files), task after task"},
+        {"name": "XHAT_OFFSET", "ctype": "int", "data": [layout.xhat_offset[a] for a in agents] + [layout.n_z],
+         "doc": "per agent: offset of x_hat^i in z"},
+        {"name": "TASK_AGENT", "ctype": "int", "data": [index[a] for a in layout.tasks] + [0],
+         "doc": "agent index of each task"},
+        {"name": "STATE_AGENT", "ctype": "int", "data": [index[a] for a in agents for _ in range(n_of[a])] + [0],
+         "doc": "agent of each state component"},
+        {"name": "ESTIMATE_AGENT", "ctype": "int",
+         "data": [index[a] for a in agents for r in an.estimates[a] for _ in range(n_of[r])] + [0],
+         "doc": "estimating agent of each estimate component"},
+    ]
+
+
+def _routing_tables(laws: SystemLaws, layout: Layout, cname: str) -> _Routing:
+    """Every table of the generated simulation, in the order they are written, and its lane groups."""
+    terms_in_start, n_terms = _terms_in_start(laws)
+    observer_p, observer_p_start = _observer_routing(laws)
+    task_p, task_p_start = _task_routing(laws, layout)
+    plan = make_plan(laws, layout, terms_in_start, observer_p_start, task_p_start)
+    tables = _fixed_tables(laws, layout, observer_p, task_p)
+    lanes: dict[str, tuple[str, str]] = {}   # serialized function -> (symbol, C source)
+    groups = tuple(_lane_group(g, layout, cname, lanes, tables) for g in plan.groups)
+    xi_start, xi_from = [0], []
+    for sources in plan.consensus:
+        xi_from += list(sources)
+        xi_start.append(len(xi_from))
+    tables.append({"name": "XI_START", "ctype": "int", "data": xi_start + [0],
+                   "doc": "per estimate component: first entry in XI_FROM"})
+    tables.append({"name": "XI_FROM", "ctype": "int", "data": xi_from + [0],
+                   "doc": "z row of each peer estimate and relayed state an estimate component is compared with"})
+    return _Routing(plan=plan, tables=tuple(tables), groups=groups, lanes=tuple(lanes.values()), n_terms=n_terms,
+                    n_observer_p=len(observer_p), n_task_p=len(task_p))
+
+
+#: where each output of a lane group goes: the derivative, the observer errors, the frame (terms), diagnostics, u
+_OUT_BUFFER = {"xhat_dot": "dz", "error": "obs", "terms": "frame", "funnel_error": "diag", "robustness": "diag",
+               "funnel": "diag", "u": "u", "xdot": "dz"}
+
+
+_LANE_ARGS = {"observer": ("xi", "rho"), "observer_time": (),
+              "task": ("funnel", "x_own", "x_neighbors", "xhat_task", "p"), "actuation": ("x_own", "terms_in", "w")}
+
+
+_LANE_RESULTS = {"observer": ("xhat_dot", "error"), "observer_time": (),
+                 "task": ("terms", "funnel_error", "robustness"), "actuation": ("u", "xdot")}
+
+
+def _lane_symbol(fn: ca.Function, what: str, cname: str, lanes: dict[str, tuple[str, str]],
+                 gathered: frozenset[int] = frozenset(), scattered: frozenset[int] = frozenset()) -> str:
+    """The lane kernel of ``fn`` (one per distinct function and indexed inputs/outputs), written on first use."""
+    key = fn.serialize() + repr((sorted(gathered), sorted(scattered)))
+    if key not in lanes:
+        symbol = f"{cname}_lane{len(lanes)}_{what}" + ("_indexed" if gathered or scattered else "")
+        lanes[key] = (symbol, lane_kernel(fn, symbol, gathered, scattered))
+    return lanes[key][0]
+
+
+def _lane_group(g: Group, layout: Layout, cname: str, lanes: dict[str, tuple[str, str]], tables: list[dict]) -> dict:
+    """The template context of one lane group; appends its gather, scatter and parameter tables to ``tables``."""
+    names = ([] if g.kind == "observer" else [layout.tasks[k] for k in g.slots] if g.kind == "task"
+             else [layout.agents[k] for k in g.slots])
+    args = {a: f"frame + {g.rows[a]}L * runs" for a in _LANE_ARGS[g.kind]}
+    results = {r: f"frame + {g.rows[r]}L * runs" for r in _LANE_RESULTS[g.kind]}
+    gx: dict[str, Any] = {"index": g.index, "kind": g.kind, "m": len(g.slots), "rows": g.rows, "comps": g.comps,
+          "users": ", ".join(c_comment(a) for a in names),
+          "stage_symbol": _lane_symbol(g.stage, g.kind, cname, lanes) if g.stage is not None else None,
+          "time_symbol": _lane_symbol(g.time, g.kind + "_time", cname, lanes) if g.time is not None else None,
+          "time_out": {"observer_time": "rho", "task": "funnel"}.get(g.kind),
+          "gathers": [], "scatters": [], "p_table": None}
+    for name, rows in g.gathers.items():
+        if rows and _contiguous(rows):    # already in place: the kernel reads the source rows themselves
+            args[name] = f"frame + {rows[0]}L * runs"
+        elif rows:
+            t = f"G{g.index}_{name.upper()}_FROM"
+            tables.append({"name": t, "ctype": "int", "data": list(rows) + [0],
+                           "doc": f"group {g.index}: frame row feeding each {name} row"})
+            gx["gathers"].append({"row": g.rows[name], "table": t, "n": len(rows), "name": name})
+    for name, rows in g.scatters.items():
+        if rows and name in results and _contiguous(rows):  # the kernel writes the destination itself
+            results[name] = f"{_OUT_BUFFER[name]} + {rows[0]}L * runs"
+        elif rows:
+            t = f"G{g.index}_{name.upper()}_TO"
+            tables.append({"name": t, "ctype": "int", "data": list(rows) + [0],
+                           "doc": f"group {g.index}: destination row of each {name} row"})
+            gx["scatters"].append({"row": g.rows[name], "table": t, "n": len(rows), "out": _OUT_BUFFER[name],
+                                   "name": name, "kernel_output": name in results})
+    def indexed_symbol(gathered: frozenset[int], scattered: frozenset[int]) -> str:
+        assert g.stage is not None  # indexed_context asks only for groups with a stage kernel
+        return _lane_symbol(g.stage, g.kind, cname, lanes, gathered, scattered)
+
+    indexed_context(gx, g, args, results, indexed_symbol, _OUT_BUFFER)
+    if g.params:
+        gx["p_table"] = f"G{g.index}_P"
+        tables.append({"name": gx["p_table"], "ctype": "int", "data": list(g.params) + [0],
+                       "doc": f"group {g.index}: parameter-table index of each slot's first parameter"})
+    return dict(gx, args=list(args.values()), results=list(results.values()))
+
+
+def _contiguous(rows) -> bool:
+    """Rows r, r + 1, r + 2, ...: a buffer that needs no copy."""
+    return all(b == rows[0] + k for k, b in enumerate(rows))
+
+
+def _sim_sizes(laws: SystemLaws, layout: Layout, routing: _Routing) -> dict[str, int]:
+    """The simulation's sizes, including the length of the caller's work array (per run of a batch)."""
+    for k in laws.kernels:
+        if k.function.sz_iw() != 0:
+            raise RuntimeError(f"kernel {k.kind} needs integer work memory, which the templates do not provide")
+    n_diag = 3 * len(layout.tasks)
+    n_obs = layout.n_z - layout.n_x
+    # frame, z and k1..k4, u twice, diag twice, obs twice, alive + the batch's bad flags, one run's w
+    work = routing.plan.frame_rows + 5 * layout.n_z + 2 * layout.n_u + 2 * (n_diag + 1) + 2 * (n_obs + 1) + 2 \
+        + layout.n_x
+    return {"n_agents": len(layout.agents), "n_z": layout.n_z, "n_x": layout.n_x, "n_u": layout.n_u,
+            "n_w": layout.n_x, "n_tasks": len(layout.tasks), "n_obs": n_obs, "work": work,
+            "n_terms": routing.n_terms, "n_observer_p": routing.n_observer_p, "n_task_p": routing.n_task_p,
+            "frame_rows": routing.plan.frame_rows}
+
+
+def _disturbance(problem, cname: str, env: jinja2.Environment, pre: str, files: dict[str, str],
+                 kernel_headers: list[str], precision: str = "double") -> tuple[dict, str]:
+    """The disturbance's template context and its description; an ``expression`` disturbance gets a kernel."""
+    dist = problem.disturbance
+    dctx = {"kind": dist.kind, "bound": float(dist.bound), "hold": dist.hold, "frequency": float(dist.frequency),
+            "kernel": None, "values": [list(row) for row in dist.values], "work": 1,
+            # drawn once per step (not at every Runge-Kutta stage): only kinds that depend on the step alone
+            "per_step": dist.kind in ("none", "uniform")}
+    if dist.kind == "expression":
+        dk = _disturbance_kernel(problem)
+        kc = KernelCode(dk, f"{cname}_disturbance_kernel", "kernel_disturbance", ("all",))
+        _render_kernel(env, pre, kc, files, precision, cname)
+        kernel_headers.append("kernel_disturbance.h")
+        dctx["kernel"] = kc.symbol
+        dctx["work"] = max(1, dk.function.sz_w())
+    ddoc = {
+        "none": "none.",
+        "uniform": f"uniform in [-{dist.bound:g}, {dist.bound:g}] per component (SplitMix64 of seed, hold index, "
+                   f"component), held over {'each step' if dist.hold is None else f'intervals of {dist.hold:g} s'}.",
+        "sinusoidal": f"{dist.bound:g} sin({dist.frequency:g} t + k) on component k.",
+        "expression": "the spec's expressions of t, evaluated at every stage.",
+        "uniform_interpolated": f"uniform draws in [-{dist.bound:g}, {dist.bound:g}] at knots every "
+                                f"{(dist.hold or 0):g} s (SplitMix64 of seed, knot, component), linear in t between.",
+        "table": f"{len(dist.values)} given knots every {(dist.hold or 0):g} s, linear in t between, held after.",
+    }[dist.kind]
+    return dctx, ddoc
+
+
+def _render_sim(env, pre, problem, cname: str, sizes, routing: _Routing, dctx, ddoc, kernel_headers,
+                files: dict[str, str]) -> tuple[str, ...]:
+    """<name>_sim.h/.c (the whole fixed-step loop with message routing, one run or a batch) and <name>_lanes.c/.h
+    (its lane kernels); returns the simulation's source files."""
+    macro = cname.upper()
+    sim_h, lanes_h = f"{cname}_sim.h", f"{cname}_lanes.h"
+    files[sim_h] = env.get_template("sim.h.j2").render(
+        preamble=pre, problem_display=c_comment(problem.name), macro=macro, prefix=cname, sizes=sizes,
+        disturbance_doc=ddoc)
+    files[f"{cname}_sim.c"] = env.get_template("sim.c.j2").render(
+        preamble=pre, header=sim_h, lanes_header=lanes_h, kernel_headers=kernel_headers, prefix=cname, macro=macro,
+        sizes=sizes, tables=list(routing.tables), disturbance=dctx, disturbance_doc=ddoc, plan=routing.plan,
+        groups=list(routing.groups))
+    files[lanes_h] = (f"{pre}\n/* Lane kernels of the simulation (stlgen.lanes): one per agent structure and phase. */"
+                      "\n"
+                      f"#ifndef {macro}_LANES_H\n#define {macro}_LANES_H\n\n"
+                      + "".join(lane_declaration(symbol, symbol.endswith("_indexed")) + "\n"
+                                for symbol, _ in routing.lanes)
+                      + f"\n#endif /* {macro}_LANES_H */\n")
+    files[f"{cname}_lanes.c"] = (f"{pre}\n#include <math.h>\n#include \"{LIBM_HEADER}\"\n#include \"{lanes_h}\"\n\n"
+                                 + "\n".join(body for _, body in routing.lanes))
+    return (f"{cname}_sim.c", f"{cname}_lanes.c") + (("kernel_disturbance.c",) if kernel_headers else ())
+
+
+def _disturbance_kernel(problem) -> Kernel:
+    t = ca.SX.sym("t")
+    parts = []
+    for a in problem.agents:
+        fn = problem.disturbance.expressions.get(a.id)
+        parts.append(fn(t) if fn is not None else ca.SX.zeros(a.n))
+    f = ca.Function("disturbance", [t], [ca.vertcat(*parts)], ["t"], ["w"], {"cse": True})
+    return Kernel("disturbance", "disturbance", f, 0)

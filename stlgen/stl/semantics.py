@@ -1,0 +1,353 @@
+"""Robust semantics of the paper's STL fragment on sampled trajectories (Section 2.1).
+
+The syntax tree of :mod:`stlgen.stl.syntax` is evaluated here by two semantics (RTAMT style: the tree is plain data,
+each semantics is a set of functions over it):
+
+* the **exact** robust semantics of Section 2.1 [Donze & Maler, Def. 3]: ``rho^mu = P(x)``,
+  ``rho^{not mu} = -P``, conjunction = ``min``, ``F[a,b]`` = ``max`` and ``G[a,b]`` = ``min`` over the window
+  ``[t+a, t+b]``, and ``F[a,b] G[c,d]`` = ``max_{t1 in [t+a,t+b]} min_{t2 in [t1+c,t1+d]}``. Continuous time
+  is approximated by the samples: a window is the set of sample times inside it (closed, with a tolerance of
+  ``1e-9 * max(1, sample spacing)``), and a window that is not covered by the trajectory is an error, never a
+  silently shortened window;
+* the **smooth** conjunction ``-(1/eta) ln sum_i exp(-eta rho_i)`` of Section 2.1 [Lindemann & Dimarogonas],
+  :func:`smooth_min`, a lower bound of the exact one that the controller differentiates.
+
+Predicates are evaluated with the *exact* norm here (no ``NORM_GUARD``): this module is the yardstick the
+guarded, symbolic robustness of :mod:`stlgen.laws.kernels` is measured against.
+
+Signals are ``states[agent]``: a ``T x n_agent`` array (a 1-D array is read as ``n_agent = 1``), sampled at the
+strictly increasing ``times`` (length ``T``). Formulas are evaluated at ``t = 0``.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Mapping
+
+import casadi as ca
+import numpy as np
+
+from stlgen import stl
+from stlgen.stl.forms import Ball, General, Linear, PredicateForm, Relative
+from stlgen.stl.syntax import Always, Conjunction, Eventually, EventuallyAlways, Formula, Literal, Negation, Predicate
+
+__all__ = [
+    "ConjunctEvaluation",
+    "TaskEvaluation",
+    "evaluate",
+    "literal_values",
+    "predicate_values",
+    "robustness",
+    "signal",
+    "smooth_min",
+    "smooth_signal",
+]
+
+
+# ----------------------------------------------------------------------------------------------------------
+# Smooth conjunction
+# ----------------------------------------------------------------------------------------------------------
+def smooth_min(values, eta: float, axis: int = 0):
+    """Smooth conjunction of Section 2.1: ``-(1/eta) ln sum_i exp(-eta v_i)`` along ``axis``.
+
+    It is a lower bound of the minimum and at most ``ln(p)/eta`` below it (``p`` values along ``axis``):
+
+        min_i v_i - ln(p)/eta  <=  smooth_min(v, eta)  <=  min_i v_i,
+
+    with equality on the left when all values are equal, and it tends to the minimum as ``eta -> inf``. So
+    ``smooth_min > 0`` implies the exact conjunction is satisfied. Computed with the log-sum-exp shift by the
+    minimum, ``m - (1/eta) ln sum_i exp(-eta (v_i - m))`` with ``m = min_i v_i``: every exponent is ``<= 0`` and
+    one is ``0``, so large arguments of either sign (``-86`` with ``eta = 2``, ``+-1e4``) neither overflow nor
+    underflow to ``log(0)``. A single value is returned unchanged (``ln 1 = 0``).
+    """
+    eta = float(eta)
+    if not (eta > 0.0 and math.isfinite(eta)):
+        raise ValueError(f"smooth_min: eta must be a positive finite number, got {eta!r}")
+    v = np.asarray(values, dtype=float)
+    if v.ndim == 0:
+        return v[()]
+    if v.shape[axis] == 0:
+        raise ValueError("smooth_min of no values")
+    m = np.min(v, axis=axis, keepdims=True)
+    finite = np.isfinite(m)
+    shift = np.where(finite, m, 0.0)
+    # exp of a very negative exponent underflows to 0: harmless, those terms are negligible next to exp(0) = 1
+    with np.errstate(under="ignore", invalid="ignore"):
+        total = np.sum(np.exp(-eta * (v - shift)), axis=axis, keepdims=True)
+        out = np.where(finite, shift - np.log(total) / eta, m)
+    return np.squeeze(out, axis=axis)
+
+
+# ----------------------------------------------------------------------------------------------------------
+# Predicates on sampled signals
+# ----------------------------------------------------------------------------------------------------------
+def _signal_of(states: Mapping[str, np.ndarray], agent: str, what: str) -> np.ndarray:
+    try:
+        x = states[agent]
+    except KeyError:
+        raise ValueError(f"{what}: no trajectory for agent {agent!r}") from None
+    x = np.asarray(x, dtype=float)
+    if x.ndim == 1:
+        x = x[:, None]
+    if x.ndim != 2:
+        raise ValueError(f"{what}: the trajectory of agent {agent!r} must be a T x n array, got shape {x.shape}")
+    return x
+
+
+def _check_dimension(x: np.ndarray, vector: tuple[float, ...], agent: str, what: str) -> np.ndarray:
+    vec = np.asarray(vector, dtype=float)
+    if x.shape[1] != vec.size:
+        raise ValueError(
+            f"{what}: agent {agent!r} has state dimension {x.shape[1]}, the predicate expects {vec.size}"
+        )
+    return vec
+
+
+def _norm_term(v: np.ndarray, squared: bool) -> np.ndarray:
+    sq = np.einsum("ij,ij->i", v, v)
+    return sq if squared else np.sqrt(sq)
+
+
+def predicate_values(form: PredicateForm, states: Mapping[str, np.ndarray]) -> np.ndarray:
+    """``P(x(t_k))`` at every sample (length-``T`` array), with the exact norm (rho^mu of Section 2.1).
+
+    Ball ``bound - ||x - c||^q``, Relative ``bound - ||x_a - x_o - d||^q``, Linear ``b - sum_j a_j . x_j``,
+    General: the form's CasADi function, mapped over the samples.
+    """
+    what = f"predicate {form.describe()}"
+    signals = {a: _signal_of(states, a, what) for a in form.agents}
+    lengths = {x.shape[0] for x in signals.values()}
+    if len(lengths) != 1:
+        raise ValueError(f"{what}: the trajectories of agents {list(signals)} have different lengths {sorted(lengths)}")
+    if isinstance(form, Ball):
+        x = signals[form.agent]
+        c = _check_dimension(x, form.center, form.agent, what)
+        return form.bound - _norm_term(x - c, form.squared)
+    if isinstance(form, Relative):
+        x, y = signals[form.agent], signals[form.other]
+        d = _check_dimension(x, form.offset, form.agent, what)
+        _check_dimension(y, form.offset, form.other, what)
+        return form.bound - _norm_term(x - y - d, form.squared)
+    if isinstance(form, Linear):
+        (T,) = lengths
+        total = np.zeros(T)
+        for agent, coef in form.coefficients:
+            x = signals[agent]
+            total = total + x @ _check_dimension(x, coef, agent, what)
+        return form.offset - total
+    if isinstance(form, General):
+        function: ca.Function = form.function
+        if function.n_out() < 1 or function.size1_out(0) * function.size2_out(0) != 1:
+            raise ValueError(f"{what}: the CasADi function must return one scalar P")
+        (T,) = lengths
+        args = [np.ascontiguousarray(signals[a].T) for a in form.agents]
+        out = function.map(T)(*args)
+        if isinstance(out, (tuple, list)):
+            out = out[0]
+        return np.asarray(ca.DM(out), dtype=float).reshape(-1)
+    raise TypeError(f"unknown predicate form {form!r}")
+
+
+def literal_values(literal: Literal, states: Mapping[str, np.ndarray]) -> np.ndarray:
+    """rho of a literal at every sample: ``P`` for a predicate, ``-P`` for its negation (Section 2.1)."""
+    if isinstance(literal, Negation):
+        return -predicate_values(literal.predicate.form, states)
+    if isinstance(literal, Predicate):
+        return predicate_values(literal.form, states)
+    raise TypeError(f"{literal!r} is not a predicate or a negated predicate")
+
+
+def _conjunct_values(body: Conjunction, states: Mapping[str, np.ndarray]) -> np.ndarray:
+    """p x T array: one row per conjunct of psi (psi = true: one row of +inf, the robustness of true)."""
+    if body.trivial:
+        samples = next(iter(states.values()), np.zeros((0, 0)))
+        return np.full((1, np.asarray(samples).shape[0]), np.inf)
+    return np.vstack([literal_values(lit, states) for lit in body.literals])
+
+
+def signal(body: Conjunction, states: Mapping[str, np.ndarray]) -> np.ndarray:
+    """Exact rho^psi at every sample: the minimum over the conjuncts (Section 2.1)."""
+    return np.min(_conjunct_values(body, states), axis=0)
+
+
+def smooth_signal(body: Conjunction, states: Mapping[str, np.ndarray], eta: float) -> np.ndarray:
+    """Smooth rho-bar^psi at every sample: :func:`smooth_min` of the conjuncts (Section 2.1), ``<= signal``."""
+    return smooth_min(_conjunct_values(body, states), eta, axis=0)
+
+
+# ----------------------------------------------------------------------------------------------------------
+# Temporal operators on samples
+# ----------------------------------------------------------------------------------------------------------
+def _check_times(times: np.ndarray, length: int | None = None) -> tuple[np.ndarray, float]:
+    t = np.asarray(times, dtype=float)
+    if t.ndim != 1 or t.size == 0:
+        raise ValueError(f"times must be a non-empty 1-D array, got shape {t.shape}")
+    if not np.all(np.isfinite(t)):
+        raise ValueError("times must be finite")
+    steps = np.diff(t)
+    if np.any(steps <= 0):
+        k = int(np.argmax(steps <= 0))
+        raise ValueError(f"times must be strictly increasing (t[{k}] = {t[k]:g}, t[{k + 1}] = {t[k + 1]:g})")
+    if length is not None and length != t.size:
+        raise ValueError(f"the signals have {length} samples but there are {t.size} times")
+    spacing = float(steps.max()) if steps.size else 0.0
+    return t, 1e-9 * max(1.0, spacing)
+
+
+def _window_indices(times: np.ndarray, lo: float | np.ndarray, hi: float | np.ndarray, tol: float):
+    """Index range [i0, i1) of the samples t_k with lo - tol <= t_k <= hi + tol (vectorised in lo, hi)."""
+    i0 = np.searchsorted(times, np.asarray(lo) - tol, side="left")
+    i1 = np.searchsorted(times, np.asarray(hi) + tol, side="right")
+    return i0, i1
+
+
+def _require_covered(formula: Formula, times: np.ndarray, tol: float) -> None:
+    lo, hi = stl.window(formula)
+    if times[0] > lo + tol:
+        raise ValueError(
+            f"{formula.text}: window [{lo:g}, {hi:g}] starts before the first sample (t = {times[0]:g})"
+        )
+    if times[-1] < hi - tol:
+        raise ValueError(
+            f"{formula.text}: window [{lo:g}, {hi:g}] runs past the end of the trajectory "
+            f"(last sample at t = {times[-1]:g})"
+        )
+
+
+def _empty_window(formula: Formula, lo: float, hi: float) -> ValueError:
+    return ValueError(f"{formula.text}: window [{lo:g}, {hi:g}] contains no sample time")
+
+
+def _range_min(values: np.ndarray, i0: np.ndarray, i1: np.ndarray) -> np.ndarray:
+    """min(values[i0[k]:i1[k]]) for every k (all ranges non-empty), in one ``np.minimum.reduceat``."""
+    extended = np.append(values, np.inf)  # so that i1 == len(values) is a valid reduceat index
+    bounds = np.column_stack([i0, i1]).ravel()
+    return np.minimum.reduceat(extended, bounds)[::2]
+
+
+def _witness(formula: Formula, times: np.ndarray, rho: np.ndarray, tol: float) -> tuple[float, float] | None:
+    """For F and F G on a trajectory that ends inside the formula's horizon: the best witness among the times the
+    samples cover (F[a,b]: t1 in [a, min(b, T)]; F[a,b] G[c,d]: t1 in [a, min(b, T - d)]), a lower bound of
+    rho^phi(x, 0); None for G or when no witness time is covered."""
+    end = float(times[-1])
+    if isinstance(formula, Eventually) and end >= formula.a - tol:
+        i0, i1 = _window_indices(times, formula.a, min(formula.b, end), tol)
+        if i1 > i0:
+            k = int(np.argmax(rho[i0:i1]))
+            return float(rho[i0 + k]), float(times[i0 + k])
+    if isinstance(formula, EventuallyAlways) and end - formula.d >= formula.a - tol:
+        j0, j1 = _window_indices(times, formula.a, min(formula.b, end - formula.d), tol)
+        if j1 > j0:
+            i0, i1 = _window_indices(times, times[j0:j1] + formula.c, times[j0:j1] + formula.d, tol)
+            if np.all(i1 > i0):
+                return _best_inner(times, rho, i0, i1)
+    return None
+
+
+def _best_inner(times: np.ndarray, rho: np.ndarray, i0: np.ndarray, i1: np.ndarray) -> tuple[float, float]:
+    """max over t1 of min over the inner window [i0, i1) of t1: (value, time of the inner argmin)."""
+    inner = _range_min(rho, i0, i1)
+    best = int(np.argmax(inner))
+    lo, hi = int(i0[best]), int(i1[best])
+    k = lo + int(np.argmin(rho[lo:hi]))
+    return float(inner[best]), float(times[k])
+
+
+def _temporal(formula: Formula, times: np.ndarray, rho: np.ndarray, tol: float) -> tuple[float, float]:
+    """(rho^phi(x, 0), time of the decisive sample) from rho^psi on the samples."""
+    _require_covered(formula, times, tol)
+    if isinstance(formula, (Always, Eventually)):
+        i0, i1 = _window_indices(times, formula.a, formula.b, tol)
+        if i1 <= i0:
+            raise _empty_window(formula, formula.a, formula.b)
+        part = rho[i0:i1]
+        k = int(np.argmin(part) if isinstance(formula, Always) else np.argmax(part))
+        return float(part[k]), float(times[i0 + k])
+    if isinstance(formula, EventuallyAlways):
+        j0, j1 = _window_indices(times, formula.a, formula.b, tol)
+        if j1 <= j0:
+            raise _empty_window(formula, formula.a, formula.b)
+        t1 = times[j0:j1]
+        i0, i1 = _window_indices(times, t1 + formula.c, t1 + formula.d, tol)
+        if np.any(i1 <= i0):
+            k = int(np.argmax(i1 <= i0))
+            raise _empty_window(formula, t1[k] + formula.c, t1[k] + formula.d)
+        return _best_inner(times, rho, i0, i1)
+    raise TypeError(f"{formula!r} is not a formula of the fragment G / F / FG")
+
+
+def robustness(formula: Formula, times: np.ndarray, states: Mapping[str, np.ndarray]) -> float:
+    """Exact rho^phi(x, 0) of a sampled trajectory (Section 2.1), continuous time approximated by the samples.
+
+    Raises ``ValueError`` naming the formula and its window T_wdw when the trajectory does not cover it.
+    """
+    rho = signal(formula.body, states)
+    t, tol = _check_times(times, rho.size)
+    return _temporal(formula, t, rho, tol)[0]
+
+
+# ----------------------------------------------------------------------------------------------------------
+# Reports
+# ----------------------------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class ConjunctEvaluation:
+    """One conjunct of psi over the formula's window T_wdw: its smallest robustness and where it occurs."""
+
+    predicate: str
+    min_robustness: float
+    t_min: float
+
+
+@dataclass(frozen=True)
+class TaskEvaluation:
+    """The exact robustness of a task at t = 0 and what decided it.
+
+    ``t_min`` is the time of the decisive sample: the argmin for G, the argmax for F, and for F G the argmin
+    inside the best inner G window. ``conjuncts`` are the per-conjunct minima over T_wdw = ``window``.
+    """
+
+    robustness: float
+    window: tuple[float, float]
+    t_min: float
+    satisfied: bool
+    conjuncts: tuple[ConjunctEvaluation, ...]
+    #: set when the trajectory ends inside the horizon and a witness among the covered times decided it
+    note: str | None = None
+
+
+def evaluate(formula: Formula, times: np.ndarray, states: Mapping[str, np.ndarray]) -> TaskEvaluation:
+    """:func:`robustness` with the decisive time and the per-conjunct minima over T_wdw (Assumption 7). A trajectory
+    that ends inside the horizon of an F or F G task is decided by a covered witness when one has positive
+    robustness (:func:`_witness`; the robustness is then the witness's, a lower bound, and ``note`` says so)."""
+    values = _conjunct_values(formula.body, states)
+    t, tol = _check_times(times, values.shape[1])
+    try:
+        rho, t_star = _temporal(formula, t, np.min(values, axis=0), tol)
+    except ValueError:  # a trajectory that ends inside the horizon: a covered witness may still decide F, F G
+        seen = _witness(formula, t, np.min(values, axis=0), tol) if t[0] <= tol else None
+        if seen is None or not seen[0] > 0:
+            raise
+        rho, t_star = seen
+    lo, hi = stl.window(formula)
+    note = None
+    if t[-1] < hi - tol:  # decided by a witness among the covered times (_temporal raised otherwise)
+        hi = float(t[-1])
+        note = (f"decided by the witness at t = {t_star:.4g} inside the simulated range (the horizon "
+                f"{stl.window(formula)[1]:g} runs past the last sample, t = {hi:g}); robustness >= {rho:.4g}")
+    i0, i1 = _window_indices(t, lo, hi, tol)
+    if i1 <= i0:
+        raise _empty_window(formula, lo, hi)
+    conjuncts = []
+    # psi = true has no literal and one row of +inf (no conjunct to report), so the lengths differ there
+    for lit, row in zip(formula.body.literals, values, strict=not formula.body.trivial):
+        part = row[i0:i1]
+        k = int(np.argmin(part))
+        conjuncts.append(ConjunctEvaluation(lit.text, float(part[k]), float(t[i0 + k])))
+    return TaskEvaluation(
+        robustness=rho,
+        window=(float(lo), float(hi)),
+        t_min=t_star,
+        satisfied=bool(rho > 0.0),
+        conjuncts=tuple(conjuncts),
+        note=note,
+    )
