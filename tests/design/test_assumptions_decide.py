@@ -243,3 +243,38 @@ def test_tasks_of_one_cluster_that_pull_apart_fail_assumption_7():
     with pytest.raises(AssumptionError) as err:
         design(p, analyse(p))
     assert err.value.number == 7
+
+
+def test_cli_design_exits_3_when_the_dt_search_finds_a_design_failure(tmp_path, monkeypatch):
+    """``stlgen design``'s last guard: a design whose assumption lines all read "ok" (here forced: the lines of the
+    singular-g problem marked "assumed") and whose dt search sees the same failure at dt and dt/2 exits 3 naming
+    the assumption the diagnosis found (Assumption 1 (ii)), not 1 ("no step size was seen to hold")."""
+    import dataclasses
+
+    from click.testing import CliRunner
+
+    import stlgen.design.assembly as assembly
+    import stlgen.workflows.simulate_run as simulate_run
+    from stlgen.cli import EXIT_ASSUMPTION, main
+
+    spec = tmp_path / "stall.yaml"
+    spec.write_text(INTEGRATOR.format(name="stall", f1="0", f2="0", g22="p1 - 1") + """
+agents:
+  - {id: 1, model: m, initial_state: [1.0, 0.0], task: "F[0.5,1.5]( norm(x[1] - [1, 3])^2 <= 1 )"}
+simulation: {t_end: 2.0, dt: 1.0e-3, save_every: 10}
+""")
+    real_design = assembly.design
+
+    def lines_read_ok(problem, analysis, strict=True):
+        d = real_design(problem, analysis, strict=False)
+        return dataclasses.replace(d, assumptions=tuple(
+            dataclasses.replace(c, holds=None) if c.holds is False else c for c in d.assumptions))
+
+    def searched(problem, d, certify_dt, budget):
+        return {"certified": True, **certify_step_size(_loose(problem, tmp_path), budget_s=60.0).as_dict()}
+
+    monkeypatch.setattr(assembly, "design", lines_read_ok)
+    monkeypatch.setattr(simulate_run, "step_size_report", searched)
+    res = CliRunner().invoke(main, ["design", str(spec)])
+    assert res.exit_code == EXIT_ASSUMPTION, res.output
+    assert "Assumption 1 fails (seen in simulation" in res.output and "(ii)" in res.output, res.output
