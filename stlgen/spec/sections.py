@@ -11,23 +11,12 @@ from stlgen.errors import SpecError
 from stlgen.limits import check_run_settings
 from stlgen.names import symbol_fragment
 from stlgen.problem.agent import Agent
-from stlgen.problem.disturbance import DISTURBANCE_KINDS, Disturbance
+from stlgen.problem.disturbance import DISTURBANCE_KIND_TABLE, DISTURBANCE_KINDS, Disturbance
 from stlgen.problem.settings import INTEGRATORS, SimulationSettings
 from stlgen.spec.agents import ESTIMATE_KEYS, EXPLICIT_ESTIMATE_KEYS
 from stlgen.spec.yaml_nodes import _line, _Values
 
 DISTURBANCE_KEYS = ("kind", "bound", "seed", "hold", "frequency", "expressions", "values")
-
-
-#: the disturbance keys that mean something for each kind (besides ``kind``)
-DISTURBANCE_KEYS_BY_KIND = {
-    "none": (),
-    "uniform": ("bound", "seed", "hold"),
-    "sinusoidal": ("bound", "frequency"),
-    "expression": ("bound", "expressions"),
-    "uniform_interpolated": ("bound", "seed", "hold"),
-    "table": ("bound", "hold", "values"),
-}
 
 
 SIMULATION_KEYS = ("t_end", "dt", "save_every", "method")
@@ -103,16 +92,15 @@ class _DisturbanceReader(_Values):
         kind = "none"
         if "kind" in entries:
             kind = self.string(entries["kind"][1], "disturbance: kind", DISTURBANCE_KINDS)
-        relevant = DISTURBANCE_KEYS_BY_KIND[kind]
+        row = DISTURBANCE_KIND_TABLE[kind]
+        relevant = row.keys
         for key, (key_node, _v) in entries.items():
             if key != "kind" and key not in relevant:
                 keys = ", ".join(relevant) if relevant else "none"
                 raise self.error(
                     key_node, f"disturbance: key {key!r} does not apply to kind {kind!r} (its keys: {keys})"
                 )
-        required = {"uniform": ("bound",), "sinusoidal": ("bound",), "expression": ("expressions",),
-                    "uniform_interpolated": ("bound", "hold"), "table": ("bound", "hold", "values")}.get(kind, ())
-        for key in required:
+        for key in row.required:
             if key not in entries:
                 raise self.error(node, f"disturbance: kind {kind!r} needs the key {key!r}")
         args: dict = {"kind": kind}

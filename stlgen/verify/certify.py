@@ -92,7 +92,7 @@ def comparison_module(comp: Compiled, hold: float, *, profile: str = "strict", c
     """(design, built, description) of the runs compared at dt and dt/2: the spec's own build when its disturbance
     does not depend on dt, else a build whose uniform draws are held over ``hold`` seconds."""
     dist = comp.problem.disturbance
-    if not (dist.kind == "uniform" and dist.hold is None and dist.bound > 0):
+    if not dist.depends_on_step:
         return comp.design, comp.built, "the spec's disturbance (independent of dt)"
     problem = dataclasses.replace(comp.problem, disturbance=dataclasses.replace(dist, hold=float(hold)))
     design = dataclasses.replace(comp.design, problem=problem)

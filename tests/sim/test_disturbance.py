@@ -14,7 +14,7 @@ from stlgen.codegen.generate import generate
 from stlgen.design.assembly import design
 from stlgen.errors import SpecError
 from stlgen.laws.kernels import build_laws
-from stlgen.problem.disturbance import Disturbance
+from stlgen.problem.disturbance import DISTURBANCE_KIND_TABLE, Disturbance
 from stlgen.reference.simulate import run_reference
 from stlgen.sim.compiled import run_compiled
 from stlgen.sim.disturbance import DisturbanceSource
@@ -44,6 +44,14 @@ KINDS = [
     _table_disturbance(),
 ]
 KIND_IDS = ["sinusoidal", "uniform-hold", "expression", "uniform-interpolated", "table"]
+
+
+def test_every_kind_of_the_table_is_compared_between_c_and_python():
+    """A row added to the kind table (stlgen.problem.disturbance) joins the C-versus-Python comparisons below, or
+    this fails: the table, the numpy sampler and the C template are the three places a kind lives."""
+    assert {d.kind for d in KINDS} | {"none"} == set(DISTURBANCE_KIND_TABLE)
+    for row in DISTURBANCE_KIND_TABLE.values():
+        assert set(row.required) <= set(row.keys), row.name
 
 
 @pytest.mark.parametrize("dist", KINDS, ids=KIND_IDS)

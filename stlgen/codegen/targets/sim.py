@@ -200,7 +200,7 @@ def _disturbance(problem, cname: str, env: jinja2.Environment, pre: str, files: 
     dctx = {"kind": dist.kind, "bound": float(dist.bound), "hold": dist.hold, "frequency": float(dist.frequency),
             "kernel": None, "values": [list(row) for row in dist.values], "work": 1,
             # drawn once per step (not at every Runge-Kutta stage): only kinds that depend on the step alone
-            "per_step": dist.kind in ("none", "uniform")}
+            "per_step": dist.kind_row.per_step}
     if dist.kind == "expression":
         dk = _disturbance_kernel(problem)
         kc = KernelCode(dk, f"{cname}_disturbance_kernel", "kernel_disturbance", ("all",))
@@ -208,16 +208,7 @@ def _disturbance(problem, cname: str, env: jinja2.Environment, pre: str, files: 
         kernel_headers.append("kernel_disturbance.h")
         dctx["kernel"] = kc.symbol
         dctx["work"] = max(1, dk.function.sz_w())
-    ddoc = {
-        "none": "none.",
-        "uniform": f"uniform in [-{dist.bound:g}, {dist.bound:g}] per component (SplitMix64 of seed, hold index, "
-                   f"component), held over {'each step' if dist.hold is None else f'intervals of {dist.hold:g} s'}.",
-        "sinusoidal": f"{dist.bound:g} sin({dist.frequency:g} t + k) on component k.",
-        "expression": "the spec's expressions of t, evaluated at every stage.",
-        "uniform_interpolated": f"uniform draws in [-{dist.bound:g}, {dist.bound:g}] at knots every "
-                                f"{(dist.hold or 0):g} s (SplitMix64 of seed, knot, component), linear in t between.",
-        "table": f"{len(dist.values)} given knots every {(dist.hold or 0):g} s, linear in t between, held after.",
-    }[dist.kind]
+    ddoc = dist.kind_row.describe(dist)
     return dctx, ddoc
 
 

@@ -179,18 +179,11 @@ def _sampled(title: str, agents, gram: ca.Function, boxes: Mapping[str, FunnelRe
 
 
 def _disturbance(problem: Problem) -> AssumptionCheck:
+    """Assumption 1 (iii), as the kind table says of the spec's kind
+    (:data:`stlgen.problem.disturbance.DISTURBANCE_KIND_TABLE`)."""
     d = problem.disturbance
-    title = "(iii) w continuous and uniformly bounded"
-    if d.kind == "none":
-        return AssumptionCheck(1, title, True, "exact: no disturbance (w = 0)")
-    if d.kind in ("uniform",):
-        held = f"held over {d.hold:g} s" if d.hold else "held over each integration step"
-        return AssumptionCheck(1, title, None, f"bounded by {d.bound:g} per component; draws {held} are piecewise "
-                               "constant, not continuous (the theorem's hypothesis holds literally for "
-                               "continuous kinds, e.g. sinusoidal)")
-    if d.kind == "expression":
-        return AssumptionCheck(1, title, None, "given expressions of t: boundedness and continuity assumed")
-    return AssumptionCheck(1, title, True, f"exact: {d.kind}, continuous and bounded by {d.bound:g} per component")
+    holds, text = d.kind_row.continuity(d)
+    return AssumptionCheck(1, "(iii) w continuous and uniformly bounded", holds, text)
 
 
 def check_existence(problem: Problem,
