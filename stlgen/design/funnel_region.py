@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Iterator
 
 import numpy as np
 from scipy.optimize import linprog
@@ -54,11 +55,24 @@ def conjunct_levels(td, bounds, times: np.ndarray) -> np.ndarray:
     return np.array([float(np.min(td.rho_max - gpsi - c.tightening.value(times, bounds))) for c in td.conjuncts])
 
 
-def _radius(bound: float, level: float, squared: bool) -> float | None:
+def level_radius(bound: float, level: float, squared: bool) -> float | None:
+    """The radius of {z : bound - ||z||^q >= level} (q = 2 if ``squared``), or None when the set is empty."""
     room = bound - level
     if room < 0:
         return None
     return math.sqrt(room) if squared else room
+
+
+def relative_balls(constraints) -> Iterator[tuple[Relative, np.ndarray, float]]:
+    """The relative balls among ``constraints`` ((literal, level) pairs) that bound their two agents: each
+    non-negated relative conjunct with its offset and the radius of its level set (empty ones left out)."""
+    for lit, level in constraints:
+        form = form_of(lit)
+        if not isinstance(form, Relative) or isinstance(lit, Negation):
+            continue
+        r = level_radius(form.bound, level, form.squared)
+        if r is not None:
+            yield form, np.array(form.offset, dtype=float), r
 
 
 def _intersect(boxes: dict, a: str, lo: np.ndarray, hi: np.ndarray) -> bool:
@@ -101,7 +115,7 @@ def funnel_boxes(problem, constraints) -> dict[str, tuple[np.ndarray, np.ndarray
     for lit, level in constraints:
         form = form_of(lit)
         if isinstance(form, Ball) and not isinstance(lit, Negation):
-            r = _radius(form.bound, level, form.squared)
+            r = level_radius(form.bound, level, form.squared)
             if r is not None:
                 c = np.array(form.center, dtype=float)
                 _intersect(boxes, form.agent, c - r, c + r)
@@ -113,14 +127,7 @@ def funnel_boxes(problem, constraints) -> dict[str, tuple[np.ndarray, np.ndarray
         lo, hi = _cut_by_half_spaces(rows, boxes.get(a), problem.agent(a).n)
         _intersect(boxes, a, lo, hi)
     relative: dict[str, list] = {}  # agent -> the relative balls it anchors: (other, offset sign, radius)
-    for lit, level in constraints:
-        form = form_of(lit)
-        if not isinstance(form, Relative) or isinstance(lit, Negation):
-            continue
-        r = _radius(form.bound, level, form.squared)
-        if r is None:
-            continue
-        d = np.array(form.offset, dtype=float)
+    for form, d, r in relative_balls(constraints):
         relative.setdefault(form.other, []).append((form.agent, d, r))
         relative.setdefault(form.agent, []).append((form.other, -d, r))
     queue = [a for a, (lo, hi) in boxes.items() if np.all(np.isfinite(lo)) and np.all(np.isfinite(hi))]

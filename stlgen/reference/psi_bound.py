@@ -47,7 +47,9 @@ def bound_squared(problem, owner: str, literals) -> float:
             pos += n
         return np.array([rb.literal_value(lit, at) - level for lit in literals])
 
-    res = minimize(lambda x: float((x - x0) @ (x - x0)), x0, method="SLSQP",
+    # the objective's exact gradient: with finite differences SLSQP can stop at the minimum with "positive
+    # directional derivative" (not success), which left C^2 undetermined for a feasible problem
+    res = minimize(lambda x: float((x - x0) @ (x - x0)), x0, jac=lambda x: 2.0 * (x - x0), method="SLSQP",
                    constraints=[{"type": "ineq", "fun": values}], options={"ftol": 1e-12, "maxiter": 500})
     if not res.success or np.min(values(res.x)) < -1e-6 * max(1.0, level):
         return float("nan")

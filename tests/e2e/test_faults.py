@@ -14,6 +14,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from click.testing import CliRunner
+from support.cli import cache_in_environment, cli
 from support.problems import EXAMPLE, ROOT
 
 from stlgen.cli import main
@@ -58,28 +59,13 @@ design: {observer: {decay: 3, floor: 0.05}}
 
 @pytest.fixture(scope="module")
 def cache(tmp_path_factory):
-    path = tmp_path_factory.mktemp("cache")
-    old = os.environ.get("STLGEN_CACHE")
-    os.environ["STLGEN_CACHE"] = str(path)
-    yield {"STLGEN_CACHE": str(path)}
-    if old is None:
-        os.environ.pop("STLGEN_CACHE", None)
-    else:
-        os.environ["STLGEN_CACHE"] = old
+    yield from cache_in_environment(tmp_path_factory)
 
 
 def spec(tmp_path, text=SMALL, name="spec.yaml") -> Path:
     p = tmp_path / name
     p.write_text(text)
     return p
-
-
-def cli(*args):
-    """The CLI in this process; output checked for tracebacks."""
-    res = CliRunner().invoke(main, [str(a) for a in args], catch_exceptions=True)
-    assert res.exception is None or isinstance(res.exception, SystemExit), res.exc_info
-    assert "Traceback" not in res.output
-    return res
 
 
 def run(*args, cwd=None, env=None):
@@ -577,7 +563,7 @@ def test_an_internal_error_is_one_line_unless_debug(tmp_path, monkeypatch):
         raise ValueError("boom")
 
     monkeypatch.setattr(stlgen.analysis.graphs, "analyse", broken)
-    res = cli("check", spec(tmp_path))
+    res = CliRunner().invoke(main, ["check", str(spec(tmp_path))])  # not cli(): the internal error is the point
     assert res.exit_code == 1 and "internal error: ValueError: boom (run with --debug" in res.stderr
     res = CliRunner().invoke(main, ["--debug", "check", str(spec(tmp_path))])
     assert isinstance(res.exception, ValueError)

@@ -19,7 +19,7 @@ import time
 from pathlib import Path
 
 import pytest
-from click.testing import CliRunner
+from support.cli import cache_in_environment, cli
 from support.problems import ROOT
 
 from stlgen.build import cache as build_cache
@@ -59,27 +59,13 @@ design: {observer: {decay: 3, floor: 0.05}}
 
 @pytest.fixture(scope="module")
 def cache(tmp_path_factory):
-    path = tmp_path_factory.mktemp("cache")
-    old = os.environ.get("STLGEN_CACHE")
-    os.environ["STLGEN_CACHE"] = str(path)
-    yield {"STLGEN_CACHE": str(path)}
-    if old is None:
-        os.environ.pop("STLGEN_CACHE", None)
-    else:
-        os.environ["STLGEN_CACHE"] = old
+    yield from cache_in_environment(tmp_path_factory)
 
 
 def spec(tmp_path, text=SMALL, name="spec.yaml") -> Path:
     p = tmp_path / name
     p.write_text(text, encoding="utf-8")
     return p
-
-
-def cli(*args):
-    res = CliRunner().invoke(main, [str(a) for a in args], catch_exceptions=True)
-    assert res.exception is None or isinstance(res.exception, SystemExit), res.exc_info
-    assert "Traceback" not in res.output and "internal error" not in res.output, res.output
-    return res
 
 
 def _limits(address_space: int):

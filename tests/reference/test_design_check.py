@@ -7,8 +7,6 @@ from collections import Counter
 
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, given, settings
-from hypothesis import strategies as st
 from support.operator_problems import body_a, operator_problem, with_formula
 from support.problems import case_study
 
@@ -168,23 +166,26 @@ def _second_literal(form, other, bound, centre, negated):
     return stl.negate(lit) if negated else lit
 
 
-problem_params = st.fixed_dictionaries({
-    "operator": st.sampled_from(["G", "F", "FG"]),
-    "form": st.sampled_from(["relative squared", "relative", "linear", "ball", "general"]),
-    "other": st.sampled_from(["b", "c"]),
-    "bound": st.floats(5.0, 9.0),
-    "centre": st.floats(-1.0, 4.0),
-    "negated": st.booleans(),
-    "eta": st.sampled_from([1.0, 2.0, 5.0]),
-})
+def generated_problem_params() -> list[dict]:
+    """Every operator x second-literal form x other agent (b heard, c estimated) x negation, each with a bound, a
+    centre and an eta drawn from a fixed seed: 60 problems, the same ones on every run and in every test order
+    (hypothesis' example sequence changed with what else the session had collected, and the count of designed
+    problems with it)."""
+    rng = np.random.default_rng(20261223)
+    out = []
+    for operator in ("G", "F", "FG"):
+        for form in ("relative squared", "relative", "linear", "ball", "general"):
+            for other in ("b", "c"):
+                for negated in (False, True):
+                    out.append({"operator": operator, "form": form, "other": other, "negated": negated,
+                                "bound": float(rng.uniform(5.0, 9.0)), "centre": float(rng.uniform(-1.0, 4.0)),
+                                "eta": float(rng.choice([1.0, 2.0, 5.0]))})
+    return out
 
 
 def test_generated_problems_obey_every_rule():
     seen = Counter()
-
-    @settings(max_examples=40, deadline=None, database=None, derandomize=True, suppress_health_check=list(HealthCheck))
-    @given(problem_params)
-    def run(par):
+    for par in generated_problem_params():
         base = operator_problem(par["operator"])
         op = {"G": stl.always, "F": stl.eventually}.get(par["operator"])
         lits = (body_a()[0], _second_literal(par["form"], par["other"], par["bound"], par["centre"], par["negated"]))
@@ -206,10 +207,8 @@ def test_generated_problems_obey_every_rule():
             seen["rejected"] += 1
         if any(c.assumption in (6, 8, 9) for c in report.failures):   # then the design's report fails too
             assert not d.ok, (par, report.failures)
-
-    run()
-    # 4-9 problems have an estimated agent, depending on the hypothesis version
-    assert seen["problems"] == 40 and seen["designed"] >= 15 and seen["estimated"] >= 3, seen
+    # not vacuous: both branches are taken, and designs with an estimated agent are among the checked ones
+    assert seen["problems"] == 60 and seen["designed"] >= 15 and seen["rejected"] >= 1 and seen["estimated"] >= 3, seen
 
 
 def test_bounded_conjunction_of_half_spaces_gets_a_finite_rho_opt():

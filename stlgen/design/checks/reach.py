@@ -23,7 +23,7 @@ import casadi as ca
 import numpy as np
 
 from stlgen.design.checks.existence import RegionIndex, region_of
-from stlgen.design.funnel_region import funnel_boxes
+from stlgen.design.funnel_region import funnel_boxes, level_radius, relative_balls
 from stlgen.stl.forms import Ball, Linear, Relative
 from stlgen.stl.robustness import (
     form_of,
@@ -149,14 +149,6 @@ def _solvers(task_literals, cons_literals, free, held, dims):
     return cache[key]
 
 
-def _radius(bound: float, level: float, squared: bool) -> float | None:
-    """The radius of {bound - ||z||^q >= level}, or None when the set is empty."""
-    room = bound - level
-    if room < 0:
-        return None
-    return math.sqrt(room) if squared else room
-
-
 def bounding_balls(problem, held, cons) -> dict[str, tuple[np.ndarray, float]] | None:
     """A ball (centre, radius) containing every held agent's region: own balls, then relative balls to agents
     already bounded (propagated); None when some held agent stays unbounded."""
@@ -164,18 +156,11 @@ def bounding_balls(problem, held, cons) -> dict[str, tuple[np.ndarray, float]] |
     for lit, level in cons:
         form = form_of(lit)
         if isinstance(form, Ball) and not isinstance(lit, Negation):
-            r = _radius(form.bound, level, form.squared)
+            r = level_radius(form.bound, level, form.squared)
             if r is not None and (form.agent not in balls or r < balls[form.agent][1]):
                 balls[form.agent] = (np.array(form.center, dtype=float), r)
     for _ in range(len(held)):
-        for lit, level in cons:
-            form = form_of(lit)
-            if not isinstance(form, Relative) or isinstance(lit, Negation):
-                continue
-            r = _radius(form.bound, level, form.squared)
-            if r is None:
-                continue
-            d = np.array(form.offset, dtype=float)
+        for form, d, r in relative_balls(cons):
             for a, b, sign in ((form.agent, form.other, 1.0), (form.other, form.agent, -1.0)):
                 if b in balls:
                     cb, rb = balls[b]
