@@ -224,7 +224,7 @@ def design_cmd(spec: str, as_json: bool, plot_dir: str | None, certify_dt: bool,
         with folder_lock(plot_dir, what="--plot"):  # one writer; the figures are written atomically, mode 0666 & ~umask
             for p in tm.measure("figures", design_figures, d, plot_dir, progress=lambda n: _stage(f"figures: {n}")):
                 click.echo(f"wrote {p}", err=True)
-    from stlgen.design.assembly import HINTS, failure_message, root_cause
+    from stlgen.design.root_cause import HINTS, failure_message, root_cause
 
     c = root_cause(d.assumptions)
     if c is not None:

@@ -9,7 +9,8 @@ second half),
 (i): what an agent can reach with its own state), :mod:`stlgen.design.task` / :mod:`stlgen.design.funnel_tuning` (t*,
 rho^max, r, eta, gamma) and :mod:`stlgen.design.checks.task_checks` (Assumptions 5-9 per task).
 
-A failed assumption raises :class:`~stlgen.errors.AssumptionError` for its root cause first: the dynamics (1), the
+A failed assumption raises :class:`~stlgen.errors.AssumptionError` for its root cause first
+(:mod:`stlgen.design.root_cause`): the dynamics (1), the
 graphs (2-4), the predicates (7), the tightening (5), feasibility in the window (8), the initialisation (9); only
 then the derived positivity of Gamma (6), whose failure is usually a symptom of one of the others.
 """
@@ -42,6 +43,7 @@ from stlgen.design.funnels import (
 )
 from stlgen.design.observer import observer_design
 from stlgen.design.psi_bound import PsiBound, augment
+from stlgen.design.root_cause import raise_root_cause
 from stlgen.design.task import AgentTaskDesign, ConjunctDesign, initial_values, task_design
 from stlgen.design.tightening import tightening_for
 from stlgen.errors import AssumptionError, SpecError
@@ -51,22 +53,6 @@ from stlgen.stl.syntax import literal_agents
 
 __all__ = ["AgentTaskDesign", "ConjunctDesign", "ControlFunnel", "Design", "ErrorBound", "ObserverFunnel",
            "Tightening", "design", "exponential", "time_derivative", "time_function", "tightening_for"]
-
-#: the order in which failures are reported: root causes first, the derived Assumption 6 last
-ROOT_CAUSE_ORDER = (1, 2, 3, 4, 7, 5, 8, 9, 6)
-
-HINTS = {
-    1: "give every agent an input matrix g with g g^T positive definite (at least as many independent inputs as "
-       "states) and dynamics without discontinuous primitives",
-    5: "give a Lipschitz constant for the predicate (spec key `lipschitz`) or use a ball/relative/linear form",
-    6: "make the observer faster (design.observer.decay) or its floor smaller, or widen gamma (gamma_inf, gamma0)",
-    7: "use concave predicates (balls, relative balls, half-spaces), and give each agent a task it can raise with "
-       "its own state",
-    8: "lower the observer floor / raise its decay so delta is smaller in the window, or raise rho_max toward rho_opt",
-    9: "check the initial states and estimates (start the estimates closer to the truth or lower the observer "
-       "decay), or give larger gamma0 / observer rho0",
-}
-
 
 @dataclass(frozen=True, eq=False)
 class Design:
@@ -278,27 +264,3 @@ def _common_smoothness(tasks: Mapping[str, AgentTaskDesign]) -> float:
     """eta of the report's headline: the tasks' common eta, or the largest when they differ (each task has its own)."""
     etas = {td.smoothness for td in tasks.values()}
     return max(etas) if etas else 2.0
-
-
-def root_cause(assumptions) -> AssumptionCheck | None:
-    """The failed check to report first (:data:`ROOT_CAUSE_ORDER`), or None when nothing fails."""
-    failed = [c for c in assumptions if c.holds is False]
-    return min(failed, key=lambda c: ROOT_CAUSE_ORDER.index(c.number)) if failed else None
-
-
-def failure_message(c: AssumptionCheck, assumptions) -> str:
-    """The failed check's line: title, detail, margin and time, the other failing assumptions, and a hint."""
-    where = ""
-    if c.margin is not None:
-        where = f"; margin {c.margin:.4g}" + (f" at t = {c.time:.4g}" if c.time is not None else "")
-    others = sorted({f.number for f in assumptions if f.holds is False} - {c.number})
-    also = f"; also failing: Assumption {', '.join(map(str, others))}" if others else ""
-    return f"{c.title}: {c.detail}{where}{also}"
-
-
-def raise_root_cause(assumptions) -> None:
-    """Raise an AssumptionError for the root cause among the failed checks (:func:`root_cause`)."""
-    c = root_cause(assumptions)
-    if c is None:
-        return
-    raise AssumptionError(c.number, failure_message(c, assumptions), hint=c.hint or HINTS.get(c.number))

@@ -12,9 +12,10 @@ from stlgen import stl
 from stlgen.analysis.graphs import analyse
 from stlgen.build.compile import build
 from stlgen.codegen.generate import generate
-from stlgen.design.assembly import design, root_cause
+from stlgen.design.assembly import design
 from stlgen.design.checks.existence import check_existence
 from stlgen.design.optimum import robustness_optimum
+from stlgen.design.root_cause import root_cause
 from stlgen.errors import AssumptionError
 from stlgen.laws.kernels import build_laws
 from stlgen.problem.agent import make_agent
