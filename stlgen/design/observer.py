@@ -46,25 +46,10 @@ def observer_design(problem: Problem, analysis: Analysis):
         starts = []
         custom = o.funnel
         if custom is not None:
-            # Definition 1: a prescribed performance function is C^1, positive, bounded, with bounded derivative
-            vals = time_function(custom, horizon)
-            slope = time_function(time_derivative(custom), horizon)
-            ok = bool(np.all(np.isfinite(vals)) and np.all(vals > 0) and np.all(np.isfinite(slope)))
-            checks.append(AssumptionCheck(
-                5, f"observer funnel of agent {r} is a prescribed performance function (Definition 1)", ok,
-                f"on [0, {horizon[-1]:g}]: min rho = {np.nanmin(vals):.4g}, max rho = {np.nanmax(vals):.4g}, "
-                f"max |rho'| = {np.nanmax(np.abs(slope)):.4g}", margin=float(np.nanmin(vals)),
-                time=float(horizon[int(np.nanargmin(vals))])))
+            checks.append(_prescribed_performance_check(r, custom, horizon))
         for i in coupling.estimators:
-            xi0 = float(np.max(np.abs(_initial_consensus_error(problem, analysis, i, r))))
-            if custom is not None:
-                rho0 = float(custom(0.0))
-                funnels[(i, r)] = ObserverFunnel(i, r, rho0, float(custom(horizon[-1])), 0.0, xi0, funnel=custom)
-            else:
-                rho0 = o.rho0 if o.rho0 is not None else (1.0 + o.margin) * xi0 + o.floor
-                funnels[(i, r)] = ObserverFunnel(i, r, float(rho0), o.floor, o.decay, xi0)
+            funnels[(i, r)], rho0, ratio = _observer_funnel(problem, analysis, i, r, o, horizon)
             starts.append(rho0)
-            ratio = xi0 / rho0 if rho0 > 0 else math.inf
             if ratio >= worst_ratio:
                 worst_ratio, worst_pair = ratio, (i, r)
         if custom is not None:
@@ -72,9 +57,49 @@ def observer_design(problem: Problem, analysis: Analysis):
                                    0.0, 0.0, 0.0, 0.0, funnel=custom)
             continue
         bounds[r] = _error_bound(r, n_r, coupling.lambda_min, starts, o)
-    # Numerical feasibility (not one of the paper's assumptions): the PPSO corrects at most about
-    # lambda_max(M_r) J(e) eps(e) / rho per unit time; with |e| kept below 0.99 that must beat the funnel's own
-    # shrinking l (rho0 - rho_inf) at t = 0, or no double-precision run can follow it (docs/numerics.md).
+    speed = _observer_speed_check(problem, analysis, funnels)
+    if speed is not None:
+        checks.append(speed)
+    if funnels:
+        checks.append(_observer_initialisation_check(worst_ratio, worst_pair))
+    return funnels, bounds, checks
+
+
+def _prescribed_performance_check(r: str, custom, horizon: np.ndarray) -> AssumptionCheck:
+    """Definition 1 for a user-given observer funnel of agent ``r``: a prescribed performance function is C^1,
+    positive, bounded, with bounded derivative (checked on ``horizon``; needed by Assumption 5)."""
+    vals = time_function(custom, horizon)
+    slope = time_function(time_derivative(custom), horizon)
+    ok = bool(np.all(np.isfinite(vals)) and np.all(vals > 0) and np.all(np.isfinite(slope)))
+    return AssumptionCheck(
+        5, f"observer funnel of agent {r} is a prescribed performance function (Definition 1)", ok,
+        f"on [0, {horizon[-1]:g}]: min rho = {np.nanmin(vals):.4g}, max rho = {np.nanmax(vals):.4g}, "
+        f"max |rho'| = {np.nanmax(np.abs(slope)):.4g}", margin=float(np.nanmin(vals)),
+        time=float(horizon[int(np.nanargmin(vals))]))
+
+
+def _observer_funnel(problem: Problem, analysis: Analysis, i: str, r: str, o: ObserverOptions,
+                     horizon: np.ndarray) -> tuple[ObserverFunnel, float, float]:
+    """The funnel rho_r^i of estimator ``i`` of agent ``r`` (the user's funnel, or the exponential one started above
+    the initial consensus error), its rho(0), and the ratio max_c |xi_r^i(0)| / rho_r^i(0) of Assumption 9."""
+    custom = o.funnel
+    xi0 = float(np.max(np.abs(_initial_consensus_error(problem, analysis, i, r))))
+    if custom is not None:
+        rho0 = float(custom(0.0))
+        funnel = ObserverFunnel(i, r, rho0, float(custom(horizon[-1])), 0.0, xi0, funnel=custom)
+    else:
+        rho0 = o.rho0 if o.rho0 is not None else (1.0 + o.margin) * xi0 + o.floor
+        funnel = ObserverFunnel(i, r, float(rho0), o.floor, o.decay, xi0)
+    ratio = xi0 / rho0 if rho0 > 0 else math.inf
+    return funnel, rho0, ratio
+
+
+def _observer_speed_check(problem: Problem, analysis: Analysis,
+                          funnels: dict[tuple[str, str], ObserverFunnel]) -> AssumptionCheck | None:
+    """Numerical feasibility (not one of the paper's assumptions): the PPSO corrects at most about
+    lambda_max(M_r) J(e) eps(e) / rho per unit time; with |e| kept below 0.99 that must beat the funnel's own
+    shrinking l (rho0 - rho_inf) at t = 0, or no double-precision run can follow it (docs/numerics.md). None when no
+    funnel shrinks."""
     speed_ratio, speed_pair = math.inf, None
     e_max = 0.99
     gain = math.log(2.0 / (1.0 - e_max**2)) if problem.design.observer.gain == "printed" else 2.0 / (1.0 - e_max**2)
@@ -89,21 +114,24 @@ def observer_design(problem: Problem, analysis: Analysis):
             ratio = lam_max * j_eps / f.rho0 / need
             if ratio < speed_ratio:
                 speed_ratio, speed_pair = ratio, (i, r)
-    if speed_pair is not None:
-        i, r = speed_pair
-        checks.append(AssumptionCheck(
-            9, "observer can follow its funnel at t = 0 (numerical feasibility)", speed_ratio > 1.0,
-            f"estimator {i} of agent {r}: correction speed lambda_max(M) J eps / rho0 at |e| = 0.99 is "
-            f"{speed_ratio:.3g} x the funnel's shrink rate -rho'(0) (rho0 = {funnels[speed_pair].rho0:.4g})",
-            margin=speed_ratio - 1.0, time=0.0))
-    if funnels:
-        assert worst_pair is not None, "every funnel has a ratio xi(0) / rho(0) >= 0, so one is the worst"
-        i, r = worst_pair
-        checks.append(AssumptionCheck(
-            9, "observer initialisation |xi(0)| < rho(0)", worst_ratio < 1.0,
-            f"worst max_c |xi_{r}^{i}(0)| / rho_{r}^{i}(0) = {worst_ratio:.4g} (estimator {i} of agent {r})",
-            margin=1.0 - worst_ratio, time=0.0))
-    return funnels, bounds, checks
+    if speed_pair is None:
+        return None
+    i, r = speed_pair
+    return AssumptionCheck(
+        9, "observer can follow its funnel at t = 0 (numerical feasibility)", speed_ratio > 1.0,
+        f"estimator {i} of agent {r}: correction speed lambda_max(M) J eps / rho0 at |e| = 0.99 is "
+        f"{speed_ratio:.3g} x the funnel's shrink rate -rho'(0) (rho0 = {funnels[speed_pair].rho0:.4g})",
+        margin=speed_ratio - 1.0, time=0.0)
+
+
+def _observer_initialisation_check(worst_ratio: float, worst_pair: tuple[str, str] | None) -> AssumptionCheck:
+    """The second half of Assumption 9, |xi(0)| < rho(0), at the estimator with the worst ratio."""
+    assert worst_pair is not None, "every funnel has a ratio xi(0) / rho(0) >= 0, so one is the worst"
+    i, r = worst_pair
+    return AssumptionCheck(
+        9, "observer initialisation |xi(0)| < rho(0)", worst_ratio < 1.0,
+        f"worst max_c |xi_{r}^{i}(0)| / rho_{r}^{i}(0) = {worst_ratio:.4g} (estimator {i} of agent {r})",
+        margin=1.0 - worst_ratio, time=0.0)
 
 
 def _error_bound(r: str, n_r: int, lambda_min: float, starts: list, o) -> ErrorBound:
