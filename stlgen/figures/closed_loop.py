@@ -9,17 +9,16 @@ import numpy as np
 
 from stlgen.design.assembly import Design
 from stlgen.figures import canvas as plot
-from stlgen.figures.paper import PREDICATE, SIZE_CHECK, SIZE_FUNNEL, _window_inset
-from stlgen.figures.series import (
+from stlgen.figures.funnel_series import (
     FunnelErrorSeries,
     FunnelSeries,
     ObserverRatioSeries,
-    _safe_names,
     funnel_error_series,
     funnel_series,
     observer_ratio_series,
-    stop_time,
 )
+from stlgen.figures.paper import PREDICATE, SIZE_CHECK, SIZE_FUNNEL, _window_inset
+from stlgen.figures.series import _safe_names, stop_time
 
 
 # ----------------------------------------------------------------------------------------------------------

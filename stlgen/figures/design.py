@@ -9,12 +9,9 @@ import numpy as np
 
 from stlgen.design.assembly import Design
 from stlgen.figures import canvas as plot
+from stlgen.figures.funnel_series import DesignSeries, design_series
 from stlgen.figures.paper import PREDICATE, SIZE_DESIGN, STATE
-from stlgen.figures.series import (
-    DesignSeries,
-    _safe_names,
-    design_series,
-)
+from stlgen.figures.series import _safe_names
 
 
 def _draw_design_top(top, s: DesignSeries, design: Design) -> None:
