@@ -177,50 +177,72 @@ def check_task(design, owner: str, couplings, deltas, samples: int = 2001) -> li
     estimated = set(rb.estimated_agents(problem, owner, formula.body.agents))
     bounds_all = {r: rb.error_bound(problem, cp, design.observer_funnels, grid)
                   for r, cp in couplings.items() if r in estimated and r in deltas}
-
-    # rho^opt by a second method, 0 < rho^max < rho^opt (Section 4)
     view = _owner_view(problem, owner, formula.body.agents)
+    checks += _optimum_rules(problem, owner, td, literals, eta, view)
+    gammas, rts = [], []
+    for j, (lit, cd) in enumerate(zip(literals, td.conjuncts, strict=True), start=1):
+        rules, curves = _conjunct_rules(design, owner, td, j, lit, cd, estimated, bounds_all, grid, in_wdw, (w0, w1))
+        checks += rules
+        if curves is not None:
+            gammas.append(curves[0])
+            rts.append(curves[1])
+    if len(rts) != len(literals):
+        return checks
+    return checks + _funnel_rules(owner, td, literals, eta, view, np.array(gammas), rts, grid, window, in_wdw)
+
+
+def _optimum_rules(problem, owner: str, td, literals, eta: float, view) -> list[RuleCheck]:
+    """rho^opt by a second method, 0 < rho^max < rho^opt (Section 4), and the design's rho^opt not above it."""
     opt, how = rb.optimum(problem, literals, eta, starts=[np.concatenate(list(view.values()))])
-    checks.append(_rule("0 < rho_max < rho_opt", None, owner, None, min(td.rho_max, opt - td.rho_max), None,
-                        f"rho_max = {td.rho_max:.6g}, rho_opt = {opt:.6g} ({how})",
-                        holds=0 < td.rho_max < opt))
+    checks = [_rule("0 < rho_max < rho_opt", None, owner, None, min(td.rho_max, opt - td.rho_max), None,
+                    f"rho_max = {td.rho_max:.6g}, rho_opt = {opt:.6g} ({how})",
+                    holds=0 < td.rho_max < opt)]
     over = td.rho_opt - opt
     checks.append(_rule("rho_opt not overstated", None, owner, None,
                         0.0 if over <= RTOL * max(1.0, abs(opt)) else -over, None,
                         f"design rho_opt = {td.rho_opt:.6g}, independent {opt:.6g} ({how})"))
+    return checks
 
-    gammas, rts = [], []
-    for j, (lit, cd) in enumerate(zip(literals, td.conjuncts, strict=True), start=1):
-        weights = rb.tightening_weights(lit, estimated)
-        used = [a for a, _w in weights or ()]
-        if weights is None or any(a not in bounds_all for a in used):
-            checks.append(_rule("tightening exists", 5, owner, j, -1, None,
-                                f"{lit.text}: estimated without a Lipschitz bound or an observer"))
-            continue
-        d = sum((w * bounds_all[a] for a, w in weights), np.zeros_like(grid))
-        sound = rb.sound_tightening(lit, d)
-        want_kind = KIND_OF_FORM[_form_key(lit)] if used else "none"
-        checks.append(_rule("tightening kind", 5, owner, j, 0 if cd.tightening.kind == want_kind else -1, None,
-                            f"{lit.text}: design {cd.tightening.kind!r}, form gives {want_kind!r}"))
-        rt = np.asarray(cd.tightening.value(grid, design.error_bounds), float)
-        gap = rt - sound + RTOL * np.maximum(1.0, np.abs(sound))
-        at = int(np.argmin(gap))
-        checks.append(_rule("tightening sound", 5, owner, j, gap[at], grid[at],
-                            f"{lit.text}: design rho^t = {rt[at]:.6g} >= sound rho^t = {sound[at]:.6g}"))
-        f = cd.funnel
-        checks.append(_rule("gamma is a prescribed performance function", None, owner, j,
-                            min(f.gamma_inf, f.gamma0 - f.gamma_inf, f.decay), None,
-                            f"gamma0 = {f.gamma0:.6g} >= gamma_inf = {f.gamma_inf:.6g} > 0, decay = {f.decay:.6g} >= 0",
-                            holds=f.gamma_inf > 0 and f.gamma0 >= f.gamma_inf and f.decay >= 0))
-        gammas.append((f.gamma0 - f.gamma_inf) * np.exp(-f.decay * grid) + f.gamma_inf)
-        rts.append(rt)
-        worst = float(np.max(rt[in_wdw]))
-        checks.append(_rule("rho_max - max over T_wdw of rho^t > 0", 8, owner, j, td.rho_max - worst, None,
-                            f"{lit.text}: rho_max = {td.rho_max:.6g}, max rho^t on [{w0:g}, {w1:g}] = {worst:.6g}",
-                            holds=td.rho_max - worst > 0))
-    if len(rts) != len(literals):
-        return checks
-    big_gamma = np.array(gammas) - np.array(rts)
+
+def _conjunct_rules(design, owner: str, td, j: int, lit, cd, estimated, bounds_all, grid, in_wdw,
+                    wdw: tuple[float, float]) -> tuple[list[RuleCheck], tuple[np.ndarray, np.ndarray] | None]:
+    """Conjunct ``j``: its tightening exists, has the form's kind and is sound (Assumption 5), gamma_j is a
+    prescribed performance function, and rho^max - max over T_wdw of rho^t_j > 0 (Assumption 8). Returns the checks
+    and (gamma_j, rho^t_j) on ``grid``, or None when there is no tightening."""
+    weights = rb.tightening_weights(lit, estimated)
+    used = [a for a, _w in weights or ()]
+    if weights is None or any(a not in bounds_all for a in used):
+        return [_rule("tightening exists", 5, owner, j, -1, None,
+                      f"{lit.text}: estimated without a Lipschitz bound or an observer")], None
+    d = sum((w * bounds_all[a] for a, w in weights), np.zeros_like(grid))
+    sound = rb.sound_tightening(lit, d)
+    want_kind = KIND_OF_FORM[_form_key(lit)] if used else "none"
+    checks = [_rule("tightening kind", 5, owner, j, 0 if cd.tightening.kind == want_kind else -1, None,
+                    f"{lit.text}: design {cd.tightening.kind!r}, form gives {want_kind!r}")]
+    rt = np.asarray(cd.tightening.value(grid, design.error_bounds), float)
+    gap = rt - sound + RTOL * np.maximum(1.0, np.abs(sound))
+    at = int(np.argmin(gap))
+    checks.append(_rule("tightening sound", 5, owner, j, gap[at], grid[at],
+                        f"{lit.text}: design rho^t = {rt[at]:.6g} >= sound rho^t = {sound[at]:.6g}"))
+    f = cd.funnel
+    checks.append(_rule("gamma is a prescribed performance function", None, owner, j,
+                        min(f.gamma_inf, f.gamma0 - f.gamma_inf, f.decay), None,
+                        f"gamma0 = {f.gamma0:.6g} >= gamma_inf = {f.gamma_inf:.6g} > 0, decay = {f.decay:.6g} >= 0",
+                        holds=f.gamma_inf > 0 and f.gamma0 >= f.gamma_inf and f.decay >= 0))
+    gamma = (f.gamma0 - f.gamma_inf) * np.exp(-f.decay * grid) + f.gamma_inf
+    worst = float(np.max(rt[in_wdw]))
+    checks.append(_rule("rho_max - max over T_wdw of rho^t > 0", 8, owner, j, td.rho_max - worst, None,
+                        f"{lit.text}: rho_max = {td.rho_max:.6g}, max rho^t on [{wdw[0]:g}, {wdw[1]:g}] = {worst:.6g}",
+                        holds=td.rho_max - worst > 0))
+    return checks, (gamma, rt)
+
+
+def _funnel_rules(owner: str, td, literals, eta: float, view, gammas: np.ndarray, rts, grid, window,
+                  in_wdw) -> list[RuleCheck]:
+    """Gamma_j > 0 and Gamma_psi > 0 (Assumption 6), the chain on T_wdw (Assumption 5) and the task's
+    initialisation -Gamma_psi(0) < rho_hat_psi(0) - rho^max < 0 (Assumption 9, first half)."""
+    checks = []
+    big_gamma = gammas - np.array(rts)
     gamma_psi = rb.smooth_min(big_gamma, eta) if len(literals) > 1 else big_gamma[0]
     for j in range(len(literals)):
         at = int(np.argmin(big_gamma[j]))
