@@ -17,8 +17,9 @@ and layout helpers (offsets, orderings). The laws themselves are written here ag
 - input u_i = -g_i(x_i)^T sum of the received terms; plant x' = f(x) + g(x) u + w.
 
 One module per concept: :mod:`stlgen.reference.predicates` (CasADi -> sympy, predicates, exact lambdify),
-:mod:`stlgen.reference.observer`, :mod:`stlgen.reference.task`, :mod:`stlgen.reference.agent` (input and plant);
-this module assembles them (:class:`ReferenceLaws`) and integrates (:func:`run_reference`).
+:mod:`stlgen.reference.observer`, :mod:`stlgen.reference.task`, :mod:`stlgen.reference.agent` (input and plant),
+:mod:`stlgen.reference.routing` (where each agent's parts live, the routing of the task terms); this module
+assembles them (:class:`ReferenceLaws`) and integrates (:func:`run_reference`).
 
 :func:`run_reference` integrates with the same fixed-step methods, the same disturbance draws, the same funnel checks
 at every stage and the same sample layout as ``<name>_simulate`` in ``templates/sim.c.j2``, and returns the same
@@ -29,16 +30,16 @@ from __future__ import annotations
 import math
 import sys
 import time
-from dataclasses import dataclass
 
 import numpy as np
 
 from stlgen.design.assembly import Design
-from stlgen.laws.layout import initial_state, make_layout, task_roles
-from stlgen.reference.agent import AgentLaws, agent_laws
-from stlgen.reference.observer import ObserverLaw, observer_law
+from stlgen.laws.layout import initial_state, make_layout
+from stlgen.reference.agent import agent_laws
+from stlgen.reference.observer import observer_law
 from stlgen.reference.predicates import literal_sympy, predicate_sympy
-from stlgen.reference.task import TaskLaw, task_law
+from stlgen.reference.routing import AgentRef, route_terms
+from stlgen.reference.task import task_law
 from stlgen.sim.disturbance import DisturbanceSource
 from stlgen.sim.result import STATUS, SimulationResult, describe_violation, wrap_result
 from stlgen.sim.settings import run_settings
@@ -53,49 +54,6 @@ class _Violation(Exception):
         self.status, self.t, self.agent, self.index, self.value = status, t, agent, index, float(value)
 
 
-@dataclass
-class _AgentRef:
-    """One agent's laws and where its parts live in the stacked state and the terms buffer."""
-
-    agent: str
-    index: int
-    n: int
-    m: int
-    x_offset: int
-    u_offset: int
-    laws: AgentLaws
-    observer: ObserverLaw | None = None
-    task: TaskLaw | None = None
-    term_dest: tuple = ()   # (offset in the terms buffer, offset in this task's terms, size) per receiver
-    terms_in_start: int = 0  # this agent's received terms in the buffer
-    terms_in_stop: int = 0
-
-    @property
-    def n_hat(self) -> int:
-        return 0 if self.observer is None else self.observer.n_hat
-
-
-def _route_terms(design: Design, lay, agents: dict[str, _AgentRef], n_of) -> int:
-    """Routing of the task terms (as the C's TERM_DEST): one buffer grouped by receiver, in term_sources order;
-    the term of task agent i for receiver b goes to slot term_sources[b].index(i) of b's group. Sets each agent's
-    slots and returns the buffer's size."""
-    an = design.analysis
-    start, pos = {}, 0
-    for b in lay.agents:
-        start[b] = pos
-        ref = agents[b]
-        ref.terms_in_start, ref.terms_in_stop = pos, pos + len(an.term_sources[b]) * n_of[b]
-        pos = ref.terms_in_stop
-    for i in lay.tasks:
-        comm, _est = task_roles(design, i)
-        dest, src = [], 0
-        for b in comm:
-            dest.append((start[b] + an.term_sources[b].index(i) * n_of[b], src, n_of[b]))
-            src += n_of[b]
-        agents[i].term_dest = tuple(dest)
-    return pos
-
-
 class ReferenceLaws:
     """The sympy-derived laws of every agent (:mod:`stlgen.reference.observer`, :mod:`stlgen.reference.task`,
     :mod:`stlgen.reference.agent`), with the argument layouts of the CasADi kernels of :mod:`stlgen.laws.kernels`
@@ -108,15 +66,15 @@ class ReferenceLaws:
         self.layout = lay = make_layout(design)
         n_of = {a.id: a.n for a in problem.agents}
         idx_of = {a: k for k, a in enumerate(lay.agents)}
-        self.agents: dict[str, _AgentRef] = {}
+        self.agents: dict[str, AgentRef] = {}
         for a in problem.agents:
             i, k = a.id, idx_of[a.id]
-            self.agents[i] = _AgentRef(
+            self.agents[i] = AgentRef(
                 agent=i, index=k, n=a.n, m=a.m, x_offset=lay.x_offset[i], u_offset=lay.u_offset[i],
                 laws=agent_laws(a, k, len(an.term_sources[i])),
                 observer=observer_law(design, i, lay) if an.estimates[i] else None,
                 task=task_law(design, i, lay, n_of) if i in design.tasks else None)
-        self._n_terms = _route_terms(design, lay, self.agents, n_of)
+        self._n_terms = route_terms(design, lay, self.agents, n_of)
         self._order = [self.agents[a] for a in lay.agents]
         self._observers = [(r, r.observer) for r in self._order if r.observer is not None]
         self._n_z, self._n_x, self._n_u, self._n_obs = lay.n_z, lay.n_x, lay.n_u, lay.n_obs
