@@ -116,71 +116,98 @@ class _VectorEvaluator:
             self.referenced.append(agent)
         return agent
 
-    def eval(self, node) -> ca.SX:  # noqa: C901  (one branch per node of the vector grammar)
-        kind = node.data
+    def eval(self, node) -> ca.SX:
+        """One node of the vector grammar to a CasADi column vector: one reader per lark rule (:attr:`RULES`)."""
+        reader = self.RULES.get(node.data)
+        if reader is None:
+            raise self.fail(f"{self.src(node)!r} is not an expression")  # pragma: no cover
+        return reader(self, node)
+
+    def _number(self, node) -> ca.SX:
+        return ca.SX(_number_token(node.children[0], self.b.what))
+
+    def _name(self, node) -> ca.SX:
+        name = str(node.children[0])
+        if name in CONSTANTS:
+            return ca.SX(CONSTANTS[name])
+        if name == "x":
+            raise self.fail("x must be indexed by an agent id: x[1], x[1][0] or x[1].name")
+        raise self.fail(
+            f"unknown name {name!r}; a formula may use x[ID], x[ID][k], x[ID].name, numbers, vectors [a, b],"
+            f" the constant pi and the functions {', '.join(VECTOR_FUNCTIONS + tuple(SCALAR_FUNCTIONS))}"
+        )
+
+    def _string(self, node) -> ca.SX:
+        raise self.fail(f"{self.src(node)!r}: a quoted text is allowed only as an agent id in x[...]")
+
+    def _index(self, node) -> ca.SX:
         ch = node.children
-        if kind == "number":
-            return ca.SX(_number_token(ch[0], self.b.what))
-        if kind == "name":
-            name = str(ch[0])
-            if name in CONSTANTS:
-                return ca.SX(CONSTANTS[name])
-            if name == "x":
-                raise self.fail("x must be indexed by an agent id: x[1], x[1][0] or x[1].name")
+        agent = self.agent_reference(node)
+        if agent is not None:
+            return self.b.state(agent)
+        base = self.eval(ch[0])
+        k = self.integer(ch[1], base.shape[0], node)
+        return base[k]
+
+    def _component(self, node) -> ca.SX:
+        ch = node.children
+        agent = self.agent_reference(ch[0])
+        if agent is None:
+            raise self.fail(f"{self.src(node)!r}: .name picks a named component of an agent state x[ID]")
+        names = self.b.agents[agent].state_names
+        name = str(ch[1])
+        if name not in names:
+            raise self.fail(f"agent {agent} has no state component {name!r}; its components are {', '.join(names)}")
+        return self.b.state(agent)[names.index(name)]
+
+    def _vector(self, node) -> ca.SX:
+        ch = node.children
+        items = [self.eval(a) for a in ch[0].children]
+        for item, a in zip(items, ch[0].children, strict=True):
+            if item.shape != (1, 1):
+                raise self.fail(f"vector entry {self.src(a)!r} is not a scalar")
+        return ca.vertcat(*items)
+
+    def _sum(self, node) -> ca.SX:
+        ch = node.children
+        a, b = self.eval(ch[0]), self.eval(ch[1])
+        if a.shape != b.shape:
             raise self.fail(
-                f"unknown name {name!r}; a formula may use x[ID], x[ID][k], x[ID].name, numbers, vectors [a, b],"
-                f" the constant pi and the functions {', '.join(VECTOR_FUNCTIONS + tuple(SCALAR_FUNCTIONS))}"
+                f"{self.src(ch[0])!r} has {a.shape[0]} components, {self.src(ch[1])!r} has {b.shape[0]}"
             )
-        if kind == "string":
-            raise self.fail(f"{self.src(node)!r}: a quoted text is allowed only as an agent id in x[...]")
-        if kind == "index":
-            agent = self.agent_reference(node)
-            if agent is not None:
-                return self.b.state(agent)
-            base = self.eval(ch[0])
-            k = self.integer(ch[1], base.shape[0], node)
-            return base[k]
-        if kind == "component":
-            agent = self.agent_reference(ch[0])
-            if agent is None:
-                raise self.fail(f"{self.src(node)!r}: .name picks a named component of an agent state x[ID]")
-            names = self.b.agents[agent].state_names
-            name = str(ch[1])
-            if name not in names:
-                raise self.fail(f"agent {agent} has no state component {name!r}; its components are {', '.join(names)}")
-            return self.b.state(agent)[names.index(name)]
-        if kind == "vector":
-            items = [self.eval(a) for a in ch[0].children]
-            for item, a in zip(items, ch[0].children, strict=True):
-                if item.shape != (1, 1):
-                    raise self.fail(f"vector entry {self.src(a)!r} is not a scalar")
-            return ca.vertcat(*items)
-        if kind in ("add", "sub"):
-            a, b = self.eval(ch[0]), self.eval(ch[1])
-            if a.shape != b.shape:
-                raise self.fail(
-                    f"{self.src(ch[0])!r} has {a.shape[0]} components, {self.src(ch[1])!r} has {b.shape[0]}"
-                )
-            return a + b if kind == "add" else a - b
-        if kind in ("mul", "div"):
-            a, b = self.eval(ch[0]), self.eval(ch[1])
-            if kind == "div" and b.shape != (1, 1):
-                raise self.fail(f"{self.src(node)!r}: can only divide by a scalar")
-            if a.shape != (1, 1) and b.shape != (1, 1):
-                raise self.fail(f"{self.src(node)!r}: a product of two vectors; use dot(a, b)")
-            return a * b if kind == "mul" else a / b
-        if kind == "pow":
-            a, b = self.eval(ch[0]), self.eval(ch[1])
-            if a.shape != (1, 1) or b.shape != (1, 1):
-                raise self.fail(f"{self.src(node)!r}: ^ applies to scalars; write norm(v)^2 or dot(v, v) for vectors")
-            return a**b
-        if kind == "neg":
-            return -self.eval(ch[0])
-        if kind == "pos":
-            return self.eval(ch[0])
-        if kind == "call":
-            return _vector_call(self, node)
-        raise self.fail(f"{self.src(node)!r} is not an expression")  # pragma: no cover
+        return a + b if node.data == "add" else a - b
+
+    def _product(self, node) -> ca.SX:
+        ch = node.children
+        a, b = self.eval(ch[0]), self.eval(ch[1])
+        if node.data == "div" and b.shape != (1, 1):
+            raise self.fail(f"{self.src(node)!r}: can only divide by a scalar")
+        if a.shape != (1, 1) and b.shape != (1, 1):
+            raise self.fail(f"{self.src(node)!r}: a product of two vectors; use dot(a, b)")
+        return a * b if node.data == "mul" else a / b
+
+    def _power(self, node) -> ca.SX:
+        ch = node.children
+        a, b = self.eval(ch[0]), self.eval(ch[1])
+        if a.shape != (1, 1) or b.shape != (1, 1):
+            raise self.fail(f"{self.src(node)!r}: ^ applies to scalars; write norm(v)^2 or dot(v, v) for vectors")
+        return a**b
+
+    def _negation(self, node) -> ca.SX:
+        return -self.eval(node.children[0])
+
+    def _unary_plus(self, node) -> ca.SX:
+        return self.eval(node.children[0])
+
+    def _call(self, node) -> ca.SX:
+        return _vector_call(self, node)
+
+    #: the reader of each node of the vector grammar, keyed by the lark rule name
+    RULES = {
+        "number": _number, "name": _name, "string": _string, "index": _index, "component": _component,
+        "vector": _vector, "add": _sum, "sub": _sum, "mul": _product, "div": _product, "pow": _power,
+        "neg": _negation, "pos": _unary_plus, "call": _call,
+    }
 
     def integer(self, node, size: int, whole) -> int:
         value = self.eval(node)
