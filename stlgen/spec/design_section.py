@@ -29,57 +29,74 @@ TASK_DESIGN_KEYS = ("rho_max", "t_star", "margin", "conjuncts")
 CONJUNCT_KEYS = ("gamma0", "gamma_inf", "decay")
 
 
+_POSITIVE = (lambda v: v > 0, "> 0")
+_FRACTION = (lambda v: 0 < v < 1, "in (0, 1)")
+
+#: the reader of each number or word of the design section, in reading order; the observer, the per-agent
+#: observers and the per-task designs follow (:meth:`_DesignReader.design`)
+DESIGN_VALUE_READERS = {
+    "smoothness": lambda reader, node: reader.number(node, "design: smoothness", check=_POSITIVE),
+    "rho_max_fraction": lambda reader, node: reader.number(node, "design: rho_max_fraction", check=_FRACTION),
+    "margin_fraction": lambda reader, node: reader.number(node, "design: margin_fraction", check=_FRACTION),
+    "initial_slack": lambda reader, node: reader.number(node, "design: initial_slack", check=_POSITIVE),
+    "observer_scope": lambda reader, node: reader.observer_scope(node),
+    "psi_bound": lambda reader, node: reader.string(node, "design: psi_bound", ("auto", "none")),
+}
+
+
 class _DesignReader(_Values):
     """``design``: observer funnels (Section 3) and task funnels (Section 4) chosen by hand."""
 
-    def design(self, node: Node | None, agents: Mapping[str, Agent], tasks: Mapping) -> DesignOptions:  # noqa: C901  (one branch per key of the design section)
+    def design(self, node: Node | None, agents: Mapping[str, Agent], tasks: Mapping) -> DesignOptions:
+        """The design section: its numbers and words (:data:`DESIGN_VALUE_READERS`), then the observer, the
+        per-agent observers (based on it) and the per-task designs."""
         if node is None:
             return DesignOptions()
         entries = self.mapping(node, "design", DESIGN_KEYS)
         args: dict = {}
-        positive = (lambda v: v > 0, "> 0")
-        fraction = (lambda v: 0 < v < 1, "in (0, 1)")
-        if "smoothness" in entries:
-            args["smoothness"] = self.number(entries["smoothness"][1], "design: smoothness", check=positive)
-        for key in ("rho_max_fraction", "margin_fraction"):
+        for key, read in DESIGN_VALUE_READERS.items():
             if key in entries:
-                args[key] = self.number(entries[key][1], f"design: {key}", check=fraction)
-        if "initial_slack" in entries:
-            args["initial_slack"] = self.number(entries["initial_slack"][1], "design: initial_slack", check=positive)
-        if "observer_scope" in entries:
-            scope_node = entries["observer_scope"][1]
-            scope = getattr(scope_node, "value", None)
-            if scope not in ("task", "all"):
-                raise self.error(scope_node, f"design: observer_scope must be 'task' or 'all', not {scope!r}")
-            args["observer_scope"] = scope
-        if "psi_bound" in entries:
-            args["psi_bound"] = self.string(entries["psi_bound"][1], "design: psi_bound", ("auto", "none"))
+                args[key] = read(self, entries[key][1])
         observer = ObserverOptions()
         if "observer" in entries:
             observer = self.observer(entries["observer"][1], "design: observer", observer)
         args["observer"] = observer
         if "observers" in entries:
-            observers = {}
-            for aid, (key_node, value_node) in self.mapping(entries["observers"][1], "design: observers").items():
-                what = f"design: observers: {aid}"
-                if aid not in agents:
-                    raise self.error(key_node, f"{what}: agent {aid!r} does not exist (agents: {', '.join(agents)})")
-                observers[aid] = self.observer(value_node, what, observer)
-            args["observers"] = observers
+            args["observers"] = self.observers(entries["observers"][1], agents, observer)
         if "tasks" in entries:
-            designs = {}
-            for aid, (key_node, value_node) in self.mapping(entries["tasks"][1], "design: tasks").items():
-                what = f"design: tasks: {aid}"
-                if aid not in agents:
-                    raise self.error(key_node, f"{what}: agent {aid!r} does not exist (agents: {', '.join(agents)})")
-                if aid not in tasks:
-                    raise self.error(key_node, f"{what}: agent {aid} has no task")
-                designs[aid] = self.task_design(value_node, what, tasks[aid][0])
-            args["tasks"] = designs
+            args["tasks"] = self.task_designs(entries["tasks"][1], agents, tasks)
         try:
             return DesignOptions(**args)
         except SpecError as err:
             raise self.locate_by_key(err, entries, node) from None
+
+    def observer_scope(self, node: Node) -> str:
+        scope = getattr(node, "value", None)
+        if scope not in ("task", "all"):
+            raise self.error(node, f"design: observer_scope must be 'task' or 'all', not {scope!r}")
+        return scope
+
+    def observers(self, node: Node, agents: Mapping[str, Agent], base: ObserverOptions) -> dict:
+        """``design: observers``: per agent, observer options on top of ``design: observer``."""
+        observers = {}
+        for aid, (key_node, value_node) in self.mapping(node, "design: observers").items():
+            what = f"design: observers: {aid}"
+            if aid not in agents:
+                raise self.error(key_node, f"{what}: agent {aid!r} does not exist (agents: {', '.join(agents)})")
+            observers[aid] = self.observer(value_node, what, base)
+        return observers
+
+    def task_designs(self, node: Node, agents: Mapping[str, Agent], tasks: Mapping) -> dict:
+        """``design: tasks``: per tasked agent, its funnel overrides (:meth:`task_design`)."""
+        designs = {}
+        for aid, (key_node, value_node) in self.mapping(node, "design: tasks").items():
+            what = f"design: tasks: {aid}"
+            if aid not in agents:
+                raise self.error(key_node, f"{what}: agent {aid!r} does not exist (agents: {', '.join(agents)})")
+            if aid not in tasks:
+                raise self.error(key_node, f"{what}: agent {aid} has no task")
+            designs[aid] = self.task_design(value_node, what, tasks[aid][0])
+        return designs
 
     def observer(self, node: Node, what: str, base: ObserverOptions) -> ObserverOptions:
         entries = self.mapping(node, what, OBSERVER_KEYS)
