@@ -49,6 +49,8 @@ RB, FO, LO, LT = "stlgen/stl/robustness.py", "stlgen/stl/forms.py", "stlgen/laws
 EX, RE, WP = ("stlgen/design/checks/existence.py", "stlgen/design/checks/reach.py",
               "stlgen/design/checks/well_posedness.py")
 DT = "stlgen/design/checks/determinant.py"
+# the temporal operators on samples (split from stlgen/stl/semantics.py)
+TE = "stlgen/stl/temporal.py"
 
 MUTANTS: tuple[Mutant, ...] = (
     # --- the seven of issue 13's table -------------------------------------------------------------------------
@@ -158,9 +160,9 @@ MUTANTS: tuple[Mutant, ...] = (
        "return predicate_values(literal.predicate.form, states)", SEMANTICS, "exact negation dropped"),
     _m("semantic_norm_squared_swapped", ST, "return sq if squared else np.sqrt(sq)",
        "return sq if not squared else np.sqrt(sq)", SEMANTICS, "squared and plain norms swapped"),
-    _m("semantic_always_max", ST, "np.argmin(part) if isinstance(formula, Always) else np.argmax(part)",
+    _m("semantic_always_max", TE, "np.argmin(part) if isinstance(formula, Always) else np.argmax(part)",
        "np.argmax(part) if isinstance(formula, Always) else np.argmax(part)", SEMANTICS, "G evaluated as F"),
-    _m("semantic_fg_min", ST, "best = int(np.argmax(inner))", "best = int(np.argmin(inner))", SEMANTICS,
+    _m("semantic_fg_min", TE, "best = int(np.argmax(inner))", "best = int(np.argmin(inner))", SEMANTICS,
        "F[a,b]G[c,d] evaluated as G G"),
     # --- verify.py ------------------------------------------------------------------------------------------------
     _m("verify_observer_bound", V, "observer_ok = worst < 1.0", "observer_ok = worst < 10.0", VERIFY,

@@ -22,6 +22,8 @@ TESTS_FOR = {
                          "tests/e2e/test_operators_e2e.py::test_verification_rejects_a_broken_observer_bound_and_a_failed_run"],
     "stlgen/stl/semantics.py": [
         "tests/stl/test_semantics.py", "tests/verify/test_verify.py", "tests/design/test_soundness.py"],
+    "stlgen/stl/temporal.py": [
+        "tests/stl/test_semantics.py", "tests/verify/test_verify.py", "tests/design/test_soundness.py"],
     "stlgen/stl/syntax.py": [
         "tests/stl/test_semantics.py", "tests/spec/test_parser.py", "tests/design/test_soundness.py"],
     "stlgen/analysis/graphs.py": ["tests/analysis/test_analysis.py", "tests/reference/test_design_check.py"],

@@ -15,6 +15,9 @@ each semantics is a set of functions over it):
 Predicates are evaluated with the *exact* norm here (no ``NORM_GUARD``): this module is the yardstick the
 guarded, symbolic robustness of :mod:`stlgen.laws.kernels` is measured against.
 
+The temporal operators on samples (the window rule, coverage, the covered witness of F and F G) are in
+:mod:`stlgen.stl.temporal`.
+
 Signals are ``states[agent]``: a ``T x n_agent`` array (a 1-D array is read as ``n_agent = 1``), sampled at the
 strictly increasing ``times`` (length ``T``). Formulas are evaluated at ``t = 0``.
 """
@@ -29,7 +32,8 @@ import numpy as np
 
 from stlgen import stl
 from stlgen.stl.forms import Ball, General, Linear, PredicateForm, Relative
-from stlgen.stl.syntax import Always, Conjunction, Eventually, EventuallyAlways, Formula, Literal, Negation, Predicate
+from stlgen.stl.syntax import Conjunction, Formula, Literal, Negation, Predicate
+from stlgen.stl.temporal import check_times, empty_window, temporal_robustness, window_indices, witness
 
 __all__ = [
     "ConjunctEvaluation",
@@ -176,114 +180,16 @@ def smooth_signal(body: Conjunction, states: Mapping[str, np.ndarray], eta: floa
 
 
 # ----------------------------------------------------------------------------------------------------------
-# Temporal operators on samples
+# Robustness of a formula (the temporal operators are in stlgen.stl.temporal)
 # ----------------------------------------------------------------------------------------------------------
-def _check_times(times: np.ndarray, length: int | None = None) -> tuple[np.ndarray, float]:
-    t = np.asarray(times, dtype=float)
-    if t.ndim != 1 or t.size == 0:
-        raise ValueError(f"times must be a non-empty 1-D array, got shape {t.shape}")
-    if not np.all(np.isfinite(t)):
-        raise ValueError("times must be finite")
-    steps = np.diff(t)
-    if np.any(steps <= 0):
-        k = int(np.argmax(steps <= 0))
-        raise ValueError(f"times must be strictly increasing (t[{k}] = {t[k]:g}, t[{k + 1}] = {t[k + 1]:g})")
-    if length is not None and length != t.size:
-        raise ValueError(f"the signals have {length} samples but there are {t.size} times")
-    spacing = float(steps.max()) if steps.size else 0.0
-    return t, 1e-9 * max(1.0, spacing)
-
-
-def _window_indices(times: np.ndarray, lo: float | np.ndarray, hi: float | np.ndarray, tol: float):
-    """Index range [i0, i1) of the samples t_k with lo - tol <= t_k <= hi + tol (vectorised in lo, hi)."""
-    i0 = np.searchsorted(times, np.asarray(lo) - tol, side="left")
-    i1 = np.searchsorted(times, np.asarray(hi) + tol, side="right")
-    return i0, i1
-
-
-def _require_covered(formula: Formula, times: np.ndarray, tol: float) -> None:
-    lo, hi = stl.window(formula)
-    if times[0] > lo + tol:
-        raise ValueError(
-            f"{formula.text}: window [{lo:g}, {hi:g}] starts before the first sample (t = {times[0]:g})"
-        )
-    if times[-1] < hi - tol:
-        raise ValueError(
-            f"{formula.text}: window [{lo:g}, {hi:g}] runs past the end of the trajectory "
-            f"(last sample at t = {times[-1]:g})"
-        )
-
-
-def _empty_window(formula: Formula, lo: float, hi: float) -> ValueError:
-    return ValueError(f"{formula.text}: window [{lo:g}, {hi:g}] contains no sample time")
-
-
-def _range_min(values: np.ndarray, i0: np.ndarray, i1: np.ndarray) -> np.ndarray:
-    """min(values[i0[k]:i1[k]]) for every k (all ranges non-empty), in one ``np.minimum.reduceat``."""
-    extended = np.append(values, np.inf)  # so that i1 == len(values) is a valid reduceat index
-    bounds = np.column_stack([i0, i1]).ravel()
-    return np.minimum.reduceat(extended, bounds)[::2]
-
-
-def _witness(formula: Formula, times: np.ndarray, rho: np.ndarray, tol: float) -> tuple[float, float] | None:
-    """For F and F G on a trajectory that ends inside the formula's horizon: the best witness among the times the
-    samples cover (F[a,b]: t1 in [a, min(b, T)]; F[a,b] G[c,d]: t1 in [a, min(b, T - d)]), a lower bound of
-    rho^phi(x, 0); None for G or when no witness time is covered."""
-    end = float(times[-1])
-    if isinstance(formula, Eventually) and end >= formula.a - tol:
-        i0, i1 = _window_indices(times, formula.a, min(formula.b, end), tol)
-        if i1 > i0:
-            k = int(np.argmax(rho[i0:i1]))
-            return float(rho[i0 + k]), float(times[i0 + k])
-    if isinstance(formula, EventuallyAlways) and end - formula.d >= formula.a - tol:
-        j0, j1 = _window_indices(times, formula.a, min(formula.b, end - formula.d), tol)
-        if j1 > j0:
-            i0, i1 = _window_indices(times, times[j0:j1] + formula.c, times[j0:j1] + formula.d, tol)
-            if np.all(i1 > i0):
-                return _best_inner(times, rho, i0, i1)
-    return None
-
-
-def _best_inner(times: np.ndarray, rho: np.ndarray, i0: np.ndarray, i1: np.ndarray) -> tuple[float, float]:
-    """max over t1 of min over the inner window [i0, i1) of t1: (value, time of the inner argmin)."""
-    inner = _range_min(rho, i0, i1)
-    best = int(np.argmax(inner))
-    lo, hi = int(i0[best]), int(i1[best])
-    k = lo + int(np.argmin(rho[lo:hi]))
-    return float(inner[best]), float(times[k])
-
-
-def _temporal(formula: Formula, times: np.ndarray, rho: np.ndarray, tol: float) -> tuple[float, float]:
-    """(rho^phi(x, 0), time of the decisive sample) from rho^psi on the samples."""
-    _require_covered(formula, times, tol)
-    if isinstance(formula, (Always, Eventually)):
-        i0, i1 = _window_indices(times, formula.a, formula.b, tol)
-        if i1 <= i0:
-            raise _empty_window(formula, formula.a, formula.b)
-        part = rho[i0:i1]
-        k = int(np.argmin(part) if isinstance(formula, Always) else np.argmax(part))
-        return float(part[k]), float(times[i0 + k])
-    if isinstance(formula, EventuallyAlways):
-        j0, j1 = _window_indices(times, formula.a, formula.b, tol)
-        if j1 <= j0:
-            raise _empty_window(formula, formula.a, formula.b)
-        t1 = times[j0:j1]
-        i0, i1 = _window_indices(times, t1 + formula.c, t1 + formula.d, tol)
-        if np.any(i1 <= i0):
-            k = int(np.argmax(i1 <= i0))
-            raise _empty_window(formula, t1[k] + formula.c, t1[k] + formula.d)
-        return _best_inner(times, rho, i0, i1)
-    raise TypeError(f"{formula!r} is not a formula of the fragment G / F / FG")
-
-
 def robustness(formula: Formula, times: np.ndarray, states: Mapping[str, np.ndarray]) -> float:
     """Exact rho^phi(x, 0) of a sampled trajectory (Section 2.1), continuous time approximated by the samples.
 
     Raises ``ValueError`` naming the formula and its window T_wdw when the trajectory does not cover it.
     """
     rho = signal(formula.body, states)
-    t, tol = _check_times(times, rho.size)
-    return _temporal(formula, t, rho, tol)[0]
+    t, tol = check_times(times, rho.size)
+    return temporal_robustness(formula, t, rho, tol)[0]
 
 
 # ----------------------------------------------------------------------------------------------------------
@@ -318,25 +224,26 @@ class TaskEvaluation:
 def evaluate(formula: Formula, times: np.ndarray, states: Mapping[str, np.ndarray]) -> TaskEvaluation:
     """:func:`robustness` with the decisive time and the per-conjunct minima over T_wdw (Assumption 7). A trajectory
     that ends inside the horizon of an F or F G task is decided by a covered witness when one has positive
-    robustness (:func:`_witness`; the robustness is then the witness's, a lower bound, and ``note`` says so)."""
+    robustness (:func:`~stlgen.stl.temporal.witness`; the robustness is then the witness's, a lower bound, and
+    ``note`` says so)."""
     values = _conjunct_values(formula.body, states)
-    t, tol = _check_times(times, values.shape[1])
+    t, tol = check_times(times, values.shape[1])
     try:
-        rho, t_star = _temporal(formula, t, np.min(values, axis=0), tol)
+        rho, t_star = temporal_robustness(formula, t, np.min(values, axis=0), tol)
     except ValueError:  # a trajectory that ends inside the horizon: a covered witness may still decide F, F G
-        seen = _witness(formula, t, np.min(values, axis=0), tol) if t[0] <= tol else None
+        seen = witness(formula, t, np.min(values, axis=0), tol) if t[0] <= tol else None
         if seen is None or not seen[0] > 0:
             raise
         rho, t_star = seen
     lo, hi = stl.window(formula)
     note = None
-    if t[-1] < hi - tol:  # decided by a witness among the covered times (_temporal raised otherwise)
+    if t[-1] < hi - tol:  # decided by a witness among the covered times (temporal_robustness raised otherwise)
         hi = float(t[-1])
         note = (f"decided by the witness at t = {t_star:.4g} inside the simulated range (the horizon "
                 f"{stl.window(formula)[1]:g} runs past the last sample, t = {hi:g}); robustness >= {rho:.4g}")
-    i0, i1 = _window_indices(t, lo, hi, tol)
+    i0, i1 = window_indices(t, lo, hi, tol)
     if i1 <= i0:
-        raise _empty_window(formula, lo, hi)
+        raise empty_window(formula, lo, hi)
     conjuncts = []
     # psi = true has no literal and one row of +inf (no conjunct to report), so the lengths differ there
     for lit, row in zip(formula.body.literals, values, strict=not formula.body.trivial):
