@@ -44,7 +44,7 @@ from stlgen.rng import run_seed
 from stlgen.sim.compiled import run_compiled
 from stlgen.sim.settings import check_run
 from stlgen.spec.reader import load_spec, load_spec_text, read_spec_text
-from stlgen.verify.step_size import run_warnings
+from stlgen.verify.run_guard import run_warnings
 
 if TYPE_CHECKING:  # the worker imports these lazily, when it first builds its base
     from stlgen.montecarlo.campaign import Executor

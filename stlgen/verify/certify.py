@@ -33,7 +33,8 @@ from stlgen.problem.settings import INTEGRATORS
 from stlgen.sim.compiled import run_compiled
 from stlgen.sim.result import SimulationResult
 from stlgen.verify.diagnose import Diagnosis, RunAt, diagnose_failure, same_way
-from stlgen.verify.step_size import StepSizeGuard, StiffnessBound, along_run, guard_step_size
+from stlgen.verify.run_guard import along_run
+from stlgen.verify.step_size import StepSizeGuard, StiffnessBound, guard_step_size
 from stlgen.verify.verdict import verify
 
 #: order p of each integrator: error(dt) ~ 2^p / (2^p - 1) |z(dt) - z(dt/2)| (16/15 for RK4)
@@ -53,7 +54,7 @@ class Attempt:
     state_difference: float | None  # max |x(dt) - x(dt/2)| at common samples
     holds: bool
     reason: str
-    local_limit: StiffnessBound | None = None  # the smallest stable step along the run (step_size.along_run)
+    local_limit: StiffnessBound | None = None  # the smallest stable step along the run (run_guard.along_run)
 
     def as_dict(self) -> dict:
         return dataclasses.asdict(self) | {"pair_status": list(self.pair_status),

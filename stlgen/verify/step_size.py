@@ -16,7 +16,8 @@ couples tasks that drive a common agent (Gershgorin bound on the Gram matrix of 
 observers on their narrowest funnel and the closed-loop Jacobian at t = 0, and compares the largest stiffness with
 the step's stability interval on the negative real axis. It is an estimate at the funnels' centres: excursions
 towards a funnel's edge raise (J eps)' (x 2.1 at |e - e_c| = 0.2), which only a simulation sees
-(:mod:`stlgen.verify.certify`).
+(:mod:`stlgen.verify.certify`; the same bounds along a run and the warnings before one are in
+:mod:`stlgen.verify.run_guard`).
 """
 from __future__ import annotations
 
@@ -31,7 +32,6 @@ from stlgen.laws.closed_loop import check_step_size
 from stlgen.laws.kernels import SystemLaws
 from stlgen.laws.layout import task_roles
 from stlgen.stl.robustness import literal_expression, literal_numbers, literal_shape, numbers_symbols, smooth_min_sx
-from stlgen.stl.syntax import window
 
 #: h |lambda| on the negative real axis up to which |R(h lambda)| <= 1 (classic RK4; Euler and Heun/midpoint: 2)
 REAL_AXIS = {"rk4": 2.785293563405282, "rk2": 2.0, "euler": 2.0}
@@ -112,7 +112,7 @@ def nice_floor(value: float) -> float:
     return float(f"{10.0 ** (k - 1) * 5:.12g}")
 
 
-def _gain_function(design: Design, owner: str) -> ca.Function:
+def gain_function(design: Design, owner: str) -> ca.Function:
     """(x of the driven agents, x of the estimated ones, the literals' numbers) -> (rho^psi, its gradient in the
     driven agents' states, ||g_i^T d rho^psi/dx_i||^2 per driven agent i); one function per task structure."""
     problem, td = design.problem, design.tasks[owner]
@@ -133,7 +133,7 @@ def _gain_function(design: Design, owner: str) -> ca.Function:
                        [rho, ca.vertcat(*grads), ca.vertcat(*gains)])
 
 
-def _structure(design: Design, owner: str) -> tuple:
+def task_structure(design: Design, owner: str) -> tuple:
     problem = design.problem
     driven, estimated = task_roles(design, owner)
     roles = {b: ("d", k) for k, b in enumerate(driven)} | {b: ("e", k) for k, b in enumerate(estimated)}
@@ -156,10 +156,10 @@ def _task_gains(design: Design, steps: int = 80) -> dict[str, dict[str, float]]:
     problem = design.problem
     groups: dict[tuple, list[str]] = {}
     for owner in design.tasks:
-        groups.setdefault(_structure(design, owner), []).append(owner)
+        groups.setdefault(task_structure(design, owner), []).append(owner)
     out: dict[str, dict[str, float]] = {}
     for owners in groups.values():
-        fn = _gain_function(design, owners[0]).map(len(owners))
+        fn = gain_function(design, owners[0]).map(len(owners))
         roles = [task_roles(design, a) for a in owners]
 
         z = _columns([np.concatenate([problem.agent(b).initial_state for b in d]).astype(float) for d, _ in roles])
@@ -248,87 +248,3 @@ def guard_step_size(laws: SystemLaws, dt: float, *, t_end: float | None = None, 
             "jacobian_t0", None, t0.stiffness, limit, 0.0, None, None,
             f"closed-loop Jacobian at t = 0: max |lambda| = {t0.stiffness:.3g} 1/s"))
     return StepSizeGuard(float(dt), method, tuple(bounds))
-
-
-def task_slope(e):
-    """(J eps)'(e) = J^2 + eps J' of the control funnel, J = -1/(e(1+e)), eps = ln(-(1+e)/e), e in (-1, 0)."""
-    e = np.asarray(e, dtype=float)
-    q = e * (1.0 + e)
-    return 1.0 / q**2 + np.log(-(1.0 + e) / e) * (1.0 + 2.0 * e) / q**2
-
-
-def observer_slope(e, gain: str):
-    """(J eps)'(e) of the observer, eps = ln((1+e)/(1-e)), J = 2/(1-e^2) (derivative) or ln(2/(1-e^2)) (printed)."""
-    e = np.asarray(e, dtype=float)
-    s = 1.0 - e * e
-    eps, d_eps = np.log((1.0 + e) / (1.0 - e)), 2.0 / s
-    if gain == "printed":
-        return (2.0 * e / s) * eps + np.log(2.0 / s) * d_eps
-    return (4.0 * e / s**2) * eps + (2.0 / s) * d_eps
-
-
-def _gain_along(design: Design, owner: str, result, functions: dict) -> np.ndarray:
-    """sum_i ||g_i^T d rho^psi/dx_i||^2 at every sample of a run (true states of the driven agents, the owner's
-    estimates of the others, as its controller uses them)."""
-    driven, estimated = task_roles(design, owner)
-    n = result.t.size
-    x = np.hstack([result.x[b] for b in driven]).T
-    xhat = np.hstack([result.xhat[(owner, b)] for b in estimated]).T if estimated else np.zeros((0, n))
-    literals = design.problem.required_task(owner).formula.body.literals
-    par = np.array([v for lit in literals for v in literal_numbers(lit)], dtype=float)
-    key = _structure(design, owner)
-    if key not in functions:
-        functions[key] = _gain_function(design, owner)
-    out = functions[key].map(n)(x, xhat, np.tile(par.reshape(-1, 1), (1, n)))
-    return np.sum(np.array(out[2].full()), axis=0)
-
-
-def along_run(design: Design, guard: StepSizeGuard, result) -> tuple[StiffnessBound, ...]:
-    """The guard's funnel bounds re-evaluated along a run: (J eps)' at the normalized errors the run actually
-    reached instead of the funnels' centres, the gradient gains at the run's states, the funnels' widths at the
-    same times (uncoupled; lambda_max(M_r) for the observers). Tells how close the run's step was to the
-    stability edge."""
-    real_axis, out = REAL_AXIS[guard.method], []
-    functions: dict[str, object] = {}
-    for b in guard.bounds:
-        if b.kind == "task" and b.agent is not None and result.e.get(b.agent) is not None and result.e[b.agent].size:
-            e = np.clip(result.e[b.agent], -1 + 1e-9, -1e-9)
-            gain = _gain_along(design, b.agent, result, functions)
-            lam = task_slope(e) * gain / result.tightened_funnel[b.agent] ** 2
-        elif b.kind == "observer":
-            lam = np.zeros(result.t.size)
-            for (i, r), err in result.observer_error.items():
-                if r == b.agent and err.size:
-                    e = np.clip(np.max(np.abs(err), axis=1), 0.0, 1 - 1e-9)
-                    rho = design.observer_funnels[(i, r)].value(result.t)
-                    lam = np.maximum(lam, observer_slope(e, design.gain) * b.gain / rho**2)
-        else:
-            continue
-        if not lam.size or not float(np.max(lam)) > 0:  # no stiffness seen (e.g. a funnel of width 1e200)
-            continue
-        k = int(np.argmax(lam))
-        what = "control funnel of agent" if b.kind == "task" else "observer funnel of the estimates of agent"
-        out.append(StiffnessBound(
-            f"{b.kind}_run", b.agent, float(lam[k]), real_axis / float(lam[k]), float(result.t[k]), None, b.gain,
-            f"{what} {b.agent} along the run: stiffness {lam[k]:.3g} 1/s at t = {result.t[k]:.3g}"))
-    return tuple(out)
-
-
-def run_warnings(laws: SystemLaws, dt: float | None = None, t_end: float | None = None,
-                 method: str | None = None) -> tuple[StepSizeGuard, list[str]]:
-    """What ``stlgen simulate`` and ``stlgen montecarlo`` warn about before a run, and the step-size guard: a step
-    above the a-priori stability guard (:func:`stlgen.verify.step_size.guard_step_size`), and a horizon that ends
-    before a
-    task's window T_wdw does (eq. (temporal formula)): such a task cannot be verified on the run."""
-    sim = laws.design.problem.simulation
-    horizon = sim.t_end if t_end is None else float(t_end)
-    guard = guard_step_size(laws, sim.dt if dt is None else float(dt), t_end=t_end, method=method or sim.method)
-    out = [] if guard.ok else [guard.message()]
-    ends = {task.agent: window(task.formula)[1] for task in laws.design.problem.tasks}
-    short = [(a, end) for a, end in ends.items() if end > horizon + 1e-12]
-    if short:
-        latest = max(end for _a, end in short)
-        out.append(f"t_end = {horizon:g} ends before the window of the task of agent"
-                   f"{'s' if len(short) > 1 else ''} {', '.join(a for a, _w in short)} "
-                   f"(latest end {latest:g}): those tasks cannot be verified on this run; use t_end >= {latest:g}")
-    return guard, out

@@ -19,7 +19,8 @@ from stlgen.sim.settings import check_run
 from stlgen.sim.trajectory import save
 from stlgen.verify.certify import certify_step_size, resolve_dt
 from stlgen.verify.diagnose import classify_violation
-from stlgen.verify.step_size import guard_step_size, run_warnings
+from stlgen.verify.run_guard import run_warnings
+from stlgen.verify.step_size import guard_step_size
 from stlgen.verify.verdict import verify
 from stlgen.workflows.report import network_line
 

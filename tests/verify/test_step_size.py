@@ -193,7 +193,8 @@ def test_cli_dt_auto_runs_at_the_certified_step_and_design_reports_it(tmp_path, 
 def test_the_slopes_are_the_derivatives_of_J_eps(gain):
     import numpy as np
 
-    from stlgen.verify.step_size import OBSERVER_CENTRE_SLOPE, observer_slope, task_slope
+    from stlgen.verify.run_guard import observer_slope, task_slope
+    from stlgen.verify.step_size import OBSERVER_CENTRE_SLOPE
 
     h = 1e-6
     e = np.array([-0.95, -0.7, -0.5, -0.3, -0.05])
