@@ -185,14 +185,8 @@ def certify_step_size(comp: Compiled, *, dt: float | None = None, t_end: float |
     begin, h, stopped, last = time.perf_counter(), guard.suggested_dt, None, 0.0
     for _ in range(max_halvings + 1):
         started = time.perf_counter()
-        if attempts and started - begin + 2.0 * last > budget_s:  # the next attempt runs twice the steps
-            stopped = (f"time budget of {budget_s:g} s: {started - begin:.3g} s spent, the next dt would need "
-                       f"~{2 * last:.3g} s")
-            break
-        if not horizon / h <= MAX_STEPS:
-            stopped = (f"the candidate dt = {h:g} needs {horizon / h:.3g} steps over t_end = {horizon:g}, more "
-                       f"than the limit of {MAX_STEPS:.0e}: the closed loop is too stiff for a fixed-step run "
-                       "(at t = 0 for these initial states)")
+        stopped = _stop_before(bool(attempts), started - begin, last, budget_s, horizon, h)
+        if stopped is not None:
             break
         every = max(1, int(round(sim.dt * sim.save_every / h)))
         att, run = _attempt(comp, guard, comparison, h, every, dict(t_end=horizon, method=method, seed=seed),
@@ -205,11 +199,7 @@ def certify_step_size(comp: Compiled, *, dt: float | None = None, t_end: float |
             break
         now = RunAt(h, att.status, False, att.violation, att.reason)
         if failed is not None and (same_way(failed, now, comp.design) or _same_verdict(failed, now)):
-            what = (f"leave the {att.violation['kind']} funnel of agent {att.violation['agent']} at t = "
-                    f"{failed.violation['t']:.4g} and {att.violation['t']:.4g}" if att.violation and failed.violation
-                    else f"end with the same verdict ({att.reason})")
-            stopped = f"design failure: dt = {failed.dt:g} and dt = {h:g} {what}"
-            diagnosis = diagnose_failure(comp.design, run, None if att.violation else _unsatisfied(att.reason))
+            stopped, diagnosis = _design_failure(comp, failed, att, run)
             break
         if att.violation or _unsatisfied(att.reason):
             failed = now
@@ -219,6 +209,30 @@ def certify_step_size(comp: Compiled, *, dt: float | None = None, t_end: float |
     recommended = attempts[-1].dt if attempts and attempts[-1].holds else None
     return StepSizeCertificate(guard, tuple(attempts), recommended, pair[0][2] if pair else "not run", tolerance,
                                room_share, None if recommended is not None else stopped, diagnosis)
+
+
+def _stop_before(tried: bool, spent: float, last: float, budget_s: float, horizon: float, h: float) -> str | None:
+    """Why the search stops before trying ``h``: the time budget (the next attempt runs twice the steps of the last,
+    which took ``last`` seconds) or more steps than :data:`stlgen.limits.MAX_STEPS`; None to go on."""
+    if tried and spent + 2.0 * last > budget_s:  # the next attempt runs twice the steps
+        return f"time budget of {budget_s:g} s: {spent:.3g} s spent, the next dt would need ~{2 * last:.3g} s"
+    if not horizon / h <= MAX_STEPS:
+        return (f"the candidate dt = {h:g} needs {horizon / h:.3g} steps over t_end = {horizon:g}, more "
+                f"than the limit of {MAX_STEPS:.0e}: the closed loop is too stiff for a fixed-step run "
+                "(at t = 0 for these initial states)")
+    return None
+
+
+def _design_failure(comp: Compiled, failed: RunAt, att: Attempt,
+                    run: SimulationResult) -> tuple[str, Diagnosis | None]:
+    """Two successive candidates failed the same way (the same funnel at nearly the same time, or the same
+    unsatisfied task): why the search stops, and the assumption the failure points to (:mod:`stlgen.verify.diagnose`).
+    """
+    what = (f"leave the {att.violation['kind']} funnel of agent {att.violation['agent']} at t = "
+            f"{failed.violation['t']:.4g} and {att.violation['t']:.4g}" if att.violation and failed.violation
+            else f"end with the same verdict ({att.reason})")
+    stopped = f"design failure: dt = {failed.dt:g} and dt = {att.dt:g} {what}"
+    return stopped, diagnose_failure(comp.design, run, None if att.violation else _unsatisfied(att.reason))
 
 
 _UNSATISFIED = re.compile(r"^task of agent (.+) not satisfied$")
