@@ -12,6 +12,9 @@ run's large lane groups: no copies into contiguous buffers; vector gathers and s
 """
 from __future__ import annotations
 
+import functools
+from typing import Callable
+
 import casadi as ca
 
 from stlgen.errors import SpecError
@@ -54,7 +57,107 @@ def lane_declaration(symbol: str, indexed: bool = False) -> str:
     return f"void {symbol}(long lanes, const double *const *arg, double *const *res);"
 
 
-def lane_kernel(  # noqa: C901  (one branch per SX operation kind; a table is next)
+class _LaneBody:
+    """The lane loop's statements of one SX function, one per instruction, and what they use: the inputs read, the
+    outputs written and the work variables w<j> assigned."""
+
+    def __init__(self, gathered: frozenset[int], scattered: frozenset[int]) -> None:
+        self.gathered, self.scattered = gathered, scattered
+        self.statements: list[str] = []
+        self.used_in: set[int] = set()
+        self.used_out: set[int] = set()
+        self.temps: set[int] = set()
+
+    def assign(self, work: int, value: str) -> None:
+        self.statements.append(f"w{work} = {value};")
+        self.temps.add(work)
+
+
+def _emit_input(body: _LaneBody, f: ca.Function, k: int, ins: list[int], outs: list[int]) -> None:
+    body.used_in.add(ins[0])
+    at = f"g{ins[0]}[{ins[1]} * lanes + i]" if ins[0] in body.gathered else f"{ins[1]} * lanes + i"
+    body.assign(outs[0], f"a{ins[0]}[{at}]")
+
+
+def _emit_output(body: _LaneBody, f: ca.Function, k: int, ins: list[int], outs: list[int]) -> None:
+    body.used_out.add(outs[0])
+    at = f"s{outs[0]}[{outs[1]} * lanes + i]" if outs[0] in body.scattered else f"{outs[1]} * lanes + i"
+    body.statements.append(f"r{outs[0]}[{at}] = w{ins[0]};")
+
+
+def _emit_constant(body: _LaneBody, f: ca.Function, k: int, ins: list[int], outs: list[int]) -> None:
+    body.assign(outs[0], _literal(f.instruction_constant(k)))
+
+
+def _emit_unary(template: str, body: _LaneBody, f: ca.Function, k: int, ins: list[int], outs: list[int]) -> None:
+    body.assign(outs[0], template.format(f"w{ins[0]}"))
+
+
+def _emit_binary(template: str, body: _LaneBody, f: ca.Function, k: int, ins: list[int], outs: list[int]) -> None:
+    body.assign(outs[0], template.format(f"w{ins[0]}", f"w{ins[1]}"))
+
+
+_Emitter = Callable[[_LaneBody, ca.Function, int, list[int], list[int]], None]
+
+#: CasADi SX operation code -> what writes its statement into the lane loop
+_EMITTERS: dict[int, _Emitter] = {
+    ca.OP_INPUT: _emit_input, ca.OP_OUTPUT: _emit_output, ca.OP_CONST: _emit_constant,
+    **{op: functools.partial(_emit_unary, template) for op, template in _UNARY.items()},
+    **{op: functools.partial(_emit_binary, template) for op, template in _BINARY.items()},
+}
+
+
+def _lane_body(f: ca.Function, symbol: str, gathered: frozenset[int], scattered: frozenset[int]) -> _LaneBody:
+    """One statement per instruction of ``f``, in CasADi's order."""
+    body = _LaneBody(gathered, scattered)
+    for k in range(f.n_instructions()):
+        op = f.instruction_id(k)
+        emit = _EMITTERS.get(op)
+        if emit is None:
+            raise SpecError(f"lane kernel {symbol}: CasADi operation {op} has no C form here")
+        emit(body, f, k, f.instruction_input(k), f.instruction_output(k))
+    return body
+
+
+def _lane_head(f: ca.Function, body: _LaneBody, indexed: bool) -> list[str]:
+    """The declarations before the lane loop: the input, output and index table pointers, and (void) for the unused."""
+    head: list[str] = []
+    for k in range(f.n_in()):
+        if k in body.used_in:
+            head.append(f"    const double *restrict a{k} = arg[{k}];")
+            if k in body.gathered:
+                head.append(f"    const int *restrict g{k} = from[{k}];")
+    for k in range(f.n_out()):
+        head.append(f"    double *restrict r{k} = res[{k}];")
+        if k in body.scattered:
+            head.append(f"    const int *restrict s{k} = to[{k}];")
+    if indexed:
+        head.append("    (void)from;")
+        head.append("    (void)to;")
+    head.append("    long i;")
+    if not body.used_in:
+        head.append("    (void)arg;")
+    for k in range(f.n_out()):
+        if k not in body.used_out:
+            head.append(f"    (void)r{k};")
+    return head
+
+
+def _lane_loop(body: _LaneBody) -> list[str]:
+    """The loop over the lanes: the work variables' declarations (16 a line), then the statements."""
+    loop = ["    for (i = 0; i < lanes; ++i) {"]
+    if body.temps:
+        names = [f"w{j}" for j in sorted(body.temps)]
+        for j in range(0, len(names), 16):
+            loop.append("        double " + ", ".join(names[j:j + 16]) + ";")
+    loop += ["        " + s for s in body.statements]
+    if not body.statements:
+        loop.append("        (void)i;")
+    loop += ["    }"]
+    return loop
+
+
+def lane_kernel(
         f: ca.Function, symbol: str, gathered: frozenset[int] = frozenset(),
         scattered: frozenset[int] = frozenset()) -> str:
     """C source of ``void symbol(long lanes, const double *const *arg, double *const *res)`` evaluating
@@ -68,67 +171,14 @@ def lane_kernel(  # noqa: C901  (one branch per SX operation kind; a table is ne
     results are those of the plain form, bit for bit."""
     if not f.is_a("SXFunction"):
         raise SpecError(f"lane kernel {symbol}: {f.name()} is not an SX function")
-    n_in, n_out = f.n_in(), f.n_out()
-    body: list[str] = []
-    used_in, used_out = set(), set()
-    temps: set[int] = set()
-    for k in range(f.n_instructions()):
-        op = f.instruction_id(k)
-        ins = f.instruction_input(k)
-        outs = f.instruction_output(k)
-        if op == ca.OP_INPUT:
-            used_in.add(ins[0])
-            at = f"g{ins[0]}[{ins[1]} * lanes + i]" if ins[0] in gathered else f"{ins[1]} * lanes + i"
-            body.append(f"w{outs[0]} = a{ins[0]}[{at}];")
-            temps.add(outs[0])
-        elif op == ca.OP_OUTPUT:
-            used_out.add(outs[0])
-            at = f"s{outs[0]}[{outs[1]} * lanes + i]" if outs[0] in scattered else f"{outs[1]} * lanes + i"
-            body.append(f"r{outs[0]}[{at}] = w{ins[0]};")
-        elif op == ca.OP_CONST:
-            body.append(f"w{outs[0]} = {_literal(f.instruction_constant(k))};")
-            temps.add(outs[0])
-        elif op in _UNARY:
-            body.append(f"w{outs[0]} = " + _UNARY[op].format(f"w{ins[0]}") + ";")
-            temps.add(outs[0])
-        elif op in _BINARY:
-            body.append(f"w{outs[0]} = " + _BINARY[op].format(f"w{ins[0]}", f"w{ins[1]}") + ";")
-            temps.add(outs[0])
-        else:
-            raise SpecError(f"lane kernel {symbol}: CasADi operation {op} has no C form here")
-    sig = ", ".join(f"{f.name_in(k)}[{f.nnz_in(k)}]" for k in range(n_in)) + " -> " + ", ".join(
-        f"{f.name_out(k)}[{f.nnz_out(k)}]" for k in range(n_out))
+    body = _lane_body(f, symbol, gathered, scattered)
+    sig = ", ".join(f"{f.name_in(k)}[{f.nnz_in(k)}]" for k in range(f.n_in())) + " -> " + ", ".join(
+        f"{f.name_out(k)}[{f.nnz_out(k)}]" for k in range(f.n_out()))
     indexed = bool(gathered or scattered)
     params = ("long lanes, const double *const *arg, const int *const *from, double *const *res, const int *const *to"
               if indexed else "long lanes, const double *const *arg, double *const *res")
-    head: list[str] = []
-    for k in range(n_in):
-        if k in used_in:
-            head.append(f"    const double *restrict a{k} = arg[{k}];")
-            if k in gathered:
-                head.append(f"    const int *restrict g{k} = from[{k}];")
-    for k in range(n_out):
-        head.append(f"    double *restrict r{k} = res[{k}];")
-        if k in scattered:
-            head.append(f"    const int *restrict s{k} = to[{k}];")
-    if indexed:
-        head.append("    (void)from;")
-        head.append("    (void)to;")
-    head.append("    long i;")
-    if not used_in:
-        head.append("    (void)arg;")
-    for k in range(n_out):
-        if k not in used_out:
-            head.append(f"    (void)r{k};")
-    loop = ["    for (i = 0; i < lanes; ++i) {"]
-    if temps:
-        names = [f"w{j}" for j in sorted(temps)]
-        for j in range(0, len(names), 16):
-            loop.append("        double " + ", ".join(names[j:j + 16]) + ";")
-    loop += ["        " + s for s in body]
-    if not body:
-        loop.append("        (void)i;")
-    loop += ["    }"]
+    head = _lane_head(f, body, indexed)
+    loop = _lane_loop(body)
     return "\n".join([
         f"/* {symbol}: {sig} */",
         "#if defined(STLGEN_SIMD) && defined(__x86_64__)",
