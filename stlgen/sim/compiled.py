@@ -94,44 +94,18 @@ def run_compiled_batch(design: Design, built: BuiltModule, seeds, *, initial_sta
     if runs < 1:
         raise SimulationError("run_compiled_batch needs at least one seed")
     dt, t_end, save_every, method, _ = run_settings(design, dt, t_end, save_every, method, seeds[0])
-    designs = [design] * runs
     lay = built.code.layout
     ffi, lib = built.ffi, built.lib
     p = built.code.cname
-    obs_p = task_p = ffi.NULL
-    keep = []
-    if parameters is not None:
-        parameters = list(parameters)
-        if len(parameters) != runs:
-            raise SimulationError(f"{len(parameters)} parameter sets for {runs} seeds")
-        ref = parameters[0]
-        for k, laws in enumerate(parameters):
-            if not same_structure(laws, ref) or make_layout(laws.design) != dataclasses.replace(lay, work=0):
-                raise SimulationError(f"run {k}: its design does not have the built code's structure")
-        designs = [laws.design for laws in parameters]
-        tabs = [parameter_tables(laws) for laws in parameters]
-        keep = [np.ascontiguousarray(np.concatenate([np.stack([t[j] for t in tabs]).reshape(-1), [0.0]]))
-                for j in (0, 1)]
-        obs_p = ffi.cast("double *", ffi.from_buffer(keep[0]))
-        task_p = ffi.cast("double *", ffi.from_buffer(keep[1]))
-    if initial_states is None:
-        z0 = np.stack([initial_state(d) for d in designs])
-    else:
-        z0 = np.array(initial_states, dtype=float).reshape(runs, -1)
-        if z0.shape[1] != lay.n_z:
-            raise SimulationError(f"initial_states: {z0.shape[1]} values per run, the closed loop has {lay.n_z}")
-    z0 = np.ascontiguousarray(z0)
+    designs, keep = _batch_parameters(design, parameters, runs, lay)  # keep: alive over the call
+    obs_p, task_p = (ffi.cast("double *", ffi.from_buffer(a)) for a in keep) if keep else (ffi.NULL, ffi.NULL)
+    z0 = _batch_initial_states(designs, initial_states, runs, lay.n_z)
     steps = int(round(t_end / dt))
     n_diag = 3 * len(lay.tasks)
     check_run_memory(steps, save_every, runs * (1 + lay.n_z + lay.n_u + lay.n_w + n_diag + lay.n_obs),
                      f"the batch of {runs} runs")
     n_s = steps // save_every + 1
-    t = np.zeros(n_s)
-    z = np.zeros((runs, n_s, lay.n_z))
-    u = np.zeros((runs, n_s, lay.n_u))
-    w = np.zeros((runs, n_s, lay.n_w))
-    diag = np.zeros((runs, n_s, max(n_diag, 1)))
-    obs = np.zeros((runs, n_s, max(lay.n_obs, 1)))
+    t, z, u, w, diag, obs = _batch_arrays(lay, runs, n_s)
     work = np.zeros(int(getattr(lib, f"{p}_batch_work_size")(runs)))
     seed_arr = ffi.new("unsigned long long[]", [s % (1 << 64) for s in seeds])
     outs = ffi.new(f"{p}_outcome[]", runs)
@@ -144,11 +118,7 @@ def run_compiled_batch(design: Design, built: BuiltModule, seeds, *, initial_sta
                                         ptr(t), ptr(z), ptr(u), ptr(w), ptr(diag), ptr(obs), obs_p, task_p, ptr(work),
                                         outs)
     wall = (time.perf_counter() - start) / runs
-    # exact robustness with true states (Section 2.1) of every run at once: the predicates act sample by sample
-    problem = design.problem
-    n_of = {a.id: a.n for a in problem.agents}
-    stacked = {a: z[:, :, lay.x_offset[a]:lay.x_offset[a] + n_of[a]].reshape(runs * n_s, n_of[a]) for a in lay.agents}
-    true_rho = {task.agent: signal(task.formula.body, stacked).reshape(runs, n_s) for task in problem.tasks}
+    true_rho = _batch_true_robustness(design.problem, lay, z)
     same_bounds = parameters is None
     delta_of = {r: design.error_bounds[r].value(t) for r in {r for (_i, r) in lay.estimates}} if same_bounds else None
     results = []
@@ -165,3 +135,51 @@ def run_compiled_batch(design: Design, built: BuiltModule, seeds, *, initial_sta
                                    zb, u[b, :saved], w[b, :saved], db, ob, STATUS.get(status, "error"), violation,
                                    {a: v[b, :saved] for a, v in true_rho.items()} if saved else {}, delta_of))
     return results
+
+
+def _batch_parameters(design: Design, parameters: "Sequence[SystemLaws] | None", runs: int,
+                      lay) -> tuple[list[Design], list[np.ndarray]]:
+    """Each run's design, and the OBSERVER_P and TASK_P tables of all runs, run-major, each padded by one number
+    (empty: the compiled-in tables). Every run's laws must have the built code's structure."""
+    if parameters is None:
+        return [design] * runs, []
+    parameters = list(parameters)
+    if len(parameters) != runs:
+        raise SimulationError(f"{len(parameters)} parameter sets for {runs} seeds")
+    ref = parameters[0]
+    for k, laws in enumerate(parameters):
+        if not same_structure(laws, ref) or make_layout(laws.design) != dataclasses.replace(lay, work=0):
+            raise SimulationError(f"run {k}: its design does not have the built code's structure")
+    tabs = [parameter_tables(laws) for laws in parameters]
+    keep = [np.ascontiguousarray(np.concatenate([np.stack([t[j] for t in tabs]).reshape(-1), [0.0]]))
+            for j in (0, 1)]
+    return [laws.design for laws in parameters], keep
+
+
+def _batch_initial_states(designs: list[Design], initial_states, runs: int, n_z: int) -> np.ndarray:
+    """z(0) of every run (runs x n_z): the given ``initial_states``, else each run's design's."""
+    if initial_states is None:
+        z0 = np.stack([initial_state(d) for d in designs])
+    else:
+        z0 = np.array(initial_states, dtype=float).reshape(runs, -1)
+        if z0.shape[1] != n_z:
+            raise SimulationError(f"initial_states: {z0.shape[1]} values per run, the closed loop has {n_z}")
+    return np.ascontiguousarray(z0)
+
+
+def _batch_arrays(lay, runs: int, n_s: int) -> tuple[np.ndarray, ...]:
+    """The arrays a batch writes its saved samples into: t (shared), and per run z, u, w, task diagnostics, observer
+    errors."""
+    n_diag = 3 * len(lay.tasks)
+    return (np.zeros(n_s), np.zeros((runs, n_s, lay.n_z)), np.zeros((runs, n_s, lay.n_u)),
+            np.zeros((runs, n_s, lay.n_w)), np.zeros((runs, n_s, max(n_diag, 1))),
+            np.zeros((runs, n_s, max(lay.n_obs, 1))))
+
+
+def _batch_true_robustness(problem, lay, z: np.ndarray) -> dict[str, np.ndarray]:
+    """Exact robustness with true states (Section 2.1) of every run at once (runs x samples per task): the
+    predicates act sample by sample."""
+    runs, n_s = z.shape[0], z.shape[1]
+    n_of = {a.id: a.n for a in problem.agents}
+    stacked = {a: z[:, :, lay.x_offset[a]:lay.x_offset[a] + n_of[a]].reshape(runs * n_s, n_of[a]) for a in lay.agents}
+    return {task.agent: signal(task.formula.body, stacked).reshape(runs, n_s) for task in problem.tasks}
