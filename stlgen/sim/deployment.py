@@ -41,18 +41,8 @@ def run_deployment(design: Design, built: BuiltModule, *, exchange_period: float
     control period, periods) to inject (:mod:`stlgen.sim.faults`); the result's ``deployment["statuses"]`` counts
     every agent's statuses by name."""
     dt, t_end, save_every, _method, seed = run_settings(design, dt, t_end, save_every, None, seed)
-    net = network if network is not None else design.problem.network
-    if exchange_period is not None:
-        given = check_exchange_period(exchange_period)
-        net = net.with_period(given) if net is not None else Network(given)
-    if net is None:
-        net = Network(exchange_period=dt)
-    period = float(net.control_period or net.exchange_period)
-    if not period / dt <= MAX_STEPS:
-        raise RunSettingsError(f"control period {period:g} s is more than {MAX_STEPS:.0e} steps of dt = {dt:g} s")
-    period_steps = int(round(period / dt))
-    if not (period > 0 and period_steps >= 1 and abs(period_steps * dt - period) <= 1e-9 * period):
-        raise SimulationError(f"control period {period:g} s must be a positive whole multiple of dt = {dt:g} s")
+    net = _deployment_network(design, network, exchange_period, dt)
+    period, period_steps = _control_period(net, dt)
     periods = int(round(t_end / period))
     save_periods = max(1, int(round(save_every / period_steps)))
     lay = built.code.layout
@@ -72,14 +62,7 @@ def run_deployment(design: Design, built: BuiltModule, *, exchange_period: float
     def ptr(a, kind="double"):
         return ffi.cast(f"{kind} *", ffi.from_buffer(a))
 
-    burst = np.ascontiguousarray(arrays.link_burst, dtype=np.dtype(f"i{ffi.sizeof('long')}"))
-    c_net = ffi.new(f"{p}_network *", {
-        "exchange_every": arrays.exchange_every, "delay_kind": arrays.delay_kind, "loss_kind": arrays.loss_kind,
-        "seed": arrays.seed, "slots": arrays.slots,
-        "link_delay": ptr(arrays.link_delay) if arrays.link_delay.size else ffi.NULL,
-        "link_loss": ptr(arrays.link_loss) if arrays.link_loss.size else ffi.NULL,
-        "link_burst": ptr(burst, "long") if burst.size else ffi.NULL,
-        "clock_offsets": ptr(arrays.clock_offsets), "stale_periods": arrays.stale_periods})
+    c_net, burst = _network_struct(ffi, p, arrays)  # burst: kept alive over the call
     ids = design.problem.agent_ids
     table = fault_table(ffi, ids, p, faults or ())
     counts = np.zeros(len(ids) * len(STATUSES), dtype=np.int64)
@@ -97,15 +80,65 @@ def run_deployment(design: Design, built: BuiltModule, *, exchange_period: float
     result = wrap_result(design, f"deploy-{built.code.precision}", dt, t_end, periods * period_steps, int(out.step),
                    "rk4", seed, wall, t[:saved], z[:saved], u[:saved], w[:saved], diag[:saved, :3 * len(lay.tasks)],
                    obs[:saved, :lay.n_obs], deploy_status(status), violation)
-    return dataclasses.replace(result, extra={**result.extra}, deployment={
+    return dataclasses.replace(result, extra={**result.extra}, deployment=_deployment_record(
+        net, period, dt, built.code.precision, loss_pattern, arrays.clock_offsets, status_counts(counts, ids), out))
+
+
+def _deployment_network(design: Design, network: Network | None, exchange_period: float | None,
+                        dt: float) -> Network:
+    """The network a deployment runs: ``network``, else the problem's, else an ideal one; at ``exchange_period``
+    when given, else at its own period (the ideal one at dt)."""
+    net = network if network is not None else design.problem.network
+    if exchange_period is not None:
+        given = check_exchange_period(exchange_period)
+        net = net.with_period(given) if net is not None else Network(given)
+    if net is None:
+        net = Network(exchange_period=dt)
+    return net
+
+
+def _control_period(net: Network, dt: float) -> tuple[float, int]:
+    """The control period h in seconds and in plant steps of dt (a positive whole multiple of dt)."""
+    period = float(net.control_period or net.exchange_period)
+    if not period / dt <= MAX_STEPS:
+        raise RunSettingsError(f"control period {period:g} s is more than {MAX_STEPS:.0e} steps of dt = {dt:g} s")
+    period_steps = int(round(period / dt))
+    if not (period > 0 and period_steps >= 1 and abs(period_steps * dt - period) <= 1e-9 * period):
+        raise SimulationError(f"control period {period:g} s must be a positive whole multiple of dt = {dt:g} s")
+    return period, period_steps
+
+
+def _network_struct(ffi, p: str, arrays):
+    """The harness's ``<p>_network`` struct of the simulated network's arrays, and the links' burst lengths as C
+    longs, which it points into (to be kept alive as long as the struct is used)."""
+
+    def ptr(a, kind="double"):
+        return ffi.cast(f"{kind} *", ffi.from_buffer(a))
+
+    burst = np.ascontiguousarray(arrays.link_burst, dtype=np.dtype(f"i{ffi.sizeof('long')}"))
+    c_net = ffi.new(f"{p}_network *", {
+        "exchange_every": arrays.exchange_every, "delay_kind": arrays.delay_kind, "loss_kind": arrays.loss_kind,
+        "seed": arrays.seed, "slots": arrays.slots,
+        "link_delay": ptr(arrays.link_delay) if arrays.link_delay.size else ffi.NULL,
+        "link_loss": ptr(arrays.link_loss) if arrays.link_loss.size else ffi.NULL,
+        "link_burst": ptr(burst, "long") if burst.size else ffi.NULL,
+        "clock_offsets": ptr(arrays.clock_offsets), "stale_periods": arrays.stale_periods})
+    return c_net, burst
+
+
+def _deployment_record(net: Network, period: float, dt: float, precision: str, loss_pattern: str,
+                       clock_offsets: np.ndarray, statuses: dict, out) -> dict:
+    """The result's ``deployment``: the periods, integrators and precision, the network run, every agent's
+    statuses and the messages' counts (``out``: the harness's outcome)."""
+    return {
         "exchange_period": net.exchange_period, "control_period": period, "plant_integrator": "rk4",
         "plant_dt": dt, "observer_integrator": "euler (each agent, over the control period)",
-        "precision": built.code.precision, "network": {**net.as_dict(), "loss_pattern": loss_pattern,
-                                                       "clock_offsets": [float(v) for v in arrays.clock_offsets]},
-        "message_rounds_per_period": 1, "statuses": status_counts(counts, ids),
+        "precision": precision, "network": {**net.as_dict(), "loss_pattern": loss_pattern,
+                                            "clock_offsets": [float(v) for v in clock_offsets]},
+        "message_rounds_per_period": 1, "statuses": statuses,
         "messages": {"sent": int(out.sent), "lost": int(out.lost), "delivered": int(out.delivered),
                      "stale_discarded": int(out.stale), "refused": int(out.refused),
-                     "max_age": float(out.max_age)}})
+                     "max_age": float(out.max_age)}}
 
 
 def check_clock_slack(design: Design, offsets: np.ndarray) -> None:
