@@ -111,15 +111,9 @@ def _campaign(problem, text: str, spec_path: Path, out: Path, client, settings: 
               exchange_period) -> dict:
 
     tm = Timings()
-    networked = exchange_period is not None or problem.network is not None  # the spec's network: its deployment
-    target = "deploy" if precision == "single" or networked else "sim"
-    comp = compile_problem(problem, timings=tm, profile=profile, cache_dir=cache_dir, do_build=client is None,
-                           precision=precision, target=target)
-    for message in run_warnings(comp.laws, dt, t_end)[1]:
-        print(f"warning: {message}", file=sys.stderr)
-    job = Job(text, str(spec_path), comp.code, profile,
-              None if client is not None else str(comp.built_module.path.parent), dt, t_end, float(vary_initial),
-              target, exchange_period)
+    comp, job = _campaign_job(problem, text, spec_path, client, tm, cache_dir=cache_dir, dt=dt, t_end=t_end,
+                              profile=profile, vary_initial=vary_initial, precision=precision,
+                              exchange_period=exchange_period)
     tasks = [t.agent for t in problem.tasks]
     columns = csv_columns(tasks)
     record = campaign_record(spec_path, text, **settings, code_hash=comp.code.content_hash)
@@ -132,12 +126,7 @@ def _campaign(problem, text: str, spec_path: Path, out: Path, client, settings: 
     start, cpu = time.perf_counter(), time.process_time()   # the driver's time: all of it from here on
     finished = {r["run"] for r in rows}
     pending = [(k, run_seed(base_seed, k)) for k in range(runs) if k not in finished]
-    executor: Executor
-    if client is not None:
-
-        executor = dask_executor(client, job)
-    else:
-        executor = local_executor(job, jobs if jobs is not None else (os.cpu_count() or 1), len(pending))
+    executor = _campaign_executor(client, job, jobs, len(pending))
     table = RunsTable(out / "runs.csv", columns, rows)
     bar = Progress(runs, rows, enabled=progress)
 
@@ -164,6 +153,37 @@ def _campaign(problem, text: str, spec_path: Path, out: Path, client, settings: 
             "chunks": executor.chunks, "driver_cpu_s": driver_cpu,
             "driver_cpu_us_per_run": 1e6 * driver_cpu / len(pending) if pending else None}
     summary = summarise(rows, tasks, runs=runs, base_seed=base_seed, vary_initial=vary_initial, meta=meta)
+    summary = _commit_campaign(results, out, rows, tasks, summary, vary_initial, campaign_id)
+    _echo_summary(echo, problem.name, summary, runs, elapsed, out)
+    return summary
+
+
+def _campaign_job(problem, text: str, spec_path: Path, client, tm: Timings, *, cache_dir, dt, t_end, profile,
+                  vary_initial, precision, exchange_period):
+    """The campaign's compiled problem (built here unless a cluster runs it) and the :class:`Job` every worker
+    rebuilds it from; the step-size warnings go to stderr."""
+    networked = exchange_period is not None or problem.network is not None  # the spec's network: its deployment
+    target = "deploy" if precision == "single" or networked else "sim"
+    comp = compile_problem(problem, timings=tm, profile=profile, cache_dir=cache_dir, do_build=client is None,
+                           precision=precision, target=target)
+    for message in run_warnings(comp.laws, dt, t_end)[1]:
+        print(f"warning: {message}", file=sys.stderr)
+    job = Job(text, str(spec_path), comp.code, profile,
+              None if client is not None else str(comp.built_module.path.parent), dt, t_end, float(vary_initial),
+              target, exchange_period)
+    return comp, job
+
+
+def _campaign_executor(client, job: Job, jobs: int | None, n_pending: int) -> Executor:
+    """The dask cluster's executor with a ``client``, else local worker processes (``jobs``, default CPU count)."""
+    if client is not None:
+        return dask_executor(client, job)
+    return local_executor(job, jobs if jobs is not None else (os.cpu_count() or 1), n_pending)
+
+
+def _commit_campaign(results: ResultSet, out: Path, rows: list[dict], tasks: list[str], summary: dict,
+                     vary_initial: float, campaign_id: str) -> dict:
+    """Draw the histogram, then write summary.json; returns the summary as committed."""
     histogram(out / "histogram.png", [r for r in rows if r["status"] != "rejected"], tasks)
     # summary.json, written last, binds the campaign's files by their digests and a run id (stlgen.files.result_set)
     records = [out / "runs" / f"run_{r['run']}.json" for r in sorted(rows, key=lambda r: r["run"])]
@@ -172,9 +192,7 @@ def _campaign(problem, text: str, spec_path: Path, out: Path, client, settings: 
         results.adopt(path)
     results.commit("summary.json", summary)
     assert results.committed is not None  # set by commit
-    summary = results.committed
-    _echo_summary(echo, problem.name, summary, runs, elapsed, out)
-    return summary
+    return results.committed
 
 
 def _write_record(out: Path, row: dict, vary_initial: float, spec_path: Path, campaign_id: str) -> None:
