@@ -26,7 +26,6 @@ from stlgen.workflows.report import network_line
 
 def step_size_report(problem, d, certify_dt: bool, budget: float) -> dict:
     """The a-priori guard, and with ``certify_dt`` the certified step (stlgen.verify.certify), as one JSON-able dict."""
-
     if not certify_dt:
         guard = guard_step_size(build_laws(d), problem.simulation.dt, method=problem.simulation.method)
         return {"recommended_dt": None, "certified": False, "guard": guard.as_dict(), "stopped": None,
@@ -38,8 +37,6 @@ def step_size_report(problem, d, certify_dt: bool, budget: float) -> dict:
 
 def deviation_from_double(problem, result, ver, kwargs, exchange_period, profile) -> dict:
     """The same deployment run in double precision, and how far the single-precision run is from it."""
-
-
     comp = compile_problem(problem, profile=profile, precision="double", target="deploy")
     ref = run_deployment(comp.design, comp.built_module, exchange_period=exchange_period, **kwargs)
     n = min(ref.t.size, result.t.size)
@@ -67,20 +64,14 @@ def simulate_command(
                          exchange_period, classify, timings=timings, load=load, labels=labels)
 
 
-def _simulate(  # noqa: C901  (the command's options, each a branch; to be cut)
+def _simulate(
         spec, backend, out_dir, t_end, dt, seed, save_every, method, profile, precision, exchange_period, classify,
         *, timings, load, labels) -> int:
     tm = timings
     problem = tm.measure("load", load, spec)
     if dt != "auto":  # before anything is compiled
         check_run(problem, dt, t_end, save_every, method, seed, labels=labels)
-    networked = exchange_period is not None or problem.network is not None
-    deploy = backend == "c" and (precision == "single" or networked)
-    if backend == "reference" and (precision == "single" or networked):
-        raise SpecError("--precision single, --exchange-period and a spec's network run the compiled agents: use "
-                        "--backend c")
-    if deploy and dt == "auto":
-        raise SpecError("--dt auto is certified on the Runge-Kutta loop, not on the deployment: give --dt")
+    deploy = _runs_deployment(problem, backend, precision, exchange_period, dt)
     comp = compile_problem(problem, timings=tm, do_build=(backend == "c" or dt == "auto"), profile=profile,
                            precision=precision, target="deploy" if deploy else "sim")
     run_dt, cert = tm.measure("step size", resolve_dt, comp, dt, t_end=t_end, method=method, seed=seed,
@@ -92,17 +83,8 @@ def _simulate(  # noqa: C901  (the command's options, each a branch; to be cut)
     guard, warnings = run_warnings(comp.laws, run_dt, t_end, method)
     for message in warnings:
         click.echo(f"warning: {message}", err=True)
-
-    def run(step=run_dt, progress=True):
-        kwargs = dict(dt=step, t_end=t_end, save_every=save_every, method=method, seed=seed)
-        if deploy:
-            kwargs.pop("method")
-            return run_deployment(comp.design, comp.built_module, exchange_period=exchange_period, **kwargs)
-        if backend == "c":
-            return run_compiled(comp.design, comp.built_module, **kwargs)
-
-        return run_reference(comp.design, progress=progress, **kwargs)
-
+    run = _runner(comp, backend, deploy, run_dt, t_end=t_end, save_every=save_every, method=method, seed=seed,
+                  exchange_period=exchange_period)
     result = tm.measure("simulate", run)
     verdict = None
     if classify:
@@ -120,6 +102,41 @@ def _simulate(  # noqa: C901  (the command's options, each a branch; to be cut)
     traj, rep = save(result, out_dir, report)
     if deploy:
         click.echo(network_line(result.deployment))
+    return _echo_outcome(backend, result, verdict, ver, traj, rep)
+
+
+def _runs_deployment(problem, backend, precision, exchange_period, dt) -> bool:
+    """Whether the run is the deployment (the compiled agents in single precision or over a network); refuses what
+    only the deployment runs on the reference backend, and ``--dt auto`` on the deployment."""
+    networked = exchange_period is not None or problem.network is not None
+    deploy = backend == "c" and (precision == "single" or networked)
+    if backend == "reference" and (precision == "single" or networked):
+        raise SpecError("--precision single, --exchange-period and a spec's network run the compiled agents: use "
+                        "--backend c")
+    if deploy and dt == "auto":
+        raise SpecError("--dt auto is certified on the Runge-Kutta loop, not on the deployment: give --dt")
+    return deploy
+
+
+def _runner(comp, backend, deploy, run_dt, *, t_end, save_every, method, seed, exchange_period):
+    """``run(step=run_dt, progress=True)``: one run at ``step`` on the deployment, the compiled loop or the
+    reference (the step-size classification runs it again at dt/2 and dt/4)."""
+
+    def run(step=run_dt, progress=True):
+        kwargs = dict(dt=step, t_end=t_end, save_every=save_every, method=method, seed=seed)
+        if deploy:
+            kwargs.pop("method")
+            return run_deployment(comp.design, comp.built_module, exchange_period=exchange_period, **kwargs)
+        if backend == "c":
+            return run_compiled(comp.design, comp.built_module, **kwargs)
+        return run_reference(comp.design, progress=progress, **kwargs)
+
+    return run
+
+
+def _echo_outcome(backend, result, verdict, ver, traj, rep) -> int:
+    """Print the run's outcome, its violation, every task's verdict and the files written (``traj``, ``rep``);
+    returns the exit code (0 only if the run completed and every task is satisfied)."""
     v = result.violation
     value = f"{v['value']:.4g}" if v and isinstance(v["value"], float) else (v or {}).get("value")
     stop = f" at t = {v['t']:.6g} ({v['kind']}, agent {v['agent']}, value {value})" if v else ""
@@ -138,4 +155,3 @@ def _simulate(  # noqa: C901  (the command's options, each a branch; to be cut)
     if result.ok and not ver.satisfied:
         click.echo("not every task is satisfied", err=True)
     return 0 if result.ok and ver.satisfied else EXIT_FAILED
-
