@@ -19,73 +19,22 @@ import click
 from stlgen import __version__
 from stlgen.errors import AssumptionError, BuildError, OutputError, SimulationError, SpecError
 from stlgen.problem.settings import INTEGRATORS
+from stlgen.workflows.console import (
+    EXIT_ASSUMPTION,
+    EXIT_FAILED,
+    EXIT_SPEC,
+    StepSize,
+    echo_error,
+    fail,
+    one_line,
+    stage,
+)
 
-EXIT_FAILED, EXIT_SPEC, EXIT_ASSUMPTION, EXIT_BUILD = 1, 2, 3, 4
 _PROFILE_HELP = ("compile flags: strict (IEEE, stlgen's own libm: the same bits on every machine; the tested one) or "
                  "fast (-ffast-math, glibc's vector libm)")
 #: the source checkout this module runs from (``generate --update`` writes its generated/<name>)
 SOURCE_ROOT = Path(__file__).resolve().parent.parent
 _OVERRIDES = {"dt": "--dt", "t_end": "--t-end", "save_every": "--save-every", "method": "--method", "seed": "--seed"}
-
-
-#: characters str.splitlines() breaks a line at: an id or a path carrying one is printed escaped (\u2028)
-_LINE_BREAKS: dict[int, str] = {ord(c): f"\\u{ord(c):04x}" for c in "\n\r\x0b\x0c\x1c\x1d\x1e\x85\u2028\u2029"}
-
-
-def _one_line(text: str) -> str:
-    return text.translate(_LINE_BREAKS)
-
-
-def _echo_error(text: str, *, keep_output: bool = False) -> None:
-    """One line (a BuildError's compiler output, ``keep_output``, follows it on its own lines)."""
-    head, sep, rest = text.partition("\n")
-    if not keep_output:
-        head, sep, rest = text, "", ""
-    click.echo(_one_line(head) + sep + rest, err=True)
-
-
-def _fail(exc: Exception) -> None:
-    """Print ``exc`` as one line naming its kind and exit with its code (no traceback)."""
-    if isinstance(exc, (SpecError, OutputError)):
-        code = EXIT_SPEC
-    elif isinstance(exc, AssumptionError):
-        code = EXIT_ASSUMPTION
-    elif isinstance(exc, BuildError):
-        code = EXIT_BUILD
-    elif isinstance(exc, SimulationError):
-        code = EXIT_SPEC
-    elif isinstance(exc, OSError):
-        where = f": {exc.filename}" if exc.filename else ""
-        _echo_error(f"OSError: {exc.strerror or exc}{where}")
-        sys.exit(EXIT_SPEC)
-    elif isinstance(exc, (MemoryError, RecursionError)):
-        click.echo(f"{type(exc).__name__}: the input needs more memory or depth than this machine gives "
-                   "(see the README's limits)", err=True)
-        sys.exit(EXIT_SPEC)
-    else:
-        _echo_error(f"internal error: {type(exc).__name__}: {exc} (run with --debug for the traceback)")
-        sys.exit(EXIT_FAILED)
-    _echo_error(f"{type(exc).__name__}: {exc}", keep_output=isinstance(exc, BuildError))
-    sys.exit(code)
-
-
-class _StepSize(click.ParamType):
-    """A positive step in seconds, or ``auto`` (the certified step, :func:`stlgen.verify.certify.resolve_dt`)."""
-
-    name = "DT|auto"
-
-    def convert(self, value, param, ctx):
-        if value is None or isinstance(value, float) or value == "auto":
-            return value
-        if str(value).strip().lower() == "auto":
-            return "auto"
-        try:
-            step = float(value)
-        except ValueError:
-            self.fail(f"{value!r} is neither a number of seconds nor 'auto'", param, ctx)
-        if not step > 0:
-            self.fail(f"{value!r} must be > 0 (or 'auto')", param, ctx)
-        return step
 
 
 def _load(spec: str):
@@ -94,32 +43,10 @@ def _load(spec: str):
     return load_spec(spec)
 
 
-#: what each pipeline stage does, as its progress line says
-_STAGES = {
-    "load": "reading the spec",
-    "check": "analysis: clusters, k, k-hop observers",
-    "design": "design: observer funnels, error bounds, tightenings, control funnels",
-    "laws": "control and observer laws (CasADi)",
-    "generate": "generating C",
-    "build": "compiling C (or reusing the build cache)",
-    "simulate": "simulating",
-    "verify": "verifying the tasks on the true states",
-    "figures": "drawing figures",
-}
-
-
-def _stage(name: str) -> None:
-    """Progress: one line on stderr as each stage starts (stdout stays the result, e.g. JSON)."""
-    if name.startswith("figures: "):
-        click.echo(f"stlgen: drawing {name.split(': ', 1)[1]} ...", err=True)
-    else:
-        click.echo(f"stlgen: {_STAGES.get(name, name)} ...", err=True)
-
-
 def _timings():
     from stlgen.pipeline import Timings
 
-    return Timings(progress=_stage)
+    return Timings(progress=stage)
 
 
 class _Group(click.Group):
@@ -135,7 +62,7 @@ class _Group(click.Group):
         except (click.exceptions.Exit, click.ClickException, click.Abort):  # click's own, handled by click
             raise
         except Exception as exc:
-            _fail(exc)
+            fail(exc)
 
 
 @click.group(cls=_Group)
@@ -165,7 +92,7 @@ def check(spec: str, as_json: bool) -> None:
         click.echo("assumptions:")
         print_assumptions(an.assumptions)
     if failed:
-        click.echo(_one_line(f"Assumption {failed[0].number} fails: {failed[0].detail}"), err=True)
+        click.echo(one_line(f"Assumption {failed[0].number} fails: {failed[0].detail}"), err=True)
         sys.exit(EXIT_ASSUMPTION)
 
 
@@ -222,14 +149,14 @@ def design_cmd(spec: str, as_json: bool, plot_dir: str | None, certify_dt: bool,
         from stlgen.files.lock import folder_lock
 
         with folder_lock(plot_dir, what="--plot"):  # one writer; the figures are written atomically, mode 0666 & ~umask
-            for p in tm.measure("figures", design_figures, d, plot_dir, progress=lambda n: _stage(f"figures: {n}")):
+            for p in tm.measure("figures", design_figures, d, plot_dir, progress=lambda n: stage(f"figures: {n}")):
                 click.echo(f"wrote {p}", err=True)
     from stlgen.design.assembly import HINTS, failure_message, root_cause
 
     c = root_cause(d.assumptions)
     if c is not None:
         hint = c.hint or HINTS.get(c.number)
-        click.echo(_one_line(f"Assumption {c.number} fails: {failure_message(c, d.assumptions)}"
+        click.echo(one_line(f"Assumption {c.number} fails: {failure_message(c, d.assumptions)}"
                              + (f"; hint: {hint}" if hint else "")))
         sys.exit(EXIT_ASSUMPTION)
     if step and step.get("diagnosis"):
@@ -342,7 +269,7 @@ def build_cmd(spec: str, profile: str, cache_dir: str | None, precision: str) ->
               help="folder for trajectory.npz and report.json")
 @click.option("--t-end", type=float, default=None, show_default="spec's simulation.t_end",
               help="simulated horizon in seconds")
-@click.option("--dt", type=_StepSize(), default=None, show_default="spec's simulation.dt",
+@click.option("--dt", type=StepSize(), default=None, show_default="spec's simulation.dt",
               help="fixed step in seconds, or 'auto': the step `stlgen design` recommends, seen to hold at dt and "
                    "at dt/2")
 @click.option("--seed", type=int, default=None, show_default="spec's disturbance.seed", help="disturbance seed")
@@ -382,7 +309,7 @@ def demo(out_dir: str, spec: str | None, force: bool) -> None:
     """The paper's case study end to end: check, design, generate, build, simulate, verify, figures."""
     from stlgen.workflows.demo import run_demo
 
-    ok = run_demo(out_dir, spec=spec, echo=click.echo, progress=_stage, force=force)
+    ok = run_demo(out_dir, spec=spec, echo=click.echo, progress=stage, force=force)
     sys.exit(0 if ok else EXIT_FAILED)
 
 
@@ -451,7 +378,7 @@ def montecarlo(spec, runs, jobs, out_dir, seed, vary_initial, scheduler, connect
             ok = cli_worst_case(spec, families=families, out_dir=out_dir, jobs=jobs, dt=dt, t_end=t_end,
                                 profile=profile, bound=bound, echo=click.echo, gradient_passes=gradient_passes)
         except (SpecError, AssumptionError, BuildError, SimulationError, ValueError) as exc:
-            _fail(SpecError(str(exc)) if isinstance(exc, ValueError) else exc)
+            fail(SpecError(str(exc)) if isinstance(exc, ValueError) else exc)
         sys.exit(0 if ok else EXIT_FAILED)
 
     try:
@@ -460,7 +387,7 @@ def montecarlo(spec, runs, jobs, out_dir, seed, vary_initial, scheduler, connect
                                  profile=profile, precision=precision, exchange_period=exchange_period,
                                  connect_timeout=connect_timeout, chunk_size=chunk_size or None, resume=resume)
     except ClusterError as exc:
-        _echo_error(f"ClusterError: {exc}")
+        echo_error(f"ClusterError: {exc}")
         sys.exit(EXIT_SPEC)
     sys.exit(0 if summary["all_satisfied"] else EXIT_FAILED)
 

@@ -21,6 +21,7 @@ from stlgen.verify.certify import certify_step_size, resolve_dt
 from stlgen.verify.diagnose import classify_violation
 from stlgen.verify.step_size import guard_step_size, run_warnings
 from stlgen.verify.verdict import verify
+from stlgen.workflows.console import EXIT_FAILED
 from stlgen.workflows.report import network_line
 
 
@@ -45,9 +46,6 @@ def deviation_from_double(problem, result, ver, kwargs, exchange_period, profile
     rob_dev = max((abs(tv.min_robustness - rob[tv.agent]) for tv in ver.tasks
                    if tv.min_robustness is not None and rob.get(tv.agent) is not None), default=0.0)
     return {"double_status": ref.status, "max_state_deviation": x_dev, "max_min_robustness_deviation": rob_dev}
-
-
-EXIT_FAILED = 1  # the CLI's code for a failed run or verification (stlgen.cli)
 
 
 def simulate_command(
