@@ -8,8 +8,6 @@ path is printed escaped); ``stlgen --debug`` shows the Python traceback and nump
 """
 from __future__ import annotations
 
-import dataclasses
-import json
 import sys
 import warnings
 from pathlib import Path
@@ -17,18 +15,9 @@ from pathlib import Path
 import click
 
 from stlgen import __version__
-from stlgen.errors import AssumptionError, BuildError, OutputError, SimulationError, SpecError
+from stlgen.errors import AssumptionError, BuildError, SimulationError, SpecError
 from stlgen.problem.settings import INTEGRATORS
-from stlgen.workflows.console import (
-    EXIT_ASSUMPTION,
-    EXIT_FAILED,
-    EXIT_SPEC,
-    StepSize,
-    echo_error,
-    fail,
-    one_line,
-    stage,
-)
+from stlgen.workflows.console import EXIT_FAILED, EXIT_SPEC, StepSize, echo_error, fail, stage
 
 _PROFILE_HELP = ("compile flags: strict (IEEE, stlgen's own libm: the same bits on every machine; the tested one) or "
                  "fast (-ffast-math, glibc's vector libm)")
@@ -78,22 +67,11 @@ def main(debug: bool) -> None:
 @click.option("--json", "as_json", is_flag=True, show_default=True, help="print the analysis as JSON")
 def check(spec: str, as_json: bool) -> None:
     """Parse and analyse SPEC: clusters, k, k-hop sets, lambda_min(M_r), Assumptions 1-3."""
-    from stlgen.analysis.graphs import analyse
-    from stlgen.workflows.report import print_analysis, print_assumptions
+    from stlgen.workflows.check_run import check_command
 
-    tm = _timings()
-    problem = tm.measure("load", _load, spec)
-    an = tm.measure("check", analyse, problem)
-    failed = [c for c in an.assumptions if c.holds is False]
-    if as_json:
-        click.echo(json.dumps({"problem": problem.name, **an.as_dict()}, indent=2))
-    else:
-        print_analysis(problem, an)
-        click.echo("assumptions:")
-        print_assumptions(an.assumptions)
-    if failed:
-        click.echo(one_line(f"Assumption {failed[0].number} fails: {failed[0].detail}"), err=True)
-        sys.exit(EXIT_ASSUMPTION)
+    code = check_command(spec, as_json, timings=_timings(), load=_load)
+    if code:
+        sys.exit(code)
 
 
 @main.command(name="design")
@@ -107,68 +85,12 @@ def check(spec: str, as_json: bool) -> None:
               help="seconds the step-size search may spend simulating")
 def design_cmd(spec: str, as_json: bool, plot_dir: str | None, certify_dt: bool, dt_budget: float) -> None:
     """Design observer funnels, error bounds, tightenings and control funnels; report Assumptions 1-9."""
-    from stlgen.analysis.graphs import analyse, require_assumptions
-    from stlgen.design.assembly import design
-    from stlgen.workflows.report import print_design
-    from stlgen.workflows.simulate_run import step_size_report
+    from stlgen.workflows.design_run import design_command
 
-    if not dt_budget >= 0:  # nan would never stop the search on its budget
-        raise SpecError(f"--dt-budget must be a number of seconds >= 0, got {dt_budget}")
-    if plot_dir:
-        from stlgen.files.atomic import check_output_dir
-
-        check_output_dir(plot_dir, "--plot")
-    tm = _timings()
-    problem = tm.measure("load", _load, spec)
-    an = tm.measure("check", analyse, problem)
-    require_assumptions(an)
-    d = tm.measure("design", design, problem, an, strict=False)
-    step = step_size_report(problem, d, certify_dt, dt_budget) if d.ok else None
-    net = None
-    if problem.network is not None and d.ok:
-        from stlgen.design.network import network_design
-
-        net = tm.measure("network", network_design, d, problem.network)
-    if as_json:
-        extra = {"recommended_dt": step["recommended_dt"], "step_size": step} if step else {}
-        extra["network"] = net.as_dict() if net is not None else None
-        click.echo(json.dumps({"problem": problem.name, **d.as_dict(), **extra, "trivially_true_tasks": {
-            t.agent: t.text or t.formula.text for t in problem.trivial_tasks}, "remark_controllers": {
-            a: dataclasses.asdict(c) for a, c in d.controllers.items()}}, indent=2))
-    else:
-        print_design(d)
-        if step:
-            click.echo(f"step size: {step['guard']['message']}")
-            click.echo(f"step size: {step['message']}")
-        if net is not None:
-            from stlgen.design.network.report import print_network
-
-            print_network(net, click.echo)
-    if plot_dir:
-        from stlgen.figures.design import design_figures
-        from stlgen.files.lock import folder_lock
-
-        with folder_lock(plot_dir, what="--plot"):  # one writer; the figures are written atomically, mode 0666 & ~umask
-            for p in tm.measure("figures", design_figures, d, plot_dir, progress=lambda n: stage(f"figures: {n}")):
-                click.echo(f"wrote {p}", err=True)
-    from stlgen.design.assembly import HINTS, failure_message, root_cause
-
-    c = root_cause(d.assumptions)
-    if c is not None:
-        hint = c.hint or HINTS.get(c.number)
-        click.echo(one_line(f"Assumption {c.number} fails: {failure_message(c, d.assumptions)}"
-                             + (f"; hint: {hint}" if hint else "")))
-        sys.exit(EXIT_ASSUMPTION)
-    if step and step.get("diagnosis"):
-        found = step["diagnosis"]
-        click.echo(f"Assumption {found['number']} fails (seen in simulation: {step['stopped']}): {found['message']}")
-        sys.exit(EXIT_ASSUMPTION)
-    if step and step["recommended_dt"] is None and step["certified"]:
-        click.echo(f"design failure: no step size was seen to hold: {step['stopped']}")
-        sys.exit(EXIT_FAILED)
-    if net is not None and not net.certified:
-        click.echo(f"network not certified: {net.reason}")
-        sys.exit(EXIT_ASSUMPTION)
+    code = design_command(spec, as_json, plot_dir, certify_dt, dt_budget, timings=_timings(), load=_load,
+                          progress=stage)
+    if code:
+        sys.exit(code)
 
 
 @main.command()
@@ -196,48 +118,10 @@ def design_cmd(spec: str, as_json: bool, plot_dir: str | None, certify_dt: bool,
 def generate(spec: str, out_dir: str | None, update: bool, embedded: bool | None, precision: str,
              firmware_dir: str | None, board_name: str, resources: bool, force: bool) -> None:
     """Generate the C code of SPEC (kernels, per-agent files, simulation, manifest) without compiling it."""
-    from stlgen.codegen.generate import write
-    from stlgen.files.atomic import check_output_dir
-    from stlgen.pipeline import compile_problem
+    from stlgen.workflows.generate_run import generate_command
 
-    if update and out_dir:
-        raise OutputError("--update refreshes the golden files generated/<name> of the source tree; "
-                          "it cannot be combined with --out")
-    if update and precision != "double":
-        raise SpecError("--update refreshes the golden double-precision files; use --out for single precision")
-    if out_dir:
-        check_output_dir(out_dir)
-    tm = _timings()
-    problem = tm.measure("load", _load, spec)
-    comp = compile_problem(problem, timings=tm, do_build=False, embedded=embedded, precision=precision)
-    code = comp.code
-    if resources and code.agent_prefixes and not update:
-        from stlgen.firmware.resources import attach_resources, format_table, missing_tools
-
-        if missing_tools():
-            raise OutputError(f"--measure needs {', '.join(missing_tools())} (apt-get install -y gcc-arm-none-eabi "
-                              "libnewlib-arm-none-eabi qemu-system-arm make)")
-        code = attach_resources(comp.laws, code)
-        click.echo(format_table(code.manifest["resources"]))
-    target = Path(out_dir) if out_dir else _golden_root(update) / code.cname
-    write(code, target, force=force)
-    click.echo(f"wrote {len(code.files)} files to {target} (content hash {code.content_hash[:16]})")
-    if firmware_dir:
-        from stlgen.firmware.project import write_firmware
-
-        click.echo(f"wrote the firmware project {write_firmware(comp.laws, code, firmware_dir, board_name)}")
-    click.echo("timings: " + ", ".join(f"{k} {v:.3f} s" for k, v in tm.stages.items()))
-
-
-def _golden_root(update: bool) -> Path:
-    """``generated/`` of the source tree for ``--update`` (wherever the command runs), else ``./generated``."""
-    if not update:
-        return Path("generated")
-    root = SOURCE_ROOT
-    if not ((root / "pyproject.toml").is_file() and (root / "generated").is_dir()):
-        raise OutputError(f"--update refreshes the golden files of a source checkout, and {root} is not one "
-                          "(no pyproject.toml and generated/ there); use --out DIR")
-    return root / "generated"
+    generate_command(spec, out_dir, update, embedded, precision, firmware_dir, board_name, resources, force,
+                     timings=_timings(), load=_load, source_root=SOURCE_ROOT)
 
 
 @main.command(name="build")
@@ -250,15 +134,9 @@ def _golden_root(update: bool) -> Path:
               help="real type of the generated code (single builds the deployment harness)")
 def build_cmd(spec: str, profile: str, cache_dir: str | None, precision: str) -> None:
     """Generate and compile SPEC's simulation; print the cache path and timings."""
-    from stlgen.pipeline import compile_problem
+    from stlgen.workflows.generate_run import build_command
 
-    tm = _timings()
-    problem = tm.measure("load", _load, spec)
-    comp = compile_problem(problem, timings=tm, profile=profile, cache_dir=cache_dir, precision=precision)
-    b = comp.built_module
-    click.echo(f"module {b.module.__name__}")
-    click.echo(f"cache {b.path} ({'cached' if b.cached else 'built'}, flags {' '.join(b.flags)})")
-    click.echo("timings: " + ", ".join(f"{k} {v:.3f} s" for k, v in tm.stages.items()))
+    build_command(spec, profile, cache_dir, precision, timings=_timings(), load=_load)
 
 
 @main.command()

@@ -571,12 +571,12 @@ def test_no_traceback_and_no_numpy_warning_reach_the_user(tmp_path, cache):
 
 
 def test_an_internal_error_is_one_line_unless_debug(tmp_path, monkeypatch):
-    import stlgen.analysis.graphs
+    import stlgen.workflows.check_run
 
     def broken(*a, **k):
         raise ValueError("boom")
 
-    monkeypatch.setattr(stlgen.analysis.graphs, "analyse", broken)
+    monkeypatch.setattr(stlgen.workflows.check_run, "analyse", broken)  # `stlgen check` runs it from there
     res = cli("check", spec(tmp_path))
     assert res.exit_code == 1 and "internal error: ValueError: boom (run with --debug" in res.stderr
     res = CliRunner().invoke(main, ["--debug", "check", str(spec(tmp_path))])
