@@ -8,8 +8,6 @@ path is printed escaped); ``stlgen --debug`` shows the Python traceback and nump
 """
 from __future__ import annotations
 
-import dataclasses
-import json
 import sys
 import warnings
 from pathlib import Path
@@ -17,75 +15,15 @@ from pathlib import Path
 import click
 
 from stlgen import __version__
-from stlgen.errors import AssumptionError, BuildError, OutputError, SimulationError, SpecError
+from stlgen.errors import AssumptionError, BuildError, SimulationError, SpecError
 from stlgen.problem.settings import INTEGRATORS
+from stlgen.workflows.console import EXIT_FAILED, EXIT_SPEC, StepSize, echo_error, fail, stage
 
-EXIT_FAILED, EXIT_SPEC, EXIT_ASSUMPTION, EXIT_BUILD = 1, 2, 3, 4
 _PROFILE_HELP = ("compile flags: strict (IEEE, stlgen's own libm: the same bits on every machine; the tested one) or "
                  "fast (-ffast-math, glibc's vector libm)")
 #: the source checkout this module runs from (``generate --update`` writes its generated/<name>)
 SOURCE_ROOT = Path(__file__).resolve().parent.parent
 _OVERRIDES = {"dt": "--dt", "t_end": "--t-end", "save_every": "--save-every", "method": "--method", "seed": "--seed"}
-
-
-#: characters str.splitlines() breaks a line at: an id or a path carrying one is printed escaped (\u2028)
-_LINE_BREAKS: dict[int, str] = {ord(c): f"\\u{ord(c):04x}" for c in "\n\r\x0b\x0c\x1c\x1d\x1e\x85\u2028\u2029"}
-
-
-def _one_line(text: str) -> str:
-    return text.translate(_LINE_BREAKS)
-
-
-def _echo_error(text: str, *, keep_output: bool = False) -> None:
-    """One line (a BuildError's compiler output, ``keep_output``, follows it on its own lines)."""
-    head, sep, rest = text.partition("\n")
-    if not keep_output:
-        head, sep, rest = text, "", ""
-    click.echo(_one_line(head) + sep + rest, err=True)
-
-
-def _fail(exc: Exception) -> None:
-    """Print ``exc`` as one line naming its kind and exit with its code (no traceback)."""
-    if isinstance(exc, (SpecError, OutputError)):
-        code = EXIT_SPEC
-    elif isinstance(exc, AssumptionError):
-        code = EXIT_ASSUMPTION
-    elif isinstance(exc, BuildError):
-        code = EXIT_BUILD
-    elif isinstance(exc, SimulationError):
-        code = EXIT_SPEC
-    elif isinstance(exc, OSError):
-        where = f": {exc.filename}" if exc.filename else ""
-        _echo_error(f"OSError: {exc.strerror or exc}{where}")
-        sys.exit(EXIT_SPEC)
-    elif isinstance(exc, (MemoryError, RecursionError)):
-        click.echo(f"{type(exc).__name__}: the input needs more memory or depth than this machine gives "
-                   "(see the README's limits)", err=True)
-        sys.exit(EXIT_SPEC)
-    else:
-        _echo_error(f"internal error: {type(exc).__name__}: {exc} (run with --debug for the traceback)")
-        sys.exit(EXIT_FAILED)
-    _echo_error(f"{type(exc).__name__}: {exc}", keep_output=isinstance(exc, BuildError))
-    sys.exit(code)
-
-
-class _StepSize(click.ParamType):
-    """A positive step in seconds, or ``auto`` (the certified step, :func:`stlgen.verify.certify.resolve_dt`)."""
-
-    name = "DT|auto"
-
-    def convert(self, value, param, ctx):
-        if value is None or isinstance(value, float) or value == "auto":
-            return value
-        if str(value).strip().lower() == "auto":
-            return "auto"
-        try:
-            step = float(value)
-        except ValueError:
-            self.fail(f"{value!r} is neither a number of seconds nor 'auto'", param, ctx)
-        if not step > 0:
-            self.fail(f"{value!r} must be > 0 (or 'auto')", param, ctx)
-        return step
 
 
 def _load(spec: str):
@@ -94,32 +32,10 @@ def _load(spec: str):
     return load_spec(spec)
 
 
-#: what each pipeline stage does, as its progress line says
-_STAGES = {
-    "load": "reading the spec",
-    "check": "analysis: clusters, k, k-hop observers",
-    "design": "design: observer funnels, error bounds, tightenings, control funnels",
-    "laws": "control and observer laws (CasADi)",
-    "generate": "generating C",
-    "build": "compiling C (or reusing the build cache)",
-    "simulate": "simulating",
-    "verify": "verifying the tasks on the true states",
-    "figures": "drawing figures",
-}
-
-
-def _stage(name: str) -> None:
-    """Progress: one line on stderr as each stage starts (stdout stays the result, e.g. JSON)."""
-    if name.startswith("figures: "):
-        click.echo(f"stlgen: drawing {name.split(': ', 1)[1]} ...", err=True)
-    else:
-        click.echo(f"stlgen: {_STAGES.get(name, name)} ...", err=True)
-
-
 def _timings():
     from stlgen.pipeline import Timings
 
-    return Timings(progress=_stage)
+    return Timings(progress=stage)
 
 
 class _Group(click.Group):
@@ -135,7 +51,7 @@ class _Group(click.Group):
         except (click.exceptions.Exit, click.ClickException, click.Abort):  # click's own, handled by click
             raise
         except Exception as exc:
-            _fail(exc)
+            fail(exc)
 
 
 @click.group(cls=_Group)
@@ -151,22 +67,11 @@ def main(debug: bool) -> None:
 @click.option("--json", "as_json", is_flag=True, show_default=True, help="print the analysis as JSON")
 def check(spec: str, as_json: bool) -> None:
     """Parse and analyse SPEC: clusters, k, k-hop sets, lambda_min(M_r), Assumptions 1-3."""
-    from stlgen.analysis.graphs import analyse
-    from stlgen.workflows.report import print_analysis, print_assumptions
+    from stlgen.workflows.check_run import check_command
 
-    tm = _timings()
-    problem = tm.measure("load", _load, spec)
-    an = tm.measure("check", analyse, problem)
-    failed = [c for c in an.assumptions if c.holds is False]
-    if as_json:
-        click.echo(json.dumps({"problem": problem.name, **an.as_dict()}, indent=2))
-    else:
-        print_analysis(problem, an)
-        click.echo("assumptions:")
-        print_assumptions(an.assumptions)
-    if failed:
-        click.echo(_one_line(f"Assumption {failed[0].number} fails: {failed[0].detail}"), err=True)
-        sys.exit(EXIT_ASSUMPTION)
+    code = check_command(spec, as_json, timings=_timings(), load=_load)
+    if code:
+        sys.exit(code)
 
 
 @main.command(name="design")
@@ -180,68 +85,12 @@ def check(spec: str, as_json: bool) -> None:
               help="seconds the step-size search may spend simulating")
 def design_cmd(spec: str, as_json: bool, plot_dir: str | None, certify_dt: bool, dt_budget: float) -> None:
     """Design observer funnels, error bounds, tightenings and control funnels; report Assumptions 1-9."""
-    from stlgen.analysis.graphs import analyse, require_assumptions
-    from stlgen.design.assembly import design
-    from stlgen.workflows.report import print_design
-    from stlgen.workflows.simulate_run import step_size_report
+    from stlgen.workflows.design_run import design_command
 
-    if not dt_budget >= 0:  # nan would never stop the search on its budget
-        raise SpecError(f"--dt-budget must be a number of seconds >= 0, got {dt_budget}")
-    if plot_dir:
-        from stlgen.files.atomic import check_output_dir
-
-        check_output_dir(plot_dir, "--plot")
-    tm = _timings()
-    problem = tm.measure("load", _load, spec)
-    an = tm.measure("check", analyse, problem)
-    require_assumptions(an)
-    d = tm.measure("design", design, problem, an, strict=False)
-    step = step_size_report(problem, d, certify_dt, dt_budget) if d.ok else None
-    net = None
-    if problem.network is not None and d.ok:
-        from stlgen.design.network import network_design
-
-        net = tm.measure("network", network_design, d, problem.network)
-    if as_json:
-        extra = {"recommended_dt": step["recommended_dt"], "step_size": step} if step else {}
-        extra["network"] = net.as_dict() if net is not None else None
-        click.echo(json.dumps({"problem": problem.name, **d.as_dict(), **extra, "trivially_true_tasks": {
-            t.agent: t.text or t.formula.text for t in problem.trivial_tasks}, "remark_controllers": {
-            a: dataclasses.asdict(c) for a, c in d.controllers.items()}}, indent=2))
-    else:
-        print_design(d)
-        if step:
-            click.echo(f"step size: {step['guard']['message']}")
-            click.echo(f"step size: {step['message']}")
-        if net is not None:
-            from stlgen.design.network.report import print_network
-
-            print_network(net, click.echo)
-    if plot_dir:
-        from stlgen.figures.design import design_figures
-        from stlgen.files.lock import folder_lock
-
-        with folder_lock(plot_dir, what="--plot"):  # one writer; the figures are written atomically, mode 0666 & ~umask
-            for p in tm.measure("figures", design_figures, d, plot_dir, progress=lambda n: _stage(f"figures: {n}")):
-                click.echo(f"wrote {p}", err=True)
-    from stlgen.design.root_cause import HINTS, failure_message, root_cause
-
-    c = root_cause(d.assumptions)
-    if c is not None:
-        hint = c.hint or HINTS.get(c.number)
-        click.echo(_one_line(f"Assumption {c.number} fails: {failure_message(c, d.assumptions)}"
-                             + (f"; hint: {hint}" if hint else "")))
-        sys.exit(EXIT_ASSUMPTION)
-    if step and step.get("diagnosis"):
-        found = step["diagnosis"]
-        click.echo(f"Assumption {found['number']} fails (seen in simulation: {step['stopped']}): {found['message']}")
-        sys.exit(EXIT_ASSUMPTION)
-    if step and step["recommended_dt"] is None and step["certified"]:
-        click.echo(f"design failure: no step size was seen to hold: {step['stopped']}")
-        sys.exit(EXIT_FAILED)
-    if net is not None and not net.certified:
-        click.echo(f"network not certified: {net.reason}")
-        sys.exit(EXIT_ASSUMPTION)
+    code = design_command(spec, as_json, plot_dir, certify_dt, dt_budget, timings=_timings(), load=_load,
+                          progress=stage)
+    if code:
+        sys.exit(code)
 
 
 @main.command()
@@ -269,48 +118,10 @@ def design_cmd(spec: str, as_json: bool, plot_dir: str | None, certify_dt: bool,
 def generate(spec: str, out_dir: str | None, update: bool, embedded: bool | None, precision: str,
              firmware_dir: str | None, board_name: str, resources: bool, force: bool) -> None:
     """Generate the C code of SPEC (kernels, per-agent files, simulation, manifest) without compiling it."""
-    from stlgen.codegen.generate import write
-    from stlgen.files.atomic import check_output_dir
-    from stlgen.pipeline import compile_problem
+    from stlgen.workflows.generate_run import generate_command
 
-    if update and out_dir:
-        raise OutputError("--update refreshes the golden files generated/<name> of the source tree; "
-                          "it cannot be combined with --out")
-    if update and precision != "double":
-        raise SpecError("--update refreshes the golden double-precision files; use --out for single precision")
-    if out_dir:
-        check_output_dir(out_dir)
-    tm = _timings()
-    problem = tm.measure("load", _load, spec)
-    comp = compile_problem(problem, timings=tm, do_build=False, embedded=embedded, precision=precision)
-    code = comp.code
-    if resources and code.agent_prefixes and not update:
-        from stlgen.firmware.resources import attach_resources, format_table, missing_tools
-
-        if missing_tools():
-            raise OutputError(f"--measure needs {', '.join(missing_tools())} (apt-get install -y gcc-arm-none-eabi "
-                              "libnewlib-arm-none-eabi qemu-system-arm make)")
-        code = attach_resources(comp.laws, code)
-        click.echo(format_table(code.manifest["resources"]))
-    target = Path(out_dir) if out_dir else _golden_root(update) / code.cname
-    write(code, target, force=force)
-    click.echo(f"wrote {len(code.files)} files to {target} (content hash {code.content_hash[:16]})")
-    if firmware_dir:
-        from stlgen.firmware.project import write_firmware
-
-        click.echo(f"wrote the firmware project {write_firmware(comp.laws, code, firmware_dir, board_name)}")
-    click.echo("timings: " + ", ".join(f"{k} {v:.3f} s" for k, v in tm.stages.items()))
-
-
-def _golden_root(update: bool) -> Path:
-    """``generated/`` of the source tree for ``--update`` (wherever the command runs), else ``./generated``."""
-    if not update:
-        return Path("generated")
-    root = SOURCE_ROOT
-    if not ((root / "pyproject.toml").is_file() and (root / "generated").is_dir()):
-        raise OutputError(f"--update refreshes the golden files of a source checkout, and {root} is not one "
-                          "(no pyproject.toml and generated/ there); use --out DIR")
-    return root / "generated"
+    generate_command(spec, out_dir, update, embedded, precision, firmware_dir, board_name, resources, force,
+                     timings=_timings(), load=_load, source_root=SOURCE_ROOT)
 
 
 @main.command(name="build")
@@ -323,15 +134,9 @@ def _golden_root(update: bool) -> Path:
               help="real type of the generated code (single builds the deployment harness)")
 def build_cmd(spec: str, profile: str, cache_dir: str | None, precision: str) -> None:
     """Generate and compile SPEC's simulation; print the cache path and timings."""
-    from stlgen.pipeline import compile_problem
+    from stlgen.workflows.generate_run import build_command
 
-    tm = _timings()
-    problem = tm.measure("load", _load, spec)
-    comp = compile_problem(problem, timings=tm, profile=profile, cache_dir=cache_dir, precision=precision)
-    b = comp.built_module
-    click.echo(f"module {b.module.__name__}")
-    click.echo(f"cache {b.path} ({'cached' if b.cached else 'built'}, flags {' '.join(b.flags)})")
-    click.echo("timings: " + ", ".join(f"{k} {v:.3f} s" for k, v in tm.stages.items()))
+    build_command(spec, profile, cache_dir, precision, timings=_timings(), load=_load)
 
 
 @main.command()
@@ -342,7 +147,7 @@ def build_cmd(spec: str, profile: str, cache_dir: str | None, precision: str) ->
               help="folder for trajectory.npz and report.json")
 @click.option("--t-end", type=float, default=None, show_default="spec's simulation.t_end",
               help="simulated horizon in seconds")
-@click.option("--dt", type=_StepSize(), default=None, show_default="spec's simulation.dt",
+@click.option("--dt", type=StepSize(), default=None, show_default="spec's simulation.dt",
               help="fixed step in seconds, or 'auto': the step `stlgen design` recommends, seen to hold at dt and "
                    "at dt/2")
 @click.option("--seed", type=int, default=None, show_default="spec's disturbance.seed", help="disturbance seed")
@@ -382,7 +187,7 @@ def demo(out_dir: str, spec: str | None, force: bool) -> None:
     """The paper's case study end to end: check, design, generate, build, simulate, verify, figures."""
     from stlgen.workflows.demo import run_demo
 
-    ok = run_demo(out_dir, spec=spec, echo=click.echo, progress=_stage, force=force)
+    ok = run_demo(out_dir, spec=spec, echo=click.echo, progress=stage, force=force)
     sys.exit(0 if ok else EXIT_FAILED)
 
 
@@ -451,7 +256,7 @@ def montecarlo(spec, runs, jobs, out_dir, seed, vary_initial, scheduler, connect
             ok = cli_worst_case(spec, families=families, out_dir=out_dir, jobs=jobs, dt=dt, t_end=t_end,
                                 profile=profile, bound=bound, echo=click.echo, gradient_passes=gradient_passes)
         except (SpecError, AssumptionError, BuildError, SimulationError, ValueError) as exc:
-            _fail(SpecError(str(exc)) if isinstance(exc, ValueError) else exc)
+            fail(SpecError(str(exc)) if isinstance(exc, ValueError) else exc)
         sys.exit(0 if ok else EXIT_FAILED)
 
     try:
@@ -460,7 +265,7 @@ def montecarlo(spec, runs, jobs, out_dir, seed, vary_initial, scheduler, connect
                                  profile=profile, precision=precision, exchange_period=exchange_period,
                                  connect_timeout=connect_timeout, chunk_size=chunk_size or None, resume=resume)
     except ClusterError as exc:
-        _echo_error(f"ClusterError: {exc}")
+        echo_error(f"ClusterError: {exc}")
         sys.exit(EXIT_SPEC)
     sys.exit(0 if summary["all_satisfied"] else EXIT_FAILED)
 

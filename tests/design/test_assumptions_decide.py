@@ -253,9 +253,9 @@ def test_cli_design_exits_3_when_the_dt_search_finds_a_design_failure(tmp_path, 
 
     from click.testing import CliRunner
 
-    import stlgen.design.assembly as assembly
-    import stlgen.workflows.simulate_run as simulate_run
-    from stlgen.cli import EXIT_ASSUMPTION, main
+    import stlgen.workflows.design_run as design_run
+    from stlgen.cli import main
+    from stlgen.workflows.console import EXIT_ASSUMPTION
 
     spec = tmp_path / "stall.yaml"
     spec.write_text(INTEGRATOR.format(name="stall", f1="0", f2="0", g22="p1 - 1") + """
@@ -263,18 +263,17 @@ agents:
   - {id: 1, model: m, initial_state: [1.0, 0.0], task: "F[0.5,1.5]( norm(x[1] - [1, 3])^2 <= 1 )"}
 simulation: {t_end: 2.0, dt: 1.0e-3, save_every: 10}
 """)
-    real_design = assembly.design
 
     def lines_read_ok(problem, analysis, strict=True):
-        d = real_design(problem, analysis, strict=False)
+        d = design(problem, analysis, strict=False)
         return dataclasses.replace(d, assumptions=tuple(
             dataclasses.replace(c, holds=None) if c.holds is False else c for c in d.assumptions))
 
     def searched(problem, d, certify_dt, budget):
         return {"certified": True, **certify_step_size(_loose(problem, tmp_path), budget_s=60.0).as_dict()}
 
-    monkeypatch.setattr(assembly, "design", lines_read_ok)
-    monkeypatch.setattr(simulate_run, "step_size_report", searched)
+    monkeypatch.setattr(design_run, "design", lines_read_ok)  # `stlgen design` runs both from there
+    monkeypatch.setattr(design_run, "step_size_report", searched)
     res = CliRunner().invoke(main, ["design", str(spec)])
     assert res.exit_code == EXIT_ASSUMPTION, res.output
     assert "Assumption 1 fails (seen in simulation" in res.output and "(ii)" in res.output, res.output
