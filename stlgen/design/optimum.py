@@ -22,7 +22,7 @@ from scipy.optimize import linprog
 
 from stlgen.errors import AssumptionError
 from stlgen.problem.problem import Problem
-from stlgen.stl.forms import Ball, General, Linear, Relative
+from stlgen.stl.forms import Ball, Linear, Relative
 from stlgen.stl.robustness import (
     form_of,
     literal_expression,
@@ -47,15 +47,11 @@ class Optimum:
 
 
 def literal_optimum(literal) -> float:
-    """sup of one conjunct's robustness: closed form, +inf, or NaN (unknown)."""
-    form = form_of(literal)
-    if isinstance(literal, Negation) or isinstance(form, Linear):
+    """sup of one conjunct's robustness: closed form, +inf, or NaN (unknown); a negation is unbounded above (its
+    predicate has no finite infimum in the forms stlgen knows, and the NLP decides the conjunction)."""
+    if isinstance(literal, Negation):
         return math.inf
-    if isinstance(form, (Ball, Relative)):
-        return float(form.bound)
-    if isinstance(form, General) and form.optimum is not None:
-        return float(form.optimum)
-    return math.nan
+    return form_of(literal).supremum()
 
 
 def _half_spaces_unbounded(problem: Problem, literals) -> bool:

@@ -11,12 +11,10 @@ With ||x_tilde_r|| < delta_r(t) for every estimated agent r, ``rho_hat - rho^t >
 """
 from __future__ import annotations
 
-import numpy as np
-
 from stlgen.design.funnels import Tightening
 from stlgen.errors import AssumptionError
 from stlgen.problem.problem import Problem
-from stlgen.stl.forms import Ball, General, Linear, Relative
+from stlgen.stl.forms import Ball, Relative
 from stlgen.stl.robustness import form_of
 from stlgen.stl.syntax import Negation
 
@@ -35,14 +33,11 @@ def tightening_for(literal, owner: str, estimated: set[str], problem: Problem) -
         if not form.squared:
             return Tightening("lipschitz", 0.0, w)
         return Tightening("radius_squared_outside" if negated else "radius_squared", form.radius, w)
-    if isinstance(form, Linear):
-        coef = dict(form.coefficients)
-        return Tightening("lipschitz", 0.0, tuple((a, float(np.linalg.norm(coef[a]))) for a in used))
-    if isinstance(form, General):
-        if form.lipschitz is None:
-            raise AssumptionError(
-                5, f"task of agent {owner}: predicate {literal.text!r} uses estimated states of "
-                   f"{', '.join(used)} and has no derivable tightening (no closed form, no Lipschitz constant)",
-                hint=HINT)
-        return Tightening("lipschitz", 0.0, tuple((a, float(form.lipschitz)) for a in used))
-    raise TypeError(form)
+    bounds = [form.gradient_bound(a, None) for a in used]  # sup ||dP/dx_a||, the form's own (stlgen.stl.forms)
+    if any(b is None for b in bounds):
+        raise AssumptionError(
+            5, f"task of agent {owner}: predicate {literal.text!r} uses estimated states of "
+               f"{', '.join(used)} and has no derivable tightening (no closed form, no Lipschitz constant)",
+            hint=HINT)
+    return Tightening("lipschitz", 0.0, tuple((a, float(b)) for a, b in zip(used, bounds, strict=True)
+                                              if b is not None))

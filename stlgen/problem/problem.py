@@ -14,7 +14,6 @@ from stlgen.problem.disturbance import Disturbance
 from stlgen.problem.network import Network, check_links
 from stlgen.problem.options import DesignOptions
 from stlgen.problem.settings import SimulationSettings
-from stlgen.stl.forms import Ball, Linear, Relative
 from stlgen.stl.robustness import form_of
 from stlgen.stl.syntax import Formula
 
@@ -185,20 +184,5 @@ def _check_estimates_and_disturbance(p: Problem, ids: Mapping[str, Agent]) -> No
 
 def check_literal_dimensions(lit, ids: Mapping[str, Agent], owner: str) -> None:
 
-    form = form_of(lit)
     where = f"task of agent {owner}: predicate {lit.text!r}"
-    if isinstance(form, Ball):
-        if len(form.center) != ids[form.agent].n:
-            raise SpecError(f"{where}: centre has {len(form.center)} components, "
-                            f"x[{form.agent}] has {ids[form.agent].n}")
-    elif isinstance(form, Relative):
-        na, no = ids[form.agent].n, ids[form.other].n
-        if na != no:
-            raise SpecError(f"{where}: x[{form.agent}] has dimension {na}, x[{form.other}] has {no}")
-        if len(form.offset) != na:
-            raise SpecError(f"{where}: offset has {len(form.offset)} components, expected {na}")
-    elif isinstance(form, Linear):
-        for agent, coef in form.coefficients:
-            if len(coef) != ids[agent].n:
-                raise SpecError(f"{where}: coefficients of x[{agent}] have {len(coef)} components, "
-                                f"expected {ids[agent].n}")
+    form_of(lit).check_dimensions({a: ids[a].n for a in form_of(lit).agents}, where)

@@ -24,7 +24,7 @@ import numpy as np
 from scipy.optimize import minimize
 from scipy.special import logsumexp
 
-from stlgen.stl.forms import Ball, General, Linear, Relative
+from stlgen.reference.predicates import twin
 from stlgen.stl.syntax import Negation
 
 #: values of rho^opt above this are reported as unbounded (+inf)
@@ -32,19 +32,8 @@ UNBOUNDED = 1e6
 
 
 def predicate_value(form, states: Mapping[str, np.ndarray]) -> float:
-    """P(x) of one predicate form at one point, exact norms (Section 2.1)."""
-    if isinstance(form, (Ball, Relative)):
-        if isinstance(form, Ball):
-            v = np.asarray(states[form.agent], float) - np.asarray(form.center)
-        else:
-            v = np.asarray(states[form.agent], float) - np.asarray(states[form.other], float) - np.asarray(form.offset)
-        norm = float(np.sqrt(v @ v))
-        return form.bound - (norm * norm if form.squared else norm)
-    if isinstance(form, Linear):
-        return form.offset - sum(float(np.asarray(c) @ np.asarray(states[a], float)) for a, c in form.coefficients)
-    if isinstance(form, General):
-        return float(form.function(*[np.asarray(states[a], float) for a in form.agents]))
-    raise TypeError(form)
+    """P(x) of one predicate form at one point, exact norms (Section 2.1; the reference's reading of the form)."""
+    return twin(form).value(form, states)
 
 
 def literal_value(literal, states) -> float:
@@ -119,14 +108,10 @@ def tightening_weights(literal, estimated) -> tuple[tuple[str, float], ...] | No
     half-spaces, the Lipschitz constant for general predicates; None when no bound is known."""
     form = literal.predicate.form if isinstance(literal, Negation) else literal.form
     used = [a for a in form.agents if a in estimated]
-    if isinstance(form, (Ball, Relative)):
-        return tuple((a, 1.0) for a in used)
-    if isinstance(form, Linear):
-        coef = dict(form.coefficients)
-        return tuple((a, float(np.linalg.norm(coef[a]))) for a in used)
-    if form.lipschitz is None:
-        return None if used else ()
-    return tuple((a, float(form.lipschitz)) for a in used)
+    weights = [twin(form).weight(form, a) for a in used]
+    if any(w is None for w in weights):
+        return None
+    return tuple((a, float(w)) for a, w in zip(used, weights, strict=True) if w is not None)
 
 
 def sound_tightening(literal, d: np.ndarray) -> np.ndarray:
@@ -142,8 +127,8 @@ def sound_tightening(literal, d: np.ndarray) -> np.ndarray:
     """
     form = literal.predicate.form if isinstance(literal, Negation) else literal.form
     d = np.asarray(d, float)
-    if isinstance(form, (Ball, Relative)) and form.squared:
-        radius = math.sqrt(form.bound) if form.bound > 0 else 0.0
+    radius = twin(form).squared_radius(form)
+    if radius is not None:
         if isinstance(literal, Negation):
             return 2.0 * radius * d + d * d
         return np.where(d < radius, 2.0 * radius * d - d * d, radius * radius)
@@ -151,12 +136,9 @@ def sound_tightening(literal, d: np.ndarray) -> np.ndarray:
 
 
 def _closed_form_optimum(literal) -> float | None:
-    form = literal.predicate.form if isinstance(literal, Negation) else literal.form
-    if isinstance(literal, Negation) or isinstance(form, Linear):
-        return math.inf              # -bound + ||z||^q and b - a.x are unbounded above
-    if isinstance(form, (Ball, Relative)):
-        return float(form.bound)     # at z = 0
-    return None if form.optimum is None else float(form.optimum)
+    if isinstance(literal, Negation):
+        return math.inf              # -bound + ||z||^q and -(b - a.x) are unbounded above
+    return twin(literal.form).supremum(literal.form)
 
 
 def closed_form_sup(literal) -> float | None:

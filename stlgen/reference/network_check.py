@@ -11,7 +11,6 @@ confirms as upper bounds of its own samples of f and g (sympy, random points of 
 """
 from __future__ import annotations
 
-import itertools
 import math
 from dataclasses import dataclass
 
@@ -21,7 +20,7 @@ import sympy as sp
 
 from stlgen.problem.network import Network
 from stlgen.reference import bounds as rb
-from stlgen.stl.forms import Ball, Linear, Relative
+from stlgen.reference.predicates import twin
 from stlgen.stl.syntax import Negation
 from stlgen.sympy_bridge import casadi_to_sympy, lambdify_exact
 
@@ -52,27 +51,12 @@ def ages(problem, network, period: float, control: float) -> dict[tuple[str, str
     return out
 
 
-def _corners(lo, hi):
-    return np.array(list(itertools.product(*zip(lo, hi, strict=True))), dtype=float)
-
-
 def conjunct_gradient(literal, agent: str, boxes) -> float:
     """sup of ||d P / d x_agent|| over the corners of the boxes of the literal's agents (numpy, closed-form P)."""
     form = literal.predicate.form if isinstance(literal, Negation) else literal.form
     if agent not in form.agents:
         return 0.0
-    if isinstance(form, (Ball, Relative)) and not form.squared:
-        return 1.0
-    if isinstance(form, Ball):
-        pts = _corners(*boxes[agent])
-        return float(np.max(2.0 * np.linalg.norm(pts - np.array(form.center), axis=1)))
-    if isinstance(form, Relative):
-        pa, pb = _corners(*boxes[form.agent]), _corners(*boxes[form.other])
-        diff = pa[:, None, :] - pb[None, :, :] - np.array(form.offset)
-        return float(np.max(2.0 * np.linalg.norm(diff, axis=2)))
-    if isinstance(form, Linear):
-        return float(np.linalg.norm(dict(form.coefficients)[agent]))
-    return math.inf if form.lipschitz is None else float(form.lipschitz)
+    return twin(form).gradient(form, agent, boxes)
 
 
 def dynamics_samples(agent, box, samples: int = 3000, seed: int = 1) -> tuple[float, float]:

@@ -1,15 +1,58 @@
 """The forms of a predicate mu (Section 2.1): a ball around a point, a relative ball between two agents (formation), a
 half-space, or a general CasADi expression with a Lipschitz bound (for the tightening of Assumption 5 and Example
-1)."""
+1).
+
+Each form carries what every stage needs of it (CVXPY's way with atoms): its P(x) as a CasADi expression with its
+numbers as parameters (eq. (robustness); one kernel per structure), its numbers and their symbols, its structure
+key, its exact value on sampled signals (numpy, the yardstick of :mod:`stlgen.stl.semantics`), the check of its
+dimensions against the agents, the sup of P when it has a closed form (rho^opt, Assumption 7), and a bound on
+||dP/dx_j|| (the Lipschitz tightening of Assumption 5 and the network's sender bounds). The design's checks
+specialise on the forms they know in closed form and treat any other form through these methods, so a new form is
+a class here, its recognition in :mod:`stlgen.spec.predicate_forms` and its independent twin in
+:mod:`stlgen.reference.predicates` (docs/architecture.md).
+"""
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Sequence, Union
+from typing import Callable, Mapping, Sequence, Union
 
 import casadi as ca
+import numpy as np
 
 from stlgen.errors import SpecError
+
+#: guard added under the square root of non-squared norms, sqrt(v.v + NORM_GUARD**2): the gradient of
+#: ||v|| does not exist at v = 0 (docs/numerics.md, "Norm predicates"). The guarded value is never larger than the
+#: exact norm plus NORM_GUARD, so the robustness is conservative by at most 1e-9.
+NORM_GUARD = 1e-9
+
+#: a box per agent, (lower corner, upper corner), over which a gradient bound is taken
+Boxes = Mapping[str, "tuple[np.ndarray, np.ndarray]"]
+
+
+def guarded_norm(v: ca.SX) -> ca.SX:
+    """sqrt(v.v + NORM_GUARD^2): a norm with a gradient everywhere (docs/numerics.md, "Norm predicates")."""
+    return ca.sqrt(ca.dot(v, v) + NORM_GUARD**2)
+
+
+def _norm_term(v: np.ndarray, squared: bool) -> np.ndarray:
+    sq = np.einsum("ij,ij->i", v, v)
+    return sq if squared else np.sqrt(sq)
+
+
+def _check_dimension(x: np.ndarray, vector: tuple[float, ...], agent: str, what: str) -> np.ndarray:
+    vec = np.asarray(vector, dtype=float)
+    if x.shape[1] != vec.size:
+        raise ValueError(
+            f"{what}: agent {agent!r} has state dimension {x.shape[1]}, the predicate expects {vec.size}"
+        )
+    return vec
+
+
+def _far(box_lo: np.ndarray, box_hi: np.ndarray, point: np.ndarray) -> float:
+    """sup over the box of ||x - point||: the farthest corner, coordinate by coordinate."""
+    return float(np.linalg.norm(np.maximum(np.abs(box_lo - point), np.abs(box_hi - point))))
 
 
 def _vec(values: Sequence[float], what: str) -> tuple[float, ...]:
@@ -48,6 +91,45 @@ class Ball:
         c = ", ".join(f"{v:g}" for v in self.center)
         return f"norm(x[{self.agent}] - [{c}]){'^2' if self.squared else ''} <= {self.bound:g}"
 
+    def expression(self, states: Mapping[str, ca.SX], numbers: Mapping[str, ca.SX]) -> ca.SX:
+        c = numbers.get("center", ca.DM(self.center))
+        bound = numbers.get("bound", self.bound)
+        v = states[self.agent] - c
+        return bound - (ca.dot(v, v) if self.squared else guarded_norm(v))
+
+    def numbers(self) -> list[float]:
+        return [*self.center, self.bound]
+
+    def number_symbols(self, par, pos: int, dims_of: Callable[[str], int]) -> tuple[dict, int]:
+        n = dims_of(self.agent)
+        return {"center": par[pos:pos + n], "bound": par[pos + n]}, pos + n + 1
+
+    def structure(self) -> tuple:
+        return (self.squared,)
+
+    def values(self, signals: Mapping[str, np.ndarray], what: str) -> np.ndarray:
+        x = signals[self.agent]
+        c = _check_dimension(x, self.center, self.agent, what)
+        return self.bound - _norm_term(x - c, self.squared)
+
+    def check_dimensions(self, dims: Mapping[str, int], where: str) -> None:
+        if len(self.center) != dims[self.agent]:
+            raise SpecError(f"{where}: centre has {len(self.center)} components, "
+                            f"x[{self.agent}] has {dims[self.agent]}")
+
+    def supremum(self) -> float:
+        return float(self.bound)
+
+    def gradient_bound(self, agent: str, boxes: Boxes | None) -> float | None:
+        if agent != self.agent:
+            return 0.0
+        if not self.squared:
+            return 1.0
+        if boxes is None:
+            return None
+        lo, hi = boxes[self.agent]
+        return 2.0 * _far(lo, hi, np.array(self.center))
+
 
 @dataclass(frozen=True)
 class Relative:
@@ -76,6 +158,50 @@ class Relative:
             off = " - [" + ", ".join(f"{v:g}" for v in self.offset) + "]"
         return f"norm(x[{self.agent}] - x[{self.other}]{off}){'^2' if self.squared else ''} <= {self.bound:g}"
 
+    def expression(self, states: Mapping[str, ca.SX], numbers: Mapping[str, ca.SX]) -> ca.SX:
+        d = numbers.get("offset", ca.DM(self.offset))
+        bound = numbers.get("bound", self.bound)
+        v = states[self.agent] - states[self.other] - d
+        return bound - (ca.dot(v, v) if self.squared else guarded_norm(v))
+
+    def numbers(self) -> list[float]:
+        return [*self.offset, self.bound]
+
+    def number_symbols(self, par, pos: int, dims_of: Callable[[str], int]) -> tuple[dict, int]:
+        n = dims_of(self.agent)
+        return {"offset": par[pos:pos + n], "bound": par[pos + n]}, pos + n + 1
+
+    def structure(self) -> tuple:
+        return (self.squared,)
+
+    def values(self, signals: Mapping[str, np.ndarray], what: str) -> np.ndarray:
+        x, y = signals[self.agent], signals[self.other]
+        d = _check_dimension(x, self.offset, self.agent, what)
+        _check_dimension(y, self.offset, self.other, what)
+        return self.bound - _norm_term(x - y - d, self.squared)
+
+    def check_dimensions(self, dims: Mapping[str, int], where: str) -> None:
+        na, no = dims[self.agent], dims[self.other]
+        if na != no:
+            raise SpecError(f"{where}: x[{self.agent}] has dimension {na}, x[{self.other}] has {no}")
+        if len(self.offset) != na:
+            raise SpecError(f"{where}: offset has {len(self.offset)} components, expected {na}")
+
+    def supremum(self) -> float:
+        return float(self.bound)
+
+    def gradient_bound(self, agent: str, boxes: Boxes | None) -> float | None:
+        if agent not in self.agents:
+            return 0.0
+        if not self.squared:
+            return 1.0
+        if boxes is None:
+            return None
+        (alo, ahi), (blo, bhi) = boxes[self.agent], boxes[self.other]
+        off = np.array(self.offset)
+        spread = np.maximum(np.abs(alo - bhi - off), np.abs(ahi - blo - off))
+        return 2.0 * float(np.linalg.norm(spread))
+
 
 @dataclass(frozen=True)
 class Linear:
@@ -93,6 +219,50 @@ class Linear:
             "[" + ", ".join(f"{v:g}" for v in coef) + f"] . x[{a}]" for a, coef in self.coefficients
         )
         return f"{terms} <= {self.offset:g}"
+
+    def expression(self, states: Mapping[str, ca.SX], numbers: Mapping[str, ca.SX]) -> ca.SX:
+        b = numbers.get("b", self.offset)
+        coefs = numbers.get("coefficients")
+        terms = [ca.dot(coefs[idx] if coefs is not None else ca.DM(coef), states[agent])
+                 for idx, (agent, coef) in enumerate(self.coefficients)]
+        total = terms[0]  # a linear predicate has at least one coefficient vector
+        for term in terms[1:]:
+            total = total + term
+        return b - total
+
+    def numbers(self) -> list[float]:
+        return [v for _a, coef in self.coefficients for v in coef] + [self.offset]
+
+    def number_symbols(self, par, pos: int, dims_of: Callable[[str], int]) -> tuple[dict, int]:
+        coefs = []
+        for a, _c in self.coefficients:
+            n = dims_of(a)
+            coefs.append(par[pos:pos + n])
+            pos += n
+        return {"coefficients": coefs, "b": par[pos]}, pos + 1
+
+    def structure(self) -> tuple:
+        return ()
+
+    def values(self, signals: Mapping[str, np.ndarray], what: str) -> np.ndarray:
+        total = np.zeros(next(iter(signals.values())).shape[0])
+        for agent, coef in self.coefficients:
+            x = signals[agent]
+            total = total + x @ _check_dimension(x, coef, agent, what)
+        return self.offset - total
+
+    def check_dimensions(self, dims: Mapping[str, int], where: str) -> None:
+        for agent, coef in self.coefficients:
+            if len(coef) != dims[agent]:
+                raise SpecError(f"{where}: coefficients of x[{agent}] have {len(coef)} components, "
+                                f"expected {dims[agent]}")
+
+    def supremum(self) -> float:
+        return math.inf
+
+    def gradient_bound(self, agent: str, boxes: Boxes | None) -> float | None:
+        coef = dict(self.coefficients)
+        return float(np.linalg.norm(coef[agent])) if agent in coef else 0.0
 
 
 @dataclass(frozen=True, eq=False)
@@ -112,6 +282,40 @@ class General:
 
     def describe(self) -> str:
         return self.text
+
+    def expression(self, states: Mapping[str, ca.SX], numbers: Mapping[str, ca.SX]) -> ca.SX:
+        return self.function(*[states[a] for a in self.agents])
+
+    def numbers(self) -> list[float]:
+        return []
+
+    def number_symbols(self, par, pos: int, dims_of: Callable[[str], int]) -> tuple[dict, int]:
+        return {}, pos
+
+    def structure(self) -> tuple:
+        return (self.function.serialize(),)
+
+    def values(self, signals: Mapping[str, np.ndarray], what: str) -> np.ndarray:
+        function: ca.Function = self.function
+        if function.n_out() < 1 or function.size1_out(0) * function.size2_out(0) != 1:
+            raise ValueError(f"{what}: the CasADi function must return one scalar P")
+        T = next(iter(signals.values())).shape[0]
+        args = [np.ascontiguousarray(signals[a].T) for a in self.agents]
+        out = function.map(T)(*args)
+        if isinstance(out, (tuple, list)):
+            out = out[0]
+        return np.asarray(ca.DM(out), dtype=float).reshape(-1)
+
+    def check_dimensions(self, dims: Mapping[str, int], where: str) -> None:
+        """Nothing to check: the spec reader builds the function from the agents' own state symbols."""
+
+    def supremum(self) -> float:
+        return math.nan if self.optimum is None else float(self.optimum)
+
+    def gradient_bound(self, agent: str, boxes: Boxes | None) -> float | None:
+        if agent not in self.agents:
+            return 0.0
+        return None if self.lipschitz is None else float(self.lipschitz)
 
 
 PredicateForm = Union[Ball, Relative, Linear, General]

@@ -27,11 +27,10 @@ import math
 from dataclasses import dataclass
 from typing import Mapping
 
-import casadi as ca
 import numpy as np
 
 from stlgen import stl
-from stlgen.stl.forms import Ball, General, Linear, PredicateForm, Relative
+from stlgen.stl.forms import PredicateForm
 from stlgen.stl.syntax import Conjunction, Formula, Literal, Negation, Predicate
 from stlgen.stl.temporal import check_times, empty_window, temporal_robustness, window_indices, witness
 
@@ -98,58 +97,18 @@ def _signal_of(states: Mapping[str, np.ndarray], agent: str, what: str) -> np.nd
     return x
 
 
-def _check_dimension(x: np.ndarray, vector: tuple[float, ...], agent: str, what: str) -> np.ndarray:
-    vec = np.asarray(vector, dtype=float)
-    if x.shape[1] != vec.size:
-        raise ValueError(
-            f"{what}: agent {agent!r} has state dimension {x.shape[1]}, the predicate expects {vec.size}"
-        )
-    return vec
-
-
-def _norm_term(v: np.ndarray, squared: bool) -> np.ndarray:
-    sq = np.einsum("ij,ij->i", v, v)
-    return sq if squared else np.sqrt(sq)
-
-
 def predicate_values(form: PredicateForm, states: Mapping[str, np.ndarray]) -> np.ndarray:
     """``P(x(t_k))`` at every sample (length-``T`` array), with the exact norm (rho^mu of Section 2.1).
 
     Ball ``bound - ||x - c||^q``, Relative ``bound - ||x_a - x_o - d||^q``, Linear ``b - sum_j a_j . x_j``,
-    General: the form's CasADi function, mapped over the samples.
+    General: the form's CasADi function, mapped over the samples (each form's ``values``, :mod:`stlgen.stl.forms`).
     """
     what = f"predicate {form.describe()}"
     signals = {a: _signal_of(states, a, what) for a in form.agents}
     lengths = {x.shape[0] for x in signals.values()}
     if len(lengths) != 1:
         raise ValueError(f"{what}: the trajectories of agents {list(signals)} have different lengths {sorted(lengths)}")
-    if isinstance(form, Ball):
-        x = signals[form.agent]
-        c = _check_dimension(x, form.center, form.agent, what)
-        return form.bound - _norm_term(x - c, form.squared)
-    if isinstance(form, Relative):
-        x, y = signals[form.agent], signals[form.other]
-        d = _check_dimension(x, form.offset, form.agent, what)
-        _check_dimension(y, form.offset, form.other, what)
-        return form.bound - _norm_term(x - y - d, form.squared)
-    if isinstance(form, Linear):
-        (T,) = lengths
-        total = np.zeros(T)
-        for agent, coef in form.coefficients:
-            x = signals[agent]
-            total = total + x @ _check_dimension(x, coef, agent, what)
-        return form.offset - total
-    if isinstance(form, General):
-        function: ca.Function = form.function
-        if function.n_out() < 1 or function.size1_out(0) * function.size2_out(0) != 1:
-            raise ValueError(f"{what}: the CasADi function must return one scalar P")
-        (T,) = lengths
-        args = [np.ascontiguousarray(signals[a].T) for a in form.agents]
-        out = function.map(T)(*args)
-        if isinstance(out, (tuple, list)):
-            out = out[0]
-        return np.asarray(ca.DM(out), dtype=float).reshape(-1)
-    raise TypeError(f"unknown predicate form {form!r}")
+    return form.values(signals, what)
 
 
 def literal_values(literal: Literal, states: Mapping[str, np.ndarray]) -> np.ndarray:

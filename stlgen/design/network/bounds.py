@@ -18,7 +18,6 @@ import numpy as np
 from stlgen.design.checks.existence import Region, RegionIndex, region_of
 from stlgen.problem.agent import Agent
 from stlgen.problem.problem import Problem
-from stlgen.stl.forms import Ball, General, Linear, Relative
 from stlgen.stl.robustness import form_of
 
 #: points per coordinate of the grid by state size (n <= 3) and random points (n > 3) on which the sups are read
@@ -80,34 +79,13 @@ def dynamics_bound(problem: Problem, agent: Agent, index: RegionIndex) -> Dynami
                          drift_lipschitz=2.0 * lip_f, input_lipschitz=2.0 * lip_g)
 
 
-def _far(box_lo: np.ndarray, box_hi: np.ndarray, point: np.ndarray) -> float:
-    """sup over the box of ||x - point||: the farthest corner, coordinate by coordinate."""
-    return float(np.linalg.norm(np.maximum(np.abs(box_lo - point), np.abs(box_hi - point))))
-
-
 def conjunct_gradient(literal, agent: str, boxes: dict[str, tuple[np.ndarray, np.ndarray]]) -> float | None:
     """sup over the boxes of ||d P / d x_agent|| for one conjunct (negation does not change the norm); None when
     the form has no bound (a general predicate without a Lipschitz constant)."""
     form = form_of(literal)
     if agent not in form.agents:
         return 0.0
-    if isinstance(form, Ball):
-        if not form.squared:
-            return 1.0
-        lo, hi = boxes[form.agent]
-        return 2.0 * _far(lo, hi, np.array(form.center))
-    if isinstance(form, Relative):
-        if not form.squared:
-            return 1.0
-        (alo, ahi), (blo, bhi) = boxes[form.agent], boxes[form.other]
-        off = np.array(form.offset)
-        spread = np.maximum(np.abs(alo - bhi - off), np.abs(ahi - blo - off))
-        return 2.0 * float(np.linalg.norm(spread))
-    if isinstance(form, Linear):
-        return float(np.linalg.norm(dict(form.coefficients)[agent]))
-    if isinstance(form, General):
-        return None if form.lipschitz is None else float(form.lipschitz)
-    raise TypeError(form)
+    return form.gradient_bound(agent, boxes)
 
 
 def task_gradient(task, agent: str, boxes) -> float:
