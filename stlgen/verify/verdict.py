@@ -31,11 +31,15 @@ class TaskVerdict:
     reason: str | None = None
     #: the run's stop reason (t, agent, kind, value, message) when the run stopped before the window ended
     stopped_by: dict | None = None
+    #: the run completed but ends before the task's window does (a shorter --t-end): the task is not decided
+    past_the_run: bool = False
 
     def undecided_outcome(self) -> str:
         """The printed outcome of a task without a robustness number (trivially true, or never decided)."""
         if self.satisfied:
             return f"satisfied ({self.reason})"
+        if self.past_the_run:
+            return f"not decided ({self.reason}; simulate to t_end >= {self.window[1]:g} to decide it)"
         return f"NOT satisfied ({self.reason})" if self.reached else str(self.reason)
 
     @property
@@ -64,6 +68,7 @@ class Verification:
                     "t_min": tv.t_min,
                     "satisfied": tv.satisfied,
                     "reason": tv.reason,
+                    "decided": not tv.past_the_run,
                     "reached": tv.reached,
                     "conjuncts": [
                         {"predicate": c.predicate, "min_robustness": c.min_robustness, "t_min": c.t_min,
@@ -95,8 +100,9 @@ def verify(design: Design, result: SimulationResult) -> Verification:
             window = semantics.stl.window(task.formula)
             stopped = _stopped_before(window, result)
             reason = _not_reached(window, stopped) if stopped else str(exc)
+            past = stopped is None and bool(result.t.size) and float(result.t[-1]) < window[1]
             verdicts.append(TaskVerdict(task.agent, text, window, None, None, False, (), reason=reason,
-                                        stopped_by=stopped))
+                                        stopped_by=stopped, past_the_run=past))
             continue
         conj = tuple(ConjunctVerdict(c.predicate, float(c.min_robustness), float(c.t_min),
                                      bool(estimated.get(c.predicate, False))) for c in ev.conjuncts)

@@ -152,5 +152,8 @@ def _echo_outcome(backend, result, verdict, ver, traj, rep) -> int:
                        f"min robustness {tv.min_robustness:.4g}")
     click.echo(f"wrote {traj} and {rep}")
     if result.ok and not ver.satisfied:
-        click.echo("not every task is satisfied", err=True)
+        short = [tv.agent for tv in ver.tasks if tv.past_the_run]
+        click.echo("not every task is satisfied" + (f" (not decided on this run: the tasks of agent"
+                                                    f"{'s' if len(short) > 1 else ''} {', '.join(short)})"
+                                                    if short else ""), err=True)
     return 0 if result.ok and ver.satisfied else EXIT_FAILED

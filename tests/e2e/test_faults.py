@@ -466,7 +466,7 @@ def test_case_only_and_path_like_and_long_ids_generate_distinct_files(tmp_path, 
 # 4. one validation path, limits, exit codes, no tracebacks
 # ----------------------------------------------------------------------------------------------------------
 @pytest.mark.parametrize("args, code, words", [
-    (("--t-end", "0.01"), 1, "NOT satisfied"),
+    (("--t-end", "0.01"), 1, "not decided"),
     (("--dt", "100"), 2, "--dt = 100 is larger than"),
     (("--dt", "inf"), 2, "--dt must be finite"),
     (("--t-end", "inf"), 2, "--t-end must be finite"),
@@ -546,7 +546,7 @@ def test_no_traceback_and_no_numpy_warning_reach_the_user(tmp_path, cache):
                "--out", tmp_path / "run", env=cache)
     assert proc.returncode == 1 and "Warning" not in proc.stderr, proc.stderr
     proc = run("simulate", spec(tmp_path), "--out", tmp_path / "run", "--t-end", "0.01", env=cache)
-    assert proc.returncode == 1 and "Warning" not in proc.stderr and "NOT satisfied" in proc.stdout
+    assert proc.returncode == 1 and "Warning" not in proc.stderr and "not decided" in proc.stdout
     far = spec(tmp_path, SMALL.replace("initial_state: [3, 0]", "initial_state: [1e200, 0]"), "far.yaml")
     proc = run("design", far)
     # the failed assumption is reported on stdout, in the line that gives the result

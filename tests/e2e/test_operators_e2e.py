@@ -238,7 +238,7 @@ def test_simulate_command_method_option_in_both_backends(tmp_path, cache, method
         proc = _stlgen("simulate", EXAMPLE, "--backend", backend, "--out", out, "--t-end", "0.05", "--method", method,
                        cwd=tmp_path, cache_dir=cache)
         # the run completes; the 0.05 s horizon ends before the tasks' window, so simulate exits 1
-        assert proc.returncode == 1 and "NOT satisfied" in proc.stdout, proc.stderr
+        assert proc.returncode == 1 and "not decided" in proc.stdout, proc.stderr
         report = json.loads((out / "report.json").read_text())
         assert report["method"] == method and report["steps_done"] == 500 and report["status"] == "ok"
         runs[backend] = np.load(out / "trajectory.npz")
