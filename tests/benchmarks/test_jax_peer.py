@@ -41,6 +41,9 @@ def test_every_translated_operation_evaluates_as_casadi_does():
         want = [np.array(o).reshape(-1) for o in f(xv, yv)]
         for g, w in zip(got, want, strict=True):
             assert g.shape == w.shape
+            # generous: each output is one or a few operations and XLA's functions differ from glibc's by a few ulp
+            # (2.2e-16 each); 1e-13 relative is ~450 ulp, atol 1e-14 for outputs near 0; a mistranslated operation is
+            # off at order 1
             np.testing.assert_allclose(g, w, rtol=1e-13, atol=1e-14)
 
 
@@ -60,7 +63,8 @@ def test_case_study_trajectory_follows_the_compiled_loop():
 
     comp = compile_problem(load_spec(ROOT / "examples" / "zaccherini2025.yaml"), profile="strict")
     diff = jax_peer.trajectory_difference({"strict": comp}, [run_seed(0, 0), run_seed(0, 5)], 300, 100)
-    assert diff["strict"] < 1e-11  # rounding only (XLA's exp/log/tanh are not glibc's); a wrong law is off by > 1e-6
+    # generous: rounding only (XLA's exp/log/tanh are not glibc's); a wrong law is off by > 1e-6
+    assert diff["strict"] < 1e-11
 
 
 def test_a_disturbance_the_peer_cannot_draw_is_refused_by_name():

@@ -58,10 +58,12 @@ def test_the_demo_figures_are_what_a_fresh_strict_run_gives(tmp_path):
     result = run_compiled(comp.design, comp.built, dt=d["dt"], seed=d["seed"])
     assert result.status == d["status"] and result.steps_done == d["steps"]
     ver = verify(comp.design, result)
+    # generous: see the docstring (a few ulps of numpy's sums)
     assert ver.observer_max_ratio == pytest.approx(d["observer_max_error_ratio"], rel=1e-12)
     for tv in ver.tasks:
         want = d["tasks"][tv.agent]
         assert tv.satisfied == want["satisfied"]
+        # generous: see the docstring
         assert tv.min_robustness == pytest.approx(want["robustness"], rel=1e-12), tv.agent
         assert [c.min_robustness for c in tv.conjuncts] == pytest.approx(
-            [c["min_robustness"] for c in want["conjuncts"]], rel=1e-12), tv.agent
+            [c["min_robustness"] for c in want["conjuncts"]], rel=1e-12), tv.agent  # generous: see the docstring

@@ -224,6 +224,9 @@ def test_compiled_agent_functions_match_casadi(paper, tmp_path):
             st = getattr(lib, f"{prefix}_input")(ptr(x), ptr(terms_in if terms_in.size else np.zeros(1)), ptr(uo))
             assert st == 0
             worst = max(worst, rel(uo, ref))
+    # generous: the C and CasADi's VM evaluate the same SX in the same order and differ only in libm results (<= 1 ulp
+    # per call) carried through a few dozen operations; 1e-12 (~4500 ulp of values scaled to >= 1) is far above that, a
+    # wrong kernel is off at order 1
     assert worst < 1e-12
 
 
@@ -262,8 +265,10 @@ def test_two_agents_link_into_one_executable(paper, tmp_path):
     assert out[:2] == ["0", "0"]
     # u = -g(x)^T sum(terms): agent 1 receives one term block (from itself), agent 2 two (from 1 and 2)
     g = np.array([[np.cos(0.5), -np.sin(0.5)], [np.sin(0.5), np.cos(0.5)]])
+    # derived: two libm calls (<= 1 ulp = 2 u each, u = 2^-53) and three roundings of positive terms (no cancellation):
+    # <= 7 u = 7.8e-16 relative; 1e-14 leaves a factor 13
     assert float(out[2]) == pytest.approx(-(g.T @ np.array([1, 2]))[0], rel=1e-14)
-    assert float(out[3]) == pytest.approx(-(g.T @ np.array([4, 6]))[0], rel=1e-14)
+    assert float(out[3]) == pytest.approx(-(g.T @ np.array([4, 6]))[0], rel=1e-14)  # derived: as the line above
 
 
 def test_generation_is_deterministic_across_processes(tmp_path):

@@ -187,6 +187,9 @@ def test_fast_profile_batch_agrees_with_strict(paper):
     quick = run_compiled_batch(d, fast, [2, 3], t_end=0.5)
     for s, f in zip(strict, quick, strict=True):
         assert s.ok and f.ok
+        # generous: the fast profile (libmvec, -ffast-math) differs from strict in the last bits (about 1e-14 on the
+        # case study, docs/performance.md); 1e-8 guards against a wrong fast kernel or lane, which is off at 1e-3 or
+        # more
         assert max(float(np.max(np.abs(s.x[a] - f.x[a]))) for a in s.x) < 1e-8
 
 
@@ -308,4 +311,5 @@ def test_indexed_single_runs_are_the_copying_batch_bit_for_bit_and_fast_stays_cl
         assert s.ok and (r.status, r.steps_done) == (s.status, s.steps_done)
         _assert_same_run(r, s)
     s = singles[5]
+    # generous: fast against strict, as in test_fast_profile_batch_agrees_with_strict
     assert quick.ok and max(float(np.max(np.abs(quick.x[a] - s.x[a]))) for a in s.x) < 1e-8

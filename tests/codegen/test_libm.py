@@ -29,7 +29,8 @@ mpmath.mp.prec = 120
 NAMES = ("exp", "log", "log1p", "sin", "cos", "atan", "tanh")
 REFERENCE = {"exp": mpmath.exp, "log": mpmath.log, "log1p": mpmath.log1p, "sin": mpmath.sin, "cos": mpmath.cos,
              "atan": mpmath.atan, "tanh": mpmath.tanh}
-#: the bound every function is held to, in units in the last place of the exact result
+#: the bound every function is held to, in units in the last place of the exact result. derived: fdlibm states its
+#: functions within 1 ulp; tanh (not fdlibm's) is held to the same bound, which is this test's own (docs/numerics.md)
 ULP_BOUND = 1.0
 TRIG_MAX = 2.0 ** 20 * math.pi / 2
 FLAGS = ["-std=c99", "-O2", "-ffp-contract=off", "-fno-math-errno", "-fno-trapping-math"]
