@@ -95,6 +95,8 @@ def test_saddle_of_a_general_predicate_fails_assumption_7_i():
     assert [c.holds for c in concave] == [False] and "numerical" in concave[0].detail
     assert [c.holds for c in stationary] == [False]
     x = [float(v) for v in re.search(r"at x_1 = \(([-\d.e]+), ([-\d.e]+)\)", stationary[0].detail).groups()]
+    # generous: the saddle is at x = (1.5, 0) up to the 1e-4 regulariser's shift (~3e-5) and the detail's 4-digit print
+    # (<= 5e-5), y = 0 by symmetry; another stationary point would be off at order 1
     assert abs(x[0] - 1.5) < 1e-3 and abs(x[1]) < 1e-6  # the saddle between the start and agent 2
     with pytest.raises(AssumptionError) as err:
         design(p, analyse(p))
@@ -110,8 +112,10 @@ def test_unbounded_task_gets_psi_bound_and_is_satisfied(tmp_path):
     p = single("escape", **ESCAPE)
     d = design(p, analyse(p))
     b = d.psi_bounds["1"]
+    # derived: d comes from IPOPT at its default tol 1e-8 (a strongly convex objective, so d is within ~1e-8);
+    # C^2 = (d + 1)^2 + A carries 2 (d + 1) = 12 times that: 1e-6 leaves a factor > 8
     assert b.bounded == ("1",) and b.centers == ((0.0, 0.6),) and b.level == 2.0 and abs(b.distance - 5.0) < 1e-6
-    assert abs(b.radius ** 2 - 38.0) < 1e-6
+    assert abs(b.radius ** 2 - 38.0) < 1e-6  # derived: as the line above
     line = [c for c in d.assumptions if "psi^Bound added" in c.title][0]
     assert line.holds is True and "C = 6.16441" in line.detail
     (rule,) = [c for c in check_design(d).checks if c.rule == "psi^Bound radius"]
@@ -121,6 +125,8 @@ def test_unbounded_task_gets_psi_bound_and_is_satisfied(tmp_path):
     assert res.ok and verify(d, res).satisfied
     ref = run_reference(d, t_end=0.05, progress=False)
     short = run_compiled(d, build(generate(laws), cache_dir=tmp_path), t_end=0.05)
+    # generous: C against the reference (numpy's libm, its own sum order: a few ulp per evaluation, docs/numerics.md)
+    # over 500 RK4 steps stays far below 1e-6; a different closed loop moves x at once
     assert abs(ref.x["1"][-1] - short.x["1"][-1]).max() < 1e-6  # the reference's laws carry psi^Bound too
 
 

@@ -59,6 +59,8 @@ def test_state_dependent_g_is_checked_numerically_over_the_funnels_region():
     p = Problem("half", (a,), (), (Task("a", stl.always(1, 2, stl.ball("a", [1, 1], 4.0, squared=True))),))
     gram = [c for c in design(p, analyse(p), strict=False).assumptions if "(ii)" in c.title][0]
     assert gram.holds is False and "numerical over where the funnels can take the agents" in gram.detail
+    # derived: the start lies on the zero set of det(g g^T) = sin(x1)^2, where the margin is 0 up to roundoff; 1e-6 only
+    # says "not positive", a sample off the zero set gives sin^2 of order 1
     assert gram.margin < 1e-6 and "left to the samples" in gram.detail
 
 
@@ -116,6 +118,8 @@ def test_numerical_optimum_matches_a_grid_and_respects_the_closed_form_bound():
     ax, bx = np.meshgrid(g, g)
     vals = np.stack([4 - ax**2, 2 - (ax - bx) ** 2, 3 - (bx - 2) ** 2])
     smooth = -0.5 * np.log(np.sum(np.exp(-2.0 * vals), axis=0))
+    # derived: grid spacing h = 0.01, so the sup is within h/sqrt(2) of a grid point; the smooth robustness's Hessian
+    # there has norm 4.5, so the grid's max is at most 4.5 h^2 / 4 = 1.1e-4 below the sup; 1e-3 adds IPOPT's tol
     assert abs(opt.value - smooth.max()) < 1e-3
 
 
@@ -164,6 +168,7 @@ def test_always_from_zero_is_auto_tuned():
     d = design(p, analyse(p))
     td = d.tasks["a"]
     assert td.t_star == 0 and td.margin > 0
+    # roundoff allowance: equal by construction
     assert td.rho_max - td.conjuncts[0].funnel.value(0.0) >= td.margin - 1e-12   # holds from t = 0
     g0 = float(td.tightened_funnel(np.array([0.0]), d.error_bounds)[0])
     assert -1 < (td.initial_robustness - td.rho_max) / g0 < 0
@@ -193,6 +198,8 @@ def test_derived_smoothness_leaves_most_of_rho_max():
                  Task("b", stl.always(1, 2, stl.ball("b", [2, 0], 1.0, squared=True)))))
     d = design(p, analyse(p))
     td = d.tasks["a"]
+    # roundoff allowance: the design chooses eta so that ln(p)/eta <= 0.1 * (the rho^max it aims at)
+    # (stlgen.design.task.SMOOTHNESS_SHARE); 1e-12 covers the rounding of the division and the product
     assert math.log(2) / td.smoothness <= 0.1 * td.rho_max + 1e-12
 
 

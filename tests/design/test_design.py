@@ -52,6 +52,8 @@ def test_error_bound_formula(paper_design):
         for t in (0.0, 0.1, 1.0, 3.0):
             rho = np.array([paper_design.observer_funnels[(i, r)].value(t) for i in an.observers[r].estimators])
             expected = math.sqrt(2) * np.linalg.norm(rho) / an.observers[r].lambda_min
+            # generous: both evaluate sqrt(n) ||rho|| / lambda_min from the same funnel values, a few roundings (~1e-15
+            # relative) apart
             assert float(b.value(t)) == pytest.approx(expected, rel=1e-12)
 
 
@@ -65,6 +67,7 @@ def test_funnels_meet_the_tuning_rules(paper_design):
         assert np.all(smooth_min(gam, td.smoothness) > 0)          # Assumption 5
         for c in td.conjuncts:
             # rho_max - gamma(t*) >= r > 0: satisfaction from t* on (gamma non-increasing)
+            # roundoff allowance (generous): an equality by the tuning rule
             assert td.rho_max - c.funnel.value(td.t_star) >= td.margin - 1e-9 > 0
             assert c.funnel.gamma0 >= c.funnel.gamma_inf > 0
         # start inside: -Gamma_psi(0) < rho(0) - rho_max < 0 (Assumption 8)
@@ -120,7 +123,7 @@ def test_observer_alone_keeps_errors_inside_delta(paper_design):
         k4 = np.array(f(tk + dt, z + dt * k3)).ravel()
         z = z + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
     assert worst < 1.0
-    assert worst > 1e-3  # the bound is not vacuous: the errors do come near it
+    assert worst > 1e-3  # generous: the bound is not vacuous, the errors do come near it (far above 1e-3)
 
 
 def test_slow_observer_fails_assumption_6_or_8():
@@ -164,6 +167,7 @@ vec = st.lists(st.floats(-5, 5, allow_nan=False), min_size=2, max_size=2)
 def _unit(v):
     v = np.array(v, dtype=float)
     n = np.linalg.norm(v)
+    # generous: only guards the division (a vector this short has no direction; the fallback is as good)
     return v / n if n > 1e-9 else np.array([1.0, 0.0])
 
 
@@ -188,6 +192,7 @@ def test_tightening_implies_true_satisfaction(kind, x_own, x_est, direction, fra
     true = {"o": np.array([x_own]), "e": np.array([x_true])}
     rho_hat = float(literal_values(lit, est)[0])
     rho = float(literal_values(lit, true)[0])
+    # generous: skip estimates within roundoff of the tightened boundary, where rounding decides the premise
     if rho_hat - rho_t > 1e-9:
         assert rho > 0, (kind, rho_hat, rho_t, rho)
 
@@ -215,6 +220,8 @@ def test_initial_state_near_the_target_keeps_e0_away_from_the_upper_edge():
     td = d.tasks["a"]
     g0 = float(td.tightened_funnel(np.array([0.0]), d.error_bounds)[0])
     e0 = (td.initial_robustness - td.rho_max) / g0
+    # generous: the tuning rule puts e(0) at -1 / (1 + initial_slack) = -0.5 (funnel_tuning), widening gamma0 moves it
+    # toward 0; -0.3 catches e(0) ~ 0 (a huge first input) with room
     assert -1 < e0 < -0.3, e0
 
 

@@ -38,9 +38,11 @@ def designed():
 
 def test_the_sub_funnel_gains_match_a_numerical_maximum():
     for mu in (0.01, 0.1, 0.45):
+        # generous: the reference's grid contains the interval's ends, where the maximum is, evaluated in another order;
+        # e + 1 from e = -1 + mu loses up to u/mu = 1.1e-14 relative (mu = 0.01); a wrong formula is off at order 1
         assert control_gain(mu) == pytest.approx(ref_control_gain(mu), rel=1e-9)
         for gain in ("derivative", "printed"):
-            assert observer_gain(mu, gain) == pytest.approx(ref_observer_gain(mu, gain), rel=1e-9)
+            assert observer_gain(mu, gain) == pytest.approx(ref_observer_gain(mu, gain), rel=1e-9)  # generous: as above
 
 
 def test_the_case_study_is_refused_at_10_ms_naming_the_bound(designed):
@@ -75,6 +77,7 @@ def test_generated_networks_are_never_certified_and_the_reference_agrees(designe
     assert not nd.certified  # the dominance half (D) is not derived: no network is certified (docs/network.md)
     assert check_network(designed, nd, samples=500).ok
     slower = network_design(designed, net.with_period(2 * net.exchange_period), nd.inputs)
+    # roundoff allowance (generous): terms the age does not enter are equal up to a few ulp
     assert slower.margins.worst <= nd.margins.worst + 1e-12  # every bound grows with the information age
 
 

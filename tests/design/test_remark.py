@@ -51,13 +51,15 @@ def test_the_hypothesis_gives_the_sign_and_says_how_it_was_checked():
     checks = check_controllers(p)
     assert {a: c.sign for a, c in checks.items()} == {"1": 1, "2": 1, "3": 1, "4": -1, "5": -1}
     assert checks["4"].exact and checks["4"].region is None
+    # derived: the same eigenvalue of a 2 x 2 matrix with entries <= 1, computed twice to a few ulp (2.2e-16 each);
+    # 1e-12 is generous
     assert abs(checks["4"].min_abs_eigenvalue - min(abs(np.linalg.eigvalsh([[-1, 0.2], [0.2, -0.8]])))) < 1e-12
     # state dependent: numerical over a stated box that contains every initial state
     c1 = checks["1"]
     assert not c1.exact and c1.region is not None
     for x0 in X0.values():
         assert all(lo <= v <= hi for v, (lo, hi) in zip(x0, c1.region, strict=True))
-    assert 0 < c1.min_abs_eigenvalue < 1.0 + 1e-9
+    assert 0 < c1.min_abs_eigenvalue < 1.0 + 1e-9  # generous: a sanity range, with a roundoff allowance
     # definiteness that sympy can prove for every x is exact
     proven = _agent("2", lambda x: [[-(2 + x[0] ** 2), 0.0], [0.0, -(1 + x[1] ** 2)]])
     c2 = check_remark(p, proven)
@@ -124,7 +126,10 @@ def test_remark_input_law_parity_casadi_vs_reference(remark_design):
             x = rng.uniform(-5, 5, 2)
             terms = rng.uniform(-3, 3, 2 * n_src)
             u_c = np.array(al.input.function(x, terms)).ravel()
+            # derived: u = -s sum of <= 5 terms |t| <= 3, possibly summed in another order: <= 4 roundings of values <=
+            # 15, 4 u 15 = 6.7e-15 < atol
             np.testing.assert_allclose(ref.input(al.agent, x, terms), u_c, rtol=1e-14, atol=1e-14)
+            # derived: as the line above
             np.testing.assert_allclose(u_c, -sign * terms.reshape(n_src, 2).sum(axis=0), rtol=1e-14, atol=1e-14)
 
 
@@ -138,7 +143,10 @@ def test_remark_closed_loop_c_equals_reference_and_satisfies_every_task(remark_d
     res_r = run_reference(d, t_end=0.05, progress=False)
     short = run_compiled(d, built, t_end=0.05)
     for a in short.x:
+        # generous: C against the reference, a few ulp per evaluation over 500 RK4 steps (docs/numerics.md); a wrong law
+        # is off at once by much more
         assert np.max(np.abs(short.x[a] - res_r.x[a])) < 1e-10
+        # generous: u amplifies x's deviation by the funnel gains, hence 100 times x's allowance
         assert np.max(np.abs(short.u[a] - res_r.u[a])) < 1e-8
 
 
@@ -164,4 +172,6 @@ def test_design_reports_the_remark_controllers(tmp_path):
     c1 = report["remark_controllers"]["1"]
     assert (c1["sign"], c1["exact"], c1["region"]) == (1, True, None)
     # at x_1(0) = (-4, 5): eigenvalues of [[18, 0.5], [0.5, 1]]
+    # derived: the JSON float round-trips exactly; the eigenvalue (about 0.99) is computed twice to a few ulp; 1e-12 is
+    # generous
     assert abs(c1["min_abs_eigenvalue"] - min(np.linalg.eigvalsh([[18, 0.5], [0.5, 1]]))) < 1e-12

@@ -34,6 +34,7 @@ point = st.tuples(coordinate, coordinate).map(np.array)
 
 def _unit(v, fallback=(1.0, 0.0)):
     n = float(np.linalg.norm(v))
+    # generous: only guards the division (the fallback direction is as good)
     return v / n if n > 1e-12 else np.array(fallback)
 
 
@@ -64,8 +65,12 @@ def _worst_by_search(literal, states, estimated: dict[str, float]):
 def _tally(counts, rho_hat, rho_t, rho_worst, scale, key="non-vacuous"):
     if rho_hat - rho_t > 0:
         counts[key] += 1
+        # generous roundoff allowance: at the tightened boundary the worst true robustness is 0 exactly and its
+        # evaluation rounds at ~1e-15 scale (the search can only overestimate the min); an unsound tightening gives a
+        # negative value of order delta
         assert rho_worst > -1e-9 * scale, (rho_hat, rho_t, rho_worst)
         if key == "boundary":
+            # generous: a count of cases where the bound is nearly attained (within 1e-3 of 0), not a verdict
             counts["tight"] += rho_worst < 1e-3 * scale
 
 
@@ -78,6 +83,7 @@ def _on_the_boundary(rho_hat_at, rho_t, direction):
     change = np.nonzero((vals[:-1] > 0) & (vals[1:] <= 0))[0]
     if not len(change):
         return None
+    # derived: brentq's xtol 1e-14 is ~50 ulp of lambda <= 30; the loop below steps to the side where g > 0 anyway
     lam = brentq(g, lams[change[0]], lams[change[0] + 1], xtol=1e-14)
     while g(lam) <= 0 and lam > 0:
         lam -= 1e-12 * max(1.0, lam)
@@ -106,6 +112,7 @@ def test_ball_around_an_estimated_agent(negated, squared):
         dist = float(np.linalg.norm(xhat - c))
         worst = xhat + delta * u if not negated else (c if dist <= delta else xhat - delta * u)
         rho_hat, rho_worst = literal_value(lit, {"c": xhat}), literal_value(lit, {"c": worst})
+        # roundoff allowance (generous): the closed-form worst point is the minimum over the error ball, up to rounding
         assert rho_worst <= literal_value(lit, {"c": xhat - delta * _unit(np.array([1.0, 2.0]))}) + 1e-9
         _tally(counts, rho_hat, rho_t, rho_worst, max(1.0, radius**2))
         # the hardest estimate: on the tightened boundary, moved along the line through the centre
@@ -218,6 +225,8 @@ def test_search_finds_the_closed_form_worst_point():
     lit = stl.ball("c", [1.0, -2.0], 9.0, squared=True)
     xhat = np.array([2.0, 0.5])
     worst = xhat + 0.7 * _unit(xhat - np.array([1.0, -2.0]))
+    # generous: the search (grid, then Nelder-Mead, whose stopping rule is no bound) must find the closed-form worst
+    # point; 1e-6 is far below what a wrong search misses by (order delta = 0.7)
     assert _worst_by_search(lit, {"c": xhat}, {"c": 0.7}) == pytest.approx(literal_value(lit, {"c": worst}), abs=1e-6)
 
 
@@ -232,12 +241,13 @@ def test_smooth_min_is_a_tight_lower_bound(values, eta):
     x = ca.SX.sym("v", len(values))
     symbolic = float(ca.Function("s", [x], [smooth_min_sx(x, eta)])(v))
     for s in (numeric, symbolic):
-        assert s <= v.min() + 1e-12
-        assert s >= v.min() - np.log(len(v)) / eta - 1e-9
+        assert s <= v.min() + 1e-12  # derived: roundoff, 1e-12 = 140 ulp of |v| <= 50
+        assert s >= v.min() - np.log(len(v)) / eta - 1e-9  # generous: roundoff of ln(p)/eta <= 18 and of v
         if s > 0:
             assert v.min() > 0
     # the worst case of the bound: all values equal, the gap is exactly ln(p)/eta
     equal = np.full(len(v), v.min())
+    # generous: roundoff of values <= 50 and ln(p)/eta <= 18 is ~1e-14
     assert float(smooth_min(equal, eta)) == pytest.approx(v.min() - np.log(len(v)) / eta, abs=1e-9)
 
 
