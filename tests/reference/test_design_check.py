@@ -41,6 +41,8 @@ def test_case_study_obeys_every_rule(paper_design):
     assert kinds == ["'none'", "'radius_squared'", "'radius_squared'"]
     # the tightened conjuncts of agent 2 are exactly sound where delta < R (margin at rounding level)
     tight = report.of("tightening sound", "2")
+    # generous: the margin is at rounding level (exactly sound where delta < R); 1e-6 says "no room", a loose tightening
+    # leaves order delta
     assert all(0 <= c.margin < 1e-6 for c in tight)
     # rho_opt of the three-conjunct tasks by the second method agrees with the design's
     opt = report.of("rho_opt not overstated", "1")[0]

@@ -37,6 +37,9 @@ from stlgen.reference.simulate import ReferenceLaws, casadi_to_sympy, literal_sy
 from stlgen.sim.compiled import run_compiled
 from stlgen.sim.disturbance import DisturbanceSource
 
+# generous: one evaluation of a law in both backends is the same arithmetic up to numpy's libm (a few ulp) and the
+# association of some sums; funnel terms (1/rho, ln((1+e)/(1-e)) near |e| = 1) amplify that by up to ~1e2, ~1e-13
+# relative; 1e-10 guards against a wrong law, off at order 1
 RTOL = 1e-10
 
 
@@ -335,12 +338,14 @@ def test_closed_loop_parity_with_c(cs, built, method):
     np.testing.assert_array_equal(r.t, c.t)
     for a in c.w:
         np.testing.assert_array_equal(r.w[a], c.w[a])
+    # generous: per evaluation the backends differ by a few ulp (RTOL above); over 500 (rk4) or 100 steps that stays far
+    # below 1e-8 (the full case study's 25,000 steps: ~1e-13 in x, test_parity_full); a wrong law is off by much more
     assert _max_diff(r.x, c.x) < 1e-8
-    assert _max_diff(r.xhat, c.xhat) < 1e-8
-    assert _max_diff(r.u, c.u) < 1e-8
-    assert _max_diff(r.e, c.e) < 1e-8
-    assert _max_diff(r.observer_error, c.observer_error) < 1e-8
-    assert _max_diff(r.tightened_funnel, c.tightened_funnel) < 1e-8
+    assert _max_diff(r.xhat, c.xhat) < 1e-8  # generous: as for x
+    assert _max_diff(r.u, c.u) < 1e-8  # generous: as for x
+    assert _max_diff(r.e, c.e) < 1e-8  # generous: as for x
+    assert _max_diff(r.observer_error, c.observer_error) < 1e-8  # generous: as for x
+    assert _max_diff(r.tightened_funnel, c.tightened_funnel) < 1e-8  # generous: as for x
     assert set(r.report()) == set(c.report())
 
 
@@ -354,6 +359,7 @@ def test_forms_problem_closed_loop_parity(tmp_path):
     if c.violation is not None:
         assert {k: v for k, v in r.violation.items() if k not in ("value", "message")} == \
             {k: v for k, v in c.violation.items() if k not in ("value", "message")}
+    # generous: as in test_closed_loop_parity_with_c (100 steps)
     assert _max_diff(r.x, c.x) < 1e-8 and _max_diff(r.xhat, c.xhat) < 1e-8 and _max_diff(r.u, c.u) < 1e-8
 
 
@@ -439,6 +445,8 @@ def test_casadi_to_sympy_covers_the_scalar_opcodes():
     rng = np.random.default_rng(7)
     for _ in range(20):
         v = np.array([rng.uniform(-2, 2), rng.uniform(0.2, 3), rng.uniform(-3, 3)])
+        # generous: each output is one or two operations, numpy's libm against glibc's (a few ulp, 2.2e-16 each): 1e-13
+        # is ~450 ulp, atol 1e-14 for outputs near 0; a wrong translation is off at order 1
         np.testing.assert_allclose(np.array(num(*v), dtype=float), _np(f(v)), rtol=1e-13, atol=1e-14)
 
 
@@ -449,6 +457,7 @@ def test_casadi_to_sympy_matrix_outputs_and_mx():
     g, = casadi_to_sympy(f, [list(s)])
     assert g.shape == (2, 2)
     v = np.array([0.3, -1.2])
+    # derived: every entry is 0, 1 or one cos / sin call, <= 1 ulp on each side: <= 2 ulp = 4.4e-16 relative < 1e-15
     np.testing.assert_allclose(np.array(sp.lambdify(s, g, "numpy")(*v), dtype=float), np.array(f(v)), rtol=1e-15)
 
 
@@ -478,9 +487,11 @@ def test_predicates_match_stl_expressions():
         for _ in range(10):
             va, vb = rng.normal(0, 2, 2), rng.normal(0, 2, 2)
             val, grad = fc(va, vb)
+            # generous: value and gradient of a predicate, a few operations (one sin, one sqrt) on values of order 10 in
+            # both: a few ulp; 1e-12 relative (~4500 ulp) guards against a wrong form, off at order 1
             assert abs(val_ref(*va, *vb) - float(val)) <= 1e-12 * max(1.0, abs(float(val)))
             np.testing.assert_allclose(np.array(grad_ref(*va, *vb), dtype=float), _np(grad), rtol=1e-12,
-                                       atol=1e-12)
+                                       atol=1e-12)  # generous: as the line above
     # the guard of non-squared norms: finite gradient at the centre
     e = literal_sympy(stl.ball("1", [0.5, 2], 7), s)
     g = [float(sp.diff(e, v).subs({s["1"][0]: 0.5, s["1"][1]: 2.0})) for v in s["1"]]
