@@ -57,6 +57,8 @@ big_arrays = hnp.arrays(
 @given(value=st.floats(min_value=-1e4, max_value=1e4), p=st.integers(1, 10), eta=etas)
 def test_smooth_min_of_equal_values_is_min_minus_log_p_over_eta(value, p, eta):
     got = smooth_min(np.full(p, value), eta)
+    # derived: p terms exp(0) = 1 sum exactly, so the result is value - ln(p)/eta up to a few roundings (1e-12 relative
+    # is ~4500 u; abs for results near 0)
     assert got == pytest.approx(value - math.log(p) / eta, rel=1e-12, abs=1e-9)
 
 
@@ -66,15 +68,18 @@ def test_smooth_min_is_a_finite_lower_bound_within_log_p_over_eta(values, eta):
     got = smooth_min(values, eta)
     assert np.isfinite(got)
     m = values.min()
-    assert got <= m + 1e-12 * max(1.0, abs(m))
-    assert got >= m - math.log(values.size) / eta - 1e-9 * max(1.0, abs(m))
+    assert got <= m + 1e-12 * max(1.0, abs(m))  # generous roundoff allowance: m - ln(sum)/eta with sum >= 1 is <= m
+    assert got >= m - math.log(values.size) / eta - 1e-9 * max(1.0, abs(m))  # generous roundoff allowance
 
 
 def test_smooth_min_large_arguments_do_not_overflow():
     # naive exp(-eta v) overflows for v = -1e4 and underflows to log(0) for v = +1e4
     with np.errstate(all="raise"):
+        # derived: the other term underflows to 0 (or vanishes beside 1), so these are m, or m - ln(2)/eta to a rounding
+        # or two; abs 1e-12 is below ulp(1e4) = 1.8e-12, it asks for the exact double
         assert smooth_min(np.array([-1e4, 1e4]), 2.0) == pytest.approx(-1e4, abs=1e-12)
-        assert smooth_min(np.array([1e4, 1e4 + 1.0]), 50.0) == pytest.approx(1e4, abs=1e-12)
+        assert smooth_min(np.array([1e4, 1e4 + 1.0]), 50.0) == pytest.approx(1e4, abs=1e-12)  # derived: as above
+        # derived: as above
         assert smooth_min(np.array([-86.0, -86.0]), 2.0) == pytest.approx(-86.0 - math.log(2) / 2, abs=1e-12)
         assert smooth_min(np.array([-1e4, -1e4, -1e4]), 100.0) == pytest.approx(-1e4 - math.log(3) / 100)
 
@@ -85,6 +90,8 @@ def test_smooth_min_matches_the_formula_where_the_naive_one_is_safe():
         v = rng.uniform(-5, 5, size=rng.integers(1, 6))
         eta = rng.uniform(0.2, 5)
         naive = -np.log(np.sum(np.exp(-eta * v))) / eta
+        # derived: both are log-sum-exp of <= 5 terms with |eta v| <= 25; the sum's relative rounding (<= 5 u) gives <=
+        # 5 u / eta = 2.8e-15 absolute, plus exp's and log's ulp; 1e-12 leaves a factor > 100
         assert smooth_min(v, eta) == pytest.approx(naive, rel=1e-12, abs=1e-12)
 
 
@@ -93,8 +100,8 @@ def test_smooth_min_tends_to_min_as_eta_grows():
     gaps = [v.min() - smooth_min(v, eta) for eta in (1.0, 10.0, 1e3, 1e6)]
     assert all(g >= 0 for g in gaps)
     assert gaps == sorted(gaps, reverse=True)
-    assert gaps[0] > 0.5
-    assert gaps[-1] < 1e-6
+    assert gaps[0] > 0.5  # derived: ln(sum exp(-(v - min))) = ln 2.90 = 1.06 at eta = 1
+    assert gaps[-1] < 1e-6  # derived: at eta = 1e6 the gap is ln(1 + e^-1e4 + ...)/1e6, 0 up to roundoff
 
 
 def test_smooth_min_of_one_value_and_along_an_axis():
@@ -105,7 +112,10 @@ def test_smooth_min_of_one_value_and_along_an_axis():
     along0 = smooth_min(m, 4.0, axis=0)
     along1 = smooth_min(m, 4.0, axis=1)
     assert along0.shape == (40,) and along1.shape == (3,)
+    # generous: the same formula, a vectorised reduction against a 1-d one (another summation order, a few ulp of values
+    # of order 1)
     np.testing.assert_allclose(along0, [smooth_min(m[:, k], 4.0) for k in range(40)], rtol=1e-13)
+    # generous: as the line above
     np.testing.assert_allclose(along1, [smooth_min(m[i], 4.0) for i in range(3)], rtol=1e-13)
     with pytest.raises(ValueError):
         smooth_min(m, 0.0)
@@ -125,9 +135,13 @@ def test_ball_predicate_values(random_states):
     x = random_states["1"]
     c = np.array([0.5, -1.0])
     p = stl.ball("1", c, 2.0)
+    # derived: einsum and numpy's norm square and sum the same two components (<= 2 roundings apart, the same sqrt), so
+    # P differs by <= 2 u ||x - c||; rtol 1e-14 holds while |P| >= ||x - c|| / 45, true of these seeded samples (a wrong
+    # form is off at order 1)
     np.testing.assert_allclose(predicate_values(p.form, random_states), 2.0 - np.linalg.norm(x - c, axis=1), rtol=1e-14)
     q = stl.ball("1", c, 4.0, squared=True)
     np.testing.assert_allclose(
+        # derived: as above, for the squared norm (rtol 1e-13 holds while |P| >= ||x - c||^2 / 450)
         predicate_values(q.form, random_states), 4.0 - np.linalg.norm(x - c, axis=1) ** 2, rtol=1e-13
     )
 
@@ -137,6 +151,7 @@ def test_norm_is_exact_without_guard():
     states = {"1": np.array([[1.0, 2.0], [1.0, 2.0 + 1e-12]])}
     values = predicate_values(stl.ball("1", [1.0, 2.0], 0.5).form, states)
     assert values[0] == 0.5
+    # derived: 2 + 1e-12 is stored within 2.2e-16, 0.5 - norm adds 5.6e-17: < 3e-16 < 1e-15
     assert values[1] == pytest.approx(0.5 - 1e-12, abs=1e-15)
 
 
@@ -145,10 +160,12 @@ def test_relative_predicate_values(random_states):
     d = np.array([1.0, 0.25])
     p = stl.near("2", "3", 3.0, squared=False, offset=d)
     np.testing.assert_allclose(
+        # derived: as in test_ball_predicate_values (<= 2 u ||x - y - d|| apart; holds for these seeded samples)
         predicate_values(p.form, random_states), 3.0 - np.linalg.norm(x - y - d, axis=1), rtol=1e-14
     )
     q = stl.near("2", "3", 3.0, squared=True, dimension=2)
     np.testing.assert_allclose(
+        # derived: as in test_ball_predicate_values, squared norm
         predicate_values(q.form, random_states), 3.0 - np.sum((x - y) ** 2, axis=1), rtol=1e-13
     )
 
@@ -157,6 +174,7 @@ def test_linear_predicate_values(random_states):
     x, y = random_states["1"], random_states["3"]
     p = stl.linear({"1": [1.0, -2.0], "3": [0.5, 0.0]}, 1.5)
     expected = 1.5 - (x[:, 0] - 2.0 * x[:, 1] + 0.5 * y[:, 0])
+    # derived: @ and the written sum: <= 3 roundings of terms of order 10 (~7e-15), rtol + atol 1e-13 covers it
     np.testing.assert_allclose(predicate_values(p.form, random_states), expected, rtol=1e-13, atol=1e-13)
 
 
@@ -166,6 +184,7 @@ def test_general_predicate_values(random_states):
     p = stl.Predicate(stl.General(("1", "2"), f, "sin(x1_0) x2_1 - 0.1 |x1 - x2|^2 >= 0"))
     a, b = random_states["1"], random_states["2"]
     expected = np.sin(a[:, 0]) * b[:, 1] - 0.1 * np.sum((a - b) ** 2, axis=1)
+    # generous: CasADi's sin (glibc) against numpy's (a few ulp) and a few roundings of order-10 values, ~1e-14 at most
     np.testing.assert_allclose(predicate_values(p.form, random_states), expected, rtol=1e-13, atol=1e-14)
 
 
@@ -180,8 +199,8 @@ def test_literal_values_negation_and_signals(random_states):
     np.testing.assert_array_equal(exact, np.minimum(P1, -P2))
     smooth = smooth_signal(body, random_states, 3.0)
     assert np.all(smooth <= exact)
-    assert np.all(smooth >= exact - math.log(2) / 3.0 - 1e-12)
-    assert np.any(smooth < exact - 1e-3)
+    assert np.all(smooth >= exact - math.log(2) / 3.0 - 1e-12)  # generous roundoff allowance
+    assert np.any(smooth < exact - 1e-3)  # generous: the gap reaches ln(2)/3 = 0.23 where the conjuncts meet
 
 
 def test_dimension_mismatch_and_missing_agent_are_errors(random_states):
@@ -266,6 +285,8 @@ def test_robustness_agrees_with_rtamt(operator):
         expected = _rtamt_robustness(formula, text, states, T)
         got = robustness(formula, times, states)
         assert math.isfinite(expected)
+        # generous: rtamt's min/max over the same samples of predicate values computed by its own arithmetic (a few ulp
+        # of values of order 10); a wrong window or operator is off by far more
         assert got == pytest.approx(expected, abs=1e-9), f"case {case}: {formula.text}, dt = {times[1] - times[0]}"
         assert evaluate(formula, times, states).robustness == got
     assert negated >= 10  # the negated predicates were exercised
@@ -274,7 +295,7 @@ def test_robustness_agrees_with_rtamt(operator):
 def test_window_tolerance_includes_a_sample_off_by_rounding():
     # times[3] = 3 * 0.1 = 0.30000000000000004 > 0.3: it still belongs to G[0, 0.3]
     times = np.arange(6) * 0.1
-    assert times[3] > 0.3
+    assert times[3] > 0.3  # derived: exact, not a tolerance (above)
     x = np.zeros((6, 1))
     x[3, 0] = 5.0  # P = 1 - x: only sample 3 violates
     phi = stl.always(0.0, 0.3, stl.linear({"1": [1.0]}, 1.0))
