@@ -78,6 +78,8 @@ def _eval(text, **values):
     ],
 )
 def test_expression_values(text, expected):
+    # generous: CasADi (glibc) against numpy: a few libm calls and roundings of values <= 25, a few ulp; a misparse is
+    # off at order 1
     assert _eval(text, p1=0.7, p2=-1.3) == pytest.approx(expected, rel=1e-12, abs=1e-12)
 
 
@@ -232,6 +234,8 @@ def test_general_form(agents):
     assert "sin(x[1][0])" in f.text
     x1, x2 = np.array([0.3, -0.8]), np.array([1.5, 2.0])
     expected = 1 - (np.sin(x1[0]) * x2[1] + x1 @ x1)
+    # generous: the guarded norm is at most 1e-9 above the exact one (stlgen.stl.robustness.NORM_GUARD; squared: 1e-18
+    # here), plus roundoff
     assert float(f.function(x1, x2)) == pytest.approx(expected, abs=1e-8)
 
 
@@ -245,6 +249,8 @@ def test_general_flipped_orientation(agents):
 def test_scaled_norm_is_general(agents):
     f = parse_predicate("2*norm(x[1] - [1, 0]) <= 3", agents, "1").form
     assert isinstance(f, stl.General)
+    # derived: 2 * the guarded norm, at most 2e-9 above the exact (NORM_GUARD; at ||v|| = 5 only 1e-19), plus roundoff:
+    # 1e-8 is generous
     assert float(f.function(np.array([4.0, 4.0]))) == pytest.approx(3 - 2 * 5.0, abs=1e-8)
 
 

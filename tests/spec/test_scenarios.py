@@ -81,6 +81,7 @@ def test_structure_meets_assumptions_1_to_3(kind, hops, heterogeneous):
     for (i, r) in an.estimator_pairs:
         assert (i, r) in problem.initial_estimates
         err = np.array(problem.initial_estimates[(i, r)]) - np.array(problem.agent(r).initial_state)
+        # derived: (x + e) - x is e up to a rounding of x's size (ulp(10) = 1.8e-15)
         assert np.max(np.abs(err)) <= scenario_geometry.ESTIMATE_ERROR + 1e-9
 
 
@@ -111,6 +112,7 @@ def test_heterogeneous_models_are_valid_and_mixed():
     for a in problem.agents:  # Assumption 1 (ii): g g^T positive definite
         for _ in range(5):
             g = np.array(a.input_matrix(rng.normal(scale=3.0, size=a.n)))
+            # derived: g g^T is I (rotations) or 1.09 I (damped): smallest eigenvalue >= 1, up to roundoff
             assert np.linalg.eigvalsh(g @ g.T)[0] > 0.5
     # 3-D agents keep formations and estimated offsets among themselves
     assert len(problem.task_of("32").formula.body.literals) == 3 and an.estimated_in_task["32"] == ("30",)

@@ -72,7 +72,10 @@ def test_example_dynamics_are_the_papers(example):
     for agent in example.agents:
         assert agent.model == "paper" and agent.n == 2 and agent.m == 2
         assert agent.state_names == ("p1", "p2")
+        # derived: CasADi (glibc) against numpy, two libm calls (<= 1 ulp each) and ~8 roundings of terms <= 5.2 on
+        # results >= 1.7 in size: <= ~30 u = 3.3e-15 relative < 1e-14
         np.testing.assert_allclose(np.array(agent.drift(x)).ravel(), f, rtol=1e-14)
+        # derived: one cos or sin per entry, <= 1 ulp each side: 4.4e-16
         np.testing.assert_allclose(np.array(agent.input_matrix(x)), [[c, -s], [s, c]], rtol=1e-14)
 
 
