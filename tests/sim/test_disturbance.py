@@ -76,6 +76,7 @@ def test_c_and_python_apply_the_same_disturbance(dist, tmp_path):
     res_r = run_reference(d, t_end=0.02, progress=False)
     assert res_c.ok and res_r.ok
     for a in res_c.x:
+        # generous: C against the reference, a few ulp per evaluation over 200 RK4 steps
         assert np.max(np.abs(res_c.x[a] - res_r.x[a])) < 1e-10
         assert np.array_equal(res_c.w[a], res_r.w[a])
 
@@ -106,17 +107,24 @@ def test_interpolated_uniform_is_continuous_bounded_and_passes_through_the_held_
     w = np.array([cont(t, 0, dt) for t in ts])
     assert np.max(np.abs(w)) <= bound
     # Lipschitz in t with the constant the knots give: |w(t+d) - w(t)| <= 2 bound d / hold
+    # derived: the Lipschitz constant of linear interpolation between knots <= bound apart in value, hold apart in time;
+    # (1 + 1e-9) is a roundoff allowance
     assert np.max(np.abs(np.diff(w, axis=0))) <= 2 * bound * (dt / 2) / hold * (1 + 1e-9)
+    # generous: not constant
     assert np.max(np.abs(np.diff(w, axis=0))) > 0.1 * bound * (dt / 2) / hold   # and not constant
     for h in (0, 1, 7, 50):
         step = h * 100 + 50   # mid-interval h of the held draws (hold = 100 steps)
+        # derived: at a knot the interpolation weight is 0 up to the rounding of t / hold, times draws <= 6: ~1e-15;
+        # 1e-12 is generous
         np.testing.assert_allclose(cont(h * hold, 0, dt), held(step * dt, step, dt), rtol=0, atol=1e-12)
 
 
 def test_table_holds_its_last_knot_and_rejects_values_beyond_the_bound():
     d = _table_disturbance()
     src = DisturbanceSource(d, case_study().agents)
+    # derived: the last knot's value up to a rounding, ulp(6) = 8.9e-16
     np.testing.assert_allclose(src(1.0, 0, 1e-4), d.values[-1], rtol=0, atol=1e-14)
+    # derived: the weight 0.5 up to the rounding of t / hold, values <= 6: a few ulp (~1e-15); 1e-12 is generous
     np.testing.assert_allclose(src(1.5 * d.hold, 0, 1e-4), 0.5 * (np.array(d.values[1]) + d.values[2]), atol=1e-12)
     with pytest.raises(SpecError, match="knot 1 entry 0"):
         Disturbance("table", 1.0, hold=0.1, values=((0.0,), (1.5,)))

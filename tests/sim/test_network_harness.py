@@ -54,8 +54,12 @@ def test_bursts_lose_exactly_the_bound_and_the_age_stays_below_it(tmp_path):
     m = r.deployment["messages"]
     per_link = m["sent"] // len(r.deployment["network"]["clock_offsets"])
     assert m["refused"] == 0 and m["lost"] == m["sent"] - m["delivered"] - m["stale_discarded"]
-    assert 0.7 * m["sent"] <= m["lost"] <= 0.75 * m["sent"] + per_link  # 3 of every 4 on every link
+    # derived: bursts lose 3 of every 4 on every link, up to one partial cycle per link at the end (the 0.7 below is
+    # generous)
+    assert 0.7 * m["sent"] <= m["lost"] <= 0.75 * m["sent"] + per_link
     bound = net.age("1", "2") + 1e-4 + 2 * net.clock_offset
+    # derived: float clock stamps within half an ulp of t <= t_end = 0.05 each (as above), so the age is within
+    # 0.05 * 2^-23 of the bound; generous below: the age must come near the bound (the bound is not vacuous)
     assert 0.9 * (net.age("1", "2") + 1e-4 - 3e-4) < m["max_age"] <= bound + 0.05 * 2**-23
 
 
@@ -71,7 +75,7 @@ def test_uniform_delays_reorder_and_the_older_message_is_discarded(deployed):
     r = run_deployment(deployed.design, deployed.built, network=net, t_end=0.05)
     m = r.deployment["messages"]
     assert m["stale_discarded"] > 0 and m["lost"] == 0
-    assert m["max_age"] <= net.age("1", "2") + 1e-4 + 0.05 * 2**-23
+    assert m["max_age"] <= net.age("1", "2") + 1e-4 + 0.05 * 2**-23  # derived: float stamps, half an ulp each
 
 
 def test_model_prediction_is_refused_until_generated(deployed):
@@ -81,6 +85,7 @@ def test_model_prediction_is_refused_until_generated(deployed):
 
 def test_the_bound_is_not_vacuous_a_run_above_it_fails(deployed, designed):
     net = Network(exchange_period=1e-2, control_period=1e-3)
+    # not a tolerance: the run's period 1e-2 must lie above the bound
     assert network_design(designed, net).max_period_bound < 1e-2
     r = run_deployment(deployed.design, deployed.built, network=net)
     assert r.status == "funnel_violation"
@@ -109,6 +114,7 @@ def test_the_derived_halves_alone_are_no_certificate(tmp_path):
     comp = compile_problem(dataclasses.replace(problem, network=net), precision="single", target="deploy",
                            cache_dir=tmp_path)
     nd = network_design(comp.design, net)
+    # not a tolerance: the bound must admit the run's 5e-5
     assert nd.max_period_bound >= 5e-5 and not nd.certified and "(D)" in nd.reason
     r = run_deployment(comp.design, comp.built_module, dt=5e-5)
     assert r.status == "funnel_violation"
