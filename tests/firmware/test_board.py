@@ -107,6 +107,9 @@ def test_closed_loop_on_the_board_matches_the_host_float_build(single, board):
     rel = float(np.max(np.abs(x_board - x_host) / np.maximum(np.abs(x_host), 1.0)))
     print(f"board model vs host float build over {single.problem.simulation.t_end:g} s: max relative difference "
           f"in x {rel:.3g}")
+    # generous: the same float code on the board model (newlib's float libm) and the host (glibc's): ~1 float ulp (2^-23
+    # = 1.2e-7 relative) per call carried through a contracting closed loop; 1e-5 (~80 float ulps) catches a different
+    # law or flag set on the board
     assert rel <= 1e-5, (x_board, x_host)
     assert not statuses.any(), statuses   # no agent reported anything but STLGEN_OK
 
@@ -273,6 +276,7 @@ def test_the_design_hash_refuses_a_changed_parameter_block(single, tmp_path):
     assert [int(v) for v in out[:5]] == [ok, mismatch, ok, mismatch, STATUS["NOT_FINITE"]]
     assert (int(out[5]), float(out[6]), float(out[7])) == (STATUS["NOT_STARTED"], 0.0, 0.0)
     assert (int(out[8]), float(out[9])) == (STATUS["BAD_DT"], 0.0)
+    # derived: 2e-4 as a float is within 2^-24 = 6e-8 relative of 2e-4
     assert int(out[10]) == STATUS["BAD_DT"] and float(out[11]) == pytest.approx(2e-4, rel=1e-6)
     header = single.code.files["zaccherini2025_protocol.h"]
     assert f"_DESIGN_HASH 0x{single.code.manifest['design_hash'][:8]}u" in header

@@ -92,8 +92,11 @@ def test_deployment_single_matches_double_and_satisfies_every_task(single, doubl
     vs, vd = verify(single.design, rs), verify(double.design, rd)
     assert vs.satisfied and vd.satisfied
     for a, b in zip(vs.tasks, vd.tasks, strict=True):
+        # generous: single precision (u = 2^-24 = 6e-8 per operation) against double over the whole run of a contracting
+        # closed loop; 1e-3 (robustness and states of order 1) catches a float build that leaves the double one (a lost
+        # clock compensation, a float constant)
         assert abs(a.min_robustness - b.min_robustness) < 1e-3, (a.agent, a.min_robustness, b.min_robustness)
-    assert max(float(np.max(np.abs(rs.x[a] - rd.x[a]))) for a in rs.x) < 1e-3
+    assert max(float(np.max(np.abs(rs.x[a] - rd.x[a]))) for a in rs.x) < 1e-3  # generous: as the line above
     assert rs.deployment["exchange_period"] == pytest.approx(single.problem.simulation.dt)
 
 
@@ -103,6 +106,8 @@ def test_deployment_at_the_integrator_step_stays_close_to_runge_kutta(double, tm
     dep = run_deployment(double.design, double.built)
     gap = max(float(np.max(np.abs(rk.x[a][:dep.t.size] - dep.x[a]))) for a in rk.x)
     assert np.allclose(rk.t[:dep.t.size], dep.t)
+    # generous: the deployment's held messages and Euler observers are first order in dt = 1e-4, the simulation's RK4
+    # fourth; 0.1 catches a deployment that follows another trajectory (order 1 apart)
     assert 0 < gap < 0.1  # held messages and Euler observers differ from RK4 with mid-step messages, a little
 
 
@@ -181,7 +186,10 @@ def test_closed_loop_of_m4f_agents_under_qemu_matches_the_host(single, tmp_path)
     host = run_deployment(single.design, single.built, t_end=t_end, save_every=1)
     x_host = np.concatenate([host.x[a][-1] for a in single.design.problem.agent_ids])
     assert host.status == "ok"
-    assert np.max(np.abs(x_arm - x_host)) < 1e-5, (x_arm, x_host)  # measured: 1.5e-8 (newlib vs glibc expf)
+    # generous: newlib's and glibc's expf differ by about a float ulp (2^-23 = 1.2e-7 relative) per call, carried
+    # through a contracting closed loop (1.5e-8 on the development machine, for information only); 1e-5 (~80 float
+    # ulps of the states) catches a different law or flag set on the ARM build
+    assert np.max(np.abs(x_arm - x_host)) < 1e-5, (x_arm, x_host)
 
 
 def test_cli_simulate_single_precision_reports_its_deviation_from_double(tmp_path):
@@ -200,6 +208,8 @@ def test_cli_simulate_single_precision_reports_its_deviation_from_double(tmp_pat
     report = json.loads((out / "report.json").read_text())
     assert report["deployment"]["precision"] == "single" and report["deployment"]["exchange_period"] == 1e-4
     dev = report["deviation_from_double"]
+    # generous: the single-precision run's deviation from double, as in
+    # test_deployment_single_matches_double_and_satisfies_every_task
     assert dev["double_status"] == "ok" and 0 < dev["max_state_deviation"] < 1e-3
 
 
@@ -246,9 +256,13 @@ int main(void) {{
     assert proc.returncode == 0, proc.stderr
     first, second = subprocess.run([str(exe)], capture_output=True, text=True, check=True).stdout.splitlines()
     t, held, bad, good = first.split()
-    assert abs(float(t) - 2.5) < 1e-6          # compensated: a plain float sum ends at 2.49971
+    # derived: 25,000 Kahan-compensated steps of 1e-4f: the float constant is 2.5e-8 relative below 1e-4 (6.3e-8 at
+    # t = 2.5), the compensated sum adds <= 2 u 2.5 = 3e-7 (u = 2^-24), so |t - 2.5| < 3.7e-7 < 1e-6; a plain float
+    # sum ends at 2.49971
+    assert abs(float(t) - 2.5) < 1e-6
     assert (held, bad, good) == ("1", "3", "0")
     assert float(second.split()[0]) == float(second.split()[1])
+    # derived: a float of it, 2^-24 = 6e-8 relative
     assert float(second.split()[1]) == pytest.approx(single.problem.initial_estimate("2", "4")[0], rel=1e-6)
 
 
@@ -281,6 +295,8 @@ def test_resource_table_is_measured_on_the_board_model(single):
     exact = _exact_tick_instructions(single, periods=3)
     measured = measure(single.laws, single.code, periods=3)["agents"]
     for a, n in exact.items():
+        # generous: the counter resolves 1/6.4 instruction; 1 % of a tick's 1,000-3,500 instructions leaves room for the
+        # reads and qemu's block-granular icount, and catches a wrong conversion (a power of 2 off)
         assert measured[a]["instructions_per_tick_mean"] == pytest.approx(n, rel=0.01), (a, n, measured[a])
 
 
