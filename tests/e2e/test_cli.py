@@ -101,6 +101,7 @@ def test_simulate_writes_trajectory_and_report(tmp_path, cache):
                 "tightened_funnel_2"):
         assert key in traj.files
     # the true robustness over the window is what the report's monitor found
+    # derived: sample times are k dt to a few ulp, far below 1e-9 << dt
     window = (traj["t"] >= 1.0 - 1e-9) & (traj["t"] <= 2.0 + 1e-9)
     assert float(traj["robustness_true_2"][window].min()) == pytest.approx(rep["tasks"]["2"]["min_robustness"])
     assert traj["x_1"].shape == (traj["t"].size, 2) and traj["delta_2_4"].shape == traj["t"].shape

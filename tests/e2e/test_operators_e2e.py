@@ -55,9 +55,13 @@ def test_operator_designed_compiled_simulated_in_both_backends_and_verified(oper
         assert va.window == SEMANTIC[operator] and va.min_robustness > 0
         assert 0 < v.observer_max_ratio < 1
     assert c_run.steps_done == ref_run.steps_done == round(problem.simulation.t_end / problem.simulation.dt)
+    # generous, not derived: C against the reference over 11,000 RK4 steps; their per-evaluation differences (numpy's
+    # libm, a few ulp) integrate into x. On the case study's 25,000 steps they leave 3.7e-14 in x and 3.5e-12 in u
+    # (docs/numerics.md), so 1e-12 and 1e-9 leave factors of ~30 and ~300; a wrong law is off at once by far more.
+    # test_parity_full bounds the same from a sensitivity run
     assert _max_diff(c_run.x, ref_run.x) < 1e-12
-    assert _max_diff(c_run.xhat, ref_run.xhat) < 1e-12
-    assert _max_diff(c_run.u, ref_run.u) < 1e-9
+    assert _max_diff(c_run.xhat, ref_run.xhat) < 1e-12  # generous: as for x
+    assert _max_diff(c_run.u, ref_run.u) < 1e-9  # generous: as for x (u carries the funnel gains)
 
 
 def test_eventually_always_needs_its_whole_inner_window(cache):
@@ -67,11 +71,13 @@ def test_eventually_always_needs_its_whole_inner_window(cache):
     formula = problem.task_of("a").formula
     comp = compile_problem(problem, cache_dir=cache)
     good = run_compiled(comp.design, comp.built)
+    # generous: the ball conjunct's robustness is at most 1 (radius 1): the task holds with room, not at rounding level
     assert semantics.robustness(formula, good.t, good.x) > 0.5
     pointwise = with_formula(problem, "a", stl.eventually(2.0, 2.0, *formula.body.literals))
     comp_p = compile_problem(pointwise, cache_dir=cache)
     bad = run_compiled(comp_p.design, comp_p.built)
     assert bad.status == "ok" and verify(comp_p.design, bad).satisfied      # the F task itself holds
+    # generous: violated by a fifth of the reachable maximum 1, not a sign at rounding level
     assert semantics.robustness(formula, bad.t, bad.x) < -0.2               # the F∘G task does not
 
 
@@ -82,6 +88,8 @@ def test_fast_profile_runs_and_stays_close_to_strict(cache):
     assert "-ffast-math" in fast.built.flags and "-ffast-math" not in strict.built.flags
     r_fast, r_strict = run_compiled(fast.design, fast.built), run_compiled(strict.design, strict.built)
     assert r_fast.status == "ok" and verify(fast.design, r_fast).satisfied
+    # generous: fast (libmvec, -ffast-math) against strict differs in the last bits per evaluation
+    # (docs/performance.md); 1e-9 after 11,000 steps catches a wrong fast kernel, off at 1e-3 or more
     assert _max_diff(r_fast.x, r_strict.x) < 1e-9
 
 
@@ -218,6 +226,7 @@ def test_verification_rejects_a_broken_observer_bound_and_a_failed_run(cache):
     comp = compile_problem(operator_problem("G"), cache_dir=cache)
     run = run_compiled(comp.design, comp.built)
     good = verify(comp.design, run)
+    # derived: above 0.5, so halving delta below must push it over 1
     assert good.satisfied and 0.5 < good.observer_max_ratio < 1
     halved = dataclasses.replace(run, delta={k: 0.5 * v for k, v in run.delta.items()})
     bad = verify(comp.design, halved)
@@ -243,4 +252,6 @@ def test_simulate_command_method_option_in_both_backends(tmp_path, cache, method
         assert report["method"] == method and report["steps_done"] == 500 and report["status"] == "ok"
         runs[backend] = np.load(out / "trajectory.npz")
     keys = [k for k in runs["c"].files if k.startswith("x_")]
+    # generous: C against the reference over 500 steps of RK2 or Euler: a few ulp per evaluation (as in
+    # test_operator_designed_compiled_simulated_in_both_backends_and_verified)
     assert keys and max(float(np.max(np.abs(runs["c"][k] - runs["reference"][k]))) for k in keys) < 1e-12

@@ -24,6 +24,7 @@ from stlgen.sim.compiled import run_compiled
 from stlgen.spec.reader import load_spec
 from stlgen.verify.verdict import verify
 
+# derived: 16 coherent ulp per transcendental against a few ulp that partly cancel (module docstring)
 PARITY_FACTOR = 16.0
 SIGNALS = ("x", "xhat", "u")
 
@@ -47,5 +48,7 @@ def test_case_study_full_length_parity_within_the_derived_tolerance(tmp_path, mo
     print("max |C - reference| over 25,000 steps:", {k: f"{v:.3g}" for k, v in measured.items()},
           "sensitivity run:", {k: f"{v:.3g}" for k, v in sensitivity.items()})
     for name in SIGNALS:
+        # generous: the nudge must be felt (> 0) and stay small: the sensitivity run deviates by ~1e-14 (x) to ~3e-12
+        # (u); 1e-9 catches a loop that amplifies one ulp without bound
         assert 0.0 < sensitivity[name] < 1e-9, (name, sensitivity[name])   # the nudge is felt, and stays small
         assert measured[name] <= PARITY_FACTOR * sensitivity[name], (name, measured[name], sensitivity[name])
