@@ -116,6 +116,7 @@ def test_b_estimation_errors_stay_below_delta(case):
     for r in s.error:
         assert np.all(s.error[r] < s.delta[r]), r
         assert np.allclose(s.error[r], np.linalg.norm(result.xhat[("2", r)] - result.x[r], axis=1))
+        # generous: start off (0.5 per coordinate) and converge
         assert s.error[r][0] > 0.1 and s.error[r][-1] < 0.05  # they start off and converge
 
 
@@ -124,12 +125,15 @@ def test_c_estimated_robustness_inside_the_funnel(case):
     s = figures.estimated_robustness_series(design, result)
     td = design.tasks["2"]
     # the controller's smooth rho_hat is the smooth min of these conjuncts: the estimated states are the right ones
+    # generous: the controller's smooth rho_hat uses the guarded norm (<= 1e-9 above the exact, NORM_GUARD) and its own
+    # evaluation order (roundoff); 1e-6 catches the wrong estimated states, off at order delta
     assert np.allclose(semantics.smooth_min(s.conjuncts, td.smoothness), s.smooth, atol=1e-6)
     assert np.all(s.lower < s.smooth) and np.all(s.smooth < s.rho_max)
-    assert np.all(s.minimum >= s.smooth - 1e-9)
+    assert np.all(s.minimum >= s.smooth - 1e-9)  # generous roundoff allowance: a smooth min is <= the min
     assert s.rho_max == td.rho_max
     window = (s.t >= 1.0) & (s.t <= 2.0)
     assert np.all(s.minimum[window] > 0)
+    # generous: the same rho^max - Gamma(t) evaluated twice (roundoff of values of order 10, ~1e-14)
     assert np.allclose(s.lower, td.rho_max - td.tightened_funnel(s.t, design.error_bounds), atol=1e-8)
 
 
@@ -194,12 +198,14 @@ def test_closed_loop_series_e_and_observer_ratio(case):
     for a, v in e.e.items():
         assert np.array_equal(v, result.e[a]) and np.all((-1 < v) & (v < 0))
     agent, margin = e.worst()
+    # derived: min(e + 1, -e) <= 0.5 for every e, equal only at e = -0.5
     assert 0 < margin < 0.5 and margin == pytest.approx(min(np.min(np.minimum(v + 1, -v)) for v in e.e.values()))
     o = figures.observer_ratio_series(design, result)
     assert sorted(o.ratio) == sorted(result.xhat)
     for (i, r), ratio in o.ratio.items():  # x_tilde = x_hat - x, from the trajectory itself
         expected = np.linalg.norm(result.xhat[(i, r)] - result.x[r], axis=1) / result.delta[(i, r)]
         assert np.allclose(ratio, expected)
+    # generous: the bound is not vacuous (the case study reaches about 0.5, docs/numerics.md) and holds (< 1)
     assert 0.1 < o.maximum() < 1 and o.maximum() == pytest.approx(result.max_error_ratio())
 
 

@@ -117,10 +117,11 @@ def test_vary_initial_runs_on_the_same_build(local, cache, tmp_path):
         assert rec["seed"] == run_seed(0, k) and rec["vary_initial"] == 0.05
         for a in problem.agents:
             moved = np.array(rec["initial_states"][a.id]) - np.array(a.initial_state)
+            # not a tolerance: the draws' amplitude vary_initial = 0.05
             assert np.all(np.abs(moved) <= 0.05) and np.any(moved != 0)
         for e in rec["initial_estimates"]:
             moved = np.array(e["value"]) - np.array(problem.initial_estimate(e["estimator"], e["estimated"]))
-            assert np.all(np.abs(moved) <= 0.05)
+            assert np.all(np.abs(moved) <= 0.05)  # not a tolerance: the amplitude
         pairs = [(e["estimator"], e["estimated"]) for e in rec["initial_estimates"]]
         assert pairs == list(analyse(problem).estimator_pairs)     # every estimator that runs
     # the recorded draw replays alone (built from scratch: its numbers are in the tables this time)
