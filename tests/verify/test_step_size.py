@@ -74,16 +74,20 @@ def test_nice_floor_rounds_down_to_1_2_5():
 
 def test_guard_warns_on_the_narrowest_control_funnel(stiff):
     guard = guard_step_size(stiff.laws, 1e-4)
-    assert not guard.ok and guard.limit < 5e-5
+    assert not guard.ok and guard.limit < 5e-5  # derived: stiffness ~1e5 1/s, RK4's interval 2.785: ~2.8e-5
     worst = guard.binding
     assert worst.kind == "task" and worst.agent == "3"
     # the bound is the formula of the module docstring: (J eps)' at the centre x gain / Gamma_psi^2 at its minimum
     td = stiff.design.tasks["3"]
     gamma = td.tightened_funnel([0.0, 0.75, 1.5], stiff.design.error_bounds)
+    # generous: both take Gamma_psi at its narrowest, the horizon's end t = 1.5, which both grids contain; 1e-3 catches
+    # another funnel or time
     assert worst.width == pytest.approx(min(gamma), rel=1e-3) and worst.time == pytest.approx(1.5)
+    # generous: the same product and quotient, a few roundings (~1e-16 each) apart
     assert worst.stiffness == pytest.approx(TASK_CENTRE_SLOPE * worst.gain / worst.width**2, rel=1e-9)
+    # derived: unit-gradient norms, g = I, weights summing to 1; generous below, roundoff above
     assert 0.5 < worst.gain <= 1.0 + 1e-6  # unit-gradient norms, g = I
-    assert guard.suggested_dt == nice_floor(guard.limit) < 1e-4
+    assert guard.suggested_dt == nice_floor(guard.limit) < 1e-4  # not a tolerance: below the spec's dt
     # what the guard warns about is real: the spec's own dt leaves a funnel
     assert run_compiled(stiff.design, stiff.built, dt=1e-4).status == "funnel_violation"
     assert guard_step_size(stiff.laws, guard.suggested_dt).ok
@@ -97,6 +101,7 @@ def test_the_recommended_dt_of_a_stiff_funnel_passes(stiff, cache):
     assert last.error_estimate <= min(cert.tolerance, cert.room_share * last.room)
     assert "held over" in cert.comparison  # the spec's per-step draws were replaced by held ones for the pair
     # along the accepted run the local stability limit (slopes at the errors reached) stays above the step
+    # not a tolerance: the spec's dt 1e-4 lies above the local limit
     assert last.local_limit.kind == "task_run" and cert.recommended_dt < last.local_limit.limit < 1e-4
     result = run_compiled(stiff.design, stiff.built, dt=cert.recommended_dt)
     assert holds(stiff, result)
@@ -114,7 +119,11 @@ def test_the_case_study_recommended_dt_passes_and_agrees_with_half_of_it(case_st
     fine = run_compiled(design, built, dt=cert.recommended_dt / 2, save_every=20)
     assert holds(case_study, coarse) and holds(case_study, fine)
     estimate, room, dx = compare_runs(coarse, fine)
+    # generous: the same strict runs (the same bits), compared by the same function; 1e-9 only allows for another
+    # summation order
     assert estimate == pytest.approx(cert.attempts[-1].error_estimate, rel=1e-9)
+    # generous (dx): RK4's global error is fourth order in dt, the dt/2 pair agrees far better than 1e-2 (states of
+    # order 1); a step-size failure differs at order 1
     assert 0 < estimate <= cert.room_share * room and dx < 1e-2
     # and twice the step does not agree: the observers' error estimate exceeds what the funnels leave
     coarser = run_compiled(design, built, dt=2 * cert.recommended_dt, save_every=5)
@@ -128,6 +137,7 @@ def test_a_too_large_dt_on_the_case_study_is_a_step_size_failure(case_study):
     guard = guard_step_size(case_study.laws, 1e-3)
     verdict = classify_violation(design, result, lambda h: run_compiled(design, built, dt=h),
                                  guard_dt=guard.suggested_dt)
+    # not a tolerance: the halving sequence 1e-3, 5e-4, 2.5e-4 (asserted below)
     assert verdict.kind == "step_size" and verdict.holds_at is not None and verdict.holds_at <= 2.5e-4
     assert [r.dt for r in verdict.runs][:3] == [1e-3, 5e-4, 2.5e-4]
     assert verdict.runs[-1].holds and not any(r.holds for r in verdict.runs[:-1])
@@ -151,6 +161,7 @@ def test_a_failure_that_does_not_move_with_the_step_is_a_design_failure(cache):
     assert verdict.message.startswith(f"design failure: fails at dt = {guard.suggested_dt:g} and dt = "
                                       f"{guard.suggested_dt / 2:g} in the same way (task funnel of agent")
     first, second = verdict.runs[:2]
+    # derived: same_way's own rule (stlgen.verify.diagnose)
     assert abs(first.violation["t"] - second.violation["t"]) < 0.02 * first.violation["t"]
     # the search for a certified step stops on the same evidence instead of halving to its floor
     cert = certify_step_size(comp, cache_dir=cache)
@@ -169,7 +180,7 @@ def test_cli_dt_auto_runs_at_the_certified_step_and_design_reports_it(tmp_path, 
     assert proc.returncode == 0, proc.stderr
     data = json.loads(proc.stdout)
     recommended = data["recommended_dt"]
-    assert recommended is not None and recommended < 1e-4
+    assert recommended is not None and recommended < 1e-4  # not a tolerance: below the spec's dt
     assert data["step_size"]["guard"]["ok"] is False and data["step_size"]["attempts"][-1]["dt"] == recommended
     assert data["step_size"]["attempts"][-1]["error_estimate"] is not None
     text = run_cli("design", spec, cache=cache)
@@ -184,6 +195,7 @@ def test_cli_dt_auto_runs_at_the_certified_step_and_design_reports_it(tmp_path, 
     first = proc.stdout.splitlines()[0]
     assert first.startswith("c: funnel_violation") and "step-size failure" in first and "--dt auto" in first
     rep = json.loads((tmp_path / "fixed" / "report.json").read_text())
+    # not a tolerance: below the spec's dt
     assert rep["classification"]["kind"] == "step_size" and rep["classification"]["holds_at"] < 1e-4
     bad = run_cli("simulate", spec, "--out", tmp_path / "bad", "--dt", "fast", cache=cache)
     assert bad.returncode == 2 and "neither a number of seconds nor 'auto'" in bad.stderr
@@ -200,12 +212,15 @@ def test_the_slopes_are_the_derivatives_of_J_eps(gain):
     e = np.array([-0.95, -0.7, -0.5, -0.3, -0.05])
     def task(e):  # J eps of the control funnel
         return -1 / (e * (1 + e)) * np.log(-(1 + e) / e)
+    # derived: the central difference errs by h^2 |f'''| / 6 + 2 u |f| / h <= 5e-10 relative for h = 1e-6 at these e
+    # (mpmath)
     assert task_slope(e) == pytest.approx((task(e + h) - task(e - h)) / (2 * h), rel=1e-6)
     assert task_slope(-0.5) == pytest.approx(TASK_CENTRE_SLOPE)
     J = (lambda e: 2 / (1 - e * e)) if gain == "derivative" else (lambda e: np.log(2 / (1 - e * e)))
     def obs(e):
         return J(e) * np.log((1 + e) / (1 - e))
     e = np.array([-0.9, -0.4, 0.0, 0.3, 0.8])
+    # derived: as above (<= 1.4e-10 relative at these e)
     assert observer_slope(e, gain) == pytest.approx((obs(e + h) - obs(e - h)) / (2 * h), rel=1e-6, abs=1e-6)
     assert observer_slope(0.0, gain) == pytest.approx(OBSERVER_CENTRE_SLOPE[gain])
 

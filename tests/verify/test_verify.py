@@ -49,7 +49,7 @@ def test_monitor_matches_rtamt_on_the_simulated_trajectory(run):
         spec.spec = f"always[{a}:{b}]({' and '.join(names)})"
         spec.parse()
         value = spec.evaluate(data)[0][1]
-        assert value == pytest.approx(tv.min_robustness, abs=1e-9)
+        assert value == pytest.approx(tv.min_robustness, abs=1e-9)  # generous: rtamt's min over the same values
 
 
 def test_verify_reports_an_unsatisfied_task(run):
