@@ -56,9 +56,9 @@ def test_operator_designed_compiled_simulated_in_both_backends_and_verified(oper
         assert 0 < v.observer_max_ratio < 1
     assert c_run.steps_done == ref_run.steps_done == round(problem.simulation.t_end / problem.simulation.dt)
     # generous, not derived: C against the reference over 11,000 RK4 steps; their per-evaluation differences (numpy's
-    # libm, a few ulp) integrate into x. On the case study's 25,000 steps they leave 3.7e-14 in x and 3.5e-12 in u
-    # (docs/numerics.md), so 1e-12 and 1e-9 leave factors of ~30 and ~300; a wrong law is off at once by far more.
-    # test_parity_full bounds the same from a sensitivity run
+    # libm, a few ulp) integrate into x. For information, one run of G on a 2-vCPU Xeon left 1.8e-15 in x, 5.6e-17 in
+    # x_hat and 1.0e-12 in u, so 1e-12 and 1e-9 leave factors of ~500 and ~1000; a wrong law is off at once by far
+    # more. test_parity_full bounds the same for the case study from a sensitivity run
     assert _max_diff(c_run.x, ref_run.x) < 1e-12
     assert _max_diff(c_run.xhat, ref_run.xhat) < 1e-12  # generous: as for x
     assert _max_diff(c_run.u, ref_run.u) < 1e-9  # generous: as for x (u carries the funnel gains)
