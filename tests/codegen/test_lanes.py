@@ -188,8 +188,7 @@ def test_fast_profile_batch_agrees_with_strict(paper):
     for s, f in zip(strict, quick, strict=True):
         assert s.ok and f.ok
         # generous: the fast profile (libmvec, -ffast-math) differs from strict in the last bits (about 1e-14 on the
-        # case study, docs/performance.md); 1e-8 guards against a wrong fast kernel or lane, which is off at 1e-3 or
-        # more
+        # case study, docs/performance.md); 1e-8 guards against a wrong fast kernel or lane, which is off by far more
         assert max(float(np.max(np.abs(s.x[a] - f.x[a]))) for a in s.x) < 1e-8
 
 

@@ -89,7 +89,7 @@ def test_fast_profile_runs_and_stays_close_to_strict(cache):
     r_fast, r_strict = run_compiled(fast.design, fast.built), run_compiled(strict.design, strict.built)
     assert r_fast.status == "ok" and verify(fast.design, r_fast).satisfied
     # generous: fast (libmvec, -ffast-math) against strict differs in the last bits per evaluation
-    # (docs/performance.md); 1e-9 after 11,000 steps catches a wrong fast kernel, off at 1e-3 or more
+    # (docs/performance.md); 1e-9 after 11,000 steps catches a wrong fast kernel, off by far more
     assert _max_diff(r_fast.x, r_strict.x) < 1e-9
 
 
