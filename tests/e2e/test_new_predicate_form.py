@@ -107,7 +107,8 @@ def test_a_form_written_only_as_a_class_and_a_reference_row_is_designed_checked_
     formula = stl.always(1.0, 2.0, ellipse, stl.near("a", "c", 30.0, dimension=2))
     problem = with_formula(operator_problem("G"), "a", formula)
     d = design(problem, analyse(problem))
-    assert d.ok and d.tasks["a"].rho_opt <= 1.0 + 1e-9  # the ellipse's sup bounds the conjunction's (closed form)
+    # the ellipse's sup (closed form, 1) bounds the conjunction's; 1e-9 is generous for the solver's last digits
+    assert d.ok and d.tasks["a"].rho_opt <= 1.0 + 1e-9
     report = check_design(d, samples=801)
     assert report.ok, report.failures
     laws = build_laws(d)
@@ -116,7 +117,8 @@ def test_a_form_written_only_as_a_class_and_a_reference_row_is_designed_checked_
     (tv_a,) = [tv for tv in verify(d, result).tasks if tv.agent == "a"]
     assert tv_a.satisfied and math.isfinite(tv_a.min_robustness)
     # the ellipse's conjunct, read by the exact semantics through the form's own values, is the reference twin's
-    # minimum over T_wdw = [1, 2] (the same sums in another order: 1e-12 is generous for values of order 1)
-    inside = (result.t >= 1.0 - 1e-9) & (result.t <= 2.0 + 1e-9)
+    # minimum over T_wdw = [1, 2]
+    inside = (result.t >= 1.0 - 1e-9) & (result.t <= 2.0 + 1e-9)  # not a tolerance: the window's sample rule
     twin_min = min(_value(ellipse.form, {"a": x}) for x in result.x["a"][inside])
+    # the same sums in another order: 1e-12 is generous for values of order 1 (a few ulps)
     assert abs(tv_a.conjuncts[0].min_robustness - twin_min) <= 1e-12
