@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from click.testing import CliRunner
-from support.cli import cache_in_environment, cli
+from support.cli import SMALL, cache_in_environment, cli
 from support.problems import EXAMPLE, ROOT
 
 from stlgen.cli import main
@@ -25,18 +25,6 @@ from stlgen.files import result_set as results
 from stlgen.limits import MAX_NESTING, MAX_SPEC_BYTES, MAX_TEXT_CHARS
 from stlgen.names import MAX_C_NAME, c_names, decode_key_part, key_part, npz_key, split_npz_key
 from stlgen.sim.trajectory import TRAJECTORY_KINDS, load_trajectory
-
-SMALL = """\
-name: small
-models:
-  integ: {state: [p1, p2], input: 2, f: ["0", "0"], g: [["1", "0"], ["0", "1"]]}
-agents:
-  - {id: a, model: integ, initial_state: [0, 0], task: "G[0.5,1]( norm(x[a] - [1, 1]) <= 2 )"}
-  - {id: b, model: integ, initial_state: [3, 0], task: "F[0.5,1]( norm(x[b] - x[a])^2 <= 20 )"}
-communication: [[a, b]]
-disturbance: {kind: uniform, bound: 0.5, seed: 1}
-simulation: {t_end: 1, dt: 1.0e-3, save_every: 10}
-"""
 
 # ids whose underscores made two estimates share the key xhat_p_q_r before names.key_part
 IDS = """\

@@ -19,7 +19,7 @@ import time
 from pathlib import Path
 
 import pytest
-from support.cli import cache_in_environment, cli
+from support.cli import SMALL, cache_in_environment, cli
 from support.problems import ROOT
 
 from stlgen.build import cache as build_cache
@@ -28,18 +28,6 @@ from stlgen.errors import BuildError, ResultMismatchError
 from stlgen.files import atomic as outputs
 from stlgen.files import result_set as results
 from stlgen.sim.trajectory import load_trajectory
-
-SMALL = """\
-name: small
-models:
-  integ: {state: [p1, p2], input: 2, f: ["0", "0"], g: [["1", "0"], ["0", "1"]]}
-agents:
-  - {id: a, model: integ, initial_state: [0, 0], task: "G[0.5,1]( norm(x[a] - [1, 1]) <= 2 )"}
-  - {id: b, model: integ, initial_state: [3, 0], task: "F[0.5,1]( norm(x[b] - x[a])^2 <= 20 )"}
-communication: [[a, b]]
-disturbance: {kind: uniform, bound: 0.5, seed: 1}
-simulation: {t_end: 1, dt: 1.0e-3, save_every: 10}
-"""
 
 # agent p estimates q_r (k-hop observer): the observer's floor and the design options matter
 ESTIMATED = """\

@@ -8,6 +8,19 @@ from click.testing import CliRunner
 
 from stlgen.cli import main
 
+#: two integrators, a ball task and a relative F task, heard by each other: the faults' and reliability tests' spec
+SMALL = """\
+name: small
+models:
+  integ: {state: [p1, p2], input: 2, f: ["0", "0"], g: [["1", "0"], ["0", "1"]]}
+agents:
+  - {id: a, model: integ, initial_state: [0, 0], task: "G[0.5,1]( norm(x[a] - [1, 1]) <= 2 )"}
+  - {id: b, model: integ, initial_state: [3, 0], task: "F[0.5,1]( norm(x[b] - x[a])^2 <= 20 )"}
+communication: [[a, b]]
+disturbance: {kind: uniform, bound: 0.5, seed: 1}
+simulation: {t_end: 1, dt: 1.0e-3, save_every: 10}
+"""
+
 
 def cache_in_environment(tmp_path_factory):
     """A fresh STLGEN_CACHE for one test module (a generator for a module-scoped fixture); the old value comes
