@@ -19,6 +19,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from stlgen.analysis.graphs import Analysis
+from stlgen.design.checks.initial_stiffness import initial_stiffness
 from stlgen.design.checks.task_checks import task_checks
 from stlgen.design.funnel_tuning import FunnelTargets, conjunct_funnel
 from stlgen.design.funnels import ControlFunnel, ErrorBound, Tightening
@@ -224,4 +225,6 @@ def task_design(problem: Problem, analysis: Analysis, task, bounds: dict[str, Er
         agent=owner, formula_text=task.text or formula.text, smoothness=eta, rho_max=float(rho_max),
         rho_opt=float(rho_opt), t_star=float(t_star), window=wdw, margin=float(margin), initial_robustness=rho0,
         conjuncts=tuple(conj), rho_opt_method=optimum.detail, reach=float(reach_cap))
-    return td, checks + task_checks(problem, td, literals, prof, bounds, room)
+    lines = checks + task_checks(problem, td, literals, prof, bounds, room)
+    room_line = initial_stiffness(problem, td, literals, values, float(td.tightened_funnel(np.zeros(1), bounds)[0]))
+    return td, lines + ([room_line] if room_line is not None else [])

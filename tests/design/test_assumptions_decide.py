@@ -283,3 +283,20 @@ simulation: {t_end: 2.0, dt: 1.0e-3, save_every: 10}
     res = CliRunner().invoke(main, ["design", str(spec)])
     assert res.exit_code == EXIT_ASSUMPTION, res.output
     assert "Assumption 1 fails (seen in simulation" in res.output and "(ii)" in res.output, res.output
+
+
+def test_a_start_a_hair_below_the_optimum_fails_assumption_9_before_any_run():
+    """Found by a longer run of the generated sweep: a0 starts 1e-6 from its ball's centre (rho_opt - rho(0) =
+    1e-12), so rho_max fits in between only 5e-13 above rho(0) and Gamma_psi(0) is 1e-12 wide. The design said "ok",
+    the step-size search asked for dt = 5e-15 and tried none (exit 1, "no step size"). The numerical room of
+    Assumption 9 refuses it by name, before any run; a start 0.5 away from the centre passes the same line."""
+    near_top = single("top", "G[1,1.5]( norm(x[1] - [0, 0.000001])^2 <= 1 )", (0.0, 0.0))
+    d = design(near_top, analyse(near_top), strict=False)
+    (line,) = [c for c in d.assumptions if "numerical room" in c.title]
+    assert line.number == 9 and line.holds is False and "move the start" in (line.hint or "")
+    with pytest.raises(AssumptionError) as err:
+        design(near_top, analyse(near_top))
+    assert err.value.number == 9
+    away = single("away", "G[1,1.5]( norm(x[1] - [0, 0.5])^2 <= 1 )", (0.0, 0.0))
+    (line,) = [c for c in design(away, analyse(away)).assumptions if "numerical room" in c.title]
+    assert line.holds is True

@@ -1,0 +1,80 @@
+"""Assumption 9 with numerical room: the start must lie inside the task's funnel far enough from its edges that a
+fixed-step run can follow the controller at all.
+
+At t = 0 the task's own term of eq. (agent's input), u_i = -g_i^T d rho / d x_i J(e) eps(e) / Gamma_psi, moves rho
+at the rate d rho / dt = -||g_i^T d rho / d x_i||^2 J eps / Gamma_psi; linearised in rho (e = (rho - rho_max) /
+Gamma_psi), that is a mode of rate
+
+    lambda_0 = ||g_i(x_0)^T d rho / d x_i (x_0)||^2 (J eps)'(e_0) / Gamma_psi(0)^2,
+    (J eps)' = J' eps + J^2,  J = -1 / (e (e + 1)),  J' = (2 e + 1) / (e^2 (e + 1)^2)
+
+(eq. (transformed erro definition)). The rest of the closed loop's Jacobian adds to it for a concave rho and a
+constant g (the Hessian term has the same sign), so lambda_0 is a lower bound on the stiffness there. Classic RK4 is
+stable on the negative real axis up to dt lambda = 2.785, so a run over [0, t_end] needs at least
+t_end lambda_0 / 2.785 steps. When that exceeds :data:`stlgen.limits.MAX_STEPS` times :data:`GENEROUS` the design
+refuses: a start within a hair of rho_opt (the room rho_max - rho(0) < rho_opt - rho(0)) makes Gamma_psi(0) tiny and
+lambda_0 enormous, a funnel no run can follow (found by the generated sweep: rho_opt - rho(0) = 1e-12 gave
+lambda_0 = 6e13 1/s, the design said "ok" and the step-size search found no step). Only the paper's controller
+(``gradient``) is checked; the remark's controllers are said to be not checked.
+"""
+from __future__ import annotations
+
+import math
+
+import casadi as ca
+import numpy as np
+
+from stlgen.analysis.assumptions import AssumptionCheck
+from stlgen.limits import MAX_STEPS
+from stlgen.problem.problem import Problem
+from stlgen.stl.robustness import literal_expression, smooth_min_sx
+from stlgen.stl.syntax import literal_agents
+
+#: RK4's stability interval on the negative real axis
+RK4_REAL_STABILITY = 2.785
+#: generous: refuse only when the lower bound lambda_0 alone asks for 100 times the step limit (the bound is exact
+#: for the rank-one part and a lower bound for concave rho and constant g; the factor covers the other cases)
+GENEROUS = 100.0
+
+
+def transformed_gain_slope(e: float) -> float:
+    """(J eps)'(e) on (-1, 0), eq. (transformed erro definition)."""
+    jac = -1.0 / (e * (e + 1.0))
+    eps = math.log(-(e + 1.0) / e)
+    jac_slope = (2.0 * e + 1.0) / (e * e * (e + 1.0) ** 2)
+    return jac_slope * eps + jac * jac
+
+
+def _own_gradient(problem: Problem, owner: str, literals, eta: float, values) -> np.ndarray:
+    agents = literal_agents(literals)
+    states = {a: ca.SX.sym(f"x_{k}", problem.agent(a).n) for k, a in enumerate(agents)}
+    rho = smooth_min_sx(ca.vertcat(*[literal_expression(lit, states) for lit in literals]), eta)
+    grad = ca.Function("own_gradient", [states[a] for a in agents], [ca.gradient(rho, states[owner])])
+    return np.asarray(grad(*[np.asarray(values[a], float) for a in agents]), dtype=float).reshape(-1)
+
+
+def initial_stiffness(problem: Problem, td, literals, values, gamma0: float) -> AssumptionCheck | None:
+    """The line of Assumption 9's numerical room for the task designed as ``td`` (None for the remark's
+    controllers and when e(0) is outside (-1, 0), which the first line of Assumption 9 reports)."""
+    agent = problem.agent(td.agent)
+    e0 = (td.initial_robustness - td.rho_max) / gamma0 if gamma0 > 0 else -math.inf
+    if agent.controller != "gradient" or not -1.0 < e0 < 0.0:
+        return None
+    grad = _own_gradient(problem, td.agent, literals, td.smoothness, values)
+    g = np.array(agent.input_matrix(np.asarray(agent.initial_state, float)), dtype=float)
+    rate = float(np.sum((g.T @ grad) ** 2)) * transformed_gain_slope(e0) / gamma0**2
+    t_end = problem.simulation.t_end
+    dt_need = RK4_REAL_STABILITY / rate if rate > 0 else math.inf       # RK4 stable for dt lambda_0 <= 2.785
+    dt_least = t_end / (GENEROUS * MAX_STEPS)                           # the finest step a run may take
+    ok = bool(dt_need >= dt_least)
+    room = td.rho_max - td.initial_robustness
+    # every number of the line is a step, a room or a width: no rate (it can be 1e13) reaches the report
+    return AssumptionCheck(
+        9, f"task of agent {td.agent}: the start leaves the funnel numerical room",
+        ok, f"rho_max - rho(0) = {room:.3g} in Gamma_psi(0) = {gamma0:.3g}: the own term's initial rate "
+            f"||g^T d rho/dx||^2 (J eps)'(e(0)) / Gamma_psi(0)^2 needs an RK4 step dt <= {dt_need:.3g} s, a run to "
+            f"t_end = {t_end:g} may take dt >= {dt_least:.3g} s (the step limit, generously x {GENEROUS:g}; the "
+            "margin is in decades)",
+        margin=float(math.log10(dt_need / dt_least)) if math.isfinite(dt_need) else math.inf, time=0.0,
+        hint=None if ok else ("the start is too close to the top of the task's robustness (rho_opt - rho(0) = "
+                              f"{td.rho_opt - td.initial_robustness:.3g}): move the start or the target"))
