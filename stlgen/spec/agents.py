@@ -116,14 +116,17 @@ class _AgentReader(_DynamicsReader):
     def check_overflow(self, dyn: _Dynamics, point, what: str, node: Node) -> None:
         """f, g and their derivatives at ``point`` (the initial state): +-inf is a :class:`NumericOverflowError`
         naming the entry (NaN is left to the run, which stops at once naming the agent)."""
-        fn = self._overflow_fns.get(id(dyn))
-        if fn is None:
+        # keyed by id() and holding the model itself: an inline model is dropped after its agent, and without the
+        # reference its id() came back for the next agent's model (another dimension: a CasADi shape error)
+        cached = self._overflow_fns.get(id(dyn))
+        if cached is None or cached[0] is not dyn:
             entries = [(f"f[{k}]", e) for k, e in enumerate(dyn.f)]
             entries += [(f"g[{r}][{c}]", e) for r, row in enumerate(dyn.g) for c, e in enumerate(row)]
             exprs = ca.vertcat(*[e for _n, e in entries])
-            fn = self._overflow_fns[id(dyn)] = (
-                [n for n, _e in entries], ca.Function("overflow_check", [dyn.x], [exprs, ca.jacobian(exprs, dyn.x)]))
-        labels, f = fn
+            cached = self._overflow_fns[id(dyn)] = (
+                dyn, [n for n, _e in entries],
+                ca.Function("overflow_check", [dyn.x], [exprs, ca.jacobian(exprs, dyn.x)]))
+        _dyn, labels, f = cached
         value, jac = (np.array(v, dtype=float) for v in f(np.array(point, dtype=float)))
         for k, label in enumerate(labels):
             bad = "value" if np.isinf(value[k, 0]) else "derivative" if np.any(np.isinf(jac[k, :])) else None

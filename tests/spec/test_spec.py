@@ -518,3 +518,22 @@ def test_well_formed_specs_round_trip(case):
         assert isinstance(f, stl.Always if is_always else stl.Eventually)
         assert (f.a, f.b) == (lo, hi)
         assert [lit.form for lit in f.body.literals] == forms
+
+
+def _inline_agent(k: int, n: int) -> str:
+    state = ", ".join(f"s{j}" for j in range(n))
+    f = ", ".join(f'"-{0.5 + j}*s{j}"' for j in range(n))
+    g = ", ".join("[" + ", ".join("1" if r == c else "0" for c in range(n)) + "]" for r in range(n))
+    return (f"  - {{id: a{k}, state: [{state}], input: {n}, f: [{f}], g: [{g}], "
+            f"initial_state: [{', '.join('1.0' for _ in range(n))}]}}\n")
+
+
+def test_inline_models_of_other_dimensions_each_get_their_own_overflow_check():
+    """Found by a longer run of test_well_formed_specs_round_trip (it failed once in a session, then passed): the
+    reader cached each model's overflow check under id(model), an inline model died with its agent, and the next
+    agent's model (another dimension) could get the same id: "Input 0 (i0) has mismatching shape". Forty inline
+    agents of dimensions 1, 2, 3, read twenty times, hit the reuse every time before the fix."""
+    text = "name: reuse\nagents:\n" + "".join(_inline_agent(k, 1 + k % 3) for k in range(40)) + "communication: []\n"
+    for _ in range(20):
+        p = load_spec_text(text)
+    assert [a.n for a in p.agents] == [1 + k % 3 for k in range(40)]
