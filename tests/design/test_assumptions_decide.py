@@ -300,3 +300,17 @@ def test_a_start_a_hair_below_the_optimum_fails_assumption_9_before_any_run():
     away = single("away", "G[1,1.5]( norm(x[1] - [0, 0.5])^2 <= 1 )", (0.0, 0.0))
     (line,) = [c for c in design(away, analyse(away)).assumptions if "numerical room" in c.title]
     assert line.holds is True
+
+
+def test_the_initial_rate_stays_finite_where_its_factors_would_overflow():
+    """initial_slack 1e200 makes Gamma_psi(0) 1e200 wide and e(0) = -1e-200: J^2 and Gamma_psi(0)^2 overflow apart
+    (the first version divided by zero there, tests/files/test_reliability.py test 7), their ratio does not."""
+    import math
+
+    from stlgen.design.checks.initial_stiffness import initial_rate
+
+    # generous: both sides evaluate the same closed form, the tolerance only absorbs the order of the operations
+    assert initial_rate(4.0, -0.5, 1.0) == pytest.approx(4.0 * 16.0 / 4.0, rel=1e-12)
+    far = initial_rate(1.0, -1e-200, 1.0)
+    assert math.isfinite(far) and far > 1.0
+    assert initial_rate(1.0, -1e-320, 1.0) > 0 and initial_rate(0.0, -0.5, 1.0) == 0.0

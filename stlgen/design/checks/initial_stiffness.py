@@ -37,12 +37,16 @@ RK4_REAL_STABILITY = 2.785
 GENEROUS = 100.0
 
 
-def transformed_gain_slope(e: float) -> float:
-    """(J eps)'(e) on (-1, 0), eq. (transformed erro definition)."""
-    jac = -1.0 / (e * (e + 1.0))
-    eps = math.log(-(e + 1.0) / e)
-    jac_slope = (2.0 * e + 1.0) / (e * e * (e + 1.0) ** 2)
-    return jac_slope * eps + jac * jac
+def initial_rate(push: float, e0: float, room: float) -> float:
+    """lambda_0 = push (J eps)'(e_0) / Gamma_psi(0)^2 with push = ||g^T d rho/dx||^2 and room = rho_max - rho(0),
+    written so that no factor over- or underflows: (J eps)' = J^2 (1 + (2 e + 1) eps) and J / Gamma_psi(0) =
+    1 / (room (1 + e)) (because e Gamma_psi(0) = -room), so lambda_0 = push (1 + (2 e + 1) eps) / (room (1 + e))^2.
+    +inf when the start sits on an edge to within double precision."""
+    eps = math.log1p(e0) - math.log(-e0)  # ln((1 + e) / -e), each log finite down to subnormal e
+    try:
+        return push * (1.0 + (2.0 * e0 + 1.0) * eps) / (room * (1.0 + e0)) ** 2
+    except (ZeroDivisionError, OverflowError):
+        return math.inf
 
 
 def _own_gradient(problem: Problem, owner: str, literals, eta: float, values) -> np.ndarray:
@@ -62,12 +66,12 @@ def initial_stiffness(problem: Problem, td, literals, values, gamma0: float) -> 
         return None
     grad = _own_gradient(problem, td.agent, literals, td.smoothness, values)
     g = np.array(agent.input_matrix(np.asarray(agent.initial_state, float)), dtype=float)
-    rate = float(np.sum((g.T @ grad) ** 2)) * transformed_gain_slope(e0) / gamma0**2
+    room = td.rho_max - td.initial_robustness
+    rate = initial_rate(float(np.sum((g.T @ grad) ** 2)), e0, room)
     t_end = problem.simulation.t_end
     dt_need = RK4_REAL_STABILITY / rate if rate > 0 else math.inf       # RK4 stable for dt lambda_0 <= 2.785
     dt_least = t_end / (GENEROUS * MAX_STEPS)                           # the finest step a run may take
     ok = bool(dt_need >= dt_least)
-    room = td.rho_max - td.initial_robustness
     # every number of the line is a step, a room or a width: no rate (it can be 1e13) reaches the report
     return AssumptionCheck(
         9, f"task of agent {td.agent}: the start leaves the funnel numerical room",
@@ -75,6 +79,13 @@ def initial_stiffness(problem: Problem, td, literals, values, gamma0: float) -> 
             f"||g^T d rho/dx||^2 (J eps)'(e(0)) / Gamma_psi(0)^2 needs an RK4 step dt <= {dt_need:.3g} s, a run to "
             f"t_end = {t_end:g} may take dt >= {dt_least:.3g} s (the step limit, generously x {GENEROUS:g}; the "
             "margin is in decades)",
-        margin=float(math.log10(dt_need / dt_least)) if math.isfinite(dt_need) else math.inf, time=0.0,
+        margin=_decades(dt_need, dt_least), time=0.0,
         hint=None if ok else ("the start is too close to the top of the task's robustness (rho_opt - rho(0) = "
                               f"{td.rho_opt - td.initial_robustness:.3g}): move the start or the target"))
+
+
+def _decades(dt_need: float, dt_least: float) -> float:
+    """log10(dt_need / dt_least), +-inf at the ends (no step needed, or none possible)."""
+    if dt_need <= 0:
+        return -math.inf
+    return math.log10(dt_need / dt_least) if math.isfinite(dt_need) else math.inf
