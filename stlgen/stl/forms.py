@@ -21,38 +21,10 @@ import casadi as ca
 import numpy as np
 
 from stlgen.errors import SpecError
-
-#: guard added under the square root of non-squared norms, sqrt(v.v + NORM_GUARD**2): the gradient of
-#: ||v|| does not exist at v = 0 (docs/numerics.md, "Norm predicates"). The guarded value is never larger than the
-#: exact norm plus NORM_GUARD, so the robustness is conservative by at most 1e-9.
-NORM_GUARD = 1e-9
+from stlgen.stl.norms import check_dimension, farthest, guarded_norm, norm_term
 
 #: a box per agent, (lower corner, upper corner), over which a gradient bound is taken
 Boxes = Mapping[str, "tuple[np.ndarray, np.ndarray]"]
-
-
-def guarded_norm(v: ca.SX) -> ca.SX:
-    """sqrt(v.v + NORM_GUARD^2): a norm with a gradient everywhere (docs/numerics.md, "Norm predicates")."""
-    return ca.sqrt(ca.dot(v, v) + NORM_GUARD**2)
-
-
-def _norm_term(v: np.ndarray, squared: bool) -> np.ndarray:
-    sq = np.einsum("ij,ij->i", v, v)
-    return sq if squared else np.sqrt(sq)
-
-
-def _check_dimension(x: np.ndarray, vector: tuple[float, ...], agent: str, what: str) -> np.ndarray:
-    vec = np.asarray(vector, dtype=float)
-    if x.shape[1] != vec.size:
-        raise ValueError(
-            f"{what}: agent {agent!r} has state dimension {x.shape[1]}, the predicate expects {vec.size}"
-        )
-    return vec
-
-
-def _far(box_lo: np.ndarray, box_hi: np.ndarray, point: np.ndarray) -> float:
-    """sup over the box of ||x - point||: the farthest corner, coordinate by coordinate."""
-    return float(np.linalg.norm(np.maximum(np.abs(box_lo - point), np.abs(box_hi - point))))
 
 
 def _vec(values: Sequence[float], what: str) -> tuple[float, ...]:
@@ -109,8 +81,8 @@ class Ball:
 
     def values(self, signals: Mapping[str, np.ndarray], what: str) -> np.ndarray:
         x = signals[self.agent]
-        c = _check_dimension(x, self.center, self.agent, what)
-        return self.bound - _norm_term(x - c, self.squared)
+        c = check_dimension(x, self.center, self.agent, what)
+        return self.bound - norm_term(x - c, self.squared)
 
     def check_dimensions(self, dims: Mapping[str, int], where: str) -> None:
         if len(self.center) != dims[self.agent]:
@@ -128,7 +100,7 @@ class Ball:
         if boxes is None:
             return None
         lo, hi = boxes[self.agent]
-        return 2.0 * _far(lo, hi, np.array(self.center))
+        return 2.0 * farthest(lo, hi, np.array(self.center))
 
 
 @dataclass(frozen=True)
@@ -176,9 +148,9 @@ class Relative:
 
     def values(self, signals: Mapping[str, np.ndarray], what: str) -> np.ndarray:
         x, y = signals[self.agent], signals[self.other]
-        d = _check_dimension(x, self.offset, self.agent, what)
-        _check_dimension(y, self.offset, self.other, what)
-        return self.bound - _norm_term(x - y - d, self.squared)
+        d = check_dimension(x, self.offset, self.agent, what)
+        check_dimension(y, self.offset, self.other, what)
+        return self.bound - norm_term(x - y - d, self.squared)
 
     def check_dimensions(self, dims: Mapping[str, int], where: str) -> None:
         na, no = dims[self.agent], dims[self.other]
@@ -248,7 +220,7 @@ class Linear:
         total = np.zeros(next(iter(signals.values())).shape[0])
         for agent, coef in self.coefficients:
             x = signals[agent]
-            total = total + x @ _check_dimension(x, coef, agent, what)
+            total = total + x @ check_dimension(x, coef, agent, what)
         return self.offset - total
 
     def check_dimensions(self, dims: Mapping[str, int], where: str) -> None:

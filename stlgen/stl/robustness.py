@@ -7,7 +7,8 @@ from typing import Mapping
 
 import casadi as ca
 
-from stlgen.stl.forms import NORM_GUARD, PredicateForm, guarded_norm
+from stlgen.stl.forms import PredicateForm
+from stlgen.stl.norms import NORM_GUARD, guarded_norm
 from stlgen.stl.syntax import Literal, Negation
 
 __all__ = ["NORM_GUARD", "form_of", "guarded_norm", "literal_expression", "literal_numbers", "literal_shape",
