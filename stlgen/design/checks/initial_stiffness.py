@@ -20,6 +20,7 @@ lambda_0 = 6e13 1/s, the design said "ok" and the step-size search found no step
 from __future__ import annotations
 
 import math
+import threading
 
 import casadi as ca
 import numpy as np
@@ -27,7 +28,13 @@ import numpy as np
 from stlgen.analysis.assumptions import AssumptionCheck
 from stlgen.limits import MAX_STEPS
 from stlgen.problem.problem import Problem
-from stlgen.stl.robustness import literal_expression, smooth_min_sx
+from stlgen.stl.robustness import (
+    literal_expression,
+    literal_numbers,
+    literal_shape,
+    numbers_symbols,
+    smooth_min_sx,
+)
 from stlgen.stl.syntax import literal_agents
 
 #: RK4's stability interval on the negative real axis
@@ -49,12 +56,32 @@ def initial_rate(push: float, e0: float, room: float) -> float:
         return math.inf
 
 
+_GRADIENTS = threading.local()
+
+
 def _own_gradient(problem: Problem, owner: str, literals, eta: float, values) -> np.ndarray:
+    """d rho_hat / d x_owner at ``values``; one CasADi function per structure (the literals' numbers and eta are
+    parameters, as for rho^opt's solver in :mod:`stlgen.design.optimum`), cached per thread: the tasks of a
+    scenario share a few structures, and building one function per task cost a sixth of the design at N = 2000."""
     agents = literal_agents(literals)
-    states = {a: ca.SX.sym(f"x_{k}", problem.agent(a).n) for k, a in enumerate(agents)}
-    rho = smooth_min_sx(ca.vertcat(*[literal_expression(lit, states) for lit in literals]), eta)
-    grad = ca.Function("own_gradient", [states[a] for a in agents], [ca.gradient(rho, states[owner])])
-    return np.asarray(grad(*[np.asarray(values[a], float) for a in agents]), dtype=float).reshape(-1)
+    roles = {a: k for k, a in enumerate(agents)}
+    dims = {a: problem.agent(a).n for a in agents}
+    key = (roles[owner], tuple(dims[a] for a in agents), tuple(literal_shape(lit, roles) for lit in literals))
+    cache = getattr(_GRADIENTS, "cache", None)
+    if cache is None:
+        cache = _GRADIENTS.cache = {}
+    if key not in cache:
+        states = {a: ca.SX.sym(f"x_{roles[a]}", dims[a]) for a in agents}
+        par = ca.SX.sym("p", 1 + sum(len(literal_numbers(lit)) for lit in literals))
+        pos, rows = 1, []
+        for lit in literals:
+            nums, pos = numbers_symbols(lit, par, pos, dims.__getitem__)
+            rows.append(literal_expression(lit, states, nums))
+        rho = smooth_min_sx(ca.vertcat(*rows), par[0])
+        cache[key] = ca.Function("own_gradient", [*[states[a] for a in agents], par], [ca.gradient(rho, states[owner])])
+    numbers = [eta, *[v for lit in literals for v in literal_numbers(lit)]]
+    out = cache[key](*[np.asarray(values[a], float) for a in agents], np.asarray(numbers, float))
+    return np.asarray(out, dtype=float).reshape(-1)
 
 
 def initial_stiffness(problem: Problem, td, literals, values, gamma0: float) -> AssumptionCheck | None:
