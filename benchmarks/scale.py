@@ -6,7 +6,11 @@
   measured in the same run (ns per scalar exp call, strict flags), so that ns per agent-step read as
   "exp-equivalents per agent-step" on any machine.
 
-    python benchmarks/scale.py OUT_DIR [--sizes 5 50 500 5000] [--kind chain] [--horizon 0.5]
+    python benchmarks/scale.py OUT_DIR [--sizes 5 50 500 5000] [--kind chain] [--horizon 0.5] [--march ARCH]
+
+``--march x86-64-v3`` builds both profiles (and the calibration) for AVX2 with FMA instead of ``-march=native``:
+on an AVX-512 machine, the code an AVX2 machine runs (the same core, so an approximation of such a machine, not a
+measurement of one).
 
 Prints a table and writes scale.json into OUT_DIR. The reference and the CasADi peer are measured over fewer
 steps where a full horizon would take too long, and skipped (with the reason) where even their set-up is out of
@@ -49,11 +53,17 @@ double calibrate_exp(long n, double *sink)
 """
 
 
-def exp_calibration(repeat: int = 7, calls: int = 20_000_000) -> dict:
+def _with_march(flags, march: str) -> tuple[str, ...]:
+    return tuple(f"-march={march}" if f == "-march=native" else f for f in flags)
+
+
+def exp_calibration(repeat: int = 7, calls: int = 20_000_000, march: str = "native") -> dict:
     """ns per scalar libm exp call (a dependent sum, so calls do not overlap), strict profile flags."""
     import ctypes
 
-    from stlgen.codegen.flags import STRICT_FLAGS
+    from stlgen.codegen.flags import STRICT_FLAGS as flags
+
+    STRICT_FLAGS = _with_march(flags, march)
 
     with tempfile.TemporaryDirectory(prefix="stlgen-calibrate-") as tmp:
         src, so = Path(tmp) / "calibrate.c", Path(tmp) / "calibrate.so"
@@ -67,7 +77,11 @@ def exp_calibration(repeat: int = 7, calls: int = 20_000_000) -> dict:
     return {"ns_per_exp_min": ns[0], "ns_per_exp_median": ns[len(ns) // 2], "repeat": repeat}
 
 
-def one(n: int, kind: str, horizon: float, ref_steps: int, peer_steps: int, repeat: int) -> dict:
+def one(n: int, kind: str, horizon: float, ref_steps: int, peer_steps: int, repeat: int, march: str) -> dict:
+    import stlgen.build.compile as compile_module
+
+    for name, flags in list(compile_module.PROFILES.items()):
+        compile_module.PROFILES[name] = _with_march(flags, march)
     import numpy as np
 
     from stlgen.analysis.graphs import analyse
@@ -171,21 +185,22 @@ def main() -> None:
     ap.add_argument("--repeat", type=int, default=3, help="compiled runs per profile (min and median)")
     ap.add_argument("--reference-steps", type=int, default=200)
     ap.add_argument("--casadi-steps", type=int, default=500)
+    ap.add_argument("--march", default="native", help="gcc -march for both profiles (e.g. x86-64-v3: AVX2 + FMA)")
     ap.add_argument("--one", type=int, default=None, help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.one is not None:
         print(json.dumps(one(args.one, args.kind, args.horizon, args.reference_steps, args.casadi_steps,
-                             args.repeat)))
+                             args.repeat, args.march)))
         return
     if args.out_dir is None:
         ap.error("OUT_DIR is required")
     load_before = os.getloadavg()
-    calibration = [exp_calibration()]
+    calibration = [exp_calibration(march=args.march)]
     rows = []
     for n in args.sizes:
         cmd = [sys.executable, __file__, "--one", str(n), "--kind", args.kind, "--horizon", str(args.horizon),
                "--reference-steps", str(args.reference_steps), "--casadi-steps", str(args.casadi_steps),
-               "--repeat", str(args.repeat)]
+               "--repeat", str(args.repeat), "--march", args.march]
         start = time.perf_counter()
         proc = subprocess.run(cmd, capture_output=True, text=True, env={**os.environ, "PYTHONHASHSEED": "0"})
         if proc.returncode != 0:
@@ -197,7 +212,7 @@ def main() -> None:
         rows.append(row)
         print(f"N = {n}: done in {row['process_s']:.1f} s", flush=True)
 
-    calibration.append(exp_calibration())
+    calibration.append(exp_calibration(march=args.march))
     ns_exp = min(c["ns_per_exp_min"] for c in calibration)
     for r in rows:
         for profile in ("strict", "fast"):
@@ -239,6 +254,7 @@ def main() -> None:
     args.out_dir.mkdir(parents=True, exist_ok=True)
     out = args.out_dir / "scale.json"
     out.write_text(json.dumps({"machine": machine(), "load_average_before": load_before, "kind": args.kind,
+                               "march": args.march,
                                "horizon_s": args.horizon, "calibration": calibration, "rows": rows,
                                "summary": summary}, indent=2) + "\n")
     print(f"wrote {out}")

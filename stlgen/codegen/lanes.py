@@ -22,6 +22,10 @@ from stlgen.errors import SpecError
 #: from this many lanes on, the fast profile runs the 8-doubles-per-vector variant of a lane kernel (fewer
 #: lanes run faster at 4 per vector: less remainder work)
 WIDE_LANES = 16
+#: lanes per chunk of an indexed kernel on a target without vector scatters (its buffers live on the stack)
+CHUNK = 32
+#: when an indexed kernel runs chunked: no AVX-512 (STLGEN_INDEXED_DIRECT keeps the direct loop: the tests' reference)
+_CHUNKED_IF = "#if !defined(__AVX512F__) && !defined(STLGEN_INDEXED_DIRECT)"
 
 _UNARY = {
     ca.OP_NEG: "(-{0})", ca.OP_EXP: "exp({0})", ca.OP_LOG: "log({0})", ca.OP_SQRT: "sqrt({0})",
@@ -59,14 +63,27 @@ def lane_declaration(symbol: str, indexed: bool = False) -> str:
 
 class _LaneBody:
     """The lane loop's statements of one SX function, one per instruction, and what they use: the inputs read, the
-    outputs written and the work variables w<j> assigned."""
+    outputs written and the work variables w<j> assigned. ``load(k, c)`` and ``store(k, c)`` write the element of
+    input or output k at nonzero c in lane i (default: in place, through the index tables when gathered or
+    scattered)."""
 
-    def __init__(self, gathered: frozenset[int], scattered: frozenset[int]) -> None:
+    def __init__(self, gathered: frozenset[int], scattered: frozenset[int],
+                 load: Callable[[int, int], str] | None = None, store: Callable[[int, int], str] | None = None) -> None:
         self.gathered, self.scattered = gathered, scattered
+        self.load = load or self._load
+        self.store = store or self._store
         self.statements: list[str] = []
         self.used_in: set[int] = set()
         self.used_out: set[int] = set()
         self.temps: set[int] = set()
+
+    def _load(self, k: int, c: int) -> str:
+        at = f"g{k}[{c} * lanes + i]" if k in self.gathered else f"{c} * lanes + i"
+        return f"a{k}[{at}]"
+
+    def _store(self, k: int, c: int) -> str:
+        at = f"s{k}[{c} * lanes + i]" if k in self.scattered else f"{c} * lanes + i"
+        return f"r{k}[{at}]"
 
     def assign(self, work: int, value: str) -> None:
         self.statements.append(f"w{work} = {value};")
@@ -75,14 +92,12 @@ class _LaneBody:
 
 def _emit_input(body: _LaneBody, f: ca.Function, k: int, ins: list[int], outs: list[int]) -> None:
     body.used_in.add(ins[0])
-    at = f"g{ins[0]}[{ins[1]} * lanes + i]" if ins[0] in body.gathered else f"{ins[1]} * lanes + i"
-    body.assign(outs[0], f"a{ins[0]}[{at}]")
+    body.assign(outs[0], body.load(ins[0], ins[1]))
 
 
 def _emit_output(body: _LaneBody, f: ca.Function, k: int, ins: list[int], outs: list[int]) -> None:
     body.used_out.add(outs[0])
-    at = f"s{outs[0]}[{outs[1]} * lanes + i]" if outs[0] in body.scattered else f"{outs[1]} * lanes + i"
-    body.statements.append(f"r{outs[0]}[{at}] = w{ins[0]};")
+    body.statements.append(f"{body.store(outs[0], outs[1])} = w{ins[0]};")
 
 
 def _emit_constant(body: _LaneBody, f: ca.Function, k: int, ins: list[int], outs: list[int]) -> None:
@@ -107,9 +122,11 @@ _EMITTERS: dict[int, _Emitter] = {
 }
 
 
-def _lane_body(f: ca.Function, symbol: str, gathered: frozenset[int], scattered: frozenset[int]) -> _LaneBody:
+def _lane_body(f: ca.Function, symbol: str, gathered: frozenset[int], scattered: frozenset[int],
+               load: Callable[[int, int], str] | None = None,
+               store: Callable[[int, int], str] | None = None) -> _LaneBody:
     """One statement per instruction of ``f``, in CasADi's order."""
-    body = _LaneBody(gathered, scattered)
+    body = _LaneBody(gathered, scattered, load, store)
     for k in range(f.n_instructions()):
         op = f.instruction_id(k)
         emit = _EMITTERS.get(op)
@@ -143,9 +160,9 @@ def _lane_head(f: ca.Function, body: _LaneBody, indexed: bool) -> list[str]:
     return head
 
 
-def _lane_loop(body: _LaneBody) -> list[str]:
+def _lane_loop(body: _LaneBody, bound: str = "lanes") -> list[str]:
     """The loop over the lanes: the work variables' declarations (16 a line), then the statements."""
-    loop = ["    for (i = 0; i < lanes; ++i) {"]
+    loop = [f"    for (i = 0; i < {bound}; ++i) {{"]
     if body.temps:
         names = [f"w{j}" for j in sorted(body.temps)]
         for j in range(0, len(names), 16):
@@ -155,6 +172,37 @@ def _lane_loop(body: _LaneBody) -> list[str]:
         loop.append("        (void)i;")
     loop += ["    }"]
     return loop
+
+
+def _chunked(f: ca.Function, symbol: str, body: _LaneBody, head: list[str], params: str) -> list[str]:
+    """An indexed kernel's form for targets without AVX-512 (AVX2, aarch64): they have no vector scatter (and
+    AVX2's gathers are slow), so gcc would leave the indexed lane loop scalar. The lanes go in chunks of CHUNK: the
+    gathered inputs are copied into contiguous buffers, the lane loop runs on them vectorised, the scattered
+    outputs are copied out. The same operations on the same values: bit for bit the indexed loop's results."""
+    ins = [k for k in sorted(body.used_in) if k in body.gathered]
+    outs = [k for k in sorted(body.used_out) if k in body.scattered]
+
+    def load(k: int, c: int) -> str:
+        return f"b{k}[{c} * {CHUNK} + i]" if k in body.gathered else f"a{k}[{c} * lanes + i0 + i]"
+
+    def store(k: int, c: int) -> str:
+        return f"q{k}[{c} * {CHUNK} + i]" if k in body.scattered else f"r{k}[{c} * lanes + i0 + i]"
+
+    inner = _lane_body(f, symbol, body.gathered, body.scattered, load, store)
+    lines = [f"static void {symbol}_chunked({params})", "{", *head, "    long i0, c;"]
+    lines += [f"    double b{k}[{f.nnz_in(k) * CHUNK}];" for k in ins]
+    lines += [f"    double q{k}[{f.nnz_out(k) * CHUNK}];" for k in outs]
+    lines += [f"    for (i0 = 0; i0 < lanes; i0 += {CHUNK}) {{",
+              f"        const long n = lanes - i0 < {CHUNK} ? lanes - i0 : {CHUNK};"]
+    lines += [f"        for (c = 0; c < {f.nnz_in(k)}; ++c) for (i = 0; i < n; ++i) "
+              f"b{k}[c * {CHUNK} + i] = a{k}[g{k}[c * lanes + i0 + i]];" for k in ins]
+    lines += ["#if defined(STLGEN_SIMD) || defined(STLGEN_OWN_LIBM)", "#pragma omp simd", "#endif"]
+    lines += ["    " + x for x in _lane_loop(inner, "n")]
+    lines += [f"        for (c = 0; c < {f.nnz_out(k)}; ++c) for (i = 0; i < n; ++i) "
+              f"r{k}[s{k}[c * lanes + i0 + i]] = q{k}[c * {CHUNK} + i];" for k in outs]
+    if not ins and not outs:
+        lines.append("        (void)c;")
+    return [_CHUNKED_IF, *lines, "    }", "}", "#endif", ""]
 
 
 def lane_kernel(
@@ -179,18 +227,21 @@ def lane_kernel(
               if indexed else "long lanes, const double *const *arg, double *const *res")
     head = _lane_head(f, body, indexed)
     loop = _lane_loop(body)
+    chunked = _chunked(f, symbol, body, head, params) if indexed else []
+    call = "lanes, arg, from, res, to" if indexed else "lanes, arg, res"
+    dispatch = [_CHUNKED_IF, f"    {symbol}_chunked({call});", "    return;", "#endif"] if indexed else []
     return "\n".join([
         f"/* {symbol}: {sig} */",
         "#if defined(STLGEN_SIMD) && defined(__x86_64__)",
         f"/* {WIDE_LANES} lanes or more: 8 doubles per vector (AVX-512 where the target has it) */",
         '__attribute__((target("prefer-vector-width=512"), noinline))',
         f"static void {symbol}_wide({params})", "{",
-        *head, "#pragma omp simd", *loop, "}", "#endif", "",
+        *head, "#pragma omp simd", *loop, "}", "#endif", "", *chunked,
         f"void {symbol}({params})", "{",
-        *head,
+        *head, *dispatch,
         "#if defined(STLGEN_SIMD) && defined(__x86_64__)",
         f"    if (lanes >= {WIDE_LANES}) {{",
-        f"        {symbol}_wide(lanes, arg, {'from, res, to' if indexed else 'res'});",
+        f"        {symbol}_wide({call});",
         "        return;",
         "    }",
         "#endif",
