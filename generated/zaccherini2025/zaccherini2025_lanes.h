@@ -14,5 +14,7 @@ void zaccherini2025_lane7_task(long lanes, const double *const *arg, double *con
 void zaccherini2025_lane8_task_time(long lanes, const double *const *arg, double *const *res);
 void zaccherini2025_lane9_task(long lanes, const double *const *arg, double *const *res);
 void zaccherini2025_lane10_actuation(long lanes, const double *const *arg, double *const *res);
+void zaccherini2025_time_single(double *frame, double t);
+void zaccherini2025_tasks_single(double *frame, double *diag);
 
 #endif /* ZACCHERINI2025_LANES_H */

@@ -279,36 +279,49 @@ static void time_functions(double *frame, long runs, double t)
     (void)res;
     (void)k;
     (void)t;
-    for (k = 0; k < 2L * runs; ++k) frame[48L * runs + k] = t;
-    arg[0] = frame + 48L * runs;
-    arg[1] = frame + 50L * runs;
-    res[0] = frame + 62L * runs;
-    zaccherini2025_lane0_observer_time_time(2L * runs, arg, res);
-    for (k = 0; k < 1L * runs; ++k) frame[66L * runs + k] = t;
-    arg[0] = frame + 66L * runs;
-    arg[1] = frame + 67L * runs;
-    res[0] = frame + 70L * runs;
-    zaccherini2025_lane1_observer_time_time(1L * runs, arg, res);
-    for (k = 0; k < 1L * runs; ++k) frame[111L * runs + k] = t;
-    arg[0] = frame + 111L * runs;
-    arg[1] = frame + 112L * runs;
-    res[0] = frame + 132L * runs;
-    zaccherini2025_lane4_task_time(1L * runs, arg, res);
-    for (k = 0; k < 1L * runs; ++k) frame[147L * runs + k] = t;
-    arg[0] = frame + 147L * runs;
-    arg[1] = frame + 148L * runs;
-    res[0] = frame + 182L * runs;
-    zaccherini2025_lane6_task_time(1L * runs, arg, res);
-    for (k = 0; k < 2L * runs; ++k) frame[197L * runs + k] = t;
-    arg[0] = frame + 197L * runs;
-    arg[1] = frame + 199L * runs;
-    res[0] = frame + 215L * runs;
-    zaccherini2025_lane8_task_time(2L * runs, arg, res);
-    for (k = 0; k < 1L * runs; ++k) frame[229L * runs + k] = t;
-    arg[0] = frame + 229L * runs;
-    arg[1] = frame + 230L * runs;
-    res[0] = frame + 238L * runs;
-    zaccherini2025_lane8_task_time(1L * runs, arg, res);
+    if (runs == 1) zaccherini2025_time_single(frame, t); /* groups 0, 1, 3, 4, 5, 6 */
+    if (runs != 1) {
+        for (k = 0; k < 2L * runs; ++k) frame[48L * runs + k] = t;
+        arg[0] = frame + 48L * runs;
+        arg[1] = frame + 50L * runs;
+        res[0] = frame + 62L * runs;
+        zaccherini2025_lane0_observer_time_time(2L * runs, arg, res);
+    }
+    if (runs != 1) {
+        for (k = 0; k < 1L * runs; ++k) frame[66L * runs + k] = t;
+        arg[0] = frame + 66L * runs;
+        arg[1] = frame + 67L * runs;
+        res[0] = frame + 70L * runs;
+        zaccherini2025_lane1_observer_time_time(1L * runs, arg, res);
+    }
+    if (runs != 1) {
+        for (k = 0; k < 1L * runs; ++k) frame[111L * runs + k] = t;
+        arg[0] = frame + 111L * runs;
+        arg[1] = frame + 112L * runs;
+        res[0] = frame + 132L * runs;
+        zaccherini2025_lane4_task_time(1L * runs, arg, res);
+    }
+    if (runs != 1) {
+        for (k = 0; k < 1L * runs; ++k) frame[147L * runs + k] = t;
+        arg[0] = frame + 147L * runs;
+        arg[1] = frame + 148L * runs;
+        res[0] = frame + 182L * runs;
+        zaccherini2025_lane6_task_time(1L * runs, arg, res);
+    }
+    if (runs != 1) {
+        for (k = 0; k < 2L * runs; ++k) frame[197L * runs + k] = t;
+        arg[0] = frame + 197L * runs;
+        arg[1] = frame + 199L * runs;
+        res[0] = frame + 215L * runs;
+        zaccherini2025_lane8_task_time(2L * runs, arg, res);
+    }
+    if (runs != 1) {
+        for (k = 0; k < 1L * runs; ++k) frame[229L * runs + k] = t;
+        arg[0] = frame + 229L * runs;
+        arg[1] = frame + 230L * runs;
+        res[0] = frame + 238L * runs;
+        zaccherini2025_lane8_task_time(1L * runs, arg, res);
+    }
 }
 
 /* consensus errors xi_r^i = sum over peers and relays of (own estimate - theirs), per component, into the
@@ -371,7 +384,10 @@ static void stage(double *frame, long runs, double *dz, double *u, double *diag,
     res[1] = obs + 0L * runs;
     zaccherini2025_lane2_observer(10L * runs, arg, res);
 
-    /* group 3: task of 1 task(s) (1) */
+    if (runs == 1) zaccherini2025_tasks_single(frame, diag); /* groups 3, 4, 5, 6 */
+
+    /* group 3: task of 1 task(s) (1) (batches; a single run: zaccherini2025_tasks_single) */
+    if (runs != 1) {
     arg[0] = frame + 132L * runs;
     arg[1] = frame + 0L * runs;
     arg[2] = frame + 2L * runs;
@@ -383,8 +399,10 @@ static void stage(double *frame, long runs, double *dz, double *u, double *diag,
     zaccherini2025_lane3_task(1L * runs, arg, res);
     scatter(frame, runs, 139L, frame, G3_TERMS_TO, 6);
     scatter(frame, runs, 132L, diag, G3_FUNNEL_TO, 1);
+    }
 
-    /* group 4: task of 1 task(s) (2) */
+    /* group 4: task of 1 task(s) (2) (batches; a single run: zaccherini2025_tasks_single) */
+    if (runs != 1) {
     arg[0] = frame + 182L * runs;
     arg[1] = frame + 2L * runs;
     arg[2] = frame + 4L * runs;
@@ -396,8 +414,10 @@ static void stage(double *frame, long runs, double *dz, double *u, double *diag,
     zaccherini2025_lane5_task(1L * runs, arg, res);
     scatter(frame, runs, 191L, frame, G4_TERMS_TO, 4);
     scatter(frame, runs, 182L, diag, G4_FUNNEL_TO, 1);
+    }
 
-    /* group 5: task of 2 task(s) (3, 5) */
+    /* group 5: task of 2 task(s) (3, 5) (batches; a single run: zaccherini2025_tasks_single) */
+    if (runs != 1) {
     gather(frame, runs, 217L, G5_X_OWN_FROM, 4);
     arg[0] = frame + 215L * runs;
     arg[1] = frame + 217L * runs;
@@ -412,8 +432,10 @@ static void stage(double *frame, long runs, double *dz, double *u, double *diag,
     scatter(frame, runs, 225L, diag, G5_FUNNEL_ERROR_TO, 2);
     scatter(frame, runs, 227L, diag, G5_ROBUSTNESS_TO, 2);
     scatter(frame, runs, 215L, diag, G5_FUNNEL_TO, 2);
+    }
 
-    /* group 6: task of 1 task(s) (4) */
+    /* group 6: task of 1 task(s) (4) (batches; a single run: zaccherini2025_tasks_single) */
+    if (runs != 1) {
     arg[0] = frame + 238L * runs;
     arg[1] = frame + 6L * runs;
     arg[2] = frame + 8L * runs;
@@ -424,6 +446,7 @@ static void stage(double *frame, long runs, double *dz, double *u, double *diag,
     res[2] = diag + 10L * runs;
     zaccherini2025_lane9_task(1L * runs, arg, res);
     scatter(frame, runs, 238L, diag, G6_FUNNEL_TO, 1);
+    }
 
     /* group 7: actuation of 5 agent(s) (1, 2, 3, 4, 5) */
     gather(frame, runs, 250L, G7_X_OWN_FROM, 10);

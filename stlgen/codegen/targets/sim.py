@@ -8,6 +8,7 @@ from typing import Any
 import casadi as ca
 import jinja2
 
+from stlgen.codegen import lanes as lane_c
 from stlgen.codegen.c_text import (
     c_comment,
 )
@@ -15,6 +16,7 @@ from stlgen.codegen.kernels import KernelCode, _render_kernel
 from stlgen.codegen.lanes import lane_declaration, lane_kernel
 from stlgen.codegen.libm import LIBM_HEADER
 from stlgen.codegen.sim_plan import Group, Plan, indexed_context, make_plan
+from stlgen.codegen.single_stage import single_run_tasks, single_run_time
 from stlgen.laws.kernel import Kernel
 from stlgen.laws.kernels import SystemLaws
 from stlgen.laws.layout import Layout
@@ -221,19 +223,40 @@ def _render_sim(env, pre, problem, cname: str, sizes, routing: _Routing, dctx, d
     files[sim_h] = env.get_template("sim.h.j2").render(
         preamble=pre, problem_display=c_comment(problem.name), macro=macro, prefix=cname, sizes=sizes,
         disturbance_doc=ddoc)
+    single = single_run_tasks(routing.plan, _LANE_ARGS, _LANE_RESULTS, _OUT_BUFFER, _contiguous,
+                              lane_c._UNARY, lane_c._BINARY, lane_c._literal)
+    single_time = single_run_time(routing.plan, lane_c._UNARY, lane_c._BINARY, lane_c._literal)
+    blocks = (("time_single", "double *frame, double t", single_time),
+              ("tasks_single", "double *frame, double *diag", single))
     files[f"{cname}_sim.c"] = env.get_template("sim.c.j2").render(
         preamble=pre, header=sim_h, lanes_header=lanes_h, kernel_headers=kernel_headers, prefix=cname, macro=macro,
         sizes=sizes, tables=list(routing.tables), disturbance=dctx, disturbance_doc=ddoc, plan=routing.plan,
-        groups=list(routing.groups))
+        groups=list(routing.groups), single=single, single_time=single_time)
     files[lanes_h] = (f"{pre}\n/* Lane kernels of the simulation (stlgen.lanes): one per agent structure and phase. */"
                       "\n"
                       f"#ifndef {macro}_LANES_H\n#define {macro}_LANES_H\n\n"
                       + "".join(lane_declaration(symbol, symbol.endswith("_indexed")) + "\n"
                                 for symbol, _ in routing.lanes)
+                      + "".join(f"void {cname}_{what}({params});\n" for what, params, block in blocks if block)
                       + f"\n#endif /* {macro}_LANES_H */\n")
     files[f"{cname}_lanes.c"] = (f"{pre}\n#include <math.h>\n#include \"{LIBM_HEADER}\"\n#include \"{lanes_h}\"\n\n"
-                                 + "\n".join(body for _, body in routing.lanes))
+                                 + "\n".join(body for _, body in routing.lanes)
+                                 + "".join(_single_run_c(cname, what, params, block) for what, params, block in blocks
+                                           if block))
     return (f"{cname}_sim.c", f"{cname}_lanes.c") + (("kernel_disturbance.c",) if kernel_headers else ())
+
+
+def _single_run_c(cname: str, what: str, params: str, block) -> str:
+    """A single run's lane groups in one function (stlgen.codegen.single_stage), in the lanes file (stlgen's own
+    elementary functions in the strict profile, as the lane kernels)."""
+    kind = "time functions" if what == "time_single" else "task groups"
+    lines = [f"\n/* {cname}_{what}: a single run's {kind} of groups {', '.join(map(str, block.groups))} in one "
+             "function (stlgen.codegen.single_stage):", " * the same operations as their lane kernels, interleaved "
+             "lane by lane; the simulation calls it when runs == 1 */", f"void {cname}_{what}({params})", "{"]
+    if what == "tasks_single":
+        lines.append("    (void)diag;")
+    lines += ["    " + x for x in block.lines] + ["}", ""]
+    return "\n".join(lines)
 
 
 def _disturbance_kernel(problem) -> Kernel:
