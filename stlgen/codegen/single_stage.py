@@ -17,6 +17,7 @@ tests/codegen/test_strict_reproducible.py, tests/codegen/test_lanes.py).
 """
 from __future__ import annotations
 
+import functools
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
@@ -113,8 +114,7 @@ def _group(flow: _Flow, g: Group, arg_names: tuple[str, ...], result_names: tupl
         return [("frame", g.rows[name] + at)] + ([(out_buffer[name], rows[at])] if rows else [])
 
     for lane in range(m):
-        _lane(flow, g.stage, lambda k, c, lane=lane: where_in(k, c, lane),
-              lambda k, c, lane=lane: where_out(k, c, lane))
+        _lane(flow, g.stage, functools.partial(where_in, lane=lane), functools.partial(where_out, lane=lane))
     for name, rows in g.scatters.items():
         if rows and name not in result_names:
             stream: list = []
@@ -194,6 +194,16 @@ def single_run_tasks(plan: Plan, lane_args: dict[str, tuple[str, ...]], lane_res
 TIME_OUT = {"observer_time": "rho", "task": "funnel"}
 
 
+def _time_in(g: Group, lane: int, k: int, c: int) -> tuple[str, int]:
+    """Input k of a time function (0: t, 1: the parameters), nonzero c, in ``lane`` of group g."""
+    return ("frame", g.rows["t" if k == 0 else "p"] + c * len(g.slots) + lane)
+
+
+def _time_out(g: Group, lane: int, k: int, c: int) -> list[tuple[str, int]]:
+    """Where nonzero c of a time function's value goes: the group's rho or funnel rows."""
+    return [("frame", g.rows[TIME_OUT[g.kind]] + c * len(g.slots) + lane)]
+
+
 def single_run_time(plan: Plan, unary: dict[int, str], binary: dict[int, str],
                     literal: Callable[[float], str]) -> SingleRunBlock | None:
     """The body of ``time_single(frame, t)``: the time functions (rho_r^i(t), Gamma_psi(t)) of the groups of at
@@ -210,8 +220,6 @@ def single_run_time(plan: Plan, unary: dict[int, str], binary: dict[int, str],
         assert fn is not None
         for k in range(m):
             flow.write("frame", g.rows["t"] + k, "t")
-        out = g.rows[TIME_OUT[g.kind]]
         for lane in range(m):
-            _lane(flow, fn, lambda k, c, lane=lane, m=m, g=g: ("frame", g.rows["t" if k == 0 else "p"] + c * m + lane),
-                  lambda k, c, lane=lane, m=m, out=out: [("frame", out + c * m + lane)])
+            _lane(flow, fn, functools.partial(_time_in, g, lane), functools.partial(_time_out, g, lane))
     return _block(flow, chosen, {"frame"})
