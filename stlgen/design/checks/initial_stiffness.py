@@ -44,6 +44,12 @@ RK4_REAL_STABILITY = 2.785
 GENEROUS = 100.0
 
 
+def initial_error(td, gamma0: float) -> float:
+    """e(0) = (rho(0) - rho_max) / Gamma_psi(0) (eq. (transformed erro definition) at t = 0); -inf when
+    Gamma_psi(0) <= 0 (Assumption 9 fails then)."""
+    return (td.initial_robustness - td.rho_max) / gamma0 if gamma0 > 0 else -math.inf
+
+
 def initial_rate(push: float, e0: float, room: float) -> float:
     """lambda_0 = push (J eps)'(e_0) / Gamma_psi(0)^2 with push = ||g^T d rho/dx||^2 and room = rho_max - rho(0),
     written so that no factor over- or underflows: (J eps)' = J^2 (1 + (2 e + 1) eps) and J / Gamma_psi(0) =
@@ -88,7 +94,7 @@ def initial_stiffness(problem: Problem, td, literals, values, gamma0: float) -> 
     """The line of Assumption 9's numerical room for the task designed as ``td`` (None for the remark's
     controllers and when e(0) is outside (-1, 0), which the first line of Assumption 9 reports)."""
     agent = problem.agent(td.agent)
-    e0 = (td.initial_robustness - td.rho_max) / gamma0 if gamma0 > 0 else -math.inf
+    e0 = initial_error(td, gamma0)
     if agent.controller != "gradient" or not -1.0 < e0 < 0.0:
         return None
     grad = _own_gradient(problem, td.agent, literals, td.smoothness, values)

@@ -3,11 +3,10 @@
 of 9 (-Gamma_psi(0) < rho_hat(0) - rho^max < 0)."""
 from __future__ import annotations
 
-import math
-
 import numpy as np
 
 from stlgen.analysis.assumptions import AssumptionCheck
+from stlgen.design.checks.initial_stiffness import initial_error
 from stlgen.design.checks.well_posedness import check_well_posed
 from stlgen.problem.problem import Problem
 from stlgen.stl.forms import Ball, Linear, Relative
@@ -84,7 +83,7 @@ def task_checks(problem: Problem, td, literals, prof, bounds, room: np.ndarray) 
     checks.append(_concavity(td, literals))
     checks.append(check_well_posed(problem, td.agent, literals))
     g0 = float(td.tightened_funnel(np.array([0.0]), bounds)[0])
-    e0 = (td.initial_robustness - td.rho_max) / g0 if g0 > 0 else -math.inf
+    e0 = initial_error(td, g0)
     at_top = td.initial_robustness >= td.rho_opt - 1e-9 * max(1.0, abs(td.rho_opt))
     checks.append(AssumptionCheck(
         9, f"{tag}: -Gamma_psi(0) < rho(0) - rho_max < 0", bool(-1.0 < e0 < 0.0),
