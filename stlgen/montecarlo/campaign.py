@@ -26,6 +26,7 @@ TASK_SECONDS = 2.0   # work per chunk: long against the per-task cost of a sched
 MIN_TASK_SECONDS = 0.5  # the smallest chunk, in work, once the run time is known
 MAX_CHUNK = 10_000
 FIRST_CHUNK = 2      # runs per chunk of the first wave (when there are enough runs)
+FIRST_CHUNK_ONE_SLOT = 32  # ... with one slot: nothing to spread, and a batch of 2 costs a run more than one of 32
 
 Chunk = tuple[list[int], list[int]]  # run numbers, their seeds
 
@@ -43,10 +44,14 @@ class Executor(Protocol):
 
 
 def chunk_size(run_seconds: float, remaining: int, slots: int) -> int:
-    """Runs per chunk: about TASK_SECONDS of work, but at least four chunks per slot for what remains, and never
-    under MIN_TASK_SECONDS of work (each chunk costs the driver a few milliseconds)."""
+    """Runs per chunk: about TASK_SECONDS of work, but (with more than one slot) at least four chunks per slot for
+    what remains, and never under MIN_TASK_SECONDS of work (each chunk costs the driver a few milliseconds). One
+    slot has nothing to balance: its chunks stay at TASK_SECONDS, so its batches stay large (a batch's runs share
+    one C call: docs/performance.md)."""
     run_seconds = max(run_seconds, 1e-6)
-    by_balance = max(math.ceil(remaining / (4 * max(slots, 1))), MIN_TASK_SECONDS / run_seconds)
+    if slots <= 1:
+        return int(max(1, min(TASK_SECONDS / run_seconds, MAX_CHUNK)))
+    by_balance = max(math.ceil(remaining / (4 * slots)), MIN_TASK_SECONDS / run_seconds)
     return int(max(1, min(TASK_SECONDS / run_seconds, by_balance, MAX_CHUNK)))
 
 
@@ -61,7 +66,10 @@ def execute(executor: Executor, pending: Sequence[tuple[int, int]], size: int | 
         pairs = [todo.popleft() for _ in range(min(n, len(todo)))]
         return [k for k, _ in pairs], [s for _, s in pairs]
 
-    if size is None:
+    if size is None and executor.slots == 1:   # one slot: a first chunk large enough to batch well
+        per = min(FIRST_CHUNK_ONE_SLOT, len(todo))
+        first = [take(per)]
+    elif size is None:
         per = FIRST_CHUNK if len(todo) >= 4 * FIRST_CHUNK * executor.slots else 1
         first = [take(per) for _ in range(executor.slots) if todo]
     else:

@@ -15,7 +15,7 @@ from a
 chunk can be recomputed anywhere. The unperturbed problem, its design and the built module are made once per worker
 process (under a lock: a worker may run chunks in several threads), into the worker's own build cache. ``runs.csv``
 grows as chunks finish; ``resume=True`` completes an interrupted campaign. Without perturbed initial values the
-simulation's runs of a chunk share one design and go :data:`BATCH` per C call
+simulation's runs of a chunk share one design and go in C calls of at most :data:`BATCH` runs
 (:func:`stlgen.sim.compiled.run_compiled_batch`), each row that of the run alone.
 """
 from __future__ import annotations

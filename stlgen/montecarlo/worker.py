@@ -4,6 +4,7 @@ simulated and verified. Local processes (:mod:`stlgen.montecarlo.campaign`) and 
 from __future__ import annotations
 
 import hashlib
+import itertools
 import json
 import threading
 import time
@@ -136,16 +137,19 @@ def run_chunk(job: Job, runs: Sequence[int], seeds: Sequence[int]) -> list[dict]
     """The rows of runs ``runs`` (disturbance seeds ``seeds``), in order: the one function a worker calls. An error
     of a run itself becomes status "error"; one of the worker's set-up (the build, a design that does not match the
     code) is raised: it would fail every run the same way. Without perturbed initial values the simulation's runs
-    share one design, so they go :data:`BATCH` per C call (:func:`_batched`)."""
+    share one design, so they go in C calls of at most :data:`BATCH` runs (:func:`_batched`)."""
     base = _base(job)
     pairs = [(int(k), int(s)) for k, s in zip(runs, seeds, strict=True)]
     if job.target == "sim" and job.vary_initial == 0:   # one structure, one design: the runs go in batches
-        return [row for k0 in range(0, len(pairs), BATCH) for row in _batched(job, base, pairs[k0:k0 + BATCH])]
+        calls = max(1, -(-len(pairs) // BATCH))           # as few C calls as BATCH allows, of equal sizes
+        cuts = [len(pairs) * c // calls for c in range(calls + 1)]
+        return [row for a, b in itertools.pairwise(cuts) if b > a for row in _batched(job, base, pairs[a:b])]
     return [_run(job, base, k, s) for k, s in pairs]
 
 
-#: runs per C call of a batched chunk (the runs are the SIMD lanes of the kernels)
-BATCH = 64
+#: the most runs per C call of a batched chunk (the runs are the SIMD lanes of the kernels; a chunk of more goes in
+#: calls of equal sizes, so that no call is a short remainder)
+BATCH = 128
 
 
 def _batched(job: Job, base: _Base, pairs: Sequence[tuple[int, int]]) -> list[dict]:

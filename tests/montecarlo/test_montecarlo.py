@@ -192,6 +192,7 @@ def test_chunk_size_follows_the_run_time_and_keeps_the_end_balanced():
     assert chunk_size(10.0, 10_000, 4) == 1
     assert chunk_size(1e-9, 10**9, 1) == 10_000          # capped
     assert chunk_size(0.5, 0, 8) == 1
+    assert chunk_size(0.01, 1000, 1) == 200              # one slot: nothing to balance, 2 s of work per chunk
 
 
 def test_an_interrupted_campaign_resumes_with_only_the_missing_runs(cache, tmp_path, local):
@@ -202,7 +203,8 @@ def test_an_interrupted_campaign_resumes_with_only_the_missing_runs(cache, tmp_p
     (out / "runs.csv").write_text(text + text.splitlines()[1][:30])    # a row cut short by a kill
     summary = run_montecarlo(EXAMPLE, runs=4, jobs=1, out_dir=out, cache_dir=cache, echo=lambda s: None,
                              resume=True)
-    assert summary["resumed_runs"] == 2 and summary["completed"] == 4 and summary["chunks"] == 1 + 1
+    # one slot: the two missing runs in one first chunk (stlgen.montecarlo.campaign.FIRST_CHUNK_ONE_SLOT)
+    assert summary["resumed_runs"] == 2 and summary["completed"] == 4 and summary["chunks"] == 1
     assert strip(read_rows(out)) == strip(rows)
     assert summary["satisfied"] == 4 and summary["all_satisfied"]
     # another campaign in the same folder is refused, naming what differs

@@ -1,0 +1,101 @@
+"""Where a single run's time goes: the case study (Section 5, observer scope ``all``, gain ``printed``, RK4 at
+dt = 1e-4) in the strict profile under ``perf record``, each function of the compiled simulation as a share of the
+simulation's samples (the Python around the loop left out), next to the loop's CPU time per step.
+
+    python benchmarks/single_run_profile.py OUT_DIR [--steps 400000] [--profile strict]
+
+Needs Linux perf (``perf record``); where perf cannot sample (some virtual machines), it says so and writes the
+timing alone. Writes ``single_run_profile.json`` (machine, date, versions) into OUT_DIR.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from case_study import machine, variant  # noqa: E402
+
+from stlgen.pipeline import compile_problem  # noqa: E402
+from stlgen.sim.compiled import run_compiled  # noqa: E402
+from stlgen.spec.reader import load_spec  # noqa: E402
+
+CHILD = """
+import sys, time
+sys.path[:0] = [{root!r}, {bench!r}]
+from case_study import variant
+from stlgen.pipeline import compile_problem
+from stlgen.sim.compiled import run_compiled
+from stlgen.spec.reader import load_spec
+c = compile_problem(variant(load_spec({spec!r}), "all", "printed"), profile={profile!r})
+run_compiled(c.design, c.built, dt=1e-4, t_end={steps} * 1e-4, save_every={steps})
+"""
+
+
+def _timing(profile: str, steps: int, repeat: int = 5) -> float:
+    c = compile_problem(variant(load_spec(ROOT / "examples" / "zaccherini2025.yaml"), "all", "printed"),
+                        profile=profile)
+    best = float("inf")
+    for _ in range(repeat):
+        c0 = time.process_time()
+        run_compiled(c.design, c.built, dt=1e-4, t_end=steps * 1e-4, save_every=steps)
+        best = min(best, time.process_time() - c0)
+    return 1e6 * best / steps
+
+
+def _shares(profile: str, steps: int) -> dict[str, float] | str:
+    if shutil.which("perf") is None:
+        return "perf is not installed"
+    with tempfile.TemporaryDirectory() as tmp:
+        data = Path(tmp) / "perf.data"
+        code = CHILD.format(root=str(ROOT), bench=str(ROOT / "benchmarks"),
+                            spec=str(ROOT / "examples" / "zaccherini2025.yaml"), profile=profile, steps=steps)
+        rec = subprocess.run(["perf", "record", "-q", "-F", "10000", "-o", str(data), sys.executable, "-c", code],
+                             capture_output=True, text=True)
+        if rec.returncode != 0 or not data.exists():
+            return f"perf record failed: {rec.stderr.strip()[-300:]}"
+        rep = subprocess.run(["perf", "report", "-i", str(data), "--stdio", "--no-children", "--sort", "dso,symbol"],
+                             capture_output=True, text=True)
+    samples: dict[str, float] = {}
+    for line in rep.stdout.splitlines():
+        parts = line.split()
+        if len(parts) >= 4 and parts[0].endswith("%") and "_stlgen_zaccherini2025" in parts[1] and "[.]" in parts:
+            name = parts[parts.index("[.]") + 1]
+            samples[name] = samples.get(name, 0.0) + float(parts[0].rstrip("%"))
+    total = sum(samples.values())
+    if total == 0:
+        return "perf sampled nothing in the simulation"
+    return {k: 100.0 * v / total for k, v in sorted(samples.items(), key=lambda kv: -kv[1]) if v / total >= 0.002}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("out", type=Path)
+    ap.add_argument("--steps", type=int, default=400_000)
+    ap.add_argument("--profile", default="strict", choices=["strict", "fast"])
+    args = ap.parse_args()
+    us = _timing(args.profile, 25_000)
+    shares = _shares(args.profile, args.steps)
+    print(f"{args.profile}: {us:.3f} us per RK4 step (25,000 steps, min of 5)")
+    if isinstance(shares, str):
+        print(f"no profile: {shares}")
+    else:
+        for name, share in shares.items():
+            print(f"  {share:5.1f} %  {name}")
+    args.out.mkdir(parents=True, exist_ok=True)
+    out = {"machine": machine(), "profile": args.profile, "us_per_step": us, "profiled_steps": args.steps,
+           "shares_percent_of_simulation_samples": shares}
+    (args.out / "single_run_profile.json").write_text(json.dumps(out, indent=1) + "\n")
+    print(f"wrote {args.out / 'single_run_profile.json'}")
+
+
+if __name__ == "__main__":
+    main()
