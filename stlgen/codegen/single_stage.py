@@ -187,6 +187,8 @@ def single_run_tasks(plan: Plan, lane_args: dict[str, tuple[str, ...]], lane_res
     for g in plan.groups:
         if g.index in chosen:
             _group(flow, g, lane_args[g.kind], lane_results[g.kind], out_buffer, contiguous)
+            if flow.count > MAX_STATEMENTS:
+                return None
     return _block(flow, chosen, {"frame", "diag"})
 
 
@@ -222,4 +224,6 @@ def single_run_time(plan: Plan, unary: dict[int, str], binary: dict[int, str],
             flow.write("frame", g.rows["t"] + k, "t")
         for lane in range(m):
             _lane(flow, fn, functools.partial(_time_in, g, lane), functools.partial(_time_out, g, lane))
+        if flow.count > MAX_STATEMENTS:
+            return None
     return _block(flow, chosen, {"frame"})
