@@ -388,64 +388,64 @@ static void stage(double *frame, long runs, double *dz, double *u, double *diag,
 
     /* group 3: task of 1 task(s) (1) (batches; a single run: zaccherini2025_tasks_single) */
     if (runs != 1) {
-    arg[0] = frame + 132L * runs;
-    arg[1] = frame + 0L * runs;
-    arg[2] = frame + 2L * runs;
-    arg[3] = frame + 139L * runs;
-    arg[4] = frame + 112L * runs;
-    res[0] = frame + 139L * runs;
-    res[1] = diag + 0L * runs;
-    res[2] = diag + 1L * runs;
-    zaccherini2025_lane3_task(1L * runs, arg, res);
-    scatter(frame, runs, 139L, frame, G3_TERMS_TO, 6);
-    scatter(frame, runs, 132L, diag, G3_FUNNEL_TO, 1);
+        arg[0] = frame + 132L * runs;
+        arg[1] = frame + 0L * runs;
+        arg[2] = frame + 2L * runs;
+        arg[3] = frame + 139L * runs;
+        arg[4] = frame + 112L * runs;
+        res[0] = frame + 139L * runs;
+        res[1] = diag + 0L * runs;
+        res[2] = diag + 1L * runs;
+        zaccherini2025_lane3_task(1L * runs, arg, res);
+        scatter(frame, runs, 139L, frame, G3_TERMS_TO, 6);
+        scatter(frame, runs, 132L, diag, G3_FUNNEL_TO, 1);
     }
 
     /* group 4: task of 1 task(s) (2) (batches; a single run: zaccherini2025_tasks_single) */
     if (runs != 1) {
-    arg[0] = frame + 182L * runs;
-    arg[1] = frame + 2L * runs;
-    arg[2] = frame + 4L * runs;
-    arg[3] = frame + 14L * runs;
-    arg[4] = frame + 148L * runs;
-    res[0] = frame + 191L * runs;
-    res[1] = diag + 3L * runs;
-    res[2] = diag + 4L * runs;
-    zaccherini2025_lane5_task(1L * runs, arg, res);
-    scatter(frame, runs, 191L, frame, G4_TERMS_TO, 4);
-    scatter(frame, runs, 182L, diag, G4_FUNNEL_TO, 1);
+        arg[0] = frame + 182L * runs;
+        arg[1] = frame + 2L * runs;
+        arg[2] = frame + 4L * runs;
+        arg[3] = frame + 14L * runs;
+        arg[4] = frame + 148L * runs;
+        res[0] = frame + 191L * runs;
+        res[1] = diag + 3L * runs;
+        res[2] = diag + 4L * runs;
+        zaccherini2025_lane5_task(1L * runs, arg, res);
+        scatter(frame, runs, 191L, frame, G4_TERMS_TO, 4);
+        scatter(frame, runs, 182L, diag, G4_FUNNEL_TO, 1);
     }
 
     /* group 5: task of 2 task(s) (3, 5) (batches; a single run: zaccherini2025_tasks_single) */
     if (runs != 1) {
-    gather(frame, runs, 217L, G5_X_OWN_FROM, 4);
-    arg[0] = frame + 215L * runs;
-    arg[1] = frame + 217L * runs;
-    arg[2] = frame + 221L * runs;
-    arg[3] = frame + 221L * runs;
-    arg[4] = frame + 199L * runs;
-    res[0] = frame + 221L * runs;
-    res[1] = frame + 225L * runs;
-    res[2] = frame + 227L * runs;
-    zaccherini2025_lane7_task(2L * runs, arg, res);
-    scatter(frame, runs, 221L, frame, G5_TERMS_TO, 4);
-    scatter(frame, runs, 225L, diag, G5_FUNNEL_ERROR_TO, 2);
-    scatter(frame, runs, 227L, diag, G5_ROBUSTNESS_TO, 2);
-    scatter(frame, runs, 215L, diag, G5_FUNNEL_TO, 2);
+        gather(frame, runs, 217L, G5_X_OWN_FROM, 4);
+        arg[0] = frame + 215L * runs;
+        arg[1] = frame + 217L * runs;
+        arg[2] = frame + 221L * runs;
+        arg[3] = frame + 221L * runs;
+        arg[4] = frame + 199L * runs;
+        res[0] = frame + 221L * runs;
+        res[1] = frame + 225L * runs;
+        res[2] = frame + 227L * runs;
+        zaccherini2025_lane7_task(2L * runs, arg, res);
+        scatter(frame, runs, 221L, frame, G5_TERMS_TO, 4);
+        scatter(frame, runs, 225L, diag, G5_FUNNEL_ERROR_TO, 2);
+        scatter(frame, runs, 227L, diag, G5_ROBUSTNESS_TO, 2);
+        scatter(frame, runs, 215L, diag, G5_FUNNEL_TO, 2);
     }
 
     /* group 6: task of 1 task(s) (4) (batches; a single run: zaccherini2025_tasks_single) */
     if (runs != 1) {
-    arg[0] = frame + 238L * runs;
-    arg[1] = frame + 6L * runs;
-    arg[2] = frame + 8L * runs;
-    arg[3] = frame + 243L * runs;
-    arg[4] = frame + 230L * runs;
-    res[0] = frame + 42L * runs;
-    res[1] = diag + 9L * runs;
-    res[2] = diag + 10L * runs;
-    zaccherini2025_lane9_task(1L * runs, arg, res);
-    scatter(frame, runs, 238L, diag, G6_FUNNEL_TO, 1);
+        arg[0] = frame + 238L * runs;
+        arg[1] = frame + 6L * runs;
+        arg[2] = frame + 8L * runs;
+        arg[3] = frame + 243L * runs;
+        arg[4] = frame + 230L * runs;
+        res[0] = frame + 42L * runs;
+        res[1] = diag + 9L * runs;
+        res[2] = diag + 10L * runs;
+        zaccherini2025_lane9_task(1L * runs, arg, res);
+        scatter(frame, runs, 238L, diag, G6_FUNNEL_TO, 1);
     }
 
     /* group 7: actuation of 5 agent(s) (1, 2, 3, 4, 5) */
