@@ -101,8 +101,8 @@ def _kernels(problem) -> list[tuple[str, ca.Function]]:
 def _packed_source(fn: ca.Function, symbol: str) -> str:
     body = lanes._lane_body(fn, symbol, frozenset(), frozenset())
     head = lanes._lane_head(fn, body, False)
-    statements = packed_statements(fn, symbol, lanes._UNARY, lanes._BINARY, lanes._literal,
-                                   lambda k, c: f"a{k}[{c} * lanes + i]", lambda k, c: f"r{k}[{c} * lanes + i]")
+    statements = packed_statements(fn, symbol, lambda k, c: f"a{k}[{c} * lanes + i]",
+                                   lambda k, c: f"r{k}[{c} * lanes + i]")
     return "\n".join(["void packed(long lanes, const double *const *arg, double *const *res)", "{", *head,
                       "    for (i = 0; i < lanes; ++i) {", *statements, "    }", "}", ""])
 

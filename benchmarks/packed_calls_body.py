@@ -22,7 +22,7 @@ from dataclasses import dataclass
 
 import casadi as ca
 
-from stlgen.errors import SpecError
+from stlgen.codegen.lanes import instruction_c
 
 #: the functions whose independent calls are packed (stlgen's own, vectorisable, in both profiles)
 PACKED_FUNCTIONS = {
@@ -107,11 +107,10 @@ def _pack_size(count: int) -> int:
     return 2 if count <= 2 else -(-count // 4) * 4
 
 
-def packed_statements(f: ca.Function, symbol: str, unary: dict[int, str], binary: dict[int, str],
-                      literal, load, store) -> list[str]:
-    """The packed body's statements for one lane ``i``. ``unary`` and ``binary`` are the C templates of the plain
-    lane loop, ``literal`` writes a constant, ``load(k, c)`` and ``store(k, c)`` the element expressions of input
-    k and output k at nonzero c."""
+def packed_statements(f: ca.Function, symbol: str, load, store) -> list[str]:
+    """The packed body's statements for one lane ``i``: each instruction as the plain lane loop writes it
+    (:func:`stlgen.codegen.lanes.instruction_c`), ``load(k, c)`` and ``store(k, c)`` the element expressions of
+    input k and output k at nonzero c."""
     g = _graph(f)
     out: list[str] = []
     name = {k: f"v{k}" for k in range(len(g.ops))}
@@ -134,15 +133,6 @@ def packed_statements(f: ca.Function, symbol: str, unary: dict[int, str], binary
             continue
         if g.uses[k0] == 0:
             continue  # a value no instruction reads (none in CasADi's lists, but then nothing to write)
-        if op == ca.OP_INPUT:
-            expr = load(ins[0], ins[1])
-        elif op == ca.OP_CONST:
-            expr = literal(f.instruction_constant(k0))
-        elif op in unary:
-            expr = unary[op].format(src[0])
-        elif op in binary:
-            expr = binary[op].format(src[0], src[1])
-        else:
-            raise SpecError(f"lane kernel {symbol}: CasADi operation {op} has no C form here")
+        expr = load(ins[0], ins[1]) if op == ca.OP_INPUT else instruction_c(f, k0, src, symbol)
         out.append(f"const double {name[k0]} = {expr};")
     return out

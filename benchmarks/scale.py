@@ -61,14 +61,14 @@ def exp_calibration(repeat: int = 7, calls: int = 20_000_000, march: str = "nati
     """ns per scalar libm exp call (a dependent sum, so calls do not overlap), strict profile flags."""
     import ctypes
 
-    from stlgen.codegen.flags import STRICT_FLAGS as flags
+    from stlgen.codegen.flags import STRICT_FLAGS
 
-    STRICT_FLAGS = _with_march(flags, march)
+    flags = _with_march(STRICT_FLAGS, march)
 
     with tempfile.TemporaryDirectory(prefix="stlgen-calibrate-") as tmp:
         src, so = Path(tmp) / "calibrate.c", Path(tmp) / "calibrate.so"
         src.write_text(CALIBRATION_C)
-        subprocess.run(["gcc", *STRICT_FLAGS, "-fPIC", "-shared", "-o", str(so), str(src), "-lm"], check=True)
+        subprocess.run(["gcc", *flags, "-fPIC", "-shared", "-o", str(so), str(src), "-lm"], check=True)
         lib = ctypes.CDLL(str(so))
         lib.calibrate_exp.restype = ctypes.c_double
         lib.calibrate_exp.argtypes = [ctypes.c_long, ctypes.POINTER(ctypes.c_double)]

@@ -100,6 +100,19 @@ def _emit_output(body: _LaneBody, f: ca.Function, k: int, ins: list[int], outs: 
     body.statements.append(f"{body.store(outs[0], outs[1])} = w{ins[0]};")
 
 
+def instruction_c(f: ca.Function, k: int, operands: list[str] | tuple[str, ...], symbol: str) -> str:
+    """The C expression of instruction k of ``f`` (a constant, a unary or a binary operation) on the C names
+    ``operands`` of its inputs, as every lane loop writes it."""
+    op = f.instruction_id(k)
+    if op == ca.OP_CONST:
+        return _literal(f.instruction_constant(k))
+    if op in _UNARY:
+        return _UNARY[op].format(*operands)
+    if op in _BINARY:
+        return _BINARY[op].format(*operands)
+    raise SpecError(f"lane kernel {symbol}: CasADi operation {op} has no C form here")
+
+
 def _emit_constant(body: _LaneBody, f: ca.Function, k: int, ins: list[int], outs: list[int]) -> None:
     body.assign(outs[0], _literal(f.instruction_constant(k)))
 

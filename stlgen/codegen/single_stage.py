@@ -23,8 +23,8 @@ from dataclasses import dataclass, field
 
 import casadi as ca
 
+from stlgen.codegen.lanes import instruction_c
 from stlgen.codegen.sim_plan import Group, Plan
-from stlgen.errors import SpecError
 
 #: above this many statements a single run keeps the lane kernels (compile time grows with the function)
 MAX_STATEMENTS = 6000
@@ -34,25 +34,26 @@ INTERLEAVE = 6
 MAX_LANES = 3
 
 
+#: one statement: the name it defines, its C text, the names it reads
+_Statement = tuple[str, str, tuple[str, ...]]
+
+
 @dataclass
 class _Flow:
     """The stage followed at generation time: the current value of every written element (buffer, index) and the
-    statements of each independent lane ("stream")."""
+    statements of each independent lane ("stream"), each as (the name it defines, its C text, its operands)."""
 
-    unary: dict[int, str]
-    binary: dict[int, str]
-    literal: Callable[[float], str]
     values: dict[tuple[str, int], str] = field(default_factory=dict)
     written: dict[tuple[str, int], None] = field(default_factory=dict)
-    streams: list[list[tuple[str, tuple[str, ...]]]] = field(default_factory=list)  # (statement, operands)
+    streams: list[list[_Statement]] = field(default_factory=list)
     count: int = 0
 
-    def read(self, buffer: str, index: int, stream: list) -> str:
+    def read(self, buffer: str, index: int, stream: list[_Statement]) -> str:
         """The value of an element: the one written earlier in this stage, or a load from memory."""
         key = (buffer, index)
         if key not in self.values:
             name = self.new()
-            stream.append((f"const double {name} = {buffer}[{index}];", ()))
+            stream.append((name, f"const double {name} = {buffer}[{index}];", ()))
             self.values[key] = name
         return self.values[key]
 
@@ -69,7 +70,7 @@ def _lane(flow: _Flow, f: ca.Function, where_in: Callable[[int, int], tuple[str,
           where_out: Callable[[int, int], list[tuple[str, int]]]) -> None:
     """One lane of a kernel: one value per instruction of ``f`` (CasADi's order), its inputs read at ``where_in(k,
     c)`` and its outputs written to every element of ``where_out(k, c)``."""
-    stream: list = []
+    stream: list[_Statement] = []
     work: dict[int, str] = {}
     for j in range(f.n_instructions()):
         op, ins, outs = f.instruction_id(j), f.instruction_input(j), f.instruction_output(j)
@@ -81,16 +82,9 @@ def _lane(flow: _Flow, f: ca.Function, where_in: Callable[[int, int], tuple[str,
             work[outs[0]] = flow.read(*where_in(ins[0], ins[1]), stream)
             continue
         operands = tuple(work[w] for w in ins) if op != ca.OP_CONST else ()
-        if op == ca.OP_CONST:
-            expr = flow.literal(f.instruction_constant(j))
-        elif op in flow.unary:
-            expr = flow.unary[op].format(*operands)
-        elif op in flow.binary:
-            expr = flow.binary[op].format(*operands)
-        else:
-            raise SpecError(f"single-run stage: CasADi operation {op} has no C form here")
         name = flow.new()
-        stream.append((f"const double {name} = {expr};", operands))
+        stream.append((name, f"const double {name} = {instruction_c(f, j, operands, 'single-run stage')};",
+                       operands))
         work[outs[0]] = name
     flow.streams.append(stream)
 
@@ -117,37 +111,32 @@ def _group(flow: _Flow, g: Group, arg_names: tuple[str, ...], result_names: tupl
         _lane(flow, g.stage, functools.partial(where_in, lane=lane), functools.partial(where_out, lane=lane))
     for name, rows in g.scatters.items():
         if rows and name not in result_names:
-            stream: list = []
+            stream: list[_Statement] = []
             for at, dest in enumerate(rows):
                 flow.write(out_buffer[name], dest, flow.read("frame", g.rows[name] + at, stream))
             flow.streams.append(stream)
 
 
-def _interleave(streams: list[list[tuple[str, tuple[str, ...]]]]) -> list[str]:
+def _interleave(streams: list[list[_Statement]]) -> list[_Statement]:
     """The statements of all streams, INTERLEAVE streams at a time (the first ones not finished), one statement of
     each in turn once its operands are defined; a stream waits on earlier streams only, so some stream is always
     ready."""
-    out: list[str] = []
-    produced = {_defines(text) for s in streams for text, _ in s}
-    defined = {o for s in streams for _, ops in s for o in ops} - produced   # C variables such as t
+    out: list[_Statement] = []
+    produced = {name for s in streams for name, _, _ in s}
+    defined = {o for s in streams for _, _, ops in s for o in ops} - produced   # C variables such as t
     pending = [list(reversed(s)) for s in streams if s]
 
-    def ready(s: list) -> bool:
-        return all(o in defined for o in s[-1][1])
+    def ready(s: list[_Statement]) -> bool:
+        return all(o in defined for o in s[-1][2])
 
     while pending:
         window = [s for s in pending[:INTERLEAVE] if ready(s)] or [next(s for s in pending if ready(s))]
         for s in window:
-            text, _ = s.pop()
-            out.append(text)
-            defined.add(_defines(text))
+            statement = s.pop()
+            out.append(statement)
+            defined.add(statement[0])
         pending = [s for s in pending if s]
     return out
-
-
-def _defines(statement: str) -> str:
-    """The name a ``const double name = ...;`` statement defines."""
-    return statement.split(" = ", 1)[0].rsplit(" ", 1)[-1]
 
 
 @dataclass(frozen=True)
@@ -159,27 +148,24 @@ class SingleRunBlock:
     lines: tuple[str, ...]
 
 
-def _block(flow: _Flow, chosen: tuple[int, ...], buffers: set[str]) -> SingleRunBlock | None:
-    if flow.count > MAX_STATEMENTS:
-        return None
+def _block(flow: _Flow, chosen: tuple[int, ...], buffers: set[str]) -> SingleRunBlock:
+    """The body: the used statements interleaved, then the store of every written element's final value."""
     assert {b for b, _ in flow.written} <= buffers, "a single-run block writes outside its buffers"
-    body = _interleave(flow.streams)
-    used = {o for s in flow.streams for _, ops in s for o in ops} | {flow.values[k] for k in flow.written}
-    body = [line for line in body if _defines(line) in used]
+    used = {o for s in flow.streams for _, _, ops in s for o in ops} | {flow.values[k] for k in flow.written}
+    body = [text for name, text, _ in _interleave(flow.streams) if name in used]
     stores = [f"{buffer}[{index}] = {flow.values[(buffer, index)]};" for buffer, index in flow.written]
     return SingleRunBlock(chosen, tuple(body + stores))
 
 
 def single_run_tasks(plan: Plan, lane_args: dict[str, tuple[str, ...]], lane_results: dict[str, tuple[str, ...]],
-                     out_buffer: dict[str, str], contiguous: Callable[[tuple[int, ...]], bool],
-                     unary: dict[int, str], binary: dict[int, str],
-                     literal: Callable[[float], str]) -> SingleRunBlock | None:
+                     out_buffer: dict[str, str],
+                     contiguous: Callable[[tuple[int, ...]], bool]) -> SingleRunBlock | None:
     """The body of ``tasks_single(frame, diag)``: the task groups of at most MAX_LANES lanes (a single run's:
     too few lanes to vectorise) as straight-line statements, then the stores of every element they write; None
     when there are fewer than two such groups or the body would exceed MAX_STATEMENTS. The task groups read
     only what the stage had before its task phase (states, estimates, time rows, parameters) and write only their
     own rows, the receivers' term rows and diag, so they may run in any order."""
-    flow = _Flow(unary, binary, literal)
+    flow = _Flow()
     chosen = tuple(g.index for g in plan.groups if g.kind == "task" and g.stage is not None
                    and len(g.slots) <= MAX_LANES)
     if len(chosen) < 2:
@@ -206,12 +192,11 @@ def _time_out(g: Group, lane: int, k: int, c: int) -> list[tuple[str, int]]:
     return [("frame", g.rows[TIME_OUT[g.kind]] + c * len(g.slots) + lane)]
 
 
-def single_run_time(plan: Plan, unary: dict[int, str], binary: dict[int, str],
-                    literal: Callable[[float], str]) -> SingleRunBlock | None:
+def single_run_time(plan: Plan) -> SingleRunBlock | None:
     """The body of ``time_single(frame, t)``: the time functions (rho_r^i(t), Gamma_psi(t)) of the groups of at
     most MAX_LANES lanes, each group's t rows set to t as time_functions() does; None as for the tasks. Each
     reads only t and its parameters and writes its own rows."""
-    flow = _Flow(unary, binary, literal)
+    flow = _Flow()
     chosen = tuple(g.index for g in plan.groups if g.time is not None and len(g.slots) <= MAX_LANES)
     if len(chosen) < 2:
         return None

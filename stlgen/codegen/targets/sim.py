@@ -8,7 +8,6 @@ from typing import Any
 import casadi as ca
 import jinja2
 
-from stlgen.codegen import lanes as lane_c
 from stlgen.codegen.c_text import (
     c_comment,
 )
@@ -223,9 +222,8 @@ def _render_sim(env, pre, problem, cname: str, sizes, routing: _Routing, dctx, d
     files[sim_h] = env.get_template("sim.h.j2").render(
         preamble=pre, problem_display=c_comment(problem.name), macro=macro, prefix=cname, sizes=sizes,
         disturbance_doc=ddoc)
-    single = single_run_tasks(routing.plan, _LANE_ARGS, _LANE_RESULTS, _OUT_BUFFER, _contiguous,
-                              lane_c._UNARY, lane_c._BINARY, lane_c._literal)
-    single_time = single_run_time(routing.plan, lane_c._UNARY, lane_c._BINARY, lane_c._literal)
+    single = single_run_tasks(routing.plan, _LANE_ARGS, _LANE_RESULTS, _OUT_BUFFER, _contiguous)
+    single_time = single_run_time(routing.plan)
     blocks = (("time_single", "double *frame, double t", single_time),
               ("tasks_single", "double *frame, double *diag", single))
     files[f"{cname}_sim.c"] = env.get_template("sim.c.j2").render(
