@@ -3,37 +3,30 @@
 #include "stlgen_libm.h"
 #include "zaccherini2025_lanes.h"
 
-/* zaccherini2025_lane0_observer_time_time: t[1], p[6] -> rho[2] */
+/* zaccherini2025_lane0_observer_time_time: t[1], p[6], E[2] -> rho[2] */
 #if defined(STLGEN_SIMD) && defined(__x86_64__)
 /* 16 lanes or more: 8 doubles per vector (AVX-512 where the target has it) */
 __attribute__((target("prefer-vector-width=512"), noinline))
 static void zaccherini2025_lane0_observer_time_time_wide(long lanes, const double *const *arg, double *const *res)
 {
-    const double *restrict a0 = arg[0];
     const double *restrict a1 = arg[1];
+    const double *restrict a2 = arg[2];
     double *restrict r0 = res[0];
     long i;
 #pragma omp simd
     for (i = 0; i < lanes; ++i) {
-        double w0, w1, w2, w3;
+        double w0, w1, w2;
         w0 = a1[0 * lanes + i];
         w1 = a1[1 * lanes + i];
         w0 = (w0-w1);
-        w2 = a1[2 * lanes + i];
-        w3 = a0[0 * lanes + i];
-        w2 = (w2*w3);
-        w2 = (-w2);
-        w2 = exp(w2);
+        w2 = a2[0 * lanes + i];
         w0 = (w0*w2);
         w0 = (w0+w1);
         r0[0 * lanes + i] = w0;
         w0 = a1[3 * lanes + i];
         w1 = a1[4 * lanes + i];
         w0 = (w0-w1);
-        w2 = a1[5 * lanes + i];
-        w2 = (w2*w3);
-        w2 = (-w2);
-        w2 = exp(w2);
+        w2 = a2[1 * lanes + i];
         w0 = (w0*w2);
         w0 = (w0+w1);
         r0[1 * lanes + i] = w0;
@@ -43,8 +36,8 @@ static void zaccherini2025_lane0_observer_time_time_wide(long lanes, const doubl
 
 void zaccherini2025_lane0_observer_time_time(long lanes, const double *const *arg, double *const *res)
 {
-    const double *restrict a0 = arg[0];
     const double *restrict a1 = arg[1];
+    const double *restrict a2 = arg[2];
     double *restrict r0 = res[0];
     long i;
 #if defined(STLGEN_SIMD) && defined(__x86_64__)
@@ -57,36 +50,29 @@ void zaccherini2025_lane0_observer_time_time(long lanes, const double *const *ar
 #pragma omp simd
 #endif
     for (i = 0; i < lanes; ++i) {
-        double w0, w1, w2, w3;
+        double w0, w1, w2;
         w0 = a1[0 * lanes + i];
         w1 = a1[1 * lanes + i];
         w0 = (w0-w1);
-        w2 = a1[2 * lanes + i];
-        w3 = a0[0 * lanes + i];
-        w2 = (w2*w3);
-        w2 = (-w2);
-        w2 = exp(w2);
+        w2 = a2[0 * lanes + i];
         w0 = (w0*w2);
         w0 = (w0+w1);
         r0[0 * lanes + i] = w0;
         w0 = a1[3 * lanes + i];
         w1 = a1[4 * lanes + i];
         w0 = (w0-w1);
-        w2 = a1[5 * lanes + i];
-        w2 = (w2*w3);
-        w2 = (-w2);
-        w2 = exp(w2);
+        w2 = a2[1 * lanes + i];
         w0 = (w0*w2);
         w0 = (w0+w1);
         r0[1 * lanes + i] = w0;
     }
 }
 
-/* zaccherini2025_lane1_observer_time_time: t[1], p[3] -> rho[1] */
+/* zaccherini2025_lane1_observer_time_exponentials: t[1], p[6] -> E[2] */
 #if defined(STLGEN_SIMD) && defined(__x86_64__)
 /* 16 lanes or more: 8 doubles per vector (AVX-512 where the target has it) */
 __attribute__((target("prefer-vector-width=512"), noinline))
-static void zaccherini2025_lane1_observer_time_time_wide(long lanes, const double *const *arg, double *const *res)
+static void zaccherini2025_lane1_observer_time_exponentials_wide(long lanes, const double *const *arg, double *const *res)
 {
     const double *restrict a0 = arg[0];
     const double *restrict a1 = arg[1];
@@ -94,23 +80,23 @@ static void zaccherini2025_lane1_observer_time_time_wide(long lanes, const doubl
     long i;
 #pragma omp simd
     for (i = 0; i < lanes; ++i) {
-        double w0, w1, w2, w3;
-        w0 = a1[0 * lanes + i];
-        w1 = a1[1 * lanes + i];
-        w0 = (w0-w1);
-        w2 = a1[2 * lanes + i];
-        w3 = a0[0 * lanes + i];
-        w2 = (w2*w3);
-        w2 = (-w2);
-        w2 = exp(w2);
-        w0 = (w0*w2);
-        w0 = (w0+w1);
+        double w0, w1;
+        w0 = a1[2 * lanes + i];
+        w1 = a0[0 * lanes + i];
+        w0 = (w0*w1);
+        w0 = (-w0);
+        w0 = exp(w0);
         r0[0 * lanes + i] = w0;
+        w0 = a1[5 * lanes + i];
+        w0 = (w0*w1);
+        w0 = (-w0);
+        w0 = exp(w0);
+        r0[1 * lanes + i] = w0;
     }
 }
 #endif
 
-void zaccherini2025_lane1_observer_time_time(long lanes, const double *const *arg, double *const *res)
+void zaccherini2025_lane1_observer_time_exponentials(long lanes, const double *const *arg, double *const *res)
 {
     const double *restrict a0 = arg[0];
     const double *restrict a1 = arg[1];
@@ -118,7 +104,7 @@ void zaccherini2025_lane1_observer_time_time(long lanes, const double *const *ar
     long i;
 #if defined(STLGEN_SIMD) && defined(__x86_64__)
     if (lanes >= 16) {
-        zaccherini2025_lane1_observer_time_time_wide(lanes, arg, res);
+        zaccherini2025_lane1_observer_time_exponentials_wide(lanes, arg, res);
         return;
     }
 #endif
@@ -126,26 +112,234 @@ void zaccherini2025_lane1_observer_time_time(long lanes, const double *const *ar
 #pragma omp simd
 #endif
     for (i = 0; i < lanes; ++i) {
-        double w0, w1, w2, w3;
+        double w0, w1;
+        w0 = a1[2 * lanes + i];
+        w1 = a0[0 * lanes + i];
+        w0 = (w0*w1);
+        w0 = (-w0);
+        w0 = exp(w0);
+        r0[0 * lanes + i] = w0;
+        w0 = a1[5 * lanes + i];
+        w0 = (w0*w1);
+        w0 = (-w0);
+        w0 = exp(w0);
+        r0[1 * lanes + i] = w0;
+    }
+}
+
+/* zaccherini2025_lane2_observer_time_factors: s[1], p[6] -> factor[2] */
+#if defined(STLGEN_SIMD) && defined(__x86_64__)
+/* 16 lanes or more: 8 doubles per vector (AVX-512 where the target has it) */
+__attribute__((target("prefer-vector-width=512"), noinline))
+static void zaccherini2025_lane2_observer_time_factors_wide(long lanes, const double *const *arg, double *const *res)
+{
+    const double *restrict a0 = arg[0];
+    const double *restrict a1 = arg[1];
+    double *restrict r0 = res[0];
+    long i;
+#pragma omp simd
+    for (i = 0; i < lanes; ++i) {
+        double w0, w1;
+        w0 = a1[2 * lanes + i];
+        w1 = a0[0 * lanes + i];
+        w0 = (w0*w1);
+        w0 = (-w0);
+        w0 = exp(w0);
+        r0[0 * lanes + i] = w0;
+        w0 = a1[5 * lanes + i];
+        w0 = (w0*w1);
+        w0 = (-w0);
+        w0 = exp(w0);
+        r0[1 * lanes + i] = w0;
+    }
+}
+#endif
+
+void zaccherini2025_lane2_observer_time_factors(long lanes, const double *const *arg, double *const *res)
+{
+    const double *restrict a0 = arg[0];
+    const double *restrict a1 = arg[1];
+    double *restrict r0 = res[0];
+    long i;
+#if defined(STLGEN_SIMD) && defined(__x86_64__)
+    if (lanes >= 16) {
+        zaccherini2025_lane2_observer_time_factors_wide(lanes, arg, res);
+        return;
+    }
+#endif
+#if defined(STLGEN_SIMD) || defined(STLGEN_OWN_LIBM)
+#pragma omp simd
+#endif
+    for (i = 0; i < lanes; ++i) {
+        double w0, w1;
+        w0 = a1[2 * lanes + i];
+        w1 = a0[0 * lanes + i];
+        w0 = (w0*w1);
+        w0 = (-w0);
+        w0 = exp(w0);
+        r0[0 * lanes + i] = w0;
+        w0 = a1[5 * lanes + i];
+        w0 = (w0*w1);
+        w0 = (-w0);
+        w0 = exp(w0);
+        r0[1 * lanes + i] = w0;
+    }
+}
+
+/* zaccherini2025_lane3_observer_time_time: t[1], p[3], E[1] -> rho[1] */
+#if defined(STLGEN_SIMD) && defined(__x86_64__)
+/* 16 lanes or more: 8 doubles per vector (AVX-512 where the target has it) */
+__attribute__((target("prefer-vector-width=512"), noinline))
+static void zaccherini2025_lane3_observer_time_time_wide(long lanes, const double *const *arg, double *const *res)
+{
+    const double *restrict a1 = arg[1];
+    const double *restrict a2 = arg[2];
+    double *restrict r0 = res[0];
+    long i;
+#pragma omp simd
+    for (i = 0; i < lanes; ++i) {
+        double w0, w1, w2;
         w0 = a1[0 * lanes + i];
         w1 = a1[1 * lanes + i];
         w0 = (w0-w1);
-        w2 = a1[2 * lanes + i];
-        w3 = a0[0 * lanes + i];
-        w2 = (w2*w3);
-        w2 = (-w2);
-        w2 = exp(w2);
+        w2 = a2[0 * lanes + i];
+        w0 = (w0*w2);
+        w0 = (w0+w1);
+        r0[0 * lanes + i] = w0;
+    }
+}
+#endif
+
+void zaccherini2025_lane3_observer_time_time(long lanes, const double *const *arg, double *const *res)
+{
+    const double *restrict a1 = arg[1];
+    const double *restrict a2 = arg[2];
+    double *restrict r0 = res[0];
+    long i;
+#if defined(STLGEN_SIMD) && defined(__x86_64__)
+    if (lanes >= 16) {
+        zaccherini2025_lane3_observer_time_time_wide(lanes, arg, res);
+        return;
+    }
+#endif
+#if defined(STLGEN_SIMD) || defined(STLGEN_OWN_LIBM)
+#pragma omp simd
+#endif
+    for (i = 0; i < lanes; ++i) {
+        double w0, w1, w2;
+        w0 = a1[0 * lanes + i];
+        w1 = a1[1 * lanes + i];
+        w0 = (w0-w1);
+        w2 = a2[0 * lanes + i];
         w0 = (w0*w2);
         w0 = (w0+w1);
         r0[0 * lanes + i] = w0;
     }
 }
 
-/* zaccherini2025_lane2_observer: xi[1], rho[1] -> xhat_dot[1], observer_error[1] */
+/* zaccherini2025_lane4_observer_time_exponentials: t[1], p[3] -> E[1] */
 #if defined(STLGEN_SIMD) && defined(__x86_64__)
 /* 16 lanes or more: 8 doubles per vector (AVX-512 where the target has it) */
 __attribute__((target("prefer-vector-width=512"), noinline))
-static void zaccherini2025_lane2_observer_wide(long lanes, const double *const *arg, double *const *res)
+static void zaccherini2025_lane4_observer_time_exponentials_wide(long lanes, const double *const *arg, double *const *res)
+{
+    const double *restrict a0 = arg[0];
+    const double *restrict a1 = arg[1];
+    double *restrict r0 = res[0];
+    long i;
+#pragma omp simd
+    for (i = 0; i < lanes; ++i) {
+        double w0, w1;
+        w0 = a1[2 * lanes + i];
+        w1 = a0[0 * lanes + i];
+        w0 = (w0*w1);
+        w0 = (-w0);
+        w0 = exp(w0);
+        r0[0 * lanes + i] = w0;
+    }
+}
+#endif
+
+void zaccherini2025_lane4_observer_time_exponentials(long lanes, const double *const *arg, double *const *res)
+{
+    const double *restrict a0 = arg[0];
+    const double *restrict a1 = arg[1];
+    double *restrict r0 = res[0];
+    long i;
+#if defined(STLGEN_SIMD) && defined(__x86_64__)
+    if (lanes >= 16) {
+        zaccherini2025_lane4_observer_time_exponentials_wide(lanes, arg, res);
+        return;
+    }
+#endif
+#if defined(STLGEN_SIMD) || defined(STLGEN_OWN_LIBM)
+#pragma omp simd
+#endif
+    for (i = 0; i < lanes; ++i) {
+        double w0, w1;
+        w0 = a1[2 * lanes + i];
+        w1 = a0[0 * lanes + i];
+        w0 = (w0*w1);
+        w0 = (-w0);
+        w0 = exp(w0);
+        r0[0 * lanes + i] = w0;
+    }
+}
+
+/* zaccherini2025_lane5_observer_time_factors: s[1], p[3] -> factor[1] */
+#if defined(STLGEN_SIMD) && defined(__x86_64__)
+/* 16 lanes or more: 8 doubles per vector (AVX-512 where the target has it) */
+__attribute__((target("prefer-vector-width=512"), noinline))
+static void zaccherini2025_lane5_observer_time_factors_wide(long lanes, const double *const *arg, double *const *res)
+{
+    const double *restrict a0 = arg[0];
+    const double *restrict a1 = arg[1];
+    double *restrict r0 = res[0];
+    long i;
+#pragma omp simd
+    for (i = 0; i < lanes; ++i) {
+        double w0, w1;
+        w0 = a1[2 * lanes + i];
+        w1 = a0[0 * lanes + i];
+        w0 = (w0*w1);
+        w0 = (-w0);
+        w0 = exp(w0);
+        r0[0 * lanes + i] = w0;
+    }
+}
+#endif
+
+void zaccherini2025_lane5_observer_time_factors(long lanes, const double *const *arg, double *const *res)
+{
+    const double *restrict a0 = arg[0];
+    const double *restrict a1 = arg[1];
+    double *restrict r0 = res[0];
+    long i;
+#if defined(STLGEN_SIMD) && defined(__x86_64__)
+    if (lanes >= 16) {
+        zaccherini2025_lane5_observer_time_factors_wide(lanes, arg, res);
+        return;
+    }
+#endif
+#if defined(STLGEN_SIMD) || defined(STLGEN_OWN_LIBM)
+#pragma omp simd
+#endif
+    for (i = 0; i < lanes; ++i) {
+        double w0, w1;
+        w0 = a1[2 * lanes + i];
+        w1 = a0[0 * lanes + i];
+        w0 = (w0*w1);
+        w0 = (-w0);
+        w0 = exp(w0);
+        r0[0 * lanes + i] = w0;
+    }
+}
+
+/* zaccherini2025_lane6_observer: xi[1], rho[1] -> xhat_dot[1], observer_error[1] */
+#if defined(STLGEN_SIMD) && defined(__x86_64__)
+/* 16 lanes or more: 8 doubles per vector (AVX-512 where the target has it) */
+__attribute__((target("prefer-vector-width=512"), noinline))
+static void zaccherini2025_lane6_observer_wide(long lanes, const double *const *arg, double *const *res)
 {
     const double *restrict a0 = arg[0];
     const double *restrict a1 = arg[1];
@@ -176,7 +370,7 @@ static void zaccherini2025_lane2_observer_wide(long lanes, const double *const *
 }
 #endif
 
-void zaccherini2025_lane2_observer(long lanes, const double *const *arg, double *const *res)
+void zaccherini2025_lane6_observer(long lanes, const double *const *arg, double *const *res)
 {
     const double *restrict a0 = arg[0];
     const double *restrict a1 = arg[1];
@@ -185,7 +379,7 @@ void zaccherini2025_lane2_observer(long lanes, const double *const *arg, double 
     long i;
 #if defined(STLGEN_SIMD) && defined(__x86_64__)
     if (lanes >= 16) {
-        zaccherini2025_lane2_observer_wide(lanes, arg, res);
+        zaccherini2025_lane6_observer_wide(lanes, arg, res);
         return;
     }
 #endif
@@ -214,1005 +408,7 @@ void zaccherini2025_lane2_observer(long lanes, const double *const *arg, double 
     }
 }
 
-/* zaccherini2025_lane3_task: tightened_funnel[1], x_own[2], x_neighbors[4], xhat_task[0], p[20] -> terms[6], funnel_error[1], robustness[1] */
-#if defined(STLGEN_SIMD) && defined(__x86_64__)
-/* 16 lanes or more: 8 doubles per vector (AVX-512 where the target has it) */
-__attribute__((target("prefer-vector-width=512"), noinline))
-static void zaccherini2025_lane3_task_wide(long lanes, const double *const *arg, double *const *res)
-{
-    const double *restrict a0 = arg[0];
-    const double *restrict a1 = arg[1];
-    const double *restrict a2 = arg[2];
-    const double *restrict a4 = arg[4];
-    double *restrict r0 = res[0];
-    double *restrict r1 = res[1];
-    double *restrict r2 = res[2];
-    long i;
-#pragma omp simd
-    for (i = 0; i < lanes; ++i) {
-        double w0, w1, w2, w3, w4, w5, w6, w7, w8, w9, w10, w11, w12, w13, w14, w15;
-        double w16, w17, w18, w19, w20;
-        w0 = a1[0 * lanes + i];
-        w1 = a2[2 * lanes + i];
-        w1 = (w0-w1);
-        w2 = a4[14 * lanes + i];
-        w1 = (w1-w2);
-        w2 = (2.*w1);
-        w3 = a4[1 * lanes + i];
-        w4 = a4[16 * lanes + i];
-        w1 = (w1*w1);
-        w5 = a1[1 * lanes + i];
-        w6 = a2[3 * lanes + i];
-        w6 = (w5-w6);
-        w7 = a4[15 * lanes + i];
-        w6 = (w6-w7);
-        w7 = (w6*w6);
-        w1 = (w1+w7);
-        w4 = (w4-w1);
-        w1 = a4[4 * lanes + i];
-        w7 = a4[2 * lanes + i];
-        w7 = (w0-w7);
-        w8 = (w7*w7);
-        w9 = a4[3 * lanes + i];
-        w9 = (w5-w9);
-        w10 = (w9*w9);
-        w8 = (w8+w10);
-        w10 = 1e-18;
-        w8 = (w8+w10);
-        w8 = sqrt(w8);
-        w1 = (w1-w8);
-        w10 = a4[10 * lanes + i];
-        w11 = a2[0 * lanes + i];
-        w0 = (w0-w11);
-        w11 = a4[8 * lanes + i];
-        w0 = (w0-w11);
-        w11 = (w0*w0);
-        w12 = a2[1 * lanes + i];
-        w5 = (w5-w12);
-        w12 = a4[9 * lanes + i];
-        w5 = (w5-w12);
-        w12 = (w5*w5);
-        w11 = (w11+w12);
-        w10 = (w10-w11);
-        w11 = fmin(w1,w10);
-        w12 = fmin(w11,w4);
-        w13 = (w4-w12);
-        w13 = (w3*w13);
-        w13 = (-w13);
-        w13 = exp(w13);
-        w14 = (1./w3);
-        w15 = (w1-w12);
-        w15 = (w3*w15);
-        w15 = (-w15);
-        w15 = exp(w15);
-        w16 = (w10-w12);
-        w16 = (w3*w16);
-        w16 = (-w16);
-        w16 = exp(w16);
-        w17 = (w15+w16);
-        w17 = (w17+w13);
-        w14 = (w14/w17);
-        w13 = (w13*w14);
-        w13 = (w3*w13);
-        w18 = (w4<=w11);
-        w11 = (w11<=w4);
-        w4 = (w11+w18);
-        w18 = (w18/w4);
-        w19 = 1.0;
-        w20 = (w19-w13);
-        w16 = (w16*w14);
-        w16 = (w3*w16);
-        w20 = (w20-w16);
-        w15 = (w15*w14);
-        w15 = (w3*w15);
-        w20 = (w20-w15);
-        w18 = (w18*w20);
-        w13 = (w13+w18);
-        w2 = (w2*w13);
-        w0 = (2.*w0);
-        w18 = (w10<=w1);
-        w1 = (w1<=w10);
-        w10 = (w1+w18);
-        w18 = (w18/w10);
-        w11 = (w11/w4);
-        w11 = (w11*w20);
-        w18 = (w18*w11);
-        w16 = (w16+w18);
-        w0 = (w0*w16);
-        w18 = (w2+w0);
-        w7 = (2.*w7);
-        w1 = (w1/w10);
-        w1 = (w1*w11);
-        w15 = (w15+w1);
-        w8 = (2.*w8);
-        w15 = (w15/w8);
-        w7 = (w7*w15);
-        w18 = (w18+w7);
-        w7 = -1.0;
-        w17 = log(w17);
-        w17 = (w17/w3);
-        w12 = (w12-w17);
-        w17 = a4[0 * lanes + i];
-        w17 = (w12-w17);
-        w3 = a0[0 * lanes + i];
-        w17 = (w17/w3);
-        w19 = (w17+w19);
-        w8 = (w17*w19);
-        w7 = (w7/w8);
-        w19 = (w19/w17);
-        w19 = (-w19);
-        w19 = log(w19);
-        w7 = (w7*w19);
-        w7 = (w7/w3);
-        w18 = (w18*w7);
-        w18 = (-w18);
-        r0[0 * lanes + i] = w18;
-        w6 = (2.*w6);
-        w6 = (w6*w13);
-        w5 = (2.*w5);
-        w5 = (w5*w16);
-        w16 = (w6+w5);
-        w9 = (2.*w9);
-        w9 = (w9*w15);
-        w16 = (w16+w9);
-        w16 = (w16*w7);
-        w16 = (-w16);
-        r0[1 * lanes + i] = w16;
-        w0 = (w0*w7);
-        r0[2 * lanes + i] = w0;
-        w5 = (w5*w7);
-        r0[3 * lanes + i] = w5;
-        w2 = (w2*w7);
-        r0[4 * lanes + i] = w2;
-        w6 = (w6*w7);
-        r0[5 * lanes + i] = w6;
-        r1[0 * lanes + i] = w17;
-        r2[0 * lanes + i] = w12;
-    }
-}
-#endif
-
-void zaccherini2025_lane3_task(long lanes, const double *const *arg, double *const *res)
-{
-    const double *restrict a0 = arg[0];
-    const double *restrict a1 = arg[1];
-    const double *restrict a2 = arg[2];
-    const double *restrict a4 = arg[4];
-    double *restrict r0 = res[0];
-    double *restrict r1 = res[1];
-    double *restrict r2 = res[2];
-    long i;
-#if defined(STLGEN_SIMD) && defined(__x86_64__)
-    if (lanes >= 16) {
-        zaccherini2025_lane3_task_wide(lanes, arg, res);
-        return;
-    }
-#endif
-#if defined(STLGEN_SIMD) || defined(STLGEN_OWN_LIBM)
-#pragma omp simd
-#endif
-    for (i = 0; i < lanes; ++i) {
-        double w0, w1, w2, w3, w4, w5, w6, w7, w8, w9, w10, w11, w12, w13, w14, w15;
-        double w16, w17, w18, w19, w20;
-        w0 = a1[0 * lanes + i];
-        w1 = a2[2 * lanes + i];
-        w1 = (w0-w1);
-        w2 = a4[14 * lanes + i];
-        w1 = (w1-w2);
-        w2 = (2.*w1);
-        w3 = a4[1 * lanes + i];
-        w4 = a4[16 * lanes + i];
-        w1 = (w1*w1);
-        w5 = a1[1 * lanes + i];
-        w6 = a2[3 * lanes + i];
-        w6 = (w5-w6);
-        w7 = a4[15 * lanes + i];
-        w6 = (w6-w7);
-        w7 = (w6*w6);
-        w1 = (w1+w7);
-        w4 = (w4-w1);
-        w1 = a4[4 * lanes + i];
-        w7 = a4[2 * lanes + i];
-        w7 = (w0-w7);
-        w8 = (w7*w7);
-        w9 = a4[3 * lanes + i];
-        w9 = (w5-w9);
-        w10 = (w9*w9);
-        w8 = (w8+w10);
-        w10 = 1e-18;
-        w8 = (w8+w10);
-        w8 = sqrt(w8);
-        w1 = (w1-w8);
-        w10 = a4[10 * lanes + i];
-        w11 = a2[0 * lanes + i];
-        w0 = (w0-w11);
-        w11 = a4[8 * lanes + i];
-        w0 = (w0-w11);
-        w11 = (w0*w0);
-        w12 = a2[1 * lanes + i];
-        w5 = (w5-w12);
-        w12 = a4[9 * lanes + i];
-        w5 = (w5-w12);
-        w12 = (w5*w5);
-        w11 = (w11+w12);
-        w10 = (w10-w11);
-        w11 = fmin(w1,w10);
-        w12 = fmin(w11,w4);
-        w13 = (w4-w12);
-        w13 = (w3*w13);
-        w13 = (-w13);
-        w13 = exp(w13);
-        w14 = (1./w3);
-        w15 = (w1-w12);
-        w15 = (w3*w15);
-        w15 = (-w15);
-        w15 = exp(w15);
-        w16 = (w10-w12);
-        w16 = (w3*w16);
-        w16 = (-w16);
-        w16 = exp(w16);
-        w17 = (w15+w16);
-        w17 = (w17+w13);
-        w14 = (w14/w17);
-        w13 = (w13*w14);
-        w13 = (w3*w13);
-        w18 = (w4<=w11);
-        w11 = (w11<=w4);
-        w4 = (w11+w18);
-        w18 = (w18/w4);
-        w19 = 1.0;
-        w20 = (w19-w13);
-        w16 = (w16*w14);
-        w16 = (w3*w16);
-        w20 = (w20-w16);
-        w15 = (w15*w14);
-        w15 = (w3*w15);
-        w20 = (w20-w15);
-        w18 = (w18*w20);
-        w13 = (w13+w18);
-        w2 = (w2*w13);
-        w0 = (2.*w0);
-        w18 = (w10<=w1);
-        w1 = (w1<=w10);
-        w10 = (w1+w18);
-        w18 = (w18/w10);
-        w11 = (w11/w4);
-        w11 = (w11*w20);
-        w18 = (w18*w11);
-        w16 = (w16+w18);
-        w0 = (w0*w16);
-        w18 = (w2+w0);
-        w7 = (2.*w7);
-        w1 = (w1/w10);
-        w1 = (w1*w11);
-        w15 = (w15+w1);
-        w8 = (2.*w8);
-        w15 = (w15/w8);
-        w7 = (w7*w15);
-        w18 = (w18+w7);
-        w7 = -1.0;
-        w17 = log(w17);
-        w17 = (w17/w3);
-        w12 = (w12-w17);
-        w17 = a4[0 * lanes + i];
-        w17 = (w12-w17);
-        w3 = a0[0 * lanes + i];
-        w17 = (w17/w3);
-        w19 = (w17+w19);
-        w8 = (w17*w19);
-        w7 = (w7/w8);
-        w19 = (w19/w17);
-        w19 = (-w19);
-        w19 = log(w19);
-        w7 = (w7*w19);
-        w7 = (w7/w3);
-        w18 = (w18*w7);
-        w18 = (-w18);
-        r0[0 * lanes + i] = w18;
-        w6 = (2.*w6);
-        w6 = (w6*w13);
-        w5 = (2.*w5);
-        w5 = (w5*w16);
-        w16 = (w6+w5);
-        w9 = (2.*w9);
-        w9 = (w9*w15);
-        w16 = (w16+w9);
-        w16 = (w16*w7);
-        w16 = (-w16);
-        r0[1 * lanes + i] = w16;
-        w0 = (w0*w7);
-        r0[2 * lanes + i] = w0;
-        w5 = (w5*w7);
-        r0[3 * lanes + i] = w5;
-        w2 = (w2*w7);
-        r0[4 * lanes + i] = w2;
-        w6 = (w6*w7);
-        r0[5 * lanes + i] = w6;
-        r1[0 * lanes + i] = w17;
-        r2[0 * lanes + i] = w12;
-    }
-}
-
-/* zaccherini2025_lane4_task_time: t[1], p[20] -> tightened_funnel[1] */
-#if defined(STLGEN_SIMD) && defined(__x86_64__)
-/* 16 lanes or more: 8 doubles per vector (AVX-512 where the target has it) */
-__attribute__((target("prefer-vector-width=512"), noinline))
-static void zaccherini2025_lane4_task_time_wide(long lanes, const double *const *arg, double *const *res)
-{
-    const double *restrict a0 = arg[0];
-    const double *restrict a1 = arg[1];
-    double *restrict r0 = res[0];
-    long i;
-#pragma omp simd
-    for (i = 0; i < lanes; ++i) {
-        double w0, w1, w2, w3, w4, w5, w6;
-        w0 = a1[5 * lanes + i];
-        w1 = a1[6 * lanes + i];
-        w0 = (w0-w1);
-        w2 = a1[7 * lanes + i];
-        w3 = a0[0 * lanes + i];
-        w2 = (w2*w3);
-        w2 = (-w2);
-        w2 = exp(w2);
-        w0 = (w0*w2);
-        w0 = (w0+w1);
-        w1 = a1[11 * lanes + i];
-        w2 = a1[12 * lanes + i];
-        w1 = (w1-w2);
-        w4 = a1[13 * lanes + i];
-        w4 = (w4*w3);
-        w4 = (-w4);
-        w4 = exp(w4);
-        w1 = (w1*w4);
-        w1 = (w1+w2);
-        w2 = fmin(w0,w1);
-        w4 = a1[17 * lanes + i];
-        w5 = a1[18 * lanes + i];
-        w4 = (w4-w5);
-        w6 = a1[19 * lanes + i];
-        w6 = (w6*w3);
-        w6 = (-w6);
-        w6 = exp(w6);
-        w4 = (w4*w6);
-        w4 = (w4+w5);
-        w2 = fmin(w2,w4);
-        w5 = a1[1 * lanes + i];
-        w0 = (w0-w2);
-        w0 = (w5*w0);
-        w0 = (-w0);
-        w0 = exp(w0);
-        w1 = (w1-w2);
-        w1 = (w5*w1);
-        w1 = (-w1);
-        w1 = exp(w1);
-        w0 = (w0+w1);
-        w4 = (w4-w2);
-        w4 = (w5*w4);
-        w4 = (-w4);
-        w4 = exp(w4);
-        w0 = (w0+w4);
-        w0 = log(w0);
-        w0 = (w0/w5);
-        w2 = (w2-w0);
-        r0[0 * lanes + i] = w2;
-    }
-}
-#endif
-
-void zaccherini2025_lane4_task_time(long lanes, const double *const *arg, double *const *res)
-{
-    const double *restrict a0 = arg[0];
-    const double *restrict a1 = arg[1];
-    double *restrict r0 = res[0];
-    long i;
-#if defined(STLGEN_SIMD) && defined(__x86_64__)
-    if (lanes >= 16) {
-        zaccherini2025_lane4_task_time_wide(lanes, arg, res);
-        return;
-    }
-#endif
-#if defined(STLGEN_SIMD) || defined(STLGEN_OWN_LIBM)
-#pragma omp simd
-#endif
-    for (i = 0; i < lanes; ++i) {
-        double w0, w1, w2, w3, w4, w5, w6;
-        w0 = a1[5 * lanes + i];
-        w1 = a1[6 * lanes + i];
-        w0 = (w0-w1);
-        w2 = a1[7 * lanes + i];
-        w3 = a0[0 * lanes + i];
-        w2 = (w2*w3);
-        w2 = (-w2);
-        w2 = exp(w2);
-        w0 = (w0*w2);
-        w0 = (w0+w1);
-        w1 = a1[11 * lanes + i];
-        w2 = a1[12 * lanes + i];
-        w1 = (w1-w2);
-        w4 = a1[13 * lanes + i];
-        w4 = (w4*w3);
-        w4 = (-w4);
-        w4 = exp(w4);
-        w1 = (w1*w4);
-        w1 = (w1+w2);
-        w2 = fmin(w0,w1);
-        w4 = a1[17 * lanes + i];
-        w5 = a1[18 * lanes + i];
-        w4 = (w4-w5);
-        w6 = a1[19 * lanes + i];
-        w6 = (w6*w3);
-        w6 = (-w6);
-        w6 = exp(w6);
-        w4 = (w4*w6);
-        w4 = (w4+w5);
-        w2 = fmin(w2,w4);
-        w5 = a1[1 * lanes + i];
-        w0 = (w0-w2);
-        w0 = (w5*w0);
-        w0 = (-w0);
-        w0 = exp(w0);
-        w1 = (w1-w2);
-        w1 = (w5*w1);
-        w1 = (-w1);
-        w1 = exp(w1);
-        w0 = (w0+w1);
-        w4 = (w4-w2);
-        w4 = (w5*w4);
-        w4 = (-w4);
-        w4 = exp(w4);
-        w0 = (w0+w4);
-        w0 = log(w0);
-        w0 = (w0/w5);
-        w2 = (w2-w0);
-        r0[0 * lanes + i] = w2;
-    }
-}
-
-/* zaccherini2025_lane5_task: tightened_funnel[1], x_own[2], x_neighbors[2], xhat_task[4], p[34] -> terms[4], funnel_error[1], robustness[1] */
-#if defined(STLGEN_SIMD) && defined(__x86_64__)
-/* 16 lanes or more: 8 doubles per vector (AVX-512 where the target has it) */
-__attribute__((target("prefer-vector-width=512"), noinline))
-static void zaccherini2025_lane5_task_wide(long lanes, const double *const *arg, double *const *res)
-{
-    const double *restrict a0 = arg[0];
-    const double *restrict a1 = arg[1];
-    const double *restrict a2 = arg[2];
-    const double *restrict a3 = arg[3];
-    const double *restrict a4 = arg[4];
-    double *restrict r0 = res[0];
-    double *restrict r1 = res[1];
-    double *restrict r2 = res[2];
-    long i;
-#pragma omp simd
-    for (i = 0; i < lanes; ++i) {
-        double w0, w1, w2, w3, w4, w5, w6, w7, w8, w9, w10, w11, w12, w13, w14, w15;
-        double w16, w17, w18, w19;
-        w0 = a1[0 * lanes + i];
-        w1 = a3[2 * lanes + i];
-        w1 = (w0-w1);
-        w2 = a4[16 * lanes + i];
-        w1 = (w1-w2);
-        w2 = (2.*w1);
-        w3 = a4[1 * lanes + i];
-        w4 = a4[18 * lanes + i];
-        w1 = (w1*w1);
-        w5 = a1[1 * lanes + i];
-        w6 = a3[3 * lanes + i];
-        w6 = (w5-w6);
-        w7 = a4[17 * lanes + i];
-        w6 = (w6-w7);
-        w7 = (w6*w6);
-        w1 = (w1+w7);
-        w4 = (w4-w1);
-        w1 = a4[4 * lanes + i];
-        w7 = a2[0 * lanes + i];
-        w7 = (w0-w7);
-        w8 = a4[2 * lanes + i];
-        w7 = (w7-w8);
-        w8 = (w7*w7);
-        w9 = a2[1 * lanes + i];
-        w9 = (w5-w9);
-        w10 = a4[3 * lanes + i];
-        w9 = (w9-w10);
-        w10 = (w9*w9);
-        w8 = (w8+w10);
-        w1 = (w1-w8);
-        w8 = a4[10 * lanes + i];
-        w10 = a3[0 * lanes + i];
-        w0 = (w0-w10);
-        w10 = a4[8 * lanes + i];
-        w0 = (w0-w10);
-        w10 = (w0*w0);
-        w11 = a3[1 * lanes + i];
-        w5 = (w5-w11);
-        w11 = a4[9 * lanes + i];
-        w5 = (w5-w11);
-        w11 = (w5*w5);
-        w10 = (w10+w11);
-        w8 = (w8-w10);
-        w10 = fmin(w1,w8);
-        w11 = fmin(w10,w4);
-        w12 = (w4-w11);
-        w12 = (w3*w12);
-        w12 = (-w12);
-        w12 = exp(w12);
-        w13 = (1./w3);
-        w14 = (w1-w11);
-        w14 = (w3*w14);
-        w14 = (-w14);
-        w14 = exp(w14);
-        w15 = (w8-w11);
-        w15 = (w3*w15);
-        w15 = (-w15);
-        w15 = exp(w15);
-        w16 = (w14+w15);
-        w16 = (w16+w12);
-        w13 = (w13/w16);
-        w12 = (w12*w13);
-        w12 = (w3*w12);
-        w17 = (w4<=w10);
-        w10 = (w10<=w4);
-        w4 = (w10+w17);
-        w17 = (w17/w4);
-        w18 = 1.0;
-        w19 = (w18-w12);
-        w15 = (w15*w13);
-        w15 = (w3*w15);
-        w19 = (w19-w15);
-        w14 = (w14*w13);
-        w14 = (w3*w14);
-        w19 = (w19-w14);
-        w17 = (w17*w19);
-        w12 = (w12+w17);
-        w2 = (w2*w12);
-        w0 = (2.*w0);
-        w17 = (w8<=w1);
-        w1 = (w1<=w8);
-        w8 = (w1+w17);
-        w17 = (w17/w8);
-        w10 = (w10/w4);
-        w10 = (w10*w19);
-        w17 = (w17*w10);
-        w15 = (w15+w17);
-        w0 = (w0*w15);
-        w2 = (w2+w0);
-        w7 = (2.*w7);
-        w1 = (w1/w8);
-        w1 = (w1*w10);
-        w14 = (w14+w1);
-        w7 = (w7*w14);
-        w2 = (w2+w7);
-        w1 = -1.0;
-        w16 = log(w16);
-        w16 = (w16/w3);
-        w11 = (w11-w16);
-        w16 = a4[0 * lanes + i];
-        w16 = (w11-w16);
-        w3 = a0[0 * lanes + i];
-        w16 = (w16/w3);
-        w18 = (w16+w18);
-        w10 = (w16*w18);
-        w1 = (w1/w10);
-        w18 = (w18/w16);
-        w18 = (-w18);
-        w18 = log(w18);
-        w1 = (w1*w18);
-        w1 = (w1/w3);
-        w2 = (w2*w1);
-        w2 = (-w2);
-        r0[0 * lanes + i] = w2;
-        w6 = (2.*w6);
-        w6 = (w6*w12);
-        w5 = (2.*w5);
-        w5 = (w5*w15);
-        w6 = (w6+w5);
-        w9 = (2.*w9);
-        w9 = (w9*w14);
-        w6 = (w6+w9);
-        w6 = (w6*w1);
-        w6 = (-w6);
-        r0[1 * lanes + i] = w6;
-        w7 = (w7*w1);
-        r0[2 * lanes + i] = w7;
-        w9 = (w9*w1);
-        r0[3 * lanes + i] = w9;
-        r1[0 * lanes + i] = w16;
-        r2[0 * lanes + i] = w11;
-    }
-}
-#endif
-
-void zaccherini2025_lane5_task(long lanes, const double *const *arg, double *const *res)
-{
-    const double *restrict a0 = arg[0];
-    const double *restrict a1 = arg[1];
-    const double *restrict a2 = arg[2];
-    const double *restrict a3 = arg[3];
-    const double *restrict a4 = arg[4];
-    double *restrict r0 = res[0];
-    double *restrict r1 = res[1];
-    double *restrict r2 = res[2];
-    long i;
-#if defined(STLGEN_SIMD) && defined(__x86_64__)
-    if (lanes >= 16) {
-        zaccherini2025_lane5_task_wide(lanes, arg, res);
-        return;
-    }
-#endif
-#if defined(STLGEN_SIMD) || defined(STLGEN_OWN_LIBM)
-#pragma omp simd
-#endif
-    for (i = 0; i < lanes; ++i) {
-        double w0, w1, w2, w3, w4, w5, w6, w7, w8, w9, w10, w11, w12, w13, w14, w15;
-        double w16, w17, w18, w19;
-        w0 = a1[0 * lanes + i];
-        w1 = a3[2 * lanes + i];
-        w1 = (w0-w1);
-        w2 = a4[16 * lanes + i];
-        w1 = (w1-w2);
-        w2 = (2.*w1);
-        w3 = a4[1 * lanes + i];
-        w4 = a4[18 * lanes + i];
-        w1 = (w1*w1);
-        w5 = a1[1 * lanes + i];
-        w6 = a3[3 * lanes + i];
-        w6 = (w5-w6);
-        w7 = a4[17 * lanes + i];
-        w6 = (w6-w7);
-        w7 = (w6*w6);
-        w1 = (w1+w7);
-        w4 = (w4-w1);
-        w1 = a4[4 * lanes + i];
-        w7 = a2[0 * lanes + i];
-        w7 = (w0-w7);
-        w8 = a4[2 * lanes + i];
-        w7 = (w7-w8);
-        w8 = (w7*w7);
-        w9 = a2[1 * lanes + i];
-        w9 = (w5-w9);
-        w10 = a4[3 * lanes + i];
-        w9 = (w9-w10);
-        w10 = (w9*w9);
-        w8 = (w8+w10);
-        w1 = (w1-w8);
-        w8 = a4[10 * lanes + i];
-        w10 = a3[0 * lanes + i];
-        w0 = (w0-w10);
-        w10 = a4[8 * lanes + i];
-        w0 = (w0-w10);
-        w10 = (w0*w0);
-        w11 = a3[1 * lanes + i];
-        w5 = (w5-w11);
-        w11 = a4[9 * lanes + i];
-        w5 = (w5-w11);
-        w11 = (w5*w5);
-        w10 = (w10+w11);
-        w8 = (w8-w10);
-        w10 = fmin(w1,w8);
-        w11 = fmin(w10,w4);
-        w12 = (w4-w11);
-        w12 = (w3*w12);
-        w12 = (-w12);
-        w12 = exp(w12);
-        w13 = (1./w3);
-        w14 = (w1-w11);
-        w14 = (w3*w14);
-        w14 = (-w14);
-        w14 = exp(w14);
-        w15 = (w8-w11);
-        w15 = (w3*w15);
-        w15 = (-w15);
-        w15 = exp(w15);
-        w16 = (w14+w15);
-        w16 = (w16+w12);
-        w13 = (w13/w16);
-        w12 = (w12*w13);
-        w12 = (w3*w12);
-        w17 = (w4<=w10);
-        w10 = (w10<=w4);
-        w4 = (w10+w17);
-        w17 = (w17/w4);
-        w18 = 1.0;
-        w19 = (w18-w12);
-        w15 = (w15*w13);
-        w15 = (w3*w15);
-        w19 = (w19-w15);
-        w14 = (w14*w13);
-        w14 = (w3*w14);
-        w19 = (w19-w14);
-        w17 = (w17*w19);
-        w12 = (w12+w17);
-        w2 = (w2*w12);
-        w0 = (2.*w0);
-        w17 = (w8<=w1);
-        w1 = (w1<=w8);
-        w8 = (w1+w17);
-        w17 = (w17/w8);
-        w10 = (w10/w4);
-        w10 = (w10*w19);
-        w17 = (w17*w10);
-        w15 = (w15+w17);
-        w0 = (w0*w15);
-        w2 = (w2+w0);
-        w7 = (2.*w7);
-        w1 = (w1/w8);
-        w1 = (w1*w10);
-        w14 = (w14+w1);
-        w7 = (w7*w14);
-        w2 = (w2+w7);
-        w1 = -1.0;
-        w16 = log(w16);
-        w16 = (w16/w3);
-        w11 = (w11-w16);
-        w16 = a4[0 * lanes + i];
-        w16 = (w11-w16);
-        w3 = a0[0 * lanes + i];
-        w16 = (w16/w3);
-        w18 = (w16+w18);
-        w10 = (w16*w18);
-        w1 = (w1/w10);
-        w18 = (w18/w16);
-        w18 = (-w18);
-        w18 = log(w18);
-        w1 = (w1*w18);
-        w1 = (w1/w3);
-        w2 = (w2*w1);
-        w2 = (-w2);
-        r0[0 * lanes + i] = w2;
-        w6 = (2.*w6);
-        w6 = (w6*w12);
-        w5 = (2.*w5);
-        w5 = (w5*w15);
-        w6 = (w6+w5);
-        w9 = (2.*w9);
-        w9 = (w9*w14);
-        w6 = (w6+w9);
-        w6 = (w6*w1);
-        w6 = (-w6);
-        r0[1 * lanes + i] = w6;
-        w7 = (w7*w1);
-        r0[2 * lanes + i] = w7;
-        w9 = (w9*w1);
-        r0[3 * lanes + i] = w9;
-        r1[0 * lanes + i] = w16;
-        r2[0 * lanes + i] = w11;
-    }
-}
-
-/* zaccherini2025_lane6_task_time: t[1], p[34] -> tightened_funnel[1] */
-#if defined(STLGEN_SIMD) && defined(__x86_64__)
-/* 16 lanes or more: 8 doubles per vector (AVX-512 where the target has it) */
-__attribute__((target("prefer-vector-width=512"), noinline))
-static void zaccherini2025_lane6_task_time_wide(long lanes, const double *const *arg, double *const *res)
-{
-    const double *restrict a0 = arg[0];
-    const double *restrict a1 = arg[1];
-    double *restrict r0 = res[0];
-    long i;
-#pragma omp simd
-    for (i = 0; i < lanes; ++i) {
-        double w0, w1, w2, w3, w4, w5, w6, w7, w8, w9, w10, w11;
-        w0 = a1[5 * lanes + i];
-        w1 = a1[6 * lanes + i];
-        w0 = (w0-w1);
-        w2 = a1[7 * lanes + i];
-        w3 = a0[0 * lanes + i];
-        w2 = (w2*w3);
-        w2 = (-w2);
-        w2 = exp(w2);
-        w0 = (w0*w2);
-        w0 = (w0+w1);
-        w1 = a1[11 * lanes + i];
-        w2 = a1[12 * lanes + i];
-        w1 = (w1-w2);
-        w4 = a1[13 * lanes + i];
-        w4 = (w4*w3);
-        w4 = (-w4);
-        w4 = exp(w4);
-        w1 = (w1*w4);
-        w1 = (w1+w2);
-        w2 = a1[14 * lanes + i];
-        w4 = (w2*w2);
-        w5 = a1[15 * lanes + i];
-        w6 = a1[24 * lanes + i];
-        w7 = a1[25 * lanes + i];
-        w8 = a1[28 * lanes + i];
-        w8 = (w8*w3);
-        w8 = (-w8);
-        w8 = exp(w8);
-        w7 = (w7*w8);
-        w7 = (w7*w8);
-        w9 = a1[26 * lanes + i];
-        w9 = (w9*w8);
-        w7 = (w7+w9);
-        w9 = a1[27 * lanes + i];
-        w7 = (w7+w9);
-        w7 = sqrt(w7);
-        w6 = (w6*w7);
-        w5 = (w5*w6);
-        w2 = (w2-w5);
-        w5 = 0.0;
-        w2 = fmax(w2,w5);
-        w2 = (w2*w2);
-        w4 = (w4-w2);
-        w1 = (w1-w4);
-        w4 = fmin(w0,w1);
-        w2 = a1[19 * lanes + i];
-        w6 = a1[20 * lanes + i];
-        w2 = (w2-w6);
-        w7 = a1[21 * lanes + i];
-        w7 = (w7*w3);
-        w7 = (-w7);
-        w7 = exp(w7);
-        w2 = (w2*w7);
-        w2 = (w2+w6);
-        w6 = a1[22 * lanes + i];
-        w7 = (w6*w6);
-        w9 = a1[23 * lanes + i];
-        w8 = a1[29 * lanes + i];
-        w10 = a1[30 * lanes + i];
-        w11 = a1[33 * lanes + i];
-        w11 = (w11*w3);
-        w11 = (-w11);
-        w11 = exp(w11);
-        w10 = (w10*w11);
-        w10 = (w10*w11);
-        w3 = a1[31 * lanes + i];
-        w3 = (w3*w11);
-        w10 = (w10+w3);
-        w3 = a1[32 * lanes + i];
-        w10 = (w10+w3);
-        w10 = sqrt(w10);
-        w8 = (w8*w10);
-        w9 = (w9*w8);
-        w6 = (w6-w9);
-        w6 = fmax(w6,w5);
-        w6 = (w6*w6);
-        w7 = (w7-w6);
-        w2 = (w2-w7);
-        w4 = fmin(w4,w2);
-        w7 = a1[1 * lanes + i];
-        w0 = (w0-w4);
-        w0 = (w7*w0);
-        w0 = (-w0);
-        w0 = exp(w0);
-        w1 = (w1-w4);
-        w1 = (w7*w1);
-        w1 = (-w1);
-        w1 = exp(w1);
-        w0 = (w0+w1);
-        w2 = (w2-w4);
-        w2 = (w7*w2);
-        w2 = (-w2);
-        w2 = exp(w2);
-        w0 = (w0+w2);
-        w0 = log(w0);
-        w0 = (w0/w7);
-        w4 = (w4-w0);
-        r0[0 * lanes + i] = w4;
-    }
-}
-#endif
-
-void zaccherini2025_lane6_task_time(long lanes, const double *const *arg, double *const *res)
-{
-    const double *restrict a0 = arg[0];
-    const double *restrict a1 = arg[1];
-    double *restrict r0 = res[0];
-    long i;
-#if defined(STLGEN_SIMD) && defined(__x86_64__)
-    if (lanes >= 16) {
-        zaccherini2025_lane6_task_time_wide(lanes, arg, res);
-        return;
-    }
-#endif
-#if defined(STLGEN_SIMD) || defined(STLGEN_OWN_LIBM)
-#pragma omp simd
-#endif
-    for (i = 0; i < lanes; ++i) {
-        double w0, w1, w2, w3, w4, w5, w6, w7, w8, w9, w10, w11;
-        w0 = a1[5 * lanes + i];
-        w1 = a1[6 * lanes + i];
-        w0 = (w0-w1);
-        w2 = a1[7 * lanes + i];
-        w3 = a0[0 * lanes + i];
-        w2 = (w2*w3);
-        w2 = (-w2);
-        w2 = exp(w2);
-        w0 = (w0*w2);
-        w0 = (w0+w1);
-        w1 = a1[11 * lanes + i];
-        w2 = a1[12 * lanes + i];
-        w1 = (w1-w2);
-        w4 = a1[13 * lanes + i];
-        w4 = (w4*w3);
-        w4 = (-w4);
-        w4 = exp(w4);
-        w1 = (w1*w4);
-        w1 = (w1+w2);
-        w2 = a1[14 * lanes + i];
-        w4 = (w2*w2);
-        w5 = a1[15 * lanes + i];
-        w6 = a1[24 * lanes + i];
-        w7 = a1[25 * lanes + i];
-        w8 = a1[28 * lanes + i];
-        w8 = (w8*w3);
-        w8 = (-w8);
-        w8 = exp(w8);
-        w7 = (w7*w8);
-        w7 = (w7*w8);
-        w9 = a1[26 * lanes + i];
-        w9 = (w9*w8);
-        w7 = (w7+w9);
-        w9 = a1[27 * lanes + i];
-        w7 = (w7+w9);
-        w7 = sqrt(w7);
-        w6 = (w6*w7);
-        w5 = (w5*w6);
-        w2 = (w2-w5);
-        w5 = 0.0;
-        w2 = fmax(w2,w5);
-        w2 = (w2*w2);
-        w4 = (w4-w2);
-        w1 = (w1-w4);
-        w4 = fmin(w0,w1);
-        w2 = a1[19 * lanes + i];
-        w6 = a1[20 * lanes + i];
-        w2 = (w2-w6);
-        w7 = a1[21 * lanes + i];
-        w7 = (w7*w3);
-        w7 = (-w7);
-        w7 = exp(w7);
-        w2 = (w2*w7);
-        w2 = (w2+w6);
-        w6 = a1[22 * lanes + i];
-        w7 = (w6*w6);
-        w9 = a1[23 * lanes + i];
-        w8 = a1[29 * lanes + i];
-        w10 = a1[30 * lanes + i];
-        w11 = a1[33 * lanes + i];
-        w11 = (w11*w3);
-        w11 = (-w11);
-        w11 = exp(w11);
-        w10 = (w10*w11);
-        w10 = (w10*w11);
-        w3 = a1[31 * lanes + i];
-        w3 = (w3*w11);
-        w10 = (w10+w3);
-        w3 = a1[32 * lanes + i];
-        w10 = (w10+w3);
-        w10 = sqrt(w10);
-        w8 = (w8*w10);
-        w9 = (w9*w8);
-        w6 = (w6-w9);
-        w6 = fmax(w6,w5);
-        w6 = (w6*w6);
-        w7 = (w7-w6);
-        w2 = (w2-w7);
-        w4 = fmin(w4,w2);
-        w7 = a1[1 * lanes + i];
-        w0 = (w0-w4);
-        w0 = (w7*w0);
-        w0 = (-w0);
-        w0 = exp(w0);
-        w1 = (w1-w4);
-        w1 = (w7*w1);
-        w1 = (-w1);
-        w1 = exp(w1);
-        w0 = (w0+w1);
-        w2 = (w2-w4);
-        w2 = (w7*w2);
-        w2 = (-w2);
-        w2 = exp(w2);
-        w0 = (w0+w2);
-        w0 = log(w0);
-        w0 = (w0/w7);
-        w4 = (w4-w0);
-        r0[0 * lanes + i] = w4;
-    }
-}
-
-/* zaccherini2025_lane7_task: tightened_funnel[1], x_own[2], x_neighbors[0], xhat_task[0], p[8] -> terms[2], funnel_error[1], robustness[1] */
+/* zaccherini2025_lane7_task: tightened_funnel[1], x_own[2], x_neighbors[4], xhat_task[0], p[20] -> terms[6], funnel_error[1], robustness[1] */
 #if defined(STLGEN_SIMD) && defined(__x86_64__)
 /* 16 lanes or more: 8 doubles per vector (AVX-512 where the target has it) */
 __attribute__((target("prefer-vector-width=512"), noinline))
@@ -1220,6 +416,7 @@ static void zaccherini2025_lane7_task_wide(long lanes, const double *const *arg,
 {
     const double *restrict a0 = arg[0];
     const double *restrict a1 = arg[1];
+    const double *restrict a2 = arg[2];
     const double *restrict a4 = arg[4];
     double *restrict r0 = res[0];
     double *restrict r1 = res[1];
@@ -1227,42 +424,144 @@ static void zaccherini2025_lane7_task_wide(long lanes, const double *const *arg,
     long i;
 #pragma omp simd
     for (i = 0; i < lanes; ++i) {
-        double w0, w1, w2, w3, w4, w5, w6, w7;
+        double w0, w1, w2, w3, w4, w5, w6, w7, w8, w9, w10, w11, w12, w13, w14, w15;
+        double w16, w17, w18, w19, w20;
         w0 = a1[0 * lanes + i];
-        w1 = a4[2 * lanes + i];
-        w0 = (w0-w1);
-        w1 = (2.*w0);
-        w2 = -1.0;
-        w3 = a4[4 * lanes + i];
-        w0 = (w0*w0);
-        w4 = a1[1 * lanes + i];
-        w5 = a4[3 * lanes + i];
-        w4 = (w4-w5);
-        w5 = (w4*w4);
-        w0 = (w0+w5);
-        w3 = (w3-w0);
-        w0 = a4[0 * lanes + i];
-        w0 = (w3-w0);
-        w5 = a0[0 * lanes + i];
-        w0 = (w0/w5);
-        w6 = 1.0;
-        w6 = (w0+w6);
-        w7 = (w0*w6);
-        w2 = (w2/w7);
-        w6 = (w6/w0);
-        w6 = (-w6);
-        w6 = log(w6);
-        w2 = (w2*w6);
-        w2 = (w2/w5);
-        w1 = (w1*w2);
-        w1 = (-w1);
-        r0[0 * lanes + i] = w1;
-        w4 = (2.*w4);
-        w4 = (w4*w2);
-        w4 = (-w4);
-        r0[1 * lanes + i] = w4;
-        r1[0 * lanes + i] = w0;
-        r2[0 * lanes + i] = w3;
+        w1 = a2[2 * lanes + i];
+        w1 = (w0-w1);
+        w2 = a4[14 * lanes + i];
+        w1 = (w1-w2);
+        w2 = (2.*w1);
+        w3 = a4[1 * lanes + i];
+        w4 = a4[16 * lanes + i];
+        w1 = (w1*w1);
+        w5 = a1[1 * lanes + i];
+        w6 = a2[3 * lanes + i];
+        w6 = (w5-w6);
+        w7 = a4[15 * lanes + i];
+        w6 = (w6-w7);
+        w7 = (w6*w6);
+        w1 = (w1+w7);
+        w4 = (w4-w1);
+        w1 = a4[4 * lanes + i];
+        w7 = a4[2 * lanes + i];
+        w7 = (w0-w7);
+        w8 = (w7*w7);
+        w9 = a4[3 * lanes + i];
+        w9 = (w5-w9);
+        w10 = (w9*w9);
+        w8 = (w8+w10);
+        w10 = 1e-18;
+        w8 = (w8+w10);
+        w8 = sqrt(w8);
+        w1 = (w1-w8);
+        w10 = a4[10 * lanes + i];
+        w11 = a2[0 * lanes + i];
+        w0 = (w0-w11);
+        w11 = a4[8 * lanes + i];
+        w0 = (w0-w11);
+        w11 = (w0*w0);
+        w12 = a2[1 * lanes + i];
+        w5 = (w5-w12);
+        w12 = a4[9 * lanes + i];
+        w5 = (w5-w12);
+        w12 = (w5*w5);
+        w11 = (w11+w12);
+        w10 = (w10-w11);
+        w11 = fmin(w1,w10);
+        w12 = fmin(w11,w4);
+        w13 = (w4-w12);
+        w13 = (w3*w13);
+        w13 = (-w13);
+        w13 = exp(w13);
+        w14 = (1./w3);
+        w15 = (w1-w12);
+        w15 = (w3*w15);
+        w15 = (-w15);
+        w15 = exp(w15);
+        w16 = (w10-w12);
+        w16 = (w3*w16);
+        w16 = (-w16);
+        w16 = exp(w16);
+        w17 = (w15+w16);
+        w17 = (w17+w13);
+        w14 = (w14/w17);
+        w13 = (w13*w14);
+        w13 = (w3*w13);
+        w18 = (w4<=w11);
+        w11 = (w11<=w4);
+        w4 = (w11+w18);
+        w18 = (w18/w4);
+        w19 = 1.0;
+        w20 = (w19-w13);
+        w16 = (w16*w14);
+        w16 = (w3*w16);
+        w20 = (w20-w16);
+        w15 = (w15*w14);
+        w15 = (w3*w15);
+        w20 = (w20-w15);
+        w18 = (w18*w20);
+        w13 = (w13+w18);
+        w2 = (w2*w13);
+        w0 = (2.*w0);
+        w18 = (w10<=w1);
+        w1 = (w1<=w10);
+        w10 = (w1+w18);
+        w18 = (w18/w10);
+        w11 = (w11/w4);
+        w11 = (w11*w20);
+        w18 = (w18*w11);
+        w16 = (w16+w18);
+        w0 = (w0*w16);
+        w18 = (w2+w0);
+        w7 = (2.*w7);
+        w1 = (w1/w10);
+        w1 = (w1*w11);
+        w15 = (w15+w1);
+        w8 = (2.*w8);
+        w15 = (w15/w8);
+        w7 = (w7*w15);
+        w18 = (w18+w7);
+        w7 = -1.0;
+        w17 = log(w17);
+        w17 = (w17/w3);
+        w12 = (w12-w17);
+        w17 = a4[0 * lanes + i];
+        w17 = (w12-w17);
+        w3 = a0[0 * lanes + i];
+        w17 = (w17/w3);
+        w19 = (w17+w19);
+        w8 = (w17*w19);
+        w7 = (w7/w8);
+        w19 = (w19/w17);
+        w19 = (-w19);
+        w19 = log(w19);
+        w7 = (w7*w19);
+        w7 = (w7/w3);
+        w18 = (w18*w7);
+        w18 = (-w18);
+        r0[0 * lanes + i] = w18;
+        w6 = (2.*w6);
+        w6 = (w6*w13);
+        w5 = (2.*w5);
+        w5 = (w5*w16);
+        w16 = (w6+w5);
+        w9 = (2.*w9);
+        w9 = (w9*w15);
+        w16 = (w16+w9);
+        w16 = (w16*w7);
+        w16 = (-w16);
+        r0[1 * lanes + i] = w16;
+        w0 = (w0*w7);
+        r0[2 * lanes + i] = w0;
+        w5 = (w5*w7);
+        r0[3 * lanes + i] = w5;
+        w2 = (w2*w7);
+        r0[4 * lanes + i] = w2;
+        w6 = (w6*w7);
+        r0[5 * lanes + i] = w6;
+        r1[0 * lanes + i] = w17;
+        r2[0 * lanes + i] = w12;
     }
 }
 #endif
@@ -1271,6 +570,7 @@ void zaccherini2025_lane7_task(long lanes, const double *const *arg, double *con
 {
     const double *restrict a0 = arg[0];
     const double *restrict a1 = arg[1];
+    const double *restrict a2 = arg[2];
     const double *restrict a4 = arg[4];
     double *restrict r0 = res[0];
     double *restrict r1 = res[1];
@@ -1286,6 +586,1164 @@ void zaccherini2025_lane7_task(long lanes, const double *const *arg, double *con
 #pragma omp simd
 #endif
     for (i = 0; i < lanes; ++i) {
+        double w0, w1, w2, w3, w4, w5, w6, w7, w8, w9, w10, w11, w12, w13, w14, w15;
+        double w16, w17, w18, w19, w20;
+        w0 = a1[0 * lanes + i];
+        w1 = a2[2 * lanes + i];
+        w1 = (w0-w1);
+        w2 = a4[14 * lanes + i];
+        w1 = (w1-w2);
+        w2 = (2.*w1);
+        w3 = a4[1 * lanes + i];
+        w4 = a4[16 * lanes + i];
+        w1 = (w1*w1);
+        w5 = a1[1 * lanes + i];
+        w6 = a2[3 * lanes + i];
+        w6 = (w5-w6);
+        w7 = a4[15 * lanes + i];
+        w6 = (w6-w7);
+        w7 = (w6*w6);
+        w1 = (w1+w7);
+        w4 = (w4-w1);
+        w1 = a4[4 * lanes + i];
+        w7 = a4[2 * lanes + i];
+        w7 = (w0-w7);
+        w8 = (w7*w7);
+        w9 = a4[3 * lanes + i];
+        w9 = (w5-w9);
+        w10 = (w9*w9);
+        w8 = (w8+w10);
+        w10 = 1e-18;
+        w8 = (w8+w10);
+        w8 = sqrt(w8);
+        w1 = (w1-w8);
+        w10 = a4[10 * lanes + i];
+        w11 = a2[0 * lanes + i];
+        w0 = (w0-w11);
+        w11 = a4[8 * lanes + i];
+        w0 = (w0-w11);
+        w11 = (w0*w0);
+        w12 = a2[1 * lanes + i];
+        w5 = (w5-w12);
+        w12 = a4[9 * lanes + i];
+        w5 = (w5-w12);
+        w12 = (w5*w5);
+        w11 = (w11+w12);
+        w10 = (w10-w11);
+        w11 = fmin(w1,w10);
+        w12 = fmin(w11,w4);
+        w13 = (w4-w12);
+        w13 = (w3*w13);
+        w13 = (-w13);
+        w13 = exp(w13);
+        w14 = (1./w3);
+        w15 = (w1-w12);
+        w15 = (w3*w15);
+        w15 = (-w15);
+        w15 = exp(w15);
+        w16 = (w10-w12);
+        w16 = (w3*w16);
+        w16 = (-w16);
+        w16 = exp(w16);
+        w17 = (w15+w16);
+        w17 = (w17+w13);
+        w14 = (w14/w17);
+        w13 = (w13*w14);
+        w13 = (w3*w13);
+        w18 = (w4<=w11);
+        w11 = (w11<=w4);
+        w4 = (w11+w18);
+        w18 = (w18/w4);
+        w19 = 1.0;
+        w20 = (w19-w13);
+        w16 = (w16*w14);
+        w16 = (w3*w16);
+        w20 = (w20-w16);
+        w15 = (w15*w14);
+        w15 = (w3*w15);
+        w20 = (w20-w15);
+        w18 = (w18*w20);
+        w13 = (w13+w18);
+        w2 = (w2*w13);
+        w0 = (2.*w0);
+        w18 = (w10<=w1);
+        w1 = (w1<=w10);
+        w10 = (w1+w18);
+        w18 = (w18/w10);
+        w11 = (w11/w4);
+        w11 = (w11*w20);
+        w18 = (w18*w11);
+        w16 = (w16+w18);
+        w0 = (w0*w16);
+        w18 = (w2+w0);
+        w7 = (2.*w7);
+        w1 = (w1/w10);
+        w1 = (w1*w11);
+        w15 = (w15+w1);
+        w8 = (2.*w8);
+        w15 = (w15/w8);
+        w7 = (w7*w15);
+        w18 = (w18+w7);
+        w7 = -1.0;
+        w17 = log(w17);
+        w17 = (w17/w3);
+        w12 = (w12-w17);
+        w17 = a4[0 * lanes + i];
+        w17 = (w12-w17);
+        w3 = a0[0 * lanes + i];
+        w17 = (w17/w3);
+        w19 = (w17+w19);
+        w8 = (w17*w19);
+        w7 = (w7/w8);
+        w19 = (w19/w17);
+        w19 = (-w19);
+        w19 = log(w19);
+        w7 = (w7*w19);
+        w7 = (w7/w3);
+        w18 = (w18*w7);
+        w18 = (-w18);
+        r0[0 * lanes + i] = w18;
+        w6 = (2.*w6);
+        w6 = (w6*w13);
+        w5 = (2.*w5);
+        w5 = (w5*w16);
+        w16 = (w6+w5);
+        w9 = (2.*w9);
+        w9 = (w9*w15);
+        w16 = (w16+w9);
+        w16 = (w16*w7);
+        w16 = (-w16);
+        r0[1 * lanes + i] = w16;
+        w0 = (w0*w7);
+        r0[2 * lanes + i] = w0;
+        w5 = (w5*w7);
+        r0[3 * lanes + i] = w5;
+        w2 = (w2*w7);
+        r0[4 * lanes + i] = w2;
+        w6 = (w6*w7);
+        r0[5 * lanes + i] = w6;
+        r1[0 * lanes + i] = w17;
+        r2[0 * lanes + i] = w12;
+    }
+}
+
+/* zaccherini2025_lane8_task_time: t[1], p[20], E[3] -> tightened_funnel[1] */
+#if defined(STLGEN_SIMD) && defined(__x86_64__)
+/* 16 lanes or more: 8 doubles per vector (AVX-512 where the target has it) */
+__attribute__((target("prefer-vector-width=512"), noinline))
+static void zaccherini2025_lane8_task_time_wide(long lanes, const double *const *arg, double *const *res)
+{
+    const double *restrict a1 = arg[1];
+    const double *restrict a2 = arg[2];
+    double *restrict r0 = res[0];
+    long i;
+#pragma omp simd
+    for (i = 0; i < lanes; ++i) {
+        double w0, w1, w2, w3, w4, w5;
+        w0 = a1[5 * lanes + i];
+        w1 = a1[6 * lanes + i];
+        w0 = (w0-w1);
+        w2 = a2[0 * lanes + i];
+        w0 = (w0*w2);
+        w0 = (w0+w1);
+        w1 = a1[11 * lanes + i];
+        w2 = a1[12 * lanes + i];
+        w1 = (w1-w2);
+        w3 = a2[1 * lanes + i];
+        w1 = (w1*w3);
+        w1 = (w1+w2);
+        w2 = fmin(w0,w1);
+        w3 = a1[17 * lanes + i];
+        w4 = a1[18 * lanes + i];
+        w3 = (w3-w4);
+        w5 = a2[2 * lanes + i];
+        w3 = (w3*w5);
+        w3 = (w3+w4);
+        w2 = fmin(w2,w3);
+        w4 = a1[1 * lanes + i];
+        w0 = (w0-w2);
+        w0 = (w4*w0);
+        w0 = (-w0);
+        w0 = exp(w0);
+        w1 = (w1-w2);
+        w1 = (w4*w1);
+        w1 = (-w1);
+        w1 = exp(w1);
+        w0 = (w0+w1);
+        w3 = (w3-w2);
+        w3 = (w4*w3);
+        w3 = (-w3);
+        w3 = exp(w3);
+        w0 = (w0+w3);
+        w0 = log(w0);
+        w0 = (w0/w4);
+        w2 = (w2-w0);
+        r0[0 * lanes + i] = w2;
+    }
+}
+#endif
+
+void zaccherini2025_lane8_task_time(long lanes, const double *const *arg, double *const *res)
+{
+    const double *restrict a1 = arg[1];
+    const double *restrict a2 = arg[2];
+    double *restrict r0 = res[0];
+    long i;
+#if defined(STLGEN_SIMD) && defined(__x86_64__)
+    if (lanes >= 16) {
+        zaccherini2025_lane8_task_time_wide(lanes, arg, res);
+        return;
+    }
+#endif
+#if defined(STLGEN_SIMD) || defined(STLGEN_OWN_LIBM)
+#pragma omp simd
+#endif
+    for (i = 0; i < lanes; ++i) {
+        double w0, w1, w2, w3, w4, w5;
+        w0 = a1[5 * lanes + i];
+        w1 = a1[6 * lanes + i];
+        w0 = (w0-w1);
+        w2 = a2[0 * lanes + i];
+        w0 = (w0*w2);
+        w0 = (w0+w1);
+        w1 = a1[11 * lanes + i];
+        w2 = a1[12 * lanes + i];
+        w1 = (w1-w2);
+        w3 = a2[1 * lanes + i];
+        w1 = (w1*w3);
+        w1 = (w1+w2);
+        w2 = fmin(w0,w1);
+        w3 = a1[17 * lanes + i];
+        w4 = a1[18 * lanes + i];
+        w3 = (w3-w4);
+        w5 = a2[2 * lanes + i];
+        w3 = (w3*w5);
+        w3 = (w3+w4);
+        w2 = fmin(w2,w3);
+        w4 = a1[1 * lanes + i];
+        w0 = (w0-w2);
+        w0 = (w4*w0);
+        w0 = (-w0);
+        w0 = exp(w0);
+        w1 = (w1-w2);
+        w1 = (w4*w1);
+        w1 = (-w1);
+        w1 = exp(w1);
+        w0 = (w0+w1);
+        w3 = (w3-w2);
+        w3 = (w4*w3);
+        w3 = (-w3);
+        w3 = exp(w3);
+        w0 = (w0+w3);
+        w0 = log(w0);
+        w0 = (w0/w4);
+        w2 = (w2-w0);
+        r0[0 * lanes + i] = w2;
+    }
+}
+
+/* zaccherini2025_lane9_task_exponentials: t[1], p[20] -> E[3] */
+#if defined(STLGEN_SIMD) && defined(__x86_64__)
+/* 16 lanes or more: 8 doubles per vector (AVX-512 where the target has it) */
+__attribute__((target("prefer-vector-width=512"), noinline))
+static void zaccherini2025_lane9_task_exponentials_wide(long lanes, const double *const *arg, double *const *res)
+{
+    const double *restrict a0 = arg[0];
+    const double *restrict a1 = arg[1];
+    double *restrict r0 = res[0];
+    long i;
+#pragma omp simd
+    for (i = 0; i < lanes; ++i) {
+        double w0, w1;
+        w0 = a1[7 * lanes + i];
+        w1 = a0[0 * lanes + i];
+        w0 = (w0*w1);
+        w0 = (-w0);
+        w0 = exp(w0);
+        r0[0 * lanes + i] = w0;
+        w0 = a1[13 * lanes + i];
+        w0 = (w0*w1);
+        w0 = (-w0);
+        w0 = exp(w0);
+        r0[1 * lanes + i] = w0;
+        w0 = a1[19 * lanes + i];
+        w0 = (w0*w1);
+        w0 = (-w0);
+        w0 = exp(w0);
+        r0[2 * lanes + i] = w0;
+    }
+}
+#endif
+
+void zaccherini2025_lane9_task_exponentials(long lanes, const double *const *arg, double *const *res)
+{
+    const double *restrict a0 = arg[0];
+    const double *restrict a1 = arg[1];
+    double *restrict r0 = res[0];
+    long i;
+#if defined(STLGEN_SIMD) && defined(__x86_64__)
+    if (lanes >= 16) {
+        zaccherini2025_lane9_task_exponentials_wide(lanes, arg, res);
+        return;
+    }
+#endif
+#if defined(STLGEN_SIMD) || defined(STLGEN_OWN_LIBM)
+#pragma omp simd
+#endif
+    for (i = 0; i < lanes; ++i) {
+        double w0, w1;
+        w0 = a1[7 * lanes + i];
+        w1 = a0[0 * lanes + i];
+        w0 = (w0*w1);
+        w0 = (-w0);
+        w0 = exp(w0);
+        r0[0 * lanes + i] = w0;
+        w0 = a1[13 * lanes + i];
+        w0 = (w0*w1);
+        w0 = (-w0);
+        w0 = exp(w0);
+        r0[1 * lanes + i] = w0;
+        w0 = a1[19 * lanes + i];
+        w0 = (w0*w1);
+        w0 = (-w0);
+        w0 = exp(w0);
+        r0[2 * lanes + i] = w0;
+    }
+}
+
+/* zaccherini2025_lane10_task_factors: s[1], p[20] -> factor[3] */
+#if defined(STLGEN_SIMD) && defined(__x86_64__)
+/* 16 lanes or more: 8 doubles per vector (AVX-512 where the target has it) */
+__attribute__((target("prefer-vector-width=512"), noinline))
+static void zaccherini2025_lane10_task_factors_wide(long lanes, const double *const *arg, double *const *res)
+{
+    const double *restrict a0 = arg[0];
+    const double *restrict a1 = arg[1];
+    double *restrict r0 = res[0];
+    long i;
+#pragma omp simd
+    for (i = 0; i < lanes; ++i) {
+        double w0, w1;
+        w0 = a1[7 * lanes + i];
+        w1 = a0[0 * lanes + i];
+        w0 = (w0*w1);
+        w0 = (-w0);
+        w0 = exp(w0);
+        r0[0 * lanes + i] = w0;
+        w0 = a1[13 * lanes + i];
+        w0 = (w0*w1);
+        w0 = (-w0);
+        w0 = exp(w0);
+        r0[1 * lanes + i] = w0;
+        w0 = a1[19 * lanes + i];
+        w0 = (w0*w1);
+        w0 = (-w0);
+        w0 = exp(w0);
+        r0[2 * lanes + i] = w0;
+    }
+}
+#endif
+
+void zaccherini2025_lane10_task_factors(long lanes, const double *const *arg, double *const *res)
+{
+    const double *restrict a0 = arg[0];
+    const double *restrict a1 = arg[1];
+    double *restrict r0 = res[0];
+    long i;
+#if defined(STLGEN_SIMD) && defined(__x86_64__)
+    if (lanes >= 16) {
+        zaccherini2025_lane10_task_factors_wide(lanes, arg, res);
+        return;
+    }
+#endif
+#if defined(STLGEN_SIMD) || defined(STLGEN_OWN_LIBM)
+#pragma omp simd
+#endif
+    for (i = 0; i < lanes; ++i) {
+        double w0, w1;
+        w0 = a1[7 * lanes + i];
+        w1 = a0[0 * lanes + i];
+        w0 = (w0*w1);
+        w0 = (-w0);
+        w0 = exp(w0);
+        r0[0 * lanes + i] = w0;
+        w0 = a1[13 * lanes + i];
+        w0 = (w0*w1);
+        w0 = (-w0);
+        w0 = exp(w0);
+        r0[1 * lanes + i] = w0;
+        w0 = a1[19 * lanes + i];
+        w0 = (w0*w1);
+        w0 = (-w0);
+        w0 = exp(w0);
+        r0[2 * lanes + i] = w0;
+    }
+}
+
+/* zaccherini2025_lane11_task: tightened_funnel[1], x_own[2], x_neighbors[2], xhat_task[4], p[34] -> terms[4], funnel_error[1], robustness[1] */
+#if defined(STLGEN_SIMD) && defined(__x86_64__)
+/* 16 lanes or more: 8 doubles per vector (AVX-512 where the target has it) */
+__attribute__((target("prefer-vector-width=512"), noinline))
+static void zaccherini2025_lane11_task_wide(long lanes, const double *const *arg, double *const *res)
+{
+    const double *restrict a0 = arg[0];
+    const double *restrict a1 = arg[1];
+    const double *restrict a2 = arg[2];
+    const double *restrict a3 = arg[3];
+    const double *restrict a4 = arg[4];
+    double *restrict r0 = res[0];
+    double *restrict r1 = res[1];
+    double *restrict r2 = res[2];
+    long i;
+#pragma omp simd
+    for (i = 0; i < lanes; ++i) {
+        double w0, w1, w2, w3, w4, w5, w6, w7, w8, w9, w10, w11, w12, w13, w14, w15;
+        double w16, w17, w18, w19;
+        w0 = a1[0 * lanes + i];
+        w1 = a3[2 * lanes + i];
+        w1 = (w0-w1);
+        w2 = a4[16 * lanes + i];
+        w1 = (w1-w2);
+        w2 = (2.*w1);
+        w3 = a4[1 * lanes + i];
+        w4 = a4[18 * lanes + i];
+        w1 = (w1*w1);
+        w5 = a1[1 * lanes + i];
+        w6 = a3[3 * lanes + i];
+        w6 = (w5-w6);
+        w7 = a4[17 * lanes + i];
+        w6 = (w6-w7);
+        w7 = (w6*w6);
+        w1 = (w1+w7);
+        w4 = (w4-w1);
+        w1 = a4[4 * lanes + i];
+        w7 = a2[0 * lanes + i];
+        w7 = (w0-w7);
+        w8 = a4[2 * lanes + i];
+        w7 = (w7-w8);
+        w8 = (w7*w7);
+        w9 = a2[1 * lanes + i];
+        w9 = (w5-w9);
+        w10 = a4[3 * lanes + i];
+        w9 = (w9-w10);
+        w10 = (w9*w9);
+        w8 = (w8+w10);
+        w1 = (w1-w8);
+        w8 = a4[10 * lanes + i];
+        w10 = a3[0 * lanes + i];
+        w0 = (w0-w10);
+        w10 = a4[8 * lanes + i];
+        w0 = (w0-w10);
+        w10 = (w0*w0);
+        w11 = a3[1 * lanes + i];
+        w5 = (w5-w11);
+        w11 = a4[9 * lanes + i];
+        w5 = (w5-w11);
+        w11 = (w5*w5);
+        w10 = (w10+w11);
+        w8 = (w8-w10);
+        w10 = fmin(w1,w8);
+        w11 = fmin(w10,w4);
+        w12 = (w4-w11);
+        w12 = (w3*w12);
+        w12 = (-w12);
+        w12 = exp(w12);
+        w13 = (1./w3);
+        w14 = (w1-w11);
+        w14 = (w3*w14);
+        w14 = (-w14);
+        w14 = exp(w14);
+        w15 = (w8-w11);
+        w15 = (w3*w15);
+        w15 = (-w15);
+        w15 = exp(w15);
+        w16 = (w14+w15);
+        w16 = (w16+w12);
+        w13 = (w13/w16);
+        w12 = (w12*w13);
+        w12 = (w3*w12);
+        w17 = (w4<=w10);
+        w10 = (w10<=w4);
+        w4 = (w10+w17);
+        w17 = (w17/w4);
+        w18 = 1.0;
+        w19 = (w18-w12);
+        w15 = (w15*w13);
+        w15 = (w3*w15);
+        w19 = (w19-w15);
+        w14 = (w14*w13);
+        w14 = (w3*w14);
+        w19 = (w19-w14);
+        w17 = (w17*w19);
+        w12 = (w12+w17);
+        w2 = (w2*w12);
+        w0 = (2.*w0);
+        w17 = (w8<=w1);
+        w1 = (w1<=w8);
+        w8 = (w1+w17);
+        w17 = (w17/w8);
+        w10 = (w10/w4);
+        w10 = (w10*w19);
+        w17 = (w17*w10);
+        w15 = (w15+w17);
+        w0 = (w0*w15);
+        w2 = (w2+w0);
+        w7 = (2.*w7);
+        w1 = (w1/w8);
+        w1 = (w1*w10);
+        w14 = (w14+w1);
+        w7 = (w7*w14);
+        w2 = (w2+w7);
+        w1 = -1.0;
+        w16 = log(w16);
+        w16 = (w16/w3);
+        w11 = (w11-w16);
+        w16 = a4[0 * lanes + i];
+        w16 = (w11-w16);
+        w3 = a0[0 * lanes + i];
+        w16 = (w16/w3);
+        w18 = (w16+w18);
+        w10 = (w16*w18);
+        w1 = (w1/w10);
+        w18 = (w18/w16);
+        w18 = (-w18);
+        w18 = log(w18);
+        w1 = (w1*w18);
+        w1 = (w1/w3);
+        w2 = (w2*w1);
+        w2 = (-w2);
+        r0[0 * lanes + i] = w2;
+        w6 = (2.*w6);
+        w6 = (w6*w12);
+        w5 = (2.*w5);
+        w5 = (w5*w15);
+        w6 = (w6+w5);
+        w9 = (2.*w9);
+        w9 = (w9*w14);
+        w6 = (w6+w9);
+        w6 = (w6*w1);
+        w6 = (-w6);
+        r0[1 * lanes + i] = w6;
+        w7 = (w7*w1);
+        r0[2 * lanes + i] = w7;
+        w9 = (w9*w1);
+        r0[3 * lanes + i] = w9;
+        r1[0 * lanes + i] = w16;
+        r2[0 * lanes + i] = w11;
+    }
+}
+#endif
+
+void zaccherini2025_lane11_task(long lanes, const double *const *arg, double *const *res)
+{
+    const double *restrict a0 = arg[0];
+    const double *restrict a1 = arg[1];
+    const double *restrict a2 = arg[2];
+    const double *restrict a3 = arg[3];
+    const double *restrict a4 = arg[4];
+    double *restrict r0 = res[0];
+    double *restrict r1 = res[1];
+    double *restrict r2 = res[2];
+    long i;
+#if defined(STLGEN_SIMD) && defined(__x86_64__)
+    if (lanes >= 16) {
+        zaccherini2025_lane11_task_wide(lanes, arg, res);
+        return;
+    }
+#endif
+#if defined(STLGEN_SIMD) || defined(STLGEN_OWN_LIBM)
+#pragma omp simd
+#endif
+    for (i = 0; i < lanes; ++i) {
+        double w0, w1, w2, w3, w4, w5, w6, w7, w8, w9, w10, w11, w12, w13, w14, w15;
+        double w16, w17, w18, w19;
+        w0 = a1[0 * lanes + i];
+        w1 = a3[2 * lanes + i];
+        w1 = (w0-w1);
+        w2 = a4[16 * lanes + i];
+        w1 = (w1-w2);
+        w2 = (2.*w1);
+        w3 = a4[1 * lanes + i];
+        w4 = a4[18 * lanes + i];
+        w1 = (w1*w1);
+        w5 = a1[1 * lanes + i];
+        w6 = a3[3 * lanes + i];
+        w6 = (w5-w6);
+        w7 = a4[17 * lanes + i];
+        w6 = (w6-w7);
+        w7 = (w6*w6);
+        w1 = (w1+w7);
+        w4 = (w4-w1);
+        w1 = a4[4 * lanes + i];
+        w7 = a2[0 * lanes + i];
+        w7 = (w0-w7);
+        w8 = a4[2 * lanes + i];
+        w7 = (w7-w8);
+        w8 = (w7*w7);
+        w9 = a2[1 * lanes + i];
+        w9 = (w5-w9);
+        w10 = a4[3 * lanes + i];
+        w9 = (w9-w10);
+        w10 = (w9*w9);
+        w8 = (w8+w10);
+        w1 = (w1-w8);
+        w8 = a4[10 * lanes + i];
+        w10 = a3[0 * lanes + i];
+        w0 = (w0-w10);
+        w10 = a4[8 * lanes + i];
+        w0 = (w0-w10);
+        w10 = (w0*w0);
+        w11 = a3[1 * lanes + i];
+        w5 = (w5-w11);
+        w11 = a4[9 * lanes + i];
+        w5 = (w5-w11);
+        w11 = (w5*w5);
+        w10 = (w10+w11);
+        w8 = (w8-w10);
+        w10 = fmin(w1,w8);
+        w11 = fmin(w10,w4);
+        w12 = (w4-w11);
+        w12 = (w3*w12);
+        w12 = (-w12);
+        w12 = exp(w12);
+        w13 = (1./w3);
+        w14 = (w1-w11);
+        w14 = (w3*w14);
+        w14 = (-w14);
+        w14 = exp(w14);
+        w15 = (w8-w11);
+        w15 = (w3*w15);
+        w15 = (-w15);
+        w15 = exp(w15);
+        w16 = (w14+w15);
+        w16 = (w16+w12);
+        w13 = (w13/w16);
+        w12 = (w12*w13);
+        w12 = (w3*w12);
+        w17 = (w4<=w10);
+        w10 = (w10<=w4);
+        w4 = (w10+w17);
+        w17 = (w17/w4);
+        w18 = 1.0;
+        w19 = (w18-w12);
+        w15 = (w15*w13);
+        w15 = (w3*w15);
+        w19 = (w19-w15);
+        w14 = (w14*w13);
+        w14 = (w3*w14);
+        w19 = (w19-w14);
+        w17 = (w17*w19);
+        w12 = (w12+w17);
+        w2 = (w2*w12);
+        w0 = (2.*w0);
+        w17 = (w8<=w1);
+        w1 = (w1<=w8);
+        w8 = (w1+w17);
+        w17 = (w17/w8);
+        w10 = (w10/w4);
+        w10 = (w10*w19);
+        w17 = (w17*w10);
+        w15 = (w15+w17);
+        w0 = (w0*w15);
+        w2 = (w2+w0);
+        w7 = (2.*w7);
+        w1 = (w1/w8);
+        w1 = (w1*w10);
+        w14 = (w14+w1);
+        w7 = (w7*w14);
+        w2 = (w2+w7);
+        w1 = -1.0;
+        w16 = log(w16);
+        w16 = (w16/w3);
+        w11 = (w11-w16);
+        w16 = a4[0 * lanes + i];
+        w16 = (w11-w16);
+        w3 = a0[0 * lanes + i];
+        w16 = (w16/w3);
+        w18 = (w16+w18);
+        w10 = (w16*w18);
+        w1 = (w1/w10);
+        w18 = (w18/w16);
+        w18 = (-w18);
+        w18 = log(w18);
+        w1 = (w1*w18);
+        w1 = (w1/w3);
+        w2 = (w2*w1);
+        w2 = (-w2);
+        r0[0 * lanes + i] = w2;
+        w6 = (2.*w6);
+        w6 = (w6*w12);
+        w5 = (2.*w5);
+        w5 = (w5*w15);
+        w6 = (w6+w5);
+        w9 = (2.*w9);
+        w9 = (w9*w14);
+        w6 = (w6+w9);
+        w6 = (w6*w1);
+        w6 = (-w6);
+        r0[1 * lanes + i] = w6;
+        w7 = (w7*w1);
+        r0[2 * lanes + i] = w7;
+        w9 = (w9*w1);
+        r0[3 * lanes + i] = w9;
+        r1[0 * lanes + i] = w16;
+        r2[0 * lanes + i] = w11;
+    }
+}
+
+/* zaccherini2025_lane12_task_time: t[1], p[34], E[5] -> tightened_funnel[1] */
+#if defined(STLGEN_SIMD) && defined(__x86_64__)
+/* 16 lanes or more: 8 doubles per vector (AVX-512 where the target has it) */
+__attribute__((target("prefer-vector-width=512"), noinline))
+static void zaccherini2025_lane12_task_time_wide(long lanes, const double *const *arg, double *const *res)
+{
+    const double *restrict a1 = arg[1];
+    const double *restrict a2 = arg[2];
+    double *restrict r0 = res[0];
+    long i;
+#pragma omp simd
+    for (i = 0; i < lanes; ++i) {
+        double w0, w1, w2, w3, w4, w5, w6, w7, w8, w9, w10, w11;
+        w0 = a1[5 * lanes + i];
+        w1 = a1[6 * lanes + i];
+        w0 = (w0-w1);
+        w2 = a2[0 * lanes + i];
+        w0 = (w0*w2);
+        w0 = (w0+w1);
+        w1 = a1[11 * lanes + i];
+        w2 = a1[12 * lanes + i];
+        w1 = (w1-w2);
+        w3 = a2[1 * lanes + i];
+        w1 = (w1*w3);
+        w1 = (w1+w2);
+        w2 = a1[14 * lanes + i];
+        w3 = (w2*w2);
+        w4 = a1[15 * lanes + i];
+        w5 = a1[24 * lanes + i];
+        w6 = a1[25 * lanes + i];
+        w7 = a2[2 * lanes + i];
+        w6 = (w6*w7);
+        w6 = (w6*w7);
+        w8 = a1[26 * lanes + i];
+        w8 = (w8*w7);
+        w6 = (w6+w8);
+        w8 = a1[27 * lanes + i];
+        w6 = (w6+w8);
+        w6 = sqrt(w6);
+        w5 = (w5*w6);
+        w4 = (w4*w5);
+        w2 = (w2-w4);
+        w4 = 0.0;
+        w2 = fmax(w2,w4);
+        w2 = (w2*w2);
+        w3 = (w3-w2);
+        w1 = (w1-w3);
+        w3 = fmin(w0,w1);
+        w2 = a1[19 * lanes + i];
+        w5 = a1[20 * lanes + i];
+        w2 = (w2-w5);
+        w6 = a2[3 * lanes + i];
+        w2 = (w2*w6);
+        w2 = (w2+w5);
+        w5 = a1[22 * lanes + i];
+        w6 = (w5*w5);
+        w8 = a1[23 * lanes + i];
+        w7 = a1[29 * lanes + i];
+        w9 = a1[30 * lanes + i];
+        w10 = a2[4 * lanes + i];
+        w9 = (w9*w10);
+        w9 = (w9*w10);
+        w11 = a1[31 * lanes + i];
+        w11 = (w11*w10);
+        w9 = (w9+w11);
+        w11 = a1[32 * lanes + i];
+        w9 = (w9+w11);
+        w9 = sqrt(w9);
+        w7 = (w7*w9);
+        w8 = (w8*w7);
+        w5 = (w5-w8);
+        w5 = fmax(w5,w4);
+        w5 = (w5*w5);
+        w6 = (w6-w5);
+        w2 = (w2-w6);
+        w3 = fmin(w3,w2);
+        w6 = a1[1 * lanes + i];
+        w0 = (w0-w3);
+        w0 = (w6*w0);
+        w0 = (-w0);
+        w0 = exp(w0);
+        w1 = (w1-w3);
+        w1 = (w6*w1);
+        w1 = (-w1);
+        w1 = exp(w1);
+        w0 = (w0+w1);
+        w2 = (w2-w3);
+        w2 = (w6*w2);
+        w2 = (-w2);
+        w2 = exp(w2);
+        w0 = (w0+w2);
+        w0 = log(w0);
+        w0 = (w0/w6);
+        w3 = (w3-w0);
+        r0[0 * lanes + i] = w3;
+    }
+}
+#endif
+
+void zaccherini2025_lane12_task_time(long lanes, const double *const *arg, double *const *res)
+{
+    const double *restrict a1 = arg[1];
+    const double *restrict a2 = arg[2];
+    double *restrict r0 = res[0];
+    long i;
+#if defined(STLGEN_SIMD) && defined(__x86_64__)
+    if (lanes >= 16) {
+        zaccherini2025_lane12_task_time_wide(lanes, arg, res);
+        return;
+    }
+#endif
+#if defined(STLGEN_SIMD) || defined(STLGEN_OWN_LIBM)
+#pragma omp simd
+#endif
+    for (i = 0; i < lanes; ++i) {
+        double w0, w1, w2, w3, w4, w5, w6, w7, w8, w9, w10, w11;
+        w0 = a1[5 * lanes + i];
+        w1 = a1[6 * lanes + i];
+        w0 = (w0-w1);
+        w2 = a2[0 * lanes + i];
+        w0 = (w0*w2);
+        w0 = (w0+w1);
+        w1 = a1[11 * lanes + i];
+        w2 = a1[12 * lanes + i];
+        w1 = (w1-w2);
+        w3 = a2[1 * lanes + i];
+        w1 = (w1*w3);
+        w1 = (w1+w2);
+        w2 = a1[14 * lanes + i];
+        w3 = (w2*w2);
+        w4 = a1[15 * lanes + i];
+        w5 = a1[24 * lanes + i];
+        w6 = a1[25 * lanes + i];
+        w7 = a2[2 * lanes + i];
+        w6 = (w6*w7);
+        w6 = (w6*w7);
+        w8 = a1[26 * lanes + i];
+        w8 = (w8*w7);
+        w6 = (w6+w8);
+        w8 = a1[27 * lanes + i];
+        w6 = (w6+w8);
+        w6 = sqrt(w6);
+        w5 = (w5*w6);
+        w4 = (w4*w5);
+        w2 = (w2-w4);
+        w4 = 0.0;
+        w2 = fmax(w2,w4);
+        w2 = (w2*w2);
+        w3 = (w3-w2);
+        w1 = (w1-w3);
+        w3 = fmin(w0,w1);
+        w2 = a1[19 * lanes + i];
+        w5 = a1[20 * lanes + i];
+        w2 = (w2-w5);
+        w6 = a2[3 * lanes + i];
+        w2 = (w2*w6);
+        w2 = (w2+w5);
+        w5 = a1[22 * lanes + i];
+        w6 = (w5*w5);
+        w8 = a1[23 * lanes + i];
+        w7 = a1[29 * lanes + i];
+        w9 = a1[30 * lanes + i];
+        w10 = a2[4 * lanes + i];
+        w9 = (w9*w10);
+        w9 = (w9*w10);
+        w11 = a1[31 * lanes + i];
+        w11 = (w11*w10);
+        w9 = (w9+w11);
+        w11 = a1[32 * lanes + i];
+        w9 = (w9+w11);
+        w9 = sqrt(w9);
+        w7 = (w7*w9);
+        w8 = (w8*w7);
+        w5 = (w5-w8);
+        w5 = fmax(w5,w4);
+        w5 = (w5*w5);
+        w6 = (w6-w5);
+        w2 = (w2-w6);
+        w3 = fmin(w3,w2);
+        w6 = a1[1 * lanes + i];
+        w0 = (w0-w3);
+        w0 = (w6*w0);
+        w0 = (-w0);
+        w0 = exp(w0);
+        w1 = (w1-w3);
+        w1 = (w6*w1);
+        w1 = (-w1);
+        w1 = exp(w1);
+        w0 = (w0+w1);
+        w2 = (w2-w3);
+        w2 = (w6*w2);
+        w2 = (-w2);
+        w2 = exp(w2);
+        w0 = (w0+w2);
+        w0 = log(w0);
+        w0 = (w0/w6);
+        w3 = (w3-w0);
+        r0[0 * lanes + i] = w3;
+    }
+}
+
+/* zaccherini2025_lane13_task_exponentials: t[1], p[34] -> E[5] */
+#if defined(STLGEN_SIMD) && defined(__x86_64__)
+/* 16 lanes or more: 8 doubles per vector (AVX-512 where the target has it) */
+__attribute__((target("prefer-vector-width=512"), noinline))
+static void zaccherini2025_lane13_task_exponentials_wide(long lanes, const double *const *arg, double *const *res)
+{
+    const double *restrict a0 = arg[0];
+    const double *restrict a1 = arg[1];
+    double *restrict r0 = res[0];
+    long i;
+#pragma omp simd
+    for (i = 0; i < lanes; ++i) {
+        double w0, w1;
+        w0 = a1[7 * lanes + i];
+        w1 = a0[0 * lanes + i];
+        w0 = (w0*w1);
+        w0 = (-w0);
+        w0 = exp(w0);
+        r0[0 * lanes + i] = w0;
+        w0 = a1[13 * lanes + i];
+        w0 = (w0*w1);
+        w0 = (-w0);
+        w0 = exp(w0);
+        r0[1 * lanes + i] = w0;
+        w0 = a1[28 * lanes + i];
+        w0 = (w0*w1);
+        w0 = (-w0);
+        w0 = exp(w0);
+        r0[2 * lanes + i] = w0;
+        w0 = a1[21 * lanes + i];
+        w0 = (w0*w1);
+        w0 = (-w0);
+        w0 = exp(w0);
+        r0[3 * lanes + i] = w0;
+        w0 = a1[33 * lanes + i];
+        w0 = (w0*w1);
+        w0 = (-w0);
+        w0 = exp(w0);
+        r0[4 * lanes + i] = w0;
+    }
+}
+#endif
+
+void zaccherini2025_lane13_task_exponentials(long lanes, const double *const *arg, double *const *res)
+{
+    const double *restrict a0 = arg[0];
+    const double *restrict a1 = arg[1];
+    double *restrict r0 = res[0];
+    long i;
+#if defined(STLGEN_SIMD) && defined(__x86_64__)
+    if (lanes >= 16) {
+        zaccherini2025_lane13_task_exponentials_wide(lanes, arg, res);
+        return;
+    }
+#endif
+#if defined(STLGEN_SIMD) || defined(STLGEN_OWN_LIBM)
+#pragma omp simd
+#endif
+    for (i = 0; i < lanes; ++i) {
+        double w0, w1;
+        w0 = a1[7 * lanes + i];
+        w1 = a0[0 * lanes + i];
+        w0 = (w0*w1);
+        w0 = (-w0);
+        w0 = exp(w0);
+        r0[0 * lanes + i] = w0;
+        w0 = a1[13 * lanes + i];
+        w0 = (w0*w1);
+        w0 = (-w0);
+        w0 = exp(w0);
+        r0[1 * lanes + i] = w0;
+        w0 = a1[28 * lanes + i];
+        w0 = (w0*w1);
+        w0 = (-w0);
+        w0 = exp(w0);
+        r0[2 * lanes + i] = w0;
+        w0 = a1[21 * lanes + i];
+        w0 = (w0*w1);
+        w0 = (-w0);
+        w0 = exp(w0);
+        r0[3 * lanes + i] = w0;
+        w0 = a1[33 * lanes + i];
+        w0 = (w0*w1);
+        w0 = (-w0);
+        w0 = exp(w0);
+        r0[4 * lanes + i] = w0;
+    }
+}
+
+/* zaccherini2025_lane14_task_factors: s[1], p[34] -> factor[5] */
+#if defined(STLGEN_SIMD) && defined(__x86_64__)
+/* 16 lanes or more: 8 doubles per vector (AVX-512 where the target has it) */
+__attribute__((target("prefer-vector-width=512"), noinline))
+static void zaccherini2025_lane14_task_factors_wide(long lanes, const double *const *arg, double *const *res)
+{
+    const double *restrict a0 = arg[0];
+    const double *restrict a1 = arg[1];
+    double *restrict r0 = res[0];
+    long i;
+#pragma omp simd
+    for (i = 0; i < lanes; ++i) {
+        double w0, w1;
+        w0 = a1[7 * lanes + i];
+        w1 = a0[0 * lanes + i];
+        w0 = (w0*w1);
+        w0 = (-w0);
+        w0 = exp(w0);
+        r0[0 * lanes + i] = w0;
+        w0 = a1[13 * lanes + i];
+        w0 = (w0*w1);
+        w0 = (-w0);
+        w0 = exp(w0);
+        r0[1 * lanes + i] = w0;
+        w0 = a1[28 * lanes + i];
+        w0 = (w0*w1);
+        w0 = (-w0);
+        w0 = exp(w0);
+        r0[2 * lanes + i] = w0;
+        w0 = a1[21 * lanes + i];
+        w0 = (w0*w1);
+        w0 = (-w0);
+        w0 = exp(w0);
+        r0[3 * lanes + i] = w0;
+        w0 = a1[33 * lanes + i];
+        w0 = (w0*w1);
+        w0 = (-w0);
+        w0 = exp(w0);
+        r0[4 * lanes + i] = w0;
+    }
+}
+#endif
+
+void zaccherini2025_lane14_task_factors(long lanes, const double *const *arg, double *const *res)
+{
+    const double *restrict a0 = arg[0];
+    const double *restrict a1 = arg[1];
+    double *restrict r0 = res[0];
+    long i;
+#if defined(STLGEN_SIMD) && defined(__x86_64__)
+    if (lanes >= 16) {
+        zaccherini2025_lane14_task_factors_wide(lanes, arg, res);
+        return;
+    }
+#endif
+#if defined(STLGEN_SIMD) || defined(STLGEN_OWN_LIBM)
+#pragma omp simd
+#endif
+    for (i = 0; i < lanes; ++i) {
+        double w0, w1;
+        w0 = a1[7 * lanes + i];
+        w1 = a0[0 * lanes + i];
+        w0 = (w0*w1);
+        w0 = (-w0);
+        w0 = exp(w0);
+        r0[0 * lanes + i] = w0;
+        w0 = a1[13 * lanes + i];
+        w0 = (w0*w1);
+        w0 = (-w0);
+        w0 = exp(w0);
+        r0[1 * lanes + i] = w0;
+        w0 = a1[28 * lanes + i];
+        w0 = (w0*w1);
+        w0 = (-w0);
+        w0 = exp(w0);
+        r0[2 * lanes + i] = w0;
+        w0 = a1[21 * lanes + i];
+        w0 = (w0*w1);
+        w0 = (-w0);
+        w0 = exp(w0);
+        r0[3 * lanes + i] = w0;
+        w0 = a1[33 * lanes + i];
+        w0 = (w0*w1);
+        w0 = (-w0);
+        w0 = exp(w0);
+        r0[4 * lanes + i] = w0;
+    }
+}
+
+/* zaccherini2025_lane15_task: tightened_funnel[1], x_own[2], x_neighbors[0], xhat_task[0], p[8] -> terms[2], funnel_error[1], robustness[1] */
+#if defined(STLGEN_SIMD) && defined(__x86_64__)
+/* 16 lanes or more: 8 doubles per vector (AVX-512 where the target has it) */
+__attribute__((target("prefer-vector-width=512"), noinline))
+static void zaccherini2025_lane15_task_wide(long lanes, const double *const *arg, double *const *res)
+{
+    const double *restrict a0 = arg[0];
+    const double *restrict a1 = arg[1];
+    const double *restrict a4 = arg[4];
+    double *restrict r0 = res[0];
+    double *restrict r1 = res[1];
+    double *restrict r2 = res[2];
+    long i;
+#pragma omp simd
+    for (i = 0; i < lanes; ++i) {
+        double w0, w1, w2, w3, w4, w5, w6, w7;
+        w0 = a1[0 * lanes + i];
+        w1 = a4[2 * lanes + i];
+        w0 = (w0-w1);
+        w1 = (2.*w0);
+        w2 = -1.0;
+        w3 = a4[4 * lanes + i];
+        w0 = (w0*w0);
+        w4 = a1[1 * lanes + i];
+        w5 = a4[3 * lanes + i];
+        w4 = (w4-w5);
+        w5 = (w4*w4);
+        w0 = (w0+w5);
+        w3 = (w3-w0);
+        w0 = a4[0 * lanes + i];
+        w0 = (w3-w0);
+        w5 = a0[0 * lanes + i];
+        w0 = (w0/w5);
+        w6 = 1.0;
+        w6 = (w0+w6);
+        w7 = (w0*w6);
+        w2 = (w2/w7);
+        w6 = (w6/w0);
+        w6 = (-w6);
+        w6 = log(w6);
+        w2 = (w2*w6);
+        w2 = (w2/w5);
+        w1 = (w1*w2);
+        w1 = (-w1);
+        r0[0 * lanes + i] = w1;
+        w4 = (2.*w4);
+        w4 = (w4*w2);
+        w4 = (-w4);
+        r0[1 * lanes + i] = w4;
+        r1[0 * lanes + i] = w0;
+        r2[0 * lanes + i] = w3;
+    }
+}
+#endif
+
+void zaccherini2025_lane15_task(long lanes, const double *const *arg, double *const *res)
+{
+    const double *restrict a0 = arg[0];
+    const double *restrict a1 = arg[1];
+    const double *restrict a4 = arg[4];
+    double *restrict r0 = res[0];
+    double *restrict r1 = res[1];
+    double *restrict r2 = res[2];
+    long i;
+#if defined(STLGEN_SIMD) && defined(__x86_64__)
+    if (lanes >= 16) {
+        zaccherini2025_lane15_task_wide(lanes, arg, res);
+        return;
+    }
+#endif
+#if defined(STLGEN_SIMD) || defined(STLGEN_OWN_LIBM)
+#pragma omp simd
+#endif
+    for (i = 0; i < lanes; ++i) {
         double w0, w1, w2, w3, w4, w5, w6, w7;
         w0 = a1[0 * lanes + i];
         w1 = a4[2 * lanes + i];
@@ -1325,27 +1783,23 @@ void zaccherini2025_lane7_task(long lanes, const double *const *arg, double *con
     }
 }
 
-/* zaccherini2025_lane8_task_time: t[1], p[8] -> tightened_funnel[1] */
+/* zaccherini2025_lane16_task_time: t[1], p[8], E[1] -> tightened_funnel[1] */
 #if defined(STLGEN_SIMD) && defined(__x86_64__)
 /* 16 lanes or more: 8 doubles per vector (AVX-512 where the target has it) */
 __attribute__((target("prefer-vector-width=512"), noinline))
-static void zaccherini2025_lane8_task_time_wide(long lanes, const double *const *arg, double *const *res)
+static void zaccherini2025_lane16_task_time_wide(long lanes, const double *const *arg, double *const *res)
 {
-    const double *restrict a0 = arg[0];
     const double *restrict a1 = arg[1];
+    const double *restrict a2 = arg[2];
     double *restrict r0 = res[0];
     long i;
 #pragma omp simd
     for (i = 0; i < lanes; ++i) {
-        double w0, w1, w2, w3;
+        double w0, w1, w2;
         w0 = a1[5 * lanes + i];
         w1 = a1[6 * lanes + i];
         w0 = (w0-w1);
-        w2 = a1[7 * lanes + i];
-        w3 = a0[0 * lanes + i];
-        w2 = (w2*w3);
-        w2 = (-w2);
-        w2 = exp(w2);
+        w2 = a2[0 * lanes + i];
         w0 = (w0*w2);
         w0 = (w0+w1);
         r0[0 * lanes + i] = w0;
@@ -1353,15 +1807,15 @@ static void zaccherini2025_lane8_task_time_wide(long lanes, const double *const 
 }
 #endif
 
-void zaccherini2025_lane8_task_time(long lanes, const double *const *arg, double *const *res)
+void zaccherini2025_lane16_task_time(long lanes, const double *const *arg, double *const *res)
 {
-    const double *restrict a0 = arg[0];
     const double *restrict a1 = arg[1];
+    const double *restrict a2 = arg[2];
     double *restrict r0 = res[0];
     long i;
 #if defined(STLGEN_SIMD) && defined(__x86_64__)
     if (lanes >= 16) {
-        zaccherini2025_lane8_task_time_wide(lanes, arg, res);
+        zaccherini2025_lane16_task_time_wide(lanes, arg, res);
         return;
     }
 #endif
@@ -1369,26 +1823,120 @@ void zaccherini2025_lane8_task_time(long lanes, const double *const *arg, double
 #pragma omp simd
 #endif
     for (i = 0; i < lanes; ++i) {
-        double w0, w1, w2, w3;
+        double w0, w1, w2;
         w0 = a1[5 * lanes + i];
         w1 = a1[6 * lanes + i];
         w0 = (w0-w1);
-        w2 = a1[7 * lanes + i];
-        w3 = a0[0 * lanes + i];
-        w2 = (w2*w3);
-        w2 = (-w2);
-        w2 = exp(w2);
+        w2 = a2[0 * lanes + i];
         w0 = (w0*w2);
         w0 = (w0+w1);
         r0[0 * lanes + i] = w0;
     }
 }
 
-/* zaccherini2025_lane9_task: tightened_funnel[1], x_own[2], x_neighbors[2], xhat_task[0], p[8] -> terms[4], funnel_error[1], robustness[1] */
+/* zaccherini2025_lane17_task_exponentials: t[1], p[8] -> E[1] */
 #if defined(STLGEN_SIMD) && defined(__x86_64__)
 /* 16 lanes or more: 8 doubles per vector (AVX-512 where the target has it) */
 __attribute__((target("prefer-vector-width=512"), noinline))
-static void zaccherini2025_lane9_task_wide(long lanes, const double *const *arg, double *const *res)
+static void zaccherini2025_lane17_task_exponentials_wide(long lanes, const double *const *arg, double *const *res)
+{
+    const double *restrict a0 = arg[0];
+    const double *restrict a1 = arg[1];
+    double *restrict r0 = res[0];
+    long i;
+#pragma omp simd
+    for (i = 0; i < lanes; ++i) {
+        double w0, w1;
+        w0 = a1[7 * lanes + i];
+        w1 = a0[0 * lanes + i];
+        w0 = (w0*w1);
+        w0 = (-w0);
+        w0 = exp(w0);
+        r0[0 * lanes + i] = w0;
+    }
+}
+#endif
+
+void zaccherini2025_lane17_task_exponentials(long lanes, const double *const *arg, double *const *res)
+{
+    const double *restrict a0 = arg[0];
+    const double *restrict a1 = arg[1];
+    double *restrict r0 = res[0];
+    long i;
+#if defined(STLGEN_SIMD) && defined(__x86_64__)
+    if (lanes >= 16) {
+        zaccherini2025_lane17_task_exponentials_wide(lanes, arg, res);
+        return;
+    }
+#endif
+#if defined(STLGEN_SIMD) || defined(STLGEN_OWN_LIBM)
+#pragma omp simd
+#endif
+    for (i = 0; i < lanes; ++i) {
+        double w0, w1;
+        w0 = a1[7 * lanes + i];
+        w1 = a0[0 * lanes + i];
+        w0 = (w0*w1);
+        w0 = (-w0);
+        w0 = exp(w0);
+        r0[0 * lanes + i] = w0;
+    }
+}
+
+/* zaccherini2025_lane18_task_factors: s[1], p[8] -> factor[1] */
+#if defined(STLGEN_SIMD) && defined(__x86_64__)
+/* 16 lanes or more: 8 doubles per vector (AVX-512 where the target has it) */
+__attribute__((target("prefer-vector-width=512"), noinline))
+static void zaccherini2025_lane18_task_factors_wide(long lanes, const double *const *arg, double *const *res)
+{
+    const double *restrict a0 = arg[0];
+    const double *restrict a1 = arg[1];
+    double *restrict r0 = res[0];
+    long i;
+#pragma omp simd
+    for (i = 0; i < lanes; ++i) {
+        double w0, w1;
+        w0 = a1[7 * lanes + i];
+        w1 = a0[0 * lanes + i];
+        w0 = (w0*w1);
+        w0 = (-w0);
+        w0 = exp(w0);
+        r0[0 * lanes + i] = w0;
+    }
+}
+#endif
+
+void zaccherini2025_lane18_task_factors(long lanes, const double *const *arg, double *const *res)
+{
+    const double *restrict a0 = arg[0];
+    const double *restrict a1 = arg[1];
+    double *restrict r0 = res[0];
+    long i;
+#if defined(STLGEN_SIMD) && defined(__x86_64__)
+    if (lanes >= 16) {
+        zaccherini2025_lane18_task_factors_wide(lanes, arg, res);
+        return;
+    }
+#endif
+#if defined(STLGEN_SIMD) || defined(STLGEN_OWN_LIBM)
+#pragma omp simd
+#endif
+    for (i = 0; i < lanes; ++i) {
+        double w0, w1;
+        w0 = a1[7 * lanes + i];
+        w1 = a0[0 * lanes + i];
+        w0 = (w0*w1);
+        w0 = (-w0);
+        w0 = exp(w0);
+        r0[0 * lanes + i] = w0;
+    }
+}
+
+/* zaccherini2025_lane19_task: tightened_funnel[1], x_own[2], x_neighbors[2], xhat_task[0], p[8] -> terms[4], funnel_error[1], robustness[1] */
+#if defined(STLGEN_SIMD) && defined(__x86_64__)
+/* 16 lanes or more: 8 doubles per vector (AVX-512 where the target has it) */
+__attribute__((target("prefer-vector-width=512"), noinline))
+static void zaccherini2025_lane19_task_wide(long lanes, const double *const *arg, double *const *res)
 {
     const double *restrict a0 = arg[0];
     const double *restrict a1 = arg[1];
@@ -1446,7 +1994,7 @@ static void zaccherini2025_lane9_task_wide(long lanes, const double *const *arg,
 }
 #endif
 
-void zaccherini2025_lane9_task(long lanes, const double *const *arg, double *const *res)
+void zaccherini2025_lane19_task(long lanes, const double *const *arg, double *const *res)
 {
     const double *restrict a0 = arg[0];
     const double *restrict a1 = arg[1];
@@ -1458,7 +2006,7 @@ void zaccherini2025_lane9_task(long lanes, const double *const *arg, double *con
     long i;
 #if defined(STLGEN_SIMD) && defined(__x86_64__)
     if (lanes >= 16) {
-        zaccherini2025_lane9_task_wide(lanes, arg, res);
+        zaccherini2025_lane19_task_wide(lanes, arg, res);
         return;
     }
 #endif
@@ -1511,11 +2059,11 @@ void zaccherini2025_lane9_task(long lanes, const double *const *arg, double *con
     }
 }
 
-/* zaccherini2025_lane10_actuation: x_own[2], terms_in[6], w[2] -> u[2], xdot[2] */
+/* zaccherini2025_lane20_actuation: x_own[2], terms_in[6], w[2] -> u[2], xdot[2] */
 #if defined(STLGEN_SIMD) && defined(__x86_64__)
 /* 16 lanes or more: 8 doubles per vector (AVX-512 where the target has it) */
 __attribute__((target("prefer-vector-width=512"), noinline))
-static void zaccherini2025_lane10_actuation_wide(long lanes, const double *const *arg, double *const *res)
+static void zaccherini2025_lane20_actuation_wide(long lanes, const double *const *arg, double *const *res)
 {
     const double *restrict a0 = arg[0];
     const double *restrict a1 = arg[1];
@@ -1599,7 +2147,7 @@ static void zaccherini2025_lane10_actuation_wide(long lanes, const double *const
 }
 #endif
 
-void zaccherini2025_lane10_actuation(long lanes, const double *const *arg, double *const *res)
+void zaccherini2025_lane20_actuation(long lanes, const double *const *arg, double *const *res)
 {
     const double *restrict a0 = arg[0];
     const double *restrict a1 = arg[1];
@@ -1609,7 +2157,7 @@ void zaccherini2025_lane10_actuation(long lanes, const double *const *arg, doubl
     long i;
 #if defined(STLGEN_SIMD) && defined(__x86_64__)
     if (lanes >= 16) {
-        zaccherini2025_lane10_actuation_wide(lanes, arg, res);
+        zaccherini2025_lane20_actuation_wide(lanes, arg, res);
         return;
     }
 #endif
@@ -1695,238 +2243,190 @@ void zaccherini2025_lane10_actuation(long lanes, const double *const *arg, doubl
 void zaccherini2025_time_single(double *frame, double t)
 {
     const double s1 = frame[50];
-    const double s19 = frame[51];
-    const double s37 = frame[67];
-    const double s46 = frame[117];
-    const double s93 = frame[153];
-    const double s189 = frame[209];
+    const double s13 = frame[51];
+    const double s25 = frame[83];
+    const double s31 = frame[137];
+    const double s69 = frame[185];
+    const double s150 = frame[261];
     const double s2 = frame[52];
-    const double s20 = frame[53];
-    const double s38 = frame[68];
-    const double s47 = frame[118];
-    const double s94 = frame[154];
-    const double s190 = frame[211];
+    const double s14 = frame[53];
+    const double s26 = frame[84];
+    const double s32 = frame[138];
+    const double s70 = frame[186];
+    const double s151 = frame[263];
     const double s3 = (s1-s2);
+    const double s15 = (s13-s14);
+    const double s27 = (s25-s26);
+    const double s33 = (s31-s32);
+    const double s71 = (s69-s70);
+    const double s152 = (s150-s151);
+    const double s4 = frame[66];
+    const double s16 = frame[67];
+    const double s28 = frame[87];
+    const double s34 = frame[167];
+    const double s72 = frame[229];
+    const double s153 = frame[281];
+    const double s5 = (s3*s4);
+    const double s17 = (s15*s16);
+    const double s29 = (s27*s28);
+    const double s35 = (s33*s34);
+    const double s73 = (s71*s72);
+    const double s154 = (s152*s153);
+    const double s6 = (s5+s2);
+    const double s18 = (s17+s14);
+    const double s30 = (s29+s26);
+    const double s36 = (s35+s32);
+    const double s74 = (s73+s70);
+    const double s155 = (s154+s151);
+    const double s7 = frame[56];
+    const double s19 = frame[57];
+    const double s37 = frame[143];
+    const double s75 = frame[191];
+    const double s156 = frame[262];
+    const double s162 = frame[295];
+    const double s8 = frame[58];
+    const double s20 = frame[59];
+    const double s38 = frame[144];
+    const double s76 = frame[192];
+    const double s157 = frame[264];
+    const double s163 = frame[296];
+    const double s9 = (s7-s8);
     const double s21 = (s19-s20);
     const double s39 = (s37-s38);
-    const double s48 = (s46-s47);
-    const double s95 = (s93-s94);
-    const double s191 = (s189-s190);
-    const double s4 = frame[54];
-    const double s22 = frame[55];
-    const double s40 = frame[69];
-    const double s49 = frame[119];
-    const double s96 = frame[155];
-    const double s192 = frame[213];
-    const double s5 = (s4*t);
-    const double s23 = (s22*t);
-    const double s41 = (s40*t);
-    const double s50 = (s49*t);
-    const double s97 = (s96*t);
-    const double s193 = (s192*t);
-    const double s6 = (-s5);
-    const double s24 = (-s23);
-    const double s42 = (-s41);
-    const double s51 = (-s50);
-    const double s98 = (-s97);
-    const double s194 = (-s193);
-    const double s7 = exp(s6);
-    const double s25 = exp(s24);
-    const double s43 = exp(s42);
-    const double s52 = exp(s51);
-    const double s99 = exp(s98);
-    const double s195 = exp(s194);
-    const double s8 = (s3*s7);
-    const double s26 = (s21*s25);
-    const double s44 = (s39*s43);
-    const double s53 = (s48*s52);
-    const double s100 = (s95*s99);
-    const double s196 = (s191*s195);
-    const double s9 = (s8+s2);
-    const double s27 = (s26+s20);
-    const double s45 = (s44+s38);
-    const double s54 = (s53+s47);
-    const double s101 = (s100+s94);
-    const double s197 = (s196+s190);
-    const double s10 = frame[56];
-    const double s28 = frame[57];
-    const double s55 = frame[123];
-    const double s102 = frame[159];
-    const double s198 = frame[210];
-    const double s207 = frame[235];
-    const double s11 = frame[58];
-    const double s29 = frame[59];
-    const double s56 = frame[124];
-    const double s103 = frame[160];
-    const double s199 = frame[212];
-    const double s208 = frame[236];
-    const double s12 = (s10-s11);
-    const double s30 = (s28-s29);
-    const double s57 = (s55-s56);
-    const double s104 = (s102-s103);
-    const double s200 = (s198-s199);
-    const double s209 = (s207-s208);
-    const double s13 = frame[60];
-    const double s31 = frame[61];
-    const double s58 = frame[125];
-    const double s105 = frame[161];
-    const double s201 = frame[214];
-    const double s210 = frame[237];
-    const double s14 = (s13*t);
-    const double s32 = (s31*t);
-    const double s59 = (s58*t);
-    const double s106 = (s105*t);
-    const double s202 = (s201*t);
-    const double s211 = (s210*t);
-    const double s15 = (-s14);
-    const double s33 = (-s32);
-    const double s60 = (-s59);
-    const double s107 = (-s106);
-    const double s203 = (-s202);
-    const double s212 = (-s211);
-    const double s16 = exp(s15);
-    const double s34 = exp(s33);
-    const double s61 = exp(s60);
-    const double s108 = exp(s107);
-    const double s204 = exp(s203);
-    const double s213 = exp(s212);
-    const double s17 = (s12*s16);
-    const double s35 = (s30*s34);
-    const double s62 = (s57*s61);
-    const double s109 = (s104*s108);
-    const double s205 = (s200*s204);
-    const double s214 = (s209*s213);
-    const double s18 = (s17+s11);
-    const double s36 = (s35+s29);
-    const double s63 = (s62+s56);
-    const double s110 = (s109+s103);
-    const double s206 = (s205+s199);
-    const double s215 = (s214+s208);
-    const double s64 = fmin(s54,s63);
-    const double s111 = frame[162];
-    const double s65 = frame[129];
-    const double s112 = (s111*s111);
-    const double s66 = frame[130];
-    const double s113 = frame[163];
-    const double s67 = (s65-s66);
-    const double s114 = frame[172];
-    const double s68 = frame[131];
-    const double s115 = frame[173];
-    const double s69 = (s68*t);
-    const double s116 = frame[176];
-    const double s70 = (-s69);
-    const double s117 = (s116*t);
-    const double s71 = exp(s70);
-    const double s118 = (-s117);
-    const double s72 = (s67*s71);
-    const double s119 = exp(s118);
-    const double s73 = (s72+s66);
-    const double s120 = (s115*s119);
-    const double s74 = fmin(s64,s73);
-    const double s121 = (s120*s119);
-    const double s75 = frame[113];
-    const double s122 = frame[174];
-    const double s76 = (s54-s74);
-    const double s123 = (s122*s119);
-    const double s77 = (s75*s76);
-    const double s124 = (s121+s123);
-    const double s78 = (-s77);
-    const double s125 = frame[175];
-    const double s79 = exp(s78);
-    const double s126 = (s124+s125);
-    const double s80 = (s63-s74);
-    const double s127 = sqrt(s126);
-    const double s81 = (s75*s80);
-    const double s128 = (s114*s127);
-    const double s82 = (-s81);
-    const double s129 = (s113*s128);
-    const double s83 = exp(s82);
-    const double s130 = (s111-s129);
-    const double s84 = (s79+s83);
-    const double s131 = 0.0;
-    const double s85 = (s73-s74);
-    const double s132 = fmax(s130,s131);
-    const double s86 = (s75*s85);
-    const double s133 = (s132*s132);
-    const double s87 = (-s86);
-    const double s134 = (s112-s133);
-    const double s88 = exp(s87);
-    const double s135 = (s110-s134);
-    const double s89 = (s84+s88);
-    const double s136 = fmin(s101,s135);
-    const double s90 = log(s89);
-    const double s137 = frame[167];
-    const double s91 = (s90/s75);
-    const double s138 = frame[168];
-    const double s92 = (s74-s91);
-    const double s139 = (s137-s138);
-    const double s140 = frame[169];
-    const double s141 = (s140*t);
-    const double s142 = (-s141);
-    const double s143 = exp(s142);
-    const double s144 = (s139*s143);
-    const double s145 = (s144+s138);
-    const double s146 = frame[170];
-    const double s147 = (s146*s146);
-    const double s148 = frame[171];
-    const double s149 = frame[177];
-    const double s150 = frame[178];
-    const double s151 = frame[181];
-    const double s152 = (s151*t);
-    const double s153 = (-s152);
-    const double s154 = exp(s153);
-    const double s155 = (s150*s154);
-    const double s156 = (s155*s154);
-    const double s157 = frame[179];
-    const double s158 = (s157*s154);
-    const double s159 = (s156+s158);
-    const double s160 = frame[180];
-    const double s161 = (s159+s160);
-    const double s162 = sqrt(s161);
-    const double s163 = (s149*s162);
-    const double s164 = (s148*s163);
-    const double s165 = (s146-s164);
-    const double s166 = fmax(s165,s131);
-    const double s167 = (s166*s166);
-    const double s168 = (s147-s167);
-    const double s169 = (s145-s168);
-    const double s170 = fmin(s136,s169);
-    const double s171 = frame[149];
-    const double s172 = (s101-s170);
-    const double s173 = (s171*s172);
-    const double s174 = (-s173);
-    const double s175 = exp(s174);
-    const double s176 = (s135-s170);
-    const double s177 = (s171*s176);
-    const double s178 = (-s177);
-    const double s179 = exp(s178);
-    const double s180 = (s175+s179);
-    const double s181 = (s169-s170);
-    const double s182 = (s171*s181);
-    const double s183 = (-s182);
-    const double s184 = exp(s183);
-    const double s185 = (s180+s184);
-    const double s186 = log(s185);
-    const double s187 = (s186/s171);
-    const double s188 = (s170-s187);
+    const double s77 = (s75-s76);
+    const double s158 = (s156-s157);
+    const double s164 = (s162-s163);
+    const double s10 = frame[68];
+    const double s22 = frame[69];
+    const double s40 = frame[168];
+    const double s78 = frame[230];
+    const double s159 = frame[282];
+    const double s165 = frame[309];
+    const double s11 = (s9*s10);
+    const double s23 = (s21*s22);
+    const double s41 = (s39*s40);
+    const double s79 = (s77*s78);
+    const double s160 = (s158*s159);
+    const double s166 = (s164*s165);
+    const double s12 = (s11+s8);
+    const double s24 = (s23+s20);
+    const double s42 = (s41+s38);
+    const double s80 = (s79+s76);
+    const double s161 = (s160+s157);
+    const double s167 = (s166+s163);
+    const double s43 = fmin(s36,s42);
+    const double s81 = frame[194];
+    const double s44 = frame[149];
+    const double s82 = (s81*s81);
+    const double s45 = frame[150];
+    const double s83 = frame[195];
+    const double s46 = (s44-s45);
+    const double s84 = frame[204];
+    const double s47 = frame[169];
+    const double s85 = frame[205];
+    const double s48 = (s46*s47);
+    const double s86 = frame[231];
+    const double s49 = (s48+s45);
+    const double s87 = (s85*s86);
+    const double s50 = fmin(s43,s49);
+    const double s88 = (s87*s86);
+    const double s51 = frame[133];
+    const double s89 = frame[206];
+    const double s52 = (s36-s50);
+    const double s90 = (s89*s86);
+    const double s53 = (s51*s52);
+    const double s91 = (s88+s90);
+    const double s54 = (-s53);
+    const double s92 = frame[207];
+    const double s55 = exp(s54);
+    const double s93 = (s91+s92);
+    const double s56 = (s42-s50);
+    const double s94 = sqrt(s93);
+    const double s57 = (s51*s56);
+    const double s95 = (s84*s94);
+    const double s58 = (-s57);
+    const double s96 = (s83*s95);
+    const double s59 = exp(s58);
+    const double s97 = (s81-s96);
+    const double s60 = (s55+s59);
+    const double s98 = 0.0;
+    const double s61 = (s49-s50);
+    const double s99 = fmax(s97,s98);
+    const double s62 = (s51*s61);
+    const double s100 = (s99*s99);
+    const double s63 = (-s62);
+    const double s101 = (s82-s100);
+    const double s64 = exp(s63);
+    const double s102 = (s80-s101);
+    const double s65 = (s60+s64);
+    const double s103 = fmin(s74,s102);
+    const double s66 = log(s65);
+    const double s104 = frame[199];
+    const double s67 = (s66/s51);
+    const double s105 = frame[200];
+    const double s68 = (s50-s67);
+    const double s106 = (s104-s105);
+    const double s107 = frame[232];
+    const double s108 = (s106*s107);
+    const double s109 = (s108+s105);
+    const double s110 = frame[202];
+    const double s111 = (s110*s110);
+    const double s112 = frame[203];
+    const double s113 = frame[209];
+    const double s114 = frame[210];
+    const double s115 = frame[233];
+    const double s116 = (s114*s115);
+    const double s117 = (s116*s115);
+    const double s118 = frame[211];
+    const double s119 = (s118*s115);
+    const double s120 = (s117+s119);
+    const double s121 = frame[212];
+    const double s122 = (s120+s121);
+    const double s123 = sqrt(s122);
+    const double s124 = (s113*s123);
+    const double s125 = (s112*s124);
+    const double s126 = (s110-s125);
+    const double s127 = fmax(s126,s98);
+    const double s128 = (s127*s127);
+    const double s129 = (s111-s128);
+    const double s130 = (s109-s129);
+    const double s131 = fmin(s103,s130);
+    const double s132 = frame[181];
+    const double s133 = (s74-s131);
+    const double s134 = (s132*s133);
+    const double s135 = (-s134);
+    const double s136 = exp(s135);
+    const double s137 = (s102-s131);
+    const double s138 = (s132*s137);
+    const double s139 = (-s138);
+    const double s140 = exp(s139);
+    const double s141 = (s136+s140);
+    const double s142 = (s130-s131);
+    const double s143 = (s132*s142);
+    const double s144 = (-s143);
+    const double s145 = exp(s144);
+    const double s146 = (s141+s145);
+    const double s147 = log(s146);
+    const double s148 = (s147/s132);
+    const double s149 = (s131-s148);
     frame[48] = t;
     frame[49] = t;
-    frame[62] = s9;
-    frame[64] = s18;
-    frame[63] = s27;
-    frame[65] = s36;
-    frame[66] = t;
-    frame[70] = s45;
-    frame[111] = t;
-    frame[132] = s92;
-    frame[147] = t;
-    frame[182] = s188;
-    frame[197] = t;
-    frame[198] = t;
-    frame[215] = s197;
-    frame[216] = s206;
-    frame[229] = t;
-    frame[238] = s215;
+    frame[62] = s6;
+    frame[64] = s12;
+    frame[63] = s18;
+    frame[65] = s24;
+    frame[82] = t;
+    frame[86] = s30;
+    frame[131] = t;
+    frame[152] = s68;
+    frame[179] = t;
+    frame[214] = s149;
+    frame[249] = t;
+    frame[250] = t;
+    frame[267] = s155;
+    frame[268] = s161;
+    frame[289] = t;
+    frame[298] = s167;
 }
 
 /* zaccherini2025_tasks_single: a single run's task groups of groups 3, 4, 5, 6 in one function (stlgen.codegen.single_stage):
@@ -1936,17 +2436,17 @@ void zaccherini2025_tasks_single(double *frame, double *diag)
     (void)diag;
     const double s1 = frame[0];
     const double s129 = frame[16];
-    const double s250 = frame[203];
+    const double s250 = frame[255];
     const double s279 = frame[8];
     const double s310 = frame[6];
     const double s2 = frame[4];
-    const double s280 = frame[204];
+    const double s280 = frame[256];
     const double s311 = (s310-s279);
     const double s3 = (s1-s2);
     const double s251 = (s2-s250);
     const double s281 = (s279-s280);
-    const double s312 = frame[232];
-    const double s4 = frame[126];
+    const double s312 = frame[292];
+    const double s4 = frame[146];
     const double s252 = (2.*s251);
     const double s282 = (2.*s281);
     const double s313 = (s311-s312);
@@ -1955,55 +2455,55 @@ void zaccherini2025_tasks_single(double *frame, double *diag)
     const double s283 = -1.0;
     const double s314 = (2.*s313);
     const double s6 = (2.*s5);
-    const double s254 = frame[207];
-    const double s284 = frame[208];
+    const double s254 = frame[259];
+    const double s284 = frame[260];
     const double s315 = -1.0;
-    const double s7 = frame[113];
+    const double s7 = frame[133];
     const double s255 = (s251*s251);
     const double s285 = (s281*s281);
-    const double s316 = frame[234];
-    const double s8 = frame[128];
-    const double s256 = frame[205];
+    const double s316 = frame[294];
+    const double s8 = frame[148];
+    const double s256 = frame[257];
     const double s286 = frame[9];
     const double s317 = (s313*s313);
     const double s9 = (s5*s5);
-    const double s287 = frame[206];
+    const double s287 = frame[258];
     const double s318 = frame[7];
     const double s10 = frame[1];
     const double s288 = (s286-s287);
     const double s319 = (s318-s286);
     const double s11 = frame[5];
     const double s289 = (s288*s288);
-    const double s320 = frame[233];
+    const double s320 = frame[293];
     const double s12 = (s10-s11);
     const double s257 = (s11-s256);
     const double s290 = (s285+s289);
     const double s321 = (s319-s320);
-    const double s13 = frame[127];
+    const double s13 = frame[147];
     const double s258 = (s257*s257);
     const double s291 = (s284-s290);
     const double s322 = (s321*s321);
     const double s14 = (s12-s13);
     const double s259 = (s255+s258);
-    const double s292 = frame[200];
+    const double s292 = frame[252];
     const double s323 = (s317+s322);
     const double s15 = (s14*s14);
     const double s260 = (s254-s259);
     const double s293 = (s291-s292);
     const double s324 = (s316-s323);
     const double s16 = (s9+s15);
-    const double s261 = frame[199];
-    const double s294 = frame[216];
-    const double s325 = frame[230];
+    const double s261 = frame[251];
+    const double s294 = frame[268];
+    const double s325 = frame[290];
     const double s17 = (s8-s16);
     const double s262 = (s260-s261);
     const double s295 = (s293/s294);
     const double s326 = (s324-s325);
-    const double s18 = frame[116];
-    const double s263 = frame[215];
+    const double s18 = frame[136];
+    const double s263 = frame[267];
     const double s296 = 1.0;
-    const double s327 = frame[238];
-    const double s19 = frame[114];
+    const double s327 = frame[298];
+    const double s19 = frame[134];
     const double s264 = (s262/s263);
     const double s297 = (s295+s296);
     const double s328 = (s326/s327);
@@ -2015,7 +2515,7 @@ void zaccherini2025_tasks_single(double *frame, double *diag)
     const double s266 = (s264+s265);
     const double s299 = (s283/s298);
     const double s330 = (s328+s329);
-    const double s22 = frame[115];
+    const double s22 = frame[135];
     const double s267 = (s264*s266);
     const double s300 = (s297/s295);
     const double s331 = (s328*s330);
@@ -2047,7 +2547,7 @@ void zaccherini2025_tasks_single(double *frame, double *diag)
     const double s274 = (s252*s273);
     const double s307 = (2.*s288);
     const double s338 = (s314*s337);
-    const double s30 = frame[122];
+    const double s30 = frame[142];
     const double s275 = (-s274);
     const double s308 = (s307*s304);
     const double s339 = (-s338);
@@ -2059,8 +2559,8 @@ void zaccherini2025_tasks_single(double *frame, double *diag)
     const double s130 = (s31-s129);
     const double s277 = (s276*s273);
     const double s341 = (s340*s337);
-    const double s33 = frame[120];
-    const double s131 = frame[164];
+    const double s33 = frame[140];
+    const double s131 = frame[196];
     const double s278 = (-s277);
     const double s342 = (-s341);
     const double s34 = (s32-s33);
@@ -2068,17 +2568,17 @@ void zaccherini2025_tasks_single(double *frame, double *diag)
     const double s35 = (s34*s34);
     const double s133 = (2.*s132);
     const double s36 = frame[3];
-    const double s134 = frame[149];
+    const double s134 = frame[181];
     const double s37 = (s10-s36);
-    const double s135 = frame[166];
-    const double s38 = frame[121];
+    const double s135 = frame[198];
+    const double s38 = frame[141];
     const double s136 = (s132*s132);
     const double s39 = (s37-s38);
     const double s137 = frame[17];
     const double s40 = (s39*s39);
     const double s138 = (s36-s137);
     const double s41 = (s35+s40);
-    const double s139 = frame[165];
+    const double s139 = frame[197];
     const double s42 = (s30-s41);
     const double s140 = (s138-s139);
     const double s43 = fmin(s29,s42);
@@ -2088,11 +2588,11 @@ void zaccherini2025_tasks_single(double *frame, double *diag)
     const double s45 = (s17-s44);
     const double s143 = (s135-s142);
     const double s46 = (s7*s45);
-    const double s144 = frame[152];
+    const double s144 = frame[184];
     const double s47 = (-s46);
     const double s145 = (s31-s2);
     const double s48 = exp(s47);
-    const double s146 = frame[150];
+    const double s146 = frame[182];
     const double s49 = (1./s7);
     const double s147 = (s145-s146);
     const double s50 = (s29-s44);
@@ -2100,7 +2600,7 @@ void zaccherini2025_tasks_single(double *frame, double *diag)
     const double s51 = (s7*s50);
     const double s149 = (s36-s11);
     const double s52 = (-s51);
-    const double s150 = frame[151];
+    const double s150 = frame[183];
     const double s53 = exp(s52);
     const double s151 = (s149-s150);
     const double s54 = (s42-s44);
@@ -2110,13 +2610,13 @@ void zaccherini2025_tasks_single(double *frame, double *diag)
     const double s56 = (-s55);
     const double s154 = (s144-s153);
     const double s57 = exp(s56);
-    const double s155 = frame[158];
+    const double s155 = frame[190];
     const double s58 = (s53+s57);
     const double s156 = frame[14];
     const double s59 = (s58+s48);
     const double s157 = (s31-s156);
     const double s60 = (s49/s59);
-    const double s158 = frame[156];
+    const double s158 = frame[188];
     const double s61 = (s48*s60);
     const double s159 = (s157-s158);
     const double s62 = (s7*s61);
@@ -2126,7 +2626,7 @@ void zaccherini2025_tasks_single(double *frame, double *diag)
     const double s64 = (s43<=s17);
     const double s162 = (s36-s161);
     const double s65 = (s64+s63);
-    const double s163 = frame[157];
+    const double s163 = frame[189];
     const double s66 = (s63/s65);
     const double s164 = (s162-s163);
     const double s67 = 1.0;
@@ -2197,11 +2697,11 @@ void zaccherini2025_tasks_single(double *frame, double *diag)
     const double s197 = (s178*s185);
     const double s100 = (s44-s99);
     const double s198 = (s134*s197);
-    const double s101 = frame[112];
+    const double s101 = frame[132];
     const double s199 = (s196-s198);
     const double s102 = (s100-s101);
     const double s200 = (s191*s199);
-    const double s103 = frame[132];
+    const double s103 = frame[152];
     const double s201 = (s187+s200);
     const double s104 = (s102/s103);
     const double s202 = (s133*s201);
@@ -2248,11 +2748,11 @@ void zaccherini2025_tasks_single(double *frame, double *diag)
     const double s125 = (s87*s112);
     const double s223 = (s169-s222);
     const double s126 = (s118*s112);
-    const double s224 = frame[148];
+    const double s224 = frame[180];
     const double s127 = (s77*s112);
     const double s225 = (s223-s224);
     const double s128 = (s116*s112);
-    const double s226 = frame[182];
+    const double s226 = frame[214];
     const double s227 = (s225/s226);
     const double s228 = (s227+s192);
     const double s229 = (s227*s228);
@@ -2276,47 +2776,47 @@ void zaccherini2025_tasks_single(double *frame, double *diag)
     const double s247 = (-s246);
     const double s248 = (s218*s235);
     const double s249 = (s244*s235);
-    frame[139] = s114;
+    frame[159] = s114;
     frame[30] = s114;
-    frame[140] = s124;
+    frame[160] = s124;
     frame[31] = s124;
-    frame[141] = s125;
+    frame[161] = s125;
     frame[32] = s125;
-    frame[142] = s126;
+    frame[162] = s126;
     frame[33] = s126;
-    frame[143] = s127;
+    frame[163] = s127;
     frame[36] = s127;
-    frame[144] = s128;
+    frame[164] = s128;
     frame[37] = s128;
     diag[0] = s104;
     diag[1] = s100;
     diag[2] = s103;
-    frame[191] = s237;
+    frame[223] = s237;
     frame[34] = s237;
-    frame[192] = s247;
+    frame[224] = s247;
     frame[35] = s247;
-    frame[193] = s248;
+    frame[225] = s248;
     frame[38] = s248;
-    frame[194] = s249;
+    frame[226] = s249;
     frame[39] = s249;
     diag[3] = s227;
     diag[4] = s223;
     diag[5] = s226;
-    frame[221] = s275;
+    frame[273] = s275;
     frame[40] = s275;
-    frame[223] = s278;
+    frame[275] = s278;
     frame[41] = s278;
-    frame[225] = s264;
+    frame[277] = s264;
     diag[6] = s264;
-    frame[227] = s260;
+    frame[279] = s260;
     diag[7] = s260;
-    frame[222] = s306;
+    frame[274] = s306;
     frame[46] = s306;
-    frame[224] = s309;
+    frame[276] = s309;
     frame[47] = s309;
-    frame[226] = s295;
+    frame[278] = s295;
     diag[12] = s295;
-    frame[228] = s291;
+    frame[280] = s291;
     diag[13] = s291;
     diag[8] = s263;
     diag[14] = s294;

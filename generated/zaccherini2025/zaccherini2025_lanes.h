@@ -4,16 +4,26 @@
 #define ZACCHERINI2025_LANES_H
 
 void zaccherini2025_lane0_observer_time_time(long lanes, const double *const *arg, double *const *res);
-void zaccherini2025_lane1_observer_time_time(long lanes, const double *const *arg, double *const *res);
-void zaccherini2025_lane2_observer(long lanes, const double *const *arg, double *const *res);
-void zaccherini2025_lane3_task(long lanes, const double *const *arg, double *const *res);
-void zaccherini2025_lane4_task_time(long lanes, const double *const *arg, double *const *res);
-void zaccherini2025_lane5_task(long lanes, const double *const *arg, double *const *res);
-void zaccherini2025_lane6_task_time(long lanes, const double *const *arg, double *const *res);
+void zaccherini2025_lane1_observer_time_exponentials(long lanes, const double *const *arg, double *const *res);
+void zaccherini2025_lane2_observer_time_factors(long lanes, const double *const *arg, double *const *res);
+void zaccherini2025_lane3_observer_time_time(long lanes, const double *const *arg, double *const *res);
+void zaccherini2025_lane4_observer_time_exponentials(long lanes, const double *const *arg, double *const *res);
+void zaccherini2025_lane5_observer_time_factors(long lanes, const double *const *arg, double *const *res);
+void zaccherini2025_lane6_observer(long lanes, const double *const *arg, double *const *res);
 void zaccherini2025_lane7_task(long lanes, const double *const *arg, double *const *res);
 void zaccherini2025_lane8_task_time(long lanes, const double *const *arg, double *const *res);
-void zaccherini2025_lane9_task(long lanes, const double *const *arg, double *const *res);
-void zaccherini2025_lane10_actuation(long lanes, const double *const *arg, double *const *res);
+void zaccherini2025_lane9_task_exponentials(long lanes, const double *const *arg, double *const *res);
+void zaccherini2025_lane10_task_factors(long lanes, const double *const *arg, double *const *res);
+void zaccherini2025_lane11_task(long lanes, const double *const *arg, double *const *res);
+void zaccherini2025_lane12_task_time(long lanes, const double *const *arg, double *const *res);
+void zaccherini2025_lane13_task_exponentials(long lanes, const double *const *arg, double *const *res);
+void zaccherini2025_lane14_task_factors(long lanes, const double *const *arg, double *const *res);
+void zaccherini2025_lane15_task(long lanes, const double *const *arg, double *const *res);
+void zaccherini2025_lane16_task_time(long lanes, const double *const *arg, double *const *res);
+void zaccherini2025_lane17_task_exponentials(long lanes, const double *const *arg, double *const *res);
+void zaccherini2025_lane18_task_factors(long lanes, const double *const *arg, double *const *res);
+void zaccherini2025_lane19_task(long lanes, const double *const *arg, double *const *res);
+void zaccherini2025_lane20_actuation(long lanes, const double *const *arg, double *const *res);
 void zaccherini2025_time_single(double *frame, double t);
 void zaccherini2025_tasks_single(double *frame, double *diag);
 

@@ -15,7 +15,7 @@
  * evaluated together by one lane kernel over slots x runs lanes, an input of c components being c x slots rows.
  * Tables are data, not code: they grow with N, the code grows with the number of agent structures.
  */
-#define FRAME_ROWS 320L
+#define FRAME_ROWS 1016L
 #define N_Z ZACCHERINI2025_N_Z
 #define N_X 10
 #define N_U ZACCHERINI2025_N_U
@@ -76,7 +76,7 @@ static const int G1_P[2] = {
 /* group 2: frame row feeding each rho row */
 static const int G2_RHO_FROM[11] = {
     62, 62, 64, 64, 63, 63,
-    65, 65, 70, 70, 0
+    65, 65, 86, 86, 0
 };
 /* group 3: destination row of each terms row */
 static const int G3_TERMS_TO[7] = {
@@ -143,10 +143,10 @@ static const int G7_X_OWN_FROM[11] = {
 /* group 7: frame row feeding each terms_in row */
 static const int G7_TERMS_IN_FROM[31] = {
     30, 32, 36, 42, 44, 31,
-    33, 37, 43, 45, 249, 34,
-    38, 249, 46, 249, 35, 39,
-    249, 47, 249, 249, 40, 249,
-    249, 249, 249, 41, 249, 249,
+    33, 37, 43, 45, 313, 34,
+    38, 313, 46, 313, 35, 39,
+    313, 47, 313, 313, 40, 313,
+    313, 313, 313, 41, 313, 313,
     0
 };
 /* group 7: frame row feeding each w row */
@@ -248,31 +248,193 @@ static void load_parameters(double *frame, long runs, long b, const double *obse
     (void)tp;
     (void)s;
     (void)c;
-    frame[249L * runs + b] = -0.0; /* the missing task terms of padded actuation lanes */
+    frame[313L * runs + b] = -0.0; /* the missing task terms of padded actuation lanes */
     for (s = 0; s < 2; ++s) {
         for (c = 0; c < 6; ++c) frame[(50L + c * 2L + s) * runs + b] = op[G0_P[s] + c];
     }
     for (s = 0; s < 1; ++s) {
-        for (c = 0; c < 3; ++c) frame[(67L + c * 1L + s) * runs + b] = op[G1_P[s] + c];
+        for (c = 0; c < 3; ++c) frame[(83L + c * 1L + s) * runs + b] = op[G1_P[s] + c];
     }
     for (s = 0; s < 1; ++s) {
-        for (c = 0; c < 20; ++c) frame[(112L + c * 1L + s) * runs + b] = tp[G3_P[s] + c];
+        for (c = 0; c < 20; ++c) frame[(132L + c * 1L + s) * runs + b] = tp[G3_P[s] + c];
     }
     for (s = 0; s < 1; ++s) {
-        for (c = 0; c < 34; ++c) frame[(148L + c * 1L + s) * runs + b] = tp[G4_P[s] + c];
+        for (c = 0; c < 34; ++c) frame[(180L + c * 1L + s) * runs + b] = tp[G4_P[s] + c];
     }
     for (s = 0; s < 2; ++s) {
-        for (c = 0; c < 8; ++c) frame[(199L + c * 2L + s) * runs + b] = tp[G5_P[s] + c];
+        for (c = 0; c < 8; ++c) frame[(251L + c * 2L + s) * runs + b] = tp[G5_P[s] + c];
     }
     for (s = 0; s < 1; ++s) {
-        for (c = 0; c < 8; ++c) frame[(230L + c * 1L + s) * runs + b] = tp[G6_P[s] + c];
+        for (c = 0; c < 8; ++c) frame[(290L + c * 1L + s) * runs + b] = tp[G6_P[s] + c];
     }
 }
 
-/* time functions (rho_r^i(t) of the observers, Gamma_psi(t) of the tasks) at t, into every group's time rows */
-static void time_functions(double *frame, long runs, double t)
+/* Exponentials exp(alpha t + beta) of the time functions, kept by recurrence along the step (stlgen.codegen.
+ * time_recurrence, docs/performance.md): per group, rows E (what the time function reads), A (the anchor, at the
+ * step's start t_k), H and F (exp(alpha h / 2), exp(alpha h)). The anchor is evaluated directly every
+ * ANCHOR_EVERY steps and is the previous anchor times F in between. */
+#define ANCHOR_EVERY 32L
+
+/* the exponentials directly at t, into rows E (anchor = 0) or A (anchor = 1) */
+static void exponentials_at(double *frame, long runs, double t, int anchor)
 {
     const double *arg[2];
+    double *res[1];
+    long k;
+    (void)arg;
+    (void)res;
+    (void)k;
+    (void)t;
+    (void)anchor;
+    for (k = 0; k < 2L * runs; ++k) frame[48L * runs + k] = t;
+    arg[0] = frame + 48L * runs;
+    arg[1] = frame + 50L * runs;
+    res[0] = frame + (anchor ? 70L : 66L) * runs;
+    zaccherini2025_lane1_observer_time_exponentials(2L * runs, arg, res);
+    for (k = 0; k < 1L * runs; ++k) frame[82L * runs + k] = t;
+    arg[0] = frame + 82L * runs;
+    arg[1] = frame + 83L * runs;
+    res[0] = frame + (anchor ? 88L : 87L) * runs;
+    zaccherini2025_lane4_observer_time_exponentials(1L * runs, arg, res);
+    for (k = 0; k < 1L * runs; ++k) frame[131L * runs + k] = t;
+    arg[0] = frame + 131L * runs;
+    arg[1] = frame + 132L * runs;
+    res[0] = frame + (anchor ? 170L : 167L) * runs;
+    zaccherini2025_lane9_task_exponentials(1L * runs, arg, res);
+    for (k = 0; k < 1L * runs; ++k) frame[179L * runs + k] = t;
+    arg[0] = frame + 179L * runs;
+    arg[1] = frame + 180L * runs;
+    res[0] = frame + (anchor ? 234L : 229L) * runs;
+    zaccherini2025_lane13_task_exponentials(1L * runs, arg, res);
+    for (k = 0; k < 2L * runs; ++k) frame[249L * runs + k] = t;
+    arg[0] = frame + 249L * runs;
+    arg[1] = frame + 251L * runs;
+    res[0] = frame + (anchor ? 283L : 281L) * runs;
+    zaccherini2025_lane17_task_exponentials(2L * runs, arg, res);
+    for (k = 0; k < 1L * runs; ++k) frame[289L * runs + k] = t;
+    arg[0] = frame + 289L * runs;
+    arg[1] = frame + 290L * runs;
+    res[0] = frame + (anchor ? 310L : 309L) * runs;
+    zaccherini2025_lane17_task_exponentials(1L * runs, arg, res);
+}
+
+/* the factors exp(alpha h / 2) and exp(alpha h) of every exponential, into rows H and F */
+static void step_factors(double *frame, long runs, double dt)
+{
+    const double *arg[2];
+    double *res[1];
+    long k;
+    (void)arg;
+    (void)res;
+    (void)k;
+    (void)dt;
+    arg[0] = frame + 48L * runs;
+    arg[1] = frame + 50L * runs;
+    for (k = 0; k < 2L * runs; ++k) frame[48L * runs + k] = 0.5 * dt;
+    res[0] = frame + 74L * runs;
+    zaccherini2025_lane2_observer_time_factors(2L * runs, arg, res);
+    for (k = 0; k < 2L * runs; ++k) frame[48L * runs + k] = dt;
+    res[0] = frame + 78L * runs;
+    zaccherini2025_lane2_observer_time_factors(2L * runs, arg, res);
+    arg[0] = frame + 82L * runs;
+    arg[1] = frame + 83L * runs;
+    for (k = 0; k < 1L * runs; ++k) frame[82L * runs + k] = 0.5 * dt;
+    res[0] = frame + 89L * runs;
+    zaccherini2025_lane5_observer_time_factors(1L * runs, arg, res);
+    for (k = 0; k < 1L * runs; ++k) frame[82L * runs + k] = dt;
+    res[0] = frame + 90L * runs;
+    zaccherini2025_lane5_observer_time_factors(1L * runs, arg, res);
+    arg[0] = frame + 131L * runs;
+    arg[1] = frame + 132L * runs;
+    for (k = 0; k < 1L * runs; ++k) frame[131L * runs + k] = 0.5 * dt;
+    res[0] = frame + 173L * runs;
+    zaccherini2025_lane10_task_factors(1L * runs, arg, res);
+    for (k = 0; k < 1L * runs; ++k) frame[131L * runs + k] = dt;
+    res[0] = frame + 176L * runs;
+    zaccherini2025_lane10_task_factors(1L * runs, arg, res);
+    arg[0] = frame + 179L * runs;
+    arg[1] = frame + 180L * runs;
+    for (k = 0; k < 1L * runs; ++k) frame[179L * runs + k] = 0.5 * dt;
+    res[0] = frame + 239L * runs;
+    zaccherini2025_lane14_task_factors(1L * runs, arg, res);
+    for (k = 0; k < 1L * runs; ++k) frame[179L * runs + k] = dt;
+    res[0] = frame + 244L * runs;
+    zaccherini2025_lane14_task_factors(1L * runs, arg, res);
+    arg[0] = frame + 249L * runs;
+    arg[1] = frame + 251L * runs;
+    for (k = 0; k < 2L * runs; ++k) frame[249L * runs + k] = 0.5 * dt;
+    res[0] = frame + 285L * runs;
+    zaccherini2025_lane18_task_factors(2L * runs, arg, res);
+    for (k = 0; k < 2L * runs; ++k) frame[249L * runs + k] = dt;
+    res[0] = frame + 287L * runs;
+    zaccherini2025_lane18_task_factors(2L * runs, arg, res);
+    arg[0] = frame + 289L * runs;
+    arg[1] = frame + 290L * runs;
+    for (k = 0; k < 1L * runs; ++k) frame[289L * runs + k] = 0.5 * dt;
+    res[0] = frame + 311L * runs;
+    zaccherini2025_lane18_task_factors(1L * runs, arg, res);
+    for (k = 0; k < 1L * runs; ++k) frame[289L * runs + k] = dt;
+    res[0] = frame + 312L * runs;
+    zaccherini2025_lane18_task_factors(1L * runs, arg, res);
+}
+
+/* the anchor of step `step`: exact every ANCHOR_EVERY steps, else the previous step's anchor times F */
+static void advance_anchor(double *frame, long runs, long step, double dt)
+{
+    long k;
+    (void)k;
+    if (step % ANCHOR_EVERY == 0) {
+        exponentials_at(frame, runs, (double)step * dt, 1);
+        return;
+    }
+    for (k = 0; k < 4L * runs; ++k) frame[70L * runs + k] *= frame[78L * runs + k];
+    for (k = 0; k < 1L * runs; ++k) frame[88L * runs + k] *= frame[90L * runs + k];
+    for (k = 0; k < 3L * runs; ++k) frame[170L * runs + k] *= frame[176L * runs + k];
+    for (k = 0; k < 5L * runs; ++k) frame[234L * runs + k] *= frame[244L * runs + k];
+    for (k = 0; k < 2L * runs; ++k) frame[283L * runs + k] *= frame[287L * runs + k];
+    for (k = 0; k < 1L * runs; ++k) frame[310L * runs + k] *= frame[312L * runs + k];
+}
+
+/* rows E at stage time t_k + phase h / 2 of step `step` (phase 2: the next step's anchor, as advance_anchor gives it) */
+static void stage_exponentials(double *frame, long runs, long step, int phase, double dt)
+{
+    long k;
+    (void)k;
+    if (phase == 2 && (step + 1) % ANCHOR_EVERY == 0) {
+        exponentials_at(frame, runs, (double)(step + 1) * dt, 0);
+        return;
+    }
+    for (k = 0; k < 4L * runs; ++k) {
+        const double a = frame[70L * runs + k];
+        frame[66L * runs + k] = phase == 0 ? a : a * frame[(phase == 1 ? 74L : 78L) * runs + k];
+    }
+    for (k = 0; k < 1L * runs; ++k) {
+        const double a = frame[88L * runs + k];
+        frame[87L * runs + k] = phase == 0 ? a : a * frame[(phase == 1 ? 89L : 90L) * runs + k];
+    }
+    for (k = 0; k < 3L * runs; ++k) {
+        const double a = frame[170L * runs + k];
+        frame[167L * runs + k] = phase == 0 ? a : a * frame[(phase == 1 ? 173L : 176L) * runs + k];
+    }
+    for (k = 0; k < 5L * runs; ++k) {
+        const double a = frame[234L * runs + k];
+        frame[229L * runs + k] = phase == 0 ? a : a * frame[(phase == 1 ? 239L : 244L) * runs + k];
+    }
+    for (k = 0; k < 2L * runs; ++k) {
+        const double a = frame[283L * runs + k];
+        frame[281L * runs + k] = phase == 0 ? a : a * frame[(phase == 1 ? 285L : 287L) * runs + k];
+    }
+    for (k = 0; k < 1L * runs; ++k) {
+        const double a = frame[310L * runs + k];
+        frame[309L * runs + k] = phase == 0 ? a : a * frame[(phase == 1 ? 311L : 312L) * runs + k];
+    }
+}
+
+/* time functions (rho_r^i(t) of the observers, Gamma_psi(t) of the tasks) at t, into every group's time rows (the
+ * exponentials kept by recurrence read from rows E) */
+static void time_functions(double *frame, long runs, double t)
+{
+    const double *arg[3];
     double *res[1];
     long k;
     (void)arg;
@@ -284,43 +446,49 @@ static void time_functions(double *frame, long runs, double t)
         for (k = 0; k < 2L * runs; ++k) frame[48L * runs + k] = t;
         arg[0] = frame + 48L * runs;
         arg[1] = frame + 50L * runs;
+        arg[2] = frame + 66L * runs;
         res[0] = frame + 62L * runs;
         zaccherini2025_lane0_observer_time_time(2L * runs, arg, res);
     }
     if (runs != 1) {
-        for (k = 0; k < 1L * runs; ++k) frame[66L * runs + k] = t;
-        arg[0] = frame + 66L * runs;
-        arg[1] = frame + 67L * runs;
-        res[0] = frame + 70L * runs;
-        zaccherini2025_lane1_observer_time_time(1L * runs, arg, res);
+        for (k = 0; k < 1L * runs; ++k) frame[82L * runs + k] = t;
+        arg[0] = frame + 82L * runs;
+        arg[1] = frame + 83L * runs;
+        arg[2] = frame + 87L * runs;
+        res[0] = frame + 86L * runs;
+        zaccherini2025_lane3_observer_time_time(1L * runs, arg, res);
     }
     if (runs != 1) {
-        for (k = 0; k < 1L * runs; ++k) frame[111L * runs + k] = t;
-        arg[0] = frame + 111L * runs;
-        arg[1] = frame + 112L * runs;
-        res[0] = frame + 132L * runs;
-        zaccherini2025_lane4_task_time(1L * runs, arg, res);
-    }
-    if (runs != 1) {
-        for (k = 0; k < 1L * runs; ++k) frame[147L * runs + k] = t;
-        arg[0] = frame + 147L * runs;
-        arg[1] = frame + 148L * runs;
-        res[0] = frame + 182L * runs;
-        zaccherini2025_lane6_task_time(1L * runs, arg, res);
-    }
-    if (runs != 1) {
-        for (k = 0; k < 2L * runs; ++k) frame[197L * runs + k] = t;
-        arg[0] = frame + 197L * runs;
-        arg[1] = frame + 199L * runs;
-        res[0] = frame + 215L * runs;
-        zaccherini2025_lane8_task_time(2L * runs, arg, res);
-    }
-    if (runs != 1) {
-        for (k = 0; k < 1L * runs; ++k) frame[229L * runs + k] = t;
-        arg[0] = frame + 229L * runs;
-        arg[1] = frame + 230L * runs;
-        res[0] = frame + 238L * runs;
+        for (k = 0; k < 1L * runs; ++k) frame[131L * runs + k] = t;
+        arg[0] = frame + 131L * runs;
+        arg[1] = frame + 132L * runs;
+        arg[2] = frame + 167L * runs;
+        res[0] = frame + 152L * runs;
         zaccherini2025_lane8_task_time(1L * runs, arg, res);
+    }
+    if (runs != 1) {
+        for (k = 0; k < 1L * runs; ++k) frame[179L * runs + k] = t;
+        arg[0] = frame + 179L * runs;
+        arg[1] = frame + 180L * runs;
+        arg[2] = frame + 229L * runs;
+        res[0] = frame + 214L * runs;
+        zaccherini2025_lane12_task_time(1L * runs, arg, res);
+    }
+    if (runs != 1) {
+        for (k = 0; k < 2L * runs; ++k) frame[249L * runs + k] = t;
+        arg[0] = frame + 249L * runs;
+        arg[1] = frame + 251L * runs;
+        arg[2] = frame + 281L * runs;
+        res[0] = frame + 267L * runs;
+        zaccherini2025_lane16_task_time(2L * runs, arg, res);
+    }
+    if (runs != 1) {
+        for (k = 0; k < 1L * runs; ++k) frame[289L * runs + k] = t;
+        arg[0] = frame + 289L * runs;
+        arg[1] = frame + 290L * runs;
+        arg[2] = frame + 309L * runs;
+        res[0] = frame + 298L * runs;
+        zaccherini2025_lane16_task_time(1L * runs, arg, res);
     }
 }
 
@@ -330,19 +498,21 @@ static void consensus(double *frame, long runs)
 {
     long k, j, b;
     if (runs == 1) {
-        for (k = 0; k < N_OBS; ++k) {
-            const double own = frame[N_X + k];
-            double xi = 0.0;
-            j = XI_START[k];
-            if (j < XI_START[k + 1]) xi = own - frame[XI_FROM[j]];
-            for (++j; j < XI_START[k + 1]; ++j) xi = xi + (own - frame[XI_FROM[j]]);
-            frame[71L + k] = xi;
-        }
+        frame[91] = ((frame[10] - frame[14]) + (frame[10] - frame[6]));
+        frame[92] = ((frame[11] - frame[15]) + (frame[11] - frame[7]));
+        frame[93] = ((frame[12] - frame[16]) + (frame[12] - frame[18]));
+        frame[94] = ((frame[13] - frame[17]) + (frame[13] - frame[19]));
+        frame[95] = ((frame[14] - frame[10]) + (frame[14] - frame[6]));
+        frame[96] = ((frame[15] - frame[11]) + (frame[15] - frame[7]));
+        frame[97] = ((frame[16] - frame[12]) + (frame[16] - frame[18]));
+        frame[98] = ((frame[17] - frame[13]) + (frame[17] - frame[19]));
+        frame[99] = (((frame[18] - frame[12]) + (frame[18] - frame[16])) + (frame[18] - frame[8]));
+        frame[100] = (((frame[19] - frame[13]) + (frame[19] - frame[17])) + (frame[19] - frame[9]));
         return;
     }
     for (k = 0; k < N_OBS; ++k) {
         const double *own = frame + (N_X + k) * runs;
-        double *xi = frame + (71L + k) * runs;
+        double *xi = frame + (91L + k) * runs;
         if (XI_START[k] == XI_START[k + 1]) {
             for (b = 0; b < runs; ++b) xi[b] = 0.0;
             continue;
@@ -377,89 +547,250 @@ static void stage(double *frame, long runs, double *dz, double *u, double *diag,
     consensus(frame, runs);
 
     /* group 2: observer of 10 estimate component(s) */
-    gather(frame, runs, 81L, G2_RHO_FROM, 10);
-    arg[0] = frame + 71L * runs;
-    arg[1] = frame + 81L * runs;
-    res[0] = dz + 10L * runs;
-    res[1] = obs + 0L * runs;
-    zaccherini2025_lane2_observer(10L * runs, arg, res);
+    if (runs == 1) { /* on 12 lanes: padded copies of the buffers */
+        frame[384] = frame[91];
+        frame[385] = frame[92];
+        frame[386] = frame[93];
+        frame[387] = frame[94];
+        frame[388] = frame[95];
+        frame[389] = frame[96];
+        frame[390] = frame[97];
+        frame[391] = frame[98];
+        frame[392] = frame[99];
+        frame[393] = frame[100];
+        frame[394] = frame[91];
+        frame[395] = frame[91];
+        frame[396] = frame[62];
+        frame[397] = frame[62];
+        frame[398] = frame[64];
+        frame[399] = frame[64];
+        frame[400] = frame[63];
+        frame[401] = frame[63];
+        frame[402] = frame[65];
+        frame[403] = frame[65];
+        frame[404] = frame[86];
+        frame[405] = frame[86];
+        frame[406] = frame[62];
+        frame[407] = frame[62];
+        arg[0] = frame + 384L;
+        arg[1] = frame + 396L;
+        res[0] = frame + 408L;
+        res[1] = frame + 420L;
+        zaccherini2025_lane6_observer(12L, arg, res);
+        dz[10] = frame[408];
+        dz[11] = frame[409];
+        dz[12] = frame[410];
+        dz[13] = frame[411];
+        dz[14] = frame[412];
+        dz[15] = frame[413];
+        dz[16] = frame[414];
+        dz[17] = frame[415];
+        dz[18] = frame[416];
+        dz[19] = frame[417];
+        obs[0] = frame[420];
+        obs[1] = frame[421];
+        obs[2] = frame[422];
+        obs[3] = frame[423];
+        obs[4] = frame[424];
+        obs[5] = frame[425];
+        obs[6] = frame[426];
+        obs[7] = frame[427];
+        obs[8] = frame[428];
+        obs[9] = frame[429];
+    } else {
+        gather(frame, runs, 101L, G2_RHO_FROM, 10);
+        arg[0] = frame + 91L * runs;
+        arg[1] = frame + 101L * runs;
+        res[0] = dz + 10L * runs;
+        res[1] = obs + 0L * runs;
+        zaccherini2025_lane6_observer(10L * runs, arg, res);
+    }
 
     if (runs == 1) zaccherini2025_tasks_single(frame, diag); /* groups 3, 4, 5, 6 */
 
     /* group 3: task of 1 task(s) (1) (batches; a single run: zaccherini2025_tasks_single) */
     if (runs != 1) {
-        arg[0] = frame + 132L * runs;
+        arg[0] = frame + 152L * runs;
         arg[1] = frame + 0L * runs;
         arg[2] = frame + 2L * runs;
-        arg[3] = frame + 139L * runs;
-        arg[4] = frame + 112L * runs;
-        res[0] = frame + 139L * runs;
+        arg[3] = frame + 159L * runs;
+        arg[4] = frame + 132L * runs;
+        res[0] = frame + 159L * runs;
         res[1] = diag + 0L * runs;
         res[2] = diag + 1L * runs;
-        zaccherini2025_lane3_task(1L * runs, arg, res);
-        scatter(frame, runs, 139L, frame, G3_TERMS_TO, 6);
-        scatter(frame, runs, 132L, diag, G3_FUNNEL_TO, 1);
+        zaccherini2025_lane7_task(1L * runs, arg, res);
+        scatter(frame, runs, 159L, frame, G3_TERMS_TO, 6);
+        scatter(frame, runs, 152L, diag, G3_FUNNEL_TO, 1);
     }
 
     /* group 4: task of 1 task(s) (2) (batches; a single run: zaccherini2025_tasks_single) */
     if (runs != 1) {
-        arg[0] = frame + 182L * runs;
+        arg[0] = frame + 214L * runs;
         arg[1] = frame + 2L * runs;
         arg[2] = frame + 4L * runs;
         arg[3] = frame + 14L * runs;
-        arg[4] = frame + 148L * runs;
-        res[0] = frame + 191L * runs;
+        arg[4] = frame + 180L * runs;
+        res[0] = frame + 223L * runs;
         res[1] = diag + 3L * runs;
         res[2] = diag + 4L * runs;
-        zaccherini2025_lane5_task(1L * runs, arg, res);
-        scatter(frame, runs, 191L, frame, G4_TERMS_TO, 4);
-        scatter(frame, runs, 182L, diag, G4_FUNNEL_TO, 1);
+        zaccherini2025_lane11_task(1L * runs, arg, res);
+        scatter(frame, runs, 223L, frame, G4_TERMS_TO, 4);
+        scatter(frame, runs, 214L, diag, G4_FUNNEL_TO, 1);
     }
 
     /* group 5: task of 2 task(s) (3, 5) (batches; a single run: zaccherini2025_tasks_single) */
     if (runs != 1) {
-        gather(frame, runs, 217L, G5_X_OWN_FROM, 4);
-        arg[0] = frame + 215L * runs;
-        arg[1] = frame + 217L * runs;
-        arg[2] = frame + 221L * runs;
-        arg[3] = frame + 221L * runs;
-        arg[4] = frame + 199L * runs;
-        res[0] = frame + 221L * runs;
-        res[1] = frame + 225L * runs;
-        res[2] = frame + 227L * runs;
-        zaccherini2025_lane7_task(2L * runs, arg, res);
-        scatter(frame, runs, 221L, frame, G5_TERMS_TO, 4);
-        scatter(frame, runs, 225L, diag, G5_FUNNEL_ERROR_TO, 2);
-        scatter(frame, runs, 227L, diag, G5_ROBUSTNESS_TO, 2);
-        scatter(frame, runs, 215L, diag, G5_FUNNEL_TO, 2);
+        gather(frame, runs, 269L, G5_X_OWN_FROM, 4);
+        arg[0] = frame + 267L * runs;
+        arg[1] = frame + 269L * runs;
+        arg[2] = frame + 273L * runs;
+        arg[3] = frame + 273L * runs;
+        arg[4] = frame + 251L * runs;
+        res[0] = frame + 273L * runs;
+        res[1] = frame + 277L * runs;
+        res[2] = frame + 279L * runs;
+        zaccherini2025_lane15_task(2L * runs, arg, res);
+        scatter(frame, runs, 273L, frame, G5_TERMS_TO, 4);
+        scatter(frame, runs, 277L, diag, G5_FUNNEL_ERROR_TO, 2);
+        scatter(frame, runs, 279L, diag, G5_ROBUSTNESS_TO, 2);
+        scatter(frame, runs, 267L, diag, G5_FUNNEL_TO, 2);
     }
 
     /* group 6: task of 1 task(s) (4) (batches; a single run: zaccherini2025_tasks_single) */
     if (runs != 1) {
-        arg[0] = frame + 238L * runs;
+        arg[0] = frame + 298L * runs;
         arg[1] = frame + 6L * runs;
         arg[2] = frame + 8L * runs;
-        arg[3] = frame + 243L * runs;
-        arg[4] = frame + 230L * runs;
+        arg[3] = frame + 303L * runs;
+        arg[4] = frame + 290L * runs;
         res[0] = frame + 42L * runs;
         res[1] = diag + 9L * runs;
         res[2] = diag + 10L * runs;
-        zaccherini2025_lane9_task(1L * runs, arg, res);
-        scatter(frame, runs, 238L, diag, G6_FUNNEL_TO, 1);
+        zaccherini2025_lane19_task(1L * runs, arg, res);
+        scatter(frame, runs, 298L, diag, G6_FUNNEL_TO, 1);
     }
 
     /* group 7: actuation of 5 agent(s) (1, 2, 3, 4, 5) */
-    gather(frame, runs, 250L, G7_X_OWN_FROM, 10);
-    gather(frame, runs, 260L, G7_TERMS_IN_FROM, 30);
-    gather(frame, runs, 290L, G7_W_FROM, 10);
-    arg[0] = frame + 250L * runs;
-    arg[1] = frame + 260L * runs;
-    arg[2] = frame + 290L * runs;
-    res[0] = frame + 300L * runs;
-    res[1] = frame + 310L * runs;
-    zaccherini2025_lane10_actuation(5L * runs, arg, res);
-    scatter(frame, runs, 300L, u, G7_U_TO, 10);
-    scatter(frame, runs, 310L, dz, G7_XDOT_TO, 10);
+    if (runs == 1) { /* on 8 lanes: padded copies of the buffers */
+        frame[904] = frame[0];
+        frame[905] = frame[2];
+        frame[906] = frame[4];
+        frame[907] = frame[6];
+        frame[908] = frame[8];
+        frame[909] = frame[0];
+        frame[910] = frame[0];
+        frame[911] = frame[0];
+        frame[912] = frame[1];
+        frame[913] = frame[3];
+        frame[914] = frame[5];
+        frame[915] = frame[7];
+        frame[916] = frame[9];
+        frame[917] = frame[1];
+        frame[918] = frame[1];
+        frame[919] = frame[1];
+        frame[920] = frame[30];
+        frame[921] = frame[32];
+        frame[922] = frame[36];
+        frame[923] = frame[42];
+        frame[924] = frame[44];
+        frame[925] = frame[30];
+        frame[926] = frame[30];
+        frame[927] = frame[30];
+        frame[928] = frame[31];
+        frame[929] = frame[33];
+        frame[930] = frame[37];
+        frame[931] = frame[43];
+        frame[932] = frame[45];
+        frame[933] = frame[31];
+        frame[934] = frame[31];
+        frame[935] = frame[31];
+        frame[936] = frame[313];
+        frame[937] = frame[34];
+        frame[938] = frame[38];
+        frame[939] = frame[313];
+        frame[940] = frame[46];
+        frame[941] = frame[313];
+        frame[942] = frame[313];
+        frame[943] = frame[313];
+        frame[944] = frame[313];
+        frame[945] = frame[35];
+        frame[946] = frame[39];
+        frame[947] = frame[313];
+        frame[948] = frame[47];
+        frame[949] = frame[313];
+        frame[950] = frame[313];
+        frame[951] = frame[313];
+        frame[952] = frame[313];
+        frame[953] = frame[313];
+        frame[954] = frame[40];
+        frame[955] = frame[313];
+        frame[956] = frame[313];
+        frame[957] = frame[313];
+        frame[958] = frame[313];
+        frame[959] = frame[313];
+        frame[960] = frame[313];
+        frame[961] = frame[313];
+        frame[962] = frame[41];
+        frame[963] = frame[313];
+        frame[964] = frame[313];
+        frame[965] = frame[313];
+        frame[966] = frame[313];
+        frame[967] = frame[313];
+        frame[968] = frame[20];
+        frame[969] = frame[22];
+        frame[970] = frame[24];
+        frame[971] = frame[26];
+        frame[972] = frame[28];
+        frame[973] = frame[20];
+        frame[974] = frame[20];
+        frame[975] = frame[20];
+        frame[976] = frame[21];
+        frame[977] = frame[23];
+        frame[978] = frame[25];
+        frame[979] = frame[27];
+        frame[980] = frame[29];
+        frame[981] = frame[21];
+        frame[982] = frame[21];
+        frame[983] = frame[21];
+        arg[0] = frame + 904L;
+        arg[1] = frame + 920L;
+        arg[2] = frame + 968L;
+        res[0] = frame + 984L;
+        res[1] = frame + 1000L;
+        zaccherini2025_lane20_actuation(8L, arg, res);
+        u[0] = frame[984];
+        u[2] = frame[985];
+        u[4] = frame[986];
+        u[6] = frame[987];
+        u[8] = frame[988];
+        u[1] = frame[992];
+        u[3] = frame[993];
+        u[5] = frame[994];
+        u[7] = frame[995];
+        u[9] = frame[996];
+        dz[0] = frame[1000];
+        dz[2] = frame[1001];
+        dz[4] = frame[1002];
+        dz[6] = frame[1003];
+        dz[8] = frame[1004];
+        dz[1] = frame[1008];
+        dz[3] = frame[1009];
+        dz[5] = frame[1010];
+        dz[7] = frame[1011];
+        dz[9] = frame[1012];
+    } else {
+        gather(frame, runs, 314L, G7_X_OWN_FROM, 10);
+        gather(frame, runs, 324L, G7_TERMS_IN_FROM, 30);
+        gather(frame, runs, 354L, G7_W_FROM, 10);
+        arg[0] = frame + 314L * runs;
+        arg[1] = frame + 324L * runs;
+        arg[2] = frame + 354L * runs;
+        res[0] = frame + 364L * runs;
+        res[1] = frame + 374L * runs;
+        zaccherini2025_lane20_actuation(5L * runs, arg, res);
+        scatter(frame, runs, 364L, u, G7_U_TO, 10);
+        scatter(frame, runs, 374L, dz, G7_XDOT_TO, 10);
+    }
 }
 
 static void fail(zaccherini2025_outcome *out, int status, double t, int agent, int index, double value)
@@ -535,6 +866,7 @@ int zaccherini2025_rhs(double t, const double *z, const double *w, double *dz, d
     load_parameters(frame, 1, 0, observer_p, task_p);
     memcpy(frame, z, sizeof(double) * N_Z);
     memcpy(frame + W_ROW, w, sizeof(double) * N_W);
+    exponentials_at(frame, 1, t, 0);
     time_functions(frame, 1, t);
     stage(frame, 1, dz, u, diag, obs);
     return check(1, 0, t, dz, diag, obs, outcome);
@@ -590,14 +922,17 @@ long zaccherini2025_batch_work_size(long runs)
     return ZACCHERINI2025_WORK_ROWS * runs;
 }
 
-/* the stage at stage time t (time functions evaluated unless *last_t already is t), its checks for every live
- * run; returns the number of runs still alive */
-static long evaluate(double *frame, long runs, double t, double *last_t, int *have_t, double *dz, double *u,
-                     double *diag, double *obs, double *alive, unsigned char *bad, long live,
+/* the stage at stage time t = t_k + phase h / 2 of step k = `step` (time functions evaluated unless *last_t already is
+ * t), its checks for every live run; returns the number of runs still alive */
+static long evaluate(double *frame, long runs, long step, int phase, double dt, double *last_t, int *have_t,
+                     double *dz, double *u, double *diag, double *obs, double *alive, unsigned char *bad, long live,
                      zaccherini2025_outcome *outcomes)
 {
+    const double t = phase == 0 ? (double)step * dt : phase == 1 ? (double)step * dt + 0.5 * dt
+                                                                 : (double)step * dt + dt;
     long b;
     if (!*have_t || *last_t != t) {
+        stage_exponentials(frame, runs, step, phase, dt);
         time_functions(frame, runs, t);
         *last_t = t;
         *have_t = 1;
@@ -671,14 +1006,16 @@ int zaccherini2025_simulate_batch(long runs, double dt, long steps, long save_ev
             }
         }
     }
+    step_factors(frame, runs, dt);
     for (step = 0; live > 0; ++step) {
         double t = (double)step * dt;
+        advance_anchor(frame, runs, step, dt);
         for (b = 0; b < runs; ++b) {
             if (alive[b] != 0.0) outcomes[b].step = step;
         }
         memcpy(fz, z, sizeof(double) * n_z);
         disturb(frame, runs, t, step, dt, seeds, alive, w_run);
-        live = evaluate(frame, runs, t, &last_t, &have_t, k1, u, diag, obs, alive, bad, live, outcomes);
+        live = evaluate(frame, runs, step, 0, dt, &last_t, &have_t, k1, u, diag, obs, alive, bad, live, outcomes);
         if (step % save_every == 0 && live > 0) {
             t_out[saved] = t;
             for (b = 0; b < runs; ++b) {
@@ -704,18 +1041,18 @@ int zaccherini2025_simulate_batch(long runs, double dt, long steps, long save_ev
             for (k = 0; k < n_z; ++k) z[k] += dt * k1[k];
         } else if (method == ZACCHERINI2025_RK2) {
             for (k = 0; k < n_z; ++k) fz[k] = z[k] + 0.5 * dt * k1[k];
-            live = evaluate(frame, runs, t + 0.5 * dt, &last_t, &have_t, k2, scratch_u, scratch_diag, scratch_obs,
+            live = evaluate(frame, runs, step, 1, dt, &last_t, &have_t, k2, scratch_u, scratch_diag, scratch_obs,
                             alive, bad, live, outcomes);
             for (k = 0; k < n_z; ++k) z[k] += dt * k2[k];
         } else {
             for (k = 0; k < n_z; ++k) fz[k] = z[k] + 0.5 * dt * k1[k];
-            live = evaluate(frame, runs, t + 0.5 * dt, &last_t, &have_t, k2, scratch_u, scratch_diag, scratch_obs,
+            live = evaluate(frame, runs, step, 1, dt, &last_t, &have_t, k2, scratch_u, scratch_diag, scratch_obs,
                             alive, bad, live, outcomes);
             for (k = 0; k < n_z; ++k) fz[k] = z[k] + 0.5 * dt * k2[k];
-            live = evaluate(frame, runs, t + 0.5 * dt, &last_t, &have_t, k3, scratch_u, scratch_diag, scratch_obs,
+            live = evaluate(frame, runs, step, 1, dt, &last_t, &have_t, k3, scratch_u, scratch_diag, scratch_obs,
                             alive, bad, live, outcomes);
             for (k = 0; k < n_z; ++k) fz[k] = z[k] + dt * k3[k];
-            live = evaluate(frame, runs, t + dt, &last_t, &have_t, k4, scratch_u, scratch_diag, scratch_obs,
+            live = evaluate(frame, runs, step, 2, dt, &last_t, &have_t, k4, scratch_u, scratch_diag, scratch_obs,
                             alive, bad, live, outcomes);
             for (k = 0; k < n_z; ++k) z[k] += dt / 6.0 * (k1[k] + 2.0 * k2[k] + 2.0 * k3[k] + k4[k]);
         }

@@ -16,7 +16,9 @@ actuation group; those that receive fewer task terms read the missing ones from 
 
 Time functions (rho_r^i(t) of the observers, Gamma_psi(t) of the tasks: they depend on t alone) are one more lane
 kernel per group, evaluated once per distinct stage time into the group's time rows (RK4 has two distinct stage
-times per step), which the stage kernels read.
+times per step), which the stage kernels read. Their exponentials affine in t are kept by recurrence
+(:mod:`stlgen.codegen.time_recurrence`): per exponential and lane, the rows E (the value at the stage time the time
+function reads), A (the anchor at the step's start) and H, F (the factors over half a step and a step).
 """
 from __future__ import annotations
 
@@ -25,6 +27,7 @@ from dataclasses import dataclass
 import casadi as ca
 
 from stlgen.codegen.lanes import WIDE_LANES
+from stlgen.codegen.time_recurrence import TimeRecurrence, time_recurrence
 from stlgen.laws.kernels import SystemLaws, actuation, build_input
 from stlgen.laws.layout import task_roles
 from stlgen.laws.observer import observer_coordinate_function
@@ -52,6 +55,8 @@ class Group:
     gathers: dict                   # input buffer name -> frame rows feeding it (component-major, slot-minor)
     scatters: dict                  # output buffer name -> destination rows (component-major, slot-minor)
     params: tuple[int, ...] = ()    # index in the run's parameter table of each slot's first parameter
+    #: the time function's exponentials kept by recurrence (``time`` is then its ``function``, reading rows "E")
+    recurrence: TimeRecurrence | None = None
 
 
 @dataclass(frozen=True)
@@ -101,6 +106,15 @@ class _Frame:
         self.groups.append(Group(kind, len(self.groups), *rest))
 
 
+def _with_recurrence(tf: ca.Function, comps: dict) -> tuple[ca.Function, TimeRecurrence | None]:
+    """The time function a group calls and its recurrence, the recurrence's rows appended to ``comps``."""
+    recurrence = time_recurrence(tf)
+    if recurrence is None:
+        return tf, None
+    comps.update({name: recurrence.count for name in ("E", "A", "H", "F")})
+    return recurrence.function, recurrence
+
+
 def _grouped(items, key) -> list[list]:
     order: dict = {}
     for it in items:
@@ -137,12 +151,14 @@ def _observer_groups(frame: _Frame, laws: SystemLaws, layout, n_of, observer_p_s
         m = len(members)
         tf = k.time_function
         comps = {"t": 1, "p": tf.nnz_in(1), "rho": tf.nnz_out(0)}
+        tf, recurrence = _with_recurrence(tf, comps)
         rows = frame.allocate(comps, m)
         for s_, al in enumerate(members):
             for c in range(comps["rho"]):
                 rho_row_of[(al.agent, c)] = rows["rho"] + c * m + s_
         params = tuple(observer_p_start[al.agent] for al in members) if comps["p"] else ()
-        frame.add("observer_time", tuple(index[al.agent] for al in members), None, tf, rows, comps, {}, {}, params)
+        frame.add("observer_time", tuple(index[al.agent] for al in members), None, tf, rows, comps, {}, {}, params,
+                  recurrence)
     consensus: list[tuple[int, ...]] = []          # per estimate row k: the frame rows it is compared with
     rho_rows: list[int] = []
     for al in with_obs:
@@ -183,6 +199,7 @@ def _task_groups(frame: _Frame, laws: SystemLaws, layout, n_of, terms_row, terms
         tf, f = k.split()
         comps = {"t": 1, "p": tf.nnz_in(1), "funnel": 1, "x_own": f.nnz_in(1), "x_neighbors": f.nnz_in(2),
                  "xhat_task": f.nnz_in(3), "terms": f.nnz_out(0), "funnel_error": 1, "robustness": 1}
+        tf, recurrence = _with_recurrence(tf, comps)
         rows = frame.allocate(comps, m)
         own, nb, est, dest = [], [], [], []
         for _j, a in members:
@@ -197,7 +214,7 @@ def _task_groups(frame: _Frame, laws: SystemLaws, layout, n_of, terms_row, terms
                 "robustness": tuple(3 * j + 1 for j, _a in members), "funnel": tuple(3 * j + 2 for j, _a in members)}
         frame.add("task", tuple(j for j, _a in members), f, tf, rows, comps,
                   {"x_own": _slot_major(own), "x_neighbors": _slot_major(nb), "xhat_task": _slot_major(est)},
-                  scat, params)
+                  scat, params, recurrence)
 
 
 def _actuation_groups(frame: _Frame, laws: SystemLaws, layout, n_of, w_row, terms_row, terms_in_start) -> None:

@@ -183,8 +183,9 @@ TIME_OUT = {"observer_time": "rho", "task": "funnel"}
 
 
 def _time_in(g: Group, lane: int, k: int, c: int) -> tuple[str, int]:
-    """Input k of a time function (0: t, 1: the parameters), nonzero c, in ``lane`` of group g."""
-    return ("frame", g.rows["t" if k == 0 else "p"] + c * len(g.slots) + lane)
+    """Input k of a time function (0: t, 1: the parameters, 2: the exponentials kept by recurrence), nonzero c, in
+    ``lane`` of group g."""
+    return ("frame", g.rows[("t", "p", "E")[k]] + c * len(g.slots) + lane)
 
 
 def _time_out(g: Group, lane: int, k: int, c: int) -> list[tuple[str, int]]:

@@ -38,7 +38,7 @@ from stlgen.montecarlo.campaign import Progress, execute, local_executor
 from stlgen.montecarlo.cluster import _require_dask, connect, dask_executor
 from stlgen.montecarlo.identity import campaign_record, of_campaign, previous_campaign, resumed_rows
 from stlgen.montecarlo.output import RunsTable, csv_columns, histogram, summarise
-from stlgen.montecarlo.worker import Job, _with_initial
+from stlgen.montecarlo.worker import Job, _with_initial, adopt_base
 from stlgen.pipeline import Timings, compile_problem
 from stlgen.rng import run_seed
 from stlgen.sim.compiled import run_compiled
@@ -171,6 +171,8 @@ def _campaign_job(problem, text: str, spec_path: Path, client, tm: Timings, *, c
     job = Job(text, str(spec_path), comp.code, profile,
               None if client is not None else str(comp.built_module.path.parent), dt, t_end, float(vary_initial),
               target, exchange_period)
+    if comp.built is not None:  # runs in this process (one local slot) use it instead of designing it again
+        adopt_base(job, comp.problem, comp.analysis, comp.design, comp.laws, comp.built)
     return comp, job
 
 

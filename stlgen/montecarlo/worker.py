@@ -120,6 +120,14 @@ def _base(job: Job) -> _Base:
     return base
 
 
+def adopt_base(job: Job, problem: Problem, analysis: Analysis, design: Design, laws: SystemLaws,
+               built: BuiltModule) -> None:
+    """Register the campaign's own compiled problem as this process's base of ``job``: the runs of a campaign in
+    this process (one local slot) then start without designing and building again what the driver just did."""
+    with _BASES_LOCK:
+        _BASES.setdefault(job.digest, _Base(problem, analysis, design, laws, built))
+
+
 def _make_base(job: Job) -> _Base:
 
     problem = load_spec_text(job.spec_text, job.spec_name)

@@ -2,6 +2,7 @@
 every Runge-Kutta stage, the lane groups and the disturbance."""
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 from typing import Any
 
@@ -14,8 +15,9 @@ from stlgen.codegen.c_text import (
 from stlgen.codegen.kernels import KernelCode, _render_kernel
 from stlgen.codegen.lanes import lane_declaration, lane_kernel
 from stlgen.codegen.libm import LIBM_HEADER
-from stlgen.codegen.sim_plan import Group, Plan, indexed_context, make_plan
+from stlgen.codegen.sim_plan import INDEXED_LANES, Group, Plan, indexed_context, make_plan
 from stlgen.codegen.single_stage import single_run_tasks, single_run_time
+from stlgen.codegen.time_recurrence import ANCHOR_EVERY
 from stlgen.laws.kernel import Kernel
 from stlgen.laws.kernels import SystemLaws
 from stlgen.laws.layout import Layout
@@ -96,7 +98,9 @@ def _routing_tables(laws: SystemLaws, layout: Layout, cname: str) -> _Routing:
     plan = make_plan(laws, layout, terms_in_start, observer_p_start, task_p_start)
     tables = _fixed_tables(laws, layout, observer_p, task_p)
     lanes: dict[str, tuple[str, str]] = {}   # serialized function -> (symbol, C source)
-    groups = tuple(_lane_group(g, layout, cname, lanes, tables) for g in plan.groups)
+    spare = [plan.frame_rows]                 # the next frame row after the plan's: the padded buffers' rows
+    groups = tuple(_lane_group(g, layout, cname, lanes, tables, spare) for g in plan.groups)
+    plan = dataclasses.replace(plan, frame_rows=spare[0])
     xi_start, xi_from = [0], []
     for sources in plan.consensus:
         xi_from += list(sources)
@@ -132,8 +136,10 @@ def _lane_symbol(fn: ca.Function, what: str, cname: str, lanes: dict[str, tuple[
     return lanes[key][0]
 
 
-def _lane_group(g: Group, layout: Layout, cname: str, lanes: dict[str, tuple[str, str]], tables: list[dict]) -> dict:
-    """The template context of one lane group; appends its gather, scatter and parameter tables to ``tables``."""
+def _lane_group(g: Group, layout: Layout, cname: str, lanes: dict[str, tuple[str, str]], tables: list[dict],
+                spare: list[int]) -> dict:
+    """The template context of one lane group; appends its gather, scatter and parameter tables to ``tables`` and
+    takes the rows of its padded buffers (if any) from ``spare[0]`` on."""
     names = ([] if g.kind == "observer" else [layout.tasks[k] for k in g.slots] if g.kind == "task"
              else [layout.agents[k] for k in g.slots])
     args = {a: f"frame + {g.rows[a]}L * runs" for a in _LANE_ARGS[g.kind]}
@@ -143,6 +149,7 @@ def _lane_group(g: Group, layout: Layout, cname: str, lanes: dict[str, tuple[str
           "stage_symbol": _lane_symbol(g.stage, g.kind, cname, lanes) if g.stage is not None else None,
           "time_symbol": _lane_symbol(g.time, g.kind + "_time", cname, lanes) if g.time is not None else None,
           "time_out": {"observer_time": "rho", "task": "funnel"}.get(g.kind),
+          "recurrence": _recurrence_context(g, cname, lanes),
           "gathers": [], "scatters": [], "p_table": None}
     for name, rows in g.gathers.items():
         if rows and _contiguous(rows):    # already in place: the kernel reads the source rows themselves
@@ -151,7 +158,8 @@ def _lane_group(g: Group, layout: Layout, cname: str, lanes: dict[str, tuple[str
             t = f"G{g.index}_{name.upper()}_FROM"
             tables.append({"name": t, "ctype": "int", "data": list(rows) + [0],
                            "doc": f"group {g.index}: frame row feeding each {name} row"})
-            gx["gathers"].append({"row": g.rows[name], "table": t, "n": len(rows), "name": name})
+            gx["gathers"].append({"row": g.rows[name], "table": t, "n": len(rows), "name": name,
+                                  "single": [f"frame[{g.rows[name] + k}] = frame[{r}];" for k, r in enumerate(rows)]})
     for name, rows in g.scatters.items():
         if rows and name in results and _contiguous(rows):  # the kernel writes the destination itself
             results[name] = f"{_OUT_BUFFER[name]} + {rows[0]}L * runs"
@@ -160,17 +168,69 @@ def _lane_group(g: Group, layout: Layout, cname: str, lanes: dict[str, tuple[str
             tables.append({"name": t, "ctype": "int", "data": list(rows) + [0],
                            "doc": f"group {g.index}: destination row of each {name} row"})
             gx["scatters"].append({"row": g.rows[name], "table": t, "n": len(rows), "out": _OUT_BUFFER[name],
-                                   "name": name, "kernel_output": name in results})
+                                   "name": name, "kernel_output": name in results,
+                                   "single": [f"{_OUT_BUFFER[name]}[{r}] = frame[{g.rows[name] + k}];"
+                                              for k, r in enumerate(rows)]})
     def indexed_symbol(gathered: frozenset[int], scattered: frozenset[int]) -> str:
         assert g.stage is not None  # indexed_context asks only for groups with a stage kernel
         return _lane_symbol(g.stage, g.kind, cname, lanes, gathered, scattered)
 
     indexed_context(gx, g, args, results, indexed_symbol, _OUT_BUFFER)
+    gx["padded"] = _padded(g, spare) if gx["indexed"] is None else None
     if g.params:
         gx["p_table"] = f"G{g.index}_P"
         tables.append({"name": gx["p_table"], "ctype": "int", "data": list(g.params) + [0],
                        "doc": f"group {g.index}: parameter-table index of each slot's first parameter"})
     return dict(gx, args=list(args.values()), results=list(results.values()))
+
+
+#: a single run's lane group whose lanes are not a multiple of this runs its kernel on padded copies of its
+#: buffers, rounded up to it: a remainder lane runs scalar and costs a whole vector's time (measured on AVX-512: the
+#: case study's 5 actuation lanes 93 ns per call, 8 lanes 55 ns; docs/performance.md)
+PAD_LANES = 4
+
+
+def _padded(g: Group, spare: list[int]) -> dict | None:
+    """A single run's padded call of lane group ``g`` (stage kernel, fewer than INDEXED_LANES lanes, not a multiple
+    of PAD_LANES): its own buffers of ``lanes`` slots per component (rows from ``spare[0]`` on), the statements that
+    fill them (the padding slots repeat slot 0's inputs: finite values) and those that store the real slots' results
+    where the batch path puts them (the scatter destinations, else the group's own rows); None otherwise."""
+    m = len(g.slots)
+    if g.stage is None or m % PAD_LANES == 0 or m >= INDEXED_LANES:
+        return None
+    lanes = -(-m // PAD_LANES) * PAD_LANES
+    copies_in: list[str] = []
+    copies_out: list[str] = []
+    args, results = [], []
+    for name in _LANE_ARGS[g.kind]:
+        row, spare[0] = spare[0], spare[0] + g.comps[name] * lanes
+        args.append(f"frame + {row}L")
+        sources = g.gathers.get(name)
+        for c in range(g.comps[name]):
+            for slot in range(lanes):
+                at = c * m + (slot if slot < m else 0)
+                source = sources[at] if sources else g.rows[name] + at
+                copies_in.append(f"frame[{row + c * lanes + slot}] = frame[{source}];")
+    for name in _LANE_RESULTS[g.kind]:
+        row, spare[0] = spare[0], spare[0] + g.comps[name] * lanes
+        results.append(f"frame + {row}L")
+        dests = g.scatters.get(name)
+        for c in range(g.comps[name]):
+            for slot in range(m):
+                at = c * m + slot
+                dest = f"{_OUT_BUFFER[name]}[{dests[at]}]" if dests else f"frame[{g.rows[name] + at}]"
+                copies_out.append(f"{dest} = frame[{row + c * lanes + slot}];")
+    return {"lanes": lanes, "args": args, "results": results, "before": copies_in, "after": copies_out}
+
+
+def _recurrence_context(g: Group, cname: str, lanes: dict[str, tuple[str, str]]) -> dict | None:
+    """The lane kernels of a time function's direct exponentials and step factors (stlgen.codegen.time_recurrence)
+    and the number of rows each of its E, A, H, F holds (exponentials x slots), or None without a recurrence."""
+    r = g.recurrence
+    if r is None:
+        return None
+    return {"exponentials": _lane_symbol(r.exponentials, g.kind + "_exponentials", cname, lanes),
+            "factors": _lane_symbol(r.factors, g.kind + "_factors", cname, lanes), "rows": r.count * len(g.slots)}
 
 
 def _contiguous(rows) -> bool:
@@ -226,10 +286,14 @@ def _render_sim(env, pre, problem, cname: str, sizes, routing: _Routing, dctx, d
     single_time = single_run_time(routing.plan)
     blocks = (("time_single", "double *frame, double t", single_time),
               ("tasks_single", "double *frame, double *diag", single))
+    consensus = _consensus_single(routing.plan, sizes["n_x"])
+    copies = len(consensus) + sum(len(x["single"]) for g in routing.groups for x in (*g["gathers"], *g["scatters"]))
+    copies += sum(len(g["padded"]["before"]) + len(g["padded"]["after"]) for g in routing.groups if g["padded"])
     files[f"{cname}_sim.c"] = env.get_template("sim.c.j2").render(
         preamble=pre, header=sim_h, lanes_header=lanes_h, kernel_headers=kernel_headers, prefix=cname, macro=macro,
         sizes=sizes, tables=list(routing.tables), disturbance=dctx, disturbance_doc=ddoc, plan=routing.plan,
-        groups=list(routing.groups), single=single, single_time=single_time)
+        groups=list(routing.groups), single=single, single_time=single_time, anchor_every=ANCHOR_EVERY,
+        copies=copies <= MAX_COPIES, consensus_single=consensus)
     files[lanes_h] = (f"{pre}\n/* Lane kernels of the simulation (stlgen.lanes): one per agent structure and phase. */"
                       "\n"
                       f"#ifndef {macro}_LANES_H\n#define {macro}_LANES_H\n\n"
@@ -242,6 +306,25 @@ def _render_sim(env, pre, problem, cname: str, sizes, routing: _Routing, dctx, d
                                  + "".join(_single_run_c(cname, what, params, block) for what, params, block in blocks
                                            if block))
     return (f"{cname}_sim.c", f"{cname}_lanes.c") + (("kernel_disturbance.c",) if kernel_headers else ())
+
+
+#: a single run's copies (the consensus errors, the gathers and scatters of the stage) as straight-line statements
+#: up to this many, table-driven loops above (the code would grow with N)
+MAX_COPIES = 2000
+
+
+def _consensus_single(plan: Plan, n_x: int) -> list[str]:
+    """A single run's consensus errors xi_r^i as statements: the sums of the table-driven loop (consensus() in
+    sim.c), in its order."""
+    lines = []
+    for k, sources in enumerate(plan.consensus):
+        own = f"frame[{n_x + k}]"
+        terms = [f"({own} - frame[{r}])" for r in sources]
+        value = terms[0] if terms else "0.0"
+        for term in terms[1:]:
+            value = f"({value} + {term})"
+        lines.append(f"frame[{plan.xi_row + k}] = {value};")
+    return lines
 
 
 def _single_run_c(cname: str, what: str, params: str, block) -> str:
