@@ -492,6 +492,45 @@ static void time_functions(double *frame, long runs, double t)
     }
 }
 
+/* the time functions' values of one run (frame `one`, a single run's layout) into every run's rows of the batch
+ * frame: a batch's runs share them when they share the parameter tables (the same values, bit for bit) */
+static void broadcast_time(double *frame, long runs, const double *one)
+{
+    long k, b;
+    (void)k;
+    (void)b;
+    for (k = 0; k < 4L; ++k) {
+        const double v = one[62L + k];
+        double *d = frame + (62L + k) * runs;
+        for (b = 0; b < runs; ++b) d[b] = v;
+    }
+    for (k = 0; k < 1L; ++k) {
+        const double v = one[86L + k];
+        double *d = frame + (86L + k) * runs;
+        for (b = 0; b < runs; ++b) d[b] = v;
+    }
+    for (k = 0; k < 1L; ++k) {
+        const double v = one[152L + k];
+        double *d = frame + (152L + k) * runs;
+        for (b = 0; b < runs; ++b) d[b] = v;
+    }
+    for (k = 0; k < 1L; ++k) {
+        const double v = one[214L + k];
+        double *d = frame + (214L + k) * runs;
+        for (b = 0; b < runs; ++b) d[b] = v;
+    }
+    for (k = 0; k < 2L; ++k) {
+        const double v = one[267L + k];
+        double *d = frame + (267L + k) * runs;
+        for (b = 0; b < runs; ++b) d[b] = v;
+    }
+    for (k = 0; k < 1L; ++k) {
+        const double v = one[298L + k];
+        double *d = frame + (298L + k) * runs;
+        for (b = 0; b < runs; ++b) d[b] = v;
+    }
+}
+
 /* consensus errors xi_r^i = sum over peers and relays of (own estimate - theirs), per component, into the
  * observer group's xi rows (eq. (observer dynamics); the sum in the order the kernels' laws add it) */
 static void consensus(double *frame, long runs)
@@ -919,21 +958,27 @@ static void disturb(double *frame, long runs, double t, long step, double dt, co
 
 long zaccherini2025_batch_work_size(long runs)
 {
-    return ZACCHERINI2025_WORK_ROWS * runs;
+    return ZACCHERINI2025_WORK_ROWS * runs + (runs > 1 ? FRAME_ROWS : 0L); /* + one run's frame: shared time values */
 }
 
 /* the stage at stage time t = t_k + phase h / 2 of step k = `step` (time functions evaluated unless *last_t already is
  * t), its checks for every live run; returns the number of runs still alive */
-static long evaluate(double *frame, long runs, long step, int phase, double dt, double *last_t, int *have_t,
-                     double *dz, double *u, double *diag, double *obs, double *alive, unsigned char *bad, long live,
-                     zaccherini2025_outcome *outcomes)
+static long evaluate(double *frame, double *one, long runs, long step, int phase, double dt, double *last_t,
+                     int *have_t, double *dz, double *u, double *diag, double *obs, double *alive, unsigned char *bad,
+                     long live, zaccherini2025_outcome *outcomes)
 {
     const double t = phase == 0 ? (double)step * dt : phase == 1 ? (double)step * dt + 0.5 * dt
                                                                  : (double)step * dt + dt;
     long b;
     if (!*have_t || *last_t != t) {
-        stage_exponentials(frame, runs, step, phase, dt);
-        time_functions(frame, runs, t);
+        if (one) { /* the runs share their parameters: one run's time functions, copied to every run */
+            stage_exponentials(one, 1, step, phase, dt);
+            time_functions(one, 1, t);
+            broadcast_time(frame, runs, one);
+        } else {
+            stage_exponentials(frame, runs, step, phase, dt);
+            time_functions(frame, runs, t);
+        }
         *last_t = t;
         *have_t = 1;
     }
@@ -970,6 +1015,8 @@ int zaccherini2025_simulate_batch(long runs, double dt, long steps, long save_ev
     double *alive = scratch_obs + (N_OBS + 1) * runs;
     double *w_run = alive + runs;
     unsigned char *bad = (unsigned char *)(w_run + N_W);
+    /* runs that share the compiled-in parameters share their time functions: evaluated once, in one run's frame */
+    double *one = runs > 1 && !observer_p && !task_p ? work + ZACCHERINI2025_WORK_ROWS * runs : 0;
     double *fz = frame; /* the stage state: the frame's z rows */
     const long n_z = N_Z * runs;
     const long n_samples = steps / save_every + 1;
@@ -1006,16 +1053,18 @@ int zaccherini2025_simulate_batch(long runs, double dt, long steps, long save_ev
             }
         }
     }
-    step_factors(frame, runs, dt);
+    if (one) load_parameters(one, 1, 0, 0, 0);
+    step_factors(one ? one : frame, one ? 1 : runs, dt);
     for (step = 0; live > 0; ++step) {
         double t = (double)step * dt;
-        advance_anchor(frame, runs, step, dt);
+        advance_anchor(one ? one : frame, one ? 1 : runs, step, dt);
         for (b = 0; b < runs; ++b) {
             if (alive[b] != 0.0) outcomes[b].step = step;
         }
         memcpy(fz, z, sizeof(double) * n_z);
         disturb(frame, runs, t, step, dt, seeds, alive, w_run);
-        live = evaluate(frame, runs, step, 0, dt, &last_t, &have_t, k1, u, diag, obs, alive, bad, live, outcomes);
+        live = evaluate(frame, one, runs, step, 0, dt, &last_t, &have_t, k1, u, diag, obs, alive, bad, live,
+                        outcomes);
         if (step % save_every == 0 && live > 0) {
             t_out[saved] = t;
             for (b = 0; b < runs; ++b) {
@@ -1041,18 +1090,18 @@ int zaccherini2025_simulate_batch(long runs, double dt, long steps, long save_ev
             for (k = 0; k < n_z; ++k) z[k] += dt * k1[k];
         } else if (method == ZACCHERINI2025_RK2) {
             for (k = 0; k < n_z; ++k) fz[k] = z[k] + 0.5 * dt * k1[k];
-            live = evaluate(frame, runs, step, 1, dt, &last_t, &have_t, k2, scratch_u, scratch_diag, scratch_obs,
+            live = evaluate(frame, one, runs, step, 1, dt, &last_t, &have_t, k2, scratch_u, scratch_diag, scratch_obs,
                             alive, bad, live, outcomes);
             for (k = 0; k < n_z; ++k) z[k] += dt * k2[k];
         } else {
             for (k = 0; k < n_z; ++k) fz[k] = z[k] + 0.5 * dt * k1[k];
-            live = evaluate(frame, runs, step, 1, dt, &last_t, &have_t, k2, scratch_u, scratch_diag, scratch_obs,
+            live = evaluate(frame, one, runs, step, 1, dt, &last_t, &have_t, k2, scratch_u, scratch_diag, scratch_obs,
                             alive, bad, live, outcomes);
             for (k = 0; k < n_z; ++k) fz[k] = z[k] + 0.5 * dt * k2[k];
-            live = evaluate(frame, runs, step, 1, dt, &last_t, &have_t, k3, scratch_u, scratch_diag, scratch_obs,
+            live = evaluate(frame, one, runs, step, 1, dt, &last_t, &have_t, k3, scratch_u, scratch_diag, scratch_obs,
                             alive, bad, live, outcomes);
             for (k = 0; k < n_z; ++k) fz[k] = z[k] + dt * k3[k];
-            live = evaluate(frame, runs, step, 2, dt, &last_t, &have_t, k4, scratch_u, scratch_diag, scratch_obs,
+            live = evaluate(frame, one, runs, step, 2, dt, &last_t, &have_t, k4, scratch_u, scratch_diag, scratch_obs,
                             alive, bad, live, outcomes);
             for (k = 0; k < n_z; ++k) z[k] += dt / 6.0 * (k1[k] + 2.0 * k2[k] + 2.0 * k3[k] + k4[k]);
         }

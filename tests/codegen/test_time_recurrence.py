@@ -15,7 +15,7 @@ from stlgen.codegen.time_recurrence import ANCHOR_EVERY, time_recurrence
 from stlgen.laws.closed_loop import casadi_rk4
 from stlgen.laws.layout import initial_state
 from stlgen.pipeline import compile_problem
-from stlgen.sim.compiled import run_compiled
+from stlgen.sim.compiled import run_compiled, run_compiled_batch
 from stlgen.sim.disturbance import DisturbanceSource
 from stlgen.spec.reader import load_spec
 
@@ -128,3 +128,18 @@ def test_a_run_is_casadis_own_rk4_of_the_closed_loop_to_rounding(compiled):
         ours = r.x[a][1:]
         theirs = z[off:off + ours.shape[1], :].T
         np.testing.assert_allclose(ours, theirs, rtol=0, atol=1e-10, err_msg=a)
+
+
+def test_a_batch_that_shares_its_parameters_evaluates_the_time_functions_once_with_the_same_bits(compiled):
+    """Runs of the compiled-in parameters share their time functions (one run's, copied to every run); runs given
+    their own parameter tables (here the same numbers) evaluate them run by run: the same bits."""
+    comp = compiled
+    seeds = [3, 4, 5]
+    shared = run_compiled_batch(comp.design, comp.built, seeds, t_end=0.2, save_every=5)
+    own = run_compiled_batch(comp.design, comp.built, seeds, t_end=0.2, save_every=5, parameters=[comp.laws] * 3)
+    for a, b in zip(shared, own, strict=True):
+        assert a.status == b.status == "ok"
+        for agent in comp.code.layout.agents:
+            np.testing.assert_array_equal(a.x[agent], b.x[agent])
+        for task in comp.code.layout.tasks:
+            np.testing.assert_array_equal(a.tightened_funnel[task], b.tightened_funnel[task])
