@@ -3,6 +3,10 @@ dt = 1e-4) in the strict profile under ``perf record``, each function of the com
 simulation's samples (the Python around the loop left out), next to the loop's CPU time per step.
 
     python benchmarks/single_run_profile.py OUT_DIR [--steps 400000] [--profile strict]
+    python benchmarks/single_run_profile.py OUT_DIR --batch 128 --scope task [--steps 25000]
+
+``--batch B`` profiles one C call of B runs (different seeds) instead, per run-step, and writes
+``batch_profile.json``; ``--scope`` picks the observer scope (default ``all``).
 
 Needs Linux perf (``perf record``); where perf cannot sample (some virtual machines), it says so and writes the
 timing alone. Writes ``single_run_profile.json`` (machine, date, versions) into OUT_DIR.
@@ -25,7 +29,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from case_study import machine, variant  # noqa: E402
 
 from stlgen.pipeline import compile_problem  # noqa: E402
-from stlgen.sim.compiled import run_compiled  # noqa: E402
+from stlgen.sim.compiled import run_compiled, run_compiled_batch  # noqa: E402
 from stlgen.spec.reader import load_spec  # noqa: E402
 
 CHILD = """
@@ -33,31 +37,39 @@ import sys, time
 sys.path[:0] = [{root!r}, {bench!r}]
 from case_study import variant
 from stlgen.pipeline import compile_problem
-from stlgen.sim.compiled import run_compiled
+from stlgen.sim.compiled import run_compiled, run_compiled_batch
 from stlgen.spec.reader import load_spec
-c = compile_problem(variant(load_spec({spec!r}), "all", "printed"), profile={profile!r})
-run_compiled(c.design, c.built, dt=1e-4, t_end={steps} * 1e-4, save_every={steps})
+c = compile_problem(variant(load_spec({spec!r}), {scope!r}, "printed"), profile={profile!r})
+if {batch} > 1:
+    run_compiled_batch(c.design, c.built, list(range({batch})), dt=1e-4, t_end={steps} * 1e-4, save_every={steps})
+else:
+    run_compiled(c.design, c.built, dt=1e-4, t_end={steps} * 1e-4, save_every={steps})
 """
 
 
-def _timing(profile: str, steps: int, repeat: int = 5) -> float:
-    c = compile_problem(variant(load_spec(ROOT / "examples" / "zaccherini2025.yaml"), "all", "printed"),
+def _timing(profile: str, steps: int, scope: str, batch: int, repeat: int = 5) -> float:
+    """CPU us per step (per run-step of a batch), min of ``repeat`` runs."""
+    c = compile_problem(variant(load_spec(ROOT / "examples" / "zaccherini2025.yaml"), scope, "printed"),
                         profile=profile)
     best = float("inf")
     for _ in range(repeat):
         c0 = time.process_time()
-        run_compiled(c.design, c.built, dt=1e-4, t_end=steps * 1e-4, save_every=steps)
+        if batch > 1:
+            run_compiled_batch(c.design, c.built, list(range(batch)), dt=1e-4, t_end=steps * 1e-4, save_every=steps)
+        else:
+            run_compiled(c.design, c.built, dt=1e-4, t_end=steps * 1e-4, save_every=steps)
         best = min(best, time.process_time() - c0)
-    return 1e6 * best / steps
+    return 1e6 * best / (steps * batch)
 
 
-def _shares(profile: str, steps: int) -> dict[str, float] | str:
+def _shares(profile: str, steps: int, scope: str, batch: int) -> dict[str, float] | str:
     if shutil.which("perf") is None:
         return "perf is not installed"
     with tempfile.TemporaryDirectory() as tmp:
         data = Path(tmp) / "perf.data"
         code = CHILD.format(root=str(ROOT), bench=str(ROOT / "benchmarks"),
-                            spec=str(ROOT / "examples" / "zaccherini2025.yaml"), profile=profile, steps=steps)
+                            spec=str(ROOT / "examples" / "zaccherini2025.yaml"), profile=profile, steps=steps,
+                            scope=scope, batch=batch)
         rec = subprocess.run(["perf", "record", "-q", "-F", "10000", "-o", str(data), sys.executable, "-c", code],
                              capture_output=True, text=True)
         if rec.returncode != 0 or not data.exists():
@@ -81,20 +93,25 @@ def main() -> None:
     ap.add_argument("out", type=Path)
     ap.add_argument("--steps", type=int, default=400_000)
     ap.add_argument("--profile", default="strict", choices=["strict", "fast"])
+    ap.add_argument("--scope", default="all", choices=["all", "task"])
+    ap.add_argument("--batch", type=int, default=1, help="runs per C call (1: a single run)")
     args = ap.parse_args()
-    us = _timing(args.profile, 25_000)
-    shares = _shares(args.profile, args.steps)
-    print(f"{args.profile}: {us:.3f} us per RK4 step (25,000 steps, min of 5)")
+    timed = 25_000 if args.batch == 1 else 5_000
+    us = _timing(args.profile, timed, args.scope, args.batch)
+    shares = _shares(args.profile, args.steps, args.scope, args.batch)
+    what = "RK4 step" if args.batch == 1 else f"run-step of a batch of {args.batch}"
+    print(f"{args.profile}, scope {args.scope}: {us:.3f} us per {what} ({timed:,} steps, min of 5)")
     if isinstance(shares, str):
         print(f"no profile: {shares}")
     else:
         for name, share in shares.items():
             print(f"  {share:5.1f} %  {name}")
     args.out.mkdir(parents=True, exist_ok=True)
-    out = {"machine": machine(), "profile": args.profile, "us_per_step": us, "profiled_steps": args.steps,
-           "shares_percent_of_simulation_samples": shares}
-    (args.out / "single_run_profile.json").write_text(json.dumps(out, indent=1) + "\n")
-    print(f"wrote {args.out / 'single_run_profile.json'}")
+    out = {"machine": machine(), "profile": args.profile, "scope": args.scope, "batch": args.batch,
+           "us_per_step": us, "profiled_steps": args.steps, "shares_percent_of_simulation_samples": shares}
+    name = "single_run_profile.json" if args.batch == 1 else "batch_profile.json"
+    (args.out / name).write_text(json.dumps(out, indent=1) + "\n")
+    print(f"wrote {args.out / name}")
 
 
 if __name__ == "__main__":
