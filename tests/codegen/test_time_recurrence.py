@@ -127,7 +127,7 @@ def test_a_run_is_casadis_own_rk4_of_the_closed_loop_to_rounding(compiled):
         off = lay.x_offset[a]
         ours = r.x[a][1:]
         theirs = z[off:off + ours.shape[1], :].T
-        np.testing.assert_allclose(ours, theirs, rtol=0, atol=1e-10, err_msg=a)
+        np.testing.assert_allclose(ours, theirs, rtol=0, atol=1e-10, err_msg=a)   # generous (docstring)
 
 
 def test_a_batch_that_shares_its_parameters_evaluates_the_time_functions_once_with_the_same_bits(compiled):
