@@ -14,7 +14,6 @@ Writes ``lane_widths.json`` (machine, date, versions) into OUT_DIR.
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import json
 import re
 import subprocess
@@ -26,7 +25,7 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from case_study import machine  # noqa: E402
+from case_study import machine, variant  # noqa: E402
 
 from stlgen.codegen.flags import STRICT_FLAGS  # noqa: E402
 from stlgen.pipeline import compile_problem  # noqa: E402
@@ -86,10 +85,8 @@ def main() -> None:
     ap.add_argument("--calls", type=int, default=1_000_000)
     ap.add_argument("--repeat", type=int, default=3)
     args = ap.parse_args()
-    q = load_spec(ROOT / "examples" / "zaccherini2025.yaml")
-    q = dataclasses.replace(q, design=dataclasses.replace(
-        q.design, observer_scope="all", observer=dataclasses.replace(q.design.observer, gain="printed")))
-    code = compile_problem(q, do_build=False).code
+    code = compile_problem(variant(load_spec(ROOT / "examples" / "zaccherini2025.yaml"), "all", "printed"),
+                           do_build=False).code
     lanes_name = next(k for k in code.files if k.endswith("_lanes.c"))
     rows = {}
     with tempfile.TemporaryDirectory() as tmp:
