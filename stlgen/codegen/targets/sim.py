@@ -185,8 +185,8 @@ def _lane_group(g: Group, layout: Layout, cname: str, lanes: dict[str, tuple[str
 
 
 #: a single run's lane group whose lanes are not a multiple of this runs its kernel on padded copies of its
-#: buffers, rounded up to it: a remainder lane runs scalar and costs a whole vector's time (measured on AVX-512: the
-#: case study's 5 actuation lanes 93 ns per call, 8 lanes 55 ns; docs/performance.md)
+#: buffers, rounded up to it: a remainder lane runs scalar and costs a whole vector's time (the case study's
+#: actuation kernel, AVX-512: 92.5 ns per call at 5 lanes, 54.2 at 8; benchmarks/lane_widths.py, docs/performance.md)
 PAD_LANES = 4
 
 
