@@ -92,18 +92,18 @@ def test_a_run_keeps_gamma_within_the_derived_bound_of_the_direct_evaluation(com
     diag, obs, work = np.zeros(3 * len(lay.tasks)), np.zeros(lay.n_obs), np.zeros(lay.work)
     out = ffi.new(f"{code.cname}_outcome *")
     w = np.zeros(lay.n_x)
+    splits = {a: time_recurrence(comp.laws.of(a).task.time_function) for a in lay.tasks}
+    params = {a: np.asarray(comp.laws.of(a).task_params, dtype=float) for a in lay.tasks}
     worst = 0.0
     for j, tv in enumerate(r.t):
         # Gamma_psi depends on t alone: the rhs at any state gives the directly evaluated one
         getattr(lib, f"{code.cname}_rhs")(float(tv), p(z0), p(w), p(dz), p(u), p(diag), p(obs), ffi.NULL, ffi.NULL,
                                           p(work), out)
         for n, a in enumerate(lay.tasks):
-            kernel = comp.laws.of(a).task
-            split = time_recurrence(kernel.time_function)
+            split = splits[a]
             assert split is not None
-            params = np.asarray(comp.laws.of(a).task_params, dtype=float)
             gap = abs(float(r.tightened_funnel[a][j]) - float(diag[3 * n + 2]))
-            bound = _bound(split, float(tv), params, dt)
+            bound = _bound(split, float(tv), params[a], dt)
             assert gap <= bound, (a, float(tv), gap, bound)
             worst = max(worst, gap / bound)
     assert worst > 0.0   # the recurrence is in the loop: some value differs from the direct one
