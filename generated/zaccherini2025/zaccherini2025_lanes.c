@@ -2238,6 +2238,683 @@ void zaccherini2025_lane20_actuation(long lanes, const double *const *arg, doubl
     }
 }
 
+/* zaccherini2025_lane6_observer_rows: the batch form of zaccherini2025_lane6_observer (stlgen.codegen.row_kernels): slot j's input element e at
+ * row in_rows[j * 2 + e] of the frame, its output element e at row out_rows[j * 2 + e] of the
+ * output's buffer */
+#if defined(STLGEN_SIMD) && defined(__x86_64__)
+__attribute__((target("prefer-vector-width=512")))
+#endif
+void zaccherini2025_lane6_observer_rows(long runs, long slots, const double *in, const int *in_rows, double *const *out, const int *out_rows)
+{
+    long j, i;
+    (void)in;
+    (void)in_rows;
+    (void)out;
+    (void)out_rows;
+    for (j = 0; j < slots; ++j) {
+        const int *ri = in_rows + j * 2L;
+        const int *ro = out_rows + j * 2L;
+        const double *restrict x0 = in + (long)ri[0] * runs;
+        const double *restrict x1 = in + (long)ri[1] * runs;
+        double *restrict y0 = out[0] + (long)ro[0] * runs;
+        double *restrict y1 = out[1] + (long)ro[1] * runs;
+#if defined(STLGEN_SIMD) || defined(STLGEN_OWN_LIBM)
+#pragma omp simd
+#endif
+        for (i = 0; i < runs; ++i) {
+            double w0, w1, w2, w3, w4;
+            w0 = 2.0;
+            w1 = 1.0;
+            w2 = x0[i];
+            w3 = x1[i];
+            w2 = (w2/w3);
+            w4 = (w2*w2);
+            w4 = (w1-w4);
+            w0 = (w0/w4);
+            w4 = (w1+w2);
+            w1 = (w1-w2);
+            w4 = (w4/w1);
+            w4 = log(w4);
+            w0 = (w0*w4);
+            w0 = (w0/w3);
+            w0 = (-w0);
+            y0[i] = w0;
+            y1[i] = w2;
+        }
+    }
+}
+
+/* zaccherini2025_lane7_task_rows: the batch form of zaccherini2025_lane7_task (stlgen.codegen.row_kernels): slot j's input element e at
+ * row in_rows[j * 27 + e] of the frame, its output element e at row out_rows[j * 8 + e] of the
+ * output's buffer */
+#if defined(STLGEN_SIMD) && defined(__x86_64__)
+__attribute__((target("prefer-vector-width=512")))
+#endif
+void zaccherini2025_lane7_task_rows(long runs, long slots, const double *in, const int *in_rows, double *const *out, const int *out_rows)
+{
+    long j, i;
+    (void)in;
+    (void)in_rows;
+    (void)out;
+    (void)out_rows;
+    for (j = 0; j < slots; ++j) {
+        const int *ri = in_rows + j * 27L;
+        const int *ro = out_rows + j * 8L;
+        const double *restrict x0 = in + (long)ri[0] * runs;
+        const double *restrict x1 = in + (long)ri[1] * runs;
+        const double *restrict x2 = in + (long)ri[2] * runs;
+        const double *restrict x3 = in + (long)ri[3] * runs;
+        const double *restrict x4 = in + (long)ri[4] * runs;
+        const double *restrict x5 = in + (long)ri[5] * runs;
+        const double *restrict x6 = in + (long)ri[6] * runs;
+        const double *restrict x7 = in + (long)ri[7] * runs;
+        const double *restrict x8 = in + (long)ri[8] * runs;
+        const double *restrict x9 = in + (long)ri[9] * runs;
+        const double *restrict x10 = in + (long)ri[10] * runs;
+        const double *restrict x11 = in + (long)ri[11] * runs;
+        const double *restrict x15 = in + (long)ri[15] * runs;
+        const double *restrict x16 = in + (long)ri[16] * runs;
+        const double *restrict x17 = in + (long)ri[17] * runs;
+        const double *restrict x21 = in + (long)ri[21] * runs;
+        const double *restrict x22 = in + (long)ri[22] * runs;
+        const double *restrict x23 = in + (long)ri[23] * runs;
+        double *restrict y0 = out[0] + (long)ro[0] * runs;
+        double *restrict y1 = out[0] + (long)ro[1] * runs;
+        double *restrict y2 = out[0] + (long)ro[2] * runs;
+        double *restrict y3 = out[0] + (long)ro[3] * runs;
+        double *restrict y4 = out[0] + (long)ro[4] * runs;
+        double *restrict y5 = out[0] + (long)ro[5] * runs;
+        double *restrict y6 = out[1] + (long)ro[6] * runs;
+        double *restrict y7 = out[2] + (long)ro[7] * runs;
+#if defined(STLGEN_SIMD) || defined(STLGEN_OWN_LIBM)
+#pragma omp simd
+#endif
+        for (i = 0; i < runs; ++i) {
+            double w0, w1, w2, w3, w4, w5, w6, w7, w8, w9, w10, w11, w12, w13, w14, w15;
+            double w16, w17, w18, w19, w20;
+            w0 = x1[i];
+            w1 = x5[i];
+            w1 = (w0-w1);
+            w2 = x21[i];
+            w1 = (w1-w2);
+            w2 = (2.*w1);
+            w3 = x8[i];
+            w4 = x23[i];
+            w1 = (w1*w1);
+            w5 = x2[i];
+            w6 = x6[i];
+            w6 = (w5-w6);
+            w7 = x22[i];
+            w6 = (w6-w7);
+            w7 = (w6*w6);
+            w1 = (w1+w7);
+            w4 = (w4-w1);
+            w1 = x11[i];
+            w7 = x9[i];
+            w7 = (w0-w7);
+            w8 = (w7*w7);
+            w9 = x10[i];
+            w9 = (w5-w9);
+            w10 = (w9*w9);
+            w8 = (w8+w10);
+            w10 = 1e-18;
+            w8 = (w8+w10);
+            w8 = sqrt(w8);
+            w1 = (w1-w8);
+            w10 = x17[i];
+            w11 = x3[i];
+            w0 = (w0-w11);
+            w11 = x15[i];
+            w0 = (w0-w11);
+            w11 = (w0*w0);
+            w12 = x4[i];
+            w5 = (w5-w12);
+            w12 = x16[i];
+            w5 = (w5-w12);
+            w12 = (w5*w5);
+            w11 = (w11+w12);
+            w10 = (w10-w11);
+            w11 = fmin(w1,w10);
+            w12 = fmin(w11,w4);
+            w13 = (w4-w12);
+            w13 = (w3*w13);
+            w13 = (-w13);
+            w13 = exp(w13);
+            w14 = (1./w3);
+            w15 = (w1-w12);
+            w15 = (w3*w15);
+            w15 = (-w15);
+            w15 = exp(w15);
+            w16 = (w10-w12);
+            w16 = (w3*w16);
+            w16 = (-w16);
+            w16 = exp(w16);
+            w17 = (w15+w16);
+            w17 = (w17+w13);
+            w14 = (w14/w17);
+            w13 = (w13*w14);
+            w13 = (w3*w13);
+            w18 = (w4<=w11);
+            w11 = (w11<=w4);
+            w4 = (w11+w18);
+            w18 = (w18/w4);
+            w19 = 1.0;
+            w20 = (w19-w13);
+            w16 = (w16*w14);
+            w16 = (w3*w16);
+            w20 = (w20-w16);
+            w15 = (w15*w14);
+            w15 = (w3*w15);
+            w20 = (w20-w15);
+            w18 = (w18*w20);
+            w13 = (w13+w18);
+            w2 = (w2*w13);
+            w0 = (2.*w0);
+            w18 = (w10<=w1);
+            w1 = (w1<=w10);
+            w10 = (w1+w18);
+            w18 = (w18/w10);
+            w11 = (w11/w4);
+            w11 = (w11*w20);
+            w18 = (w18*w11);
+            w16 = (w16+w18);
+            w0 = (w0*w16);
+            w18 = (w2+w0);
+            w7 = (2.*w7);
+            w1 = (w1/w10);
+            w1 = (w1*w11);
+            w15 = (w15+w1);
+            w8 = (2.*w8);
+            w15 = (w15/w8);
+            w7 = (w7*w15);
+            w18 = (w18+w7);
+            w7 = -1.0;
+            w17 = log(w17);
+            w17 = (w17/w3);
+            w12 = (w12-w17);
+            w17 = x7[i];
+            w17 = (w12-w17);
+            w3 = x0[i];
+            w17 = (w17/w3);
+            w19 = (w17+w19);
+            w8 = (w17*w19);
+            w7 = (w7/w8);
+            w19 = (w19/w17);
+            w19 = (-w19);
+            w19 = log(w19);
+            w7 = (w7*w19);
+            w7 = (w7/w3);
+            w18 = (w18*w7);
+            w18 = (-w18);
+            y0[i] = w18;
+            w6 = (2.*w6);
+            w6 = (w6*w13);
+            w5 = (2.*w5);
+            w5 = (w5*w16);
+            w16 = (w6+w5);
+            w9 = (2.*w9);
+            w9 = (w9*w15);
+            w16 = (w16+w9);
+            w16 = (w16*w7);
+            w16 = (-w16);
+            y1[i] = w16;
+            w0 = (w0*w7);
+            y2[i] = w0;
+            w5 = (w5*w7);
+            y3[i] = w5;
+            w2 = (w2*w7);
+            y4[i] = w2;
+            w6 = (w6*w7);
+            y5[i] = w6;
+            y6[i] = w17;
+            y7[i] = w12;
+        }
+    }
+}
+
+/* zaccherini2025_lane11_task_rows: the batch form of zaccherini2025_lane11_task (stlgen.codegen.row_kernels): slot j's input element e at
+ * row in_rows[j * 43 + e] of the frame, its output element e at row out_rows[j * 6 + e] of the
+ * output's buffer */
+#if defined(STLGEN_SIMD) && defined(__x86_64__)
+__attribute__((target("prefer-vector-width=512")))
+#endif
+void zaccherini2025_lane11_task_rows(long runs, long slots, const double *in, const int *in_rows, double *const *out, const int *out_rows)
+{
+    long j, i;
+    (void)in;
+    (void)in_rows;
+    (void)out;
+    (void)out_rows;
+    for (j = 0; j < slots; ++j) {
+        const int *ri = in_rows + j * 43L;
+        const int *ro = out_rows + j * 6L;
+        const double *restrict x0 = in + (long)ri[0] * runs;
+        const double *restrict x1 = in + (long)ri[1] * runs;
+        const double *restrict x2 = in + (long)ri[2] * runs;
+        const double *restrict x3 = in + (long)ri[3] * runs;
+        const double *restrict x4 = in + (long)ri[4] * runs;
+        const double *restrict x5 = in + (long)ri[5] * runs;
+        const double *restrict x6 = in + (long)ri[6] * runs;
+        const double *restrict x7 = in + (long)ri[7] * runs;
+        const double *restrict x8 = in + (long)ri[8] * runs;
+        const double *restrict x9 = in + (long)ri[9] * runs;
+        const double *restrict x10 = in + (long)ri[10] * runs;
+        const double *restrict x11 = in + (long)ri[11] * runs;
+        const double *restrict x12 = in + (long)ri[12] * runs;
+        const double *restrict x13 = in + (long)ri[13] * runs;
+        const double *restrict x17 = in + (long)ri[17] * runs;
+        const double *restrict x18 = in + (long)ri[18] * runs;
+        const double *restrict x19 = in + (long)ri[19] * runs;
+        const double *restrict x25 = in + (long)ri[25] * runs;
+        const double *restrict x26 = in + (long)ri[26] * runs;
+        const double *restrict x27 = in + (long)ri[27] * runs;
+        double *restrict y0 = out[0] + (long)ro[0] * runs;
+        double *restrict y1 = out[0] + (long)ro[1] * runs;
+        double *restrict y2 = out[0] + (long)ro[2] * runs;
+        double *restrict y3 = out[0] + (long)ro[3] * runs;
+        double *restrict y4 = out[1] + (long)ro[4] * runs;
+        double *restrict y5 = out[2] + (long)ro[5] * runs;
+#if defined(STLGEN_SIMD) || defined(STLGEN_OWN_LIBM)
+#pragma omp simd
+#endif
+        for (i = 0; i < runs; ++i) {
+            double w0, w1, w2, w3, w4, w5, w6, w7, w8, w9, w10, w11, w12, w13, w14, w15;
+            double w16, w17, w18, w19;
+            w0 = x1[i];
+            w1 = x7[i];
+            w1 = (w0-w1);
+            w2 = x25[i];
+            w1 = (w1-w2);
+            w2 = (2.*w1);
+            w3 = x10[i];
+            w4 = x27[i];
+            w1 = (w1*w1);
+            w5 = x2[i];
+            w6 = x8[i];
+            w6 = (w5-w6);
+            w7 = x26[i];
+            w6 = (w6-w7);
+            w7 = (w6*w6);
+            w1 = (w1+w7);
+            w4 = (w4-w1);
+            w1 = x13[i];
+            w7 = x3[i];
+            w7 = (w0-w7);
+            w8 = x11[i];
+            w7 = (w7-w8);
+            w8 = (w7*w7);
+            w9 = x4[i];
+            w9 = (w5-w9);
+            w10 = x12[i];
+            w9 = (w9-w10);
+            w10 = (w9*w9);
+            w8 = (w8+w10);
+            w1 = (w1-w8);
+            w8 = x19[i];
+            w10 = x5[i];
+            w0 = (w0-w10);
+            w10 = x17[i];
+            w0 = (w0-w10);
+            w10 = (w0*w0);
+            w11 = x6[i];
+            w5 = (w5-w11);
+            w11 = x18[i];
+            w5 = (w5-w11);
+            w11 = (w5*w5);
+            w10 = (w10+w11);
+            w8 = (w8-w10);
+            w10 = fmin(w1,w8);
+            w11 = fmin(w10,w4);
+            w12 = (w4-w11);
+            w12 = (w3*w12);
+            w12 = (-w12);
+            w12 = exp(w12);
+            w13 = (1./w3);
+            w14 = (w1-w11);
+            w14 = (w3*w14);
+            w14 = (-w14);
+            w14 = exp(w14);
+            w15 = (w8-w11);
+            w15 = (w3*w15);
+            w15 = (-w15);
+            w15 = exp(w15);
+            w16 = (w14+w15);
+            w16 = (w16+w12);
+            w13 = (w13/w16);
+            w12 = (w12*w13);
+            w12 = (w3*w12);
+            w17 = (w4<=w10);
+            w10 = (w10<=w4);
+            w4 = (w10+w17);
+            w17 = (w17/w4);
+            w18 = 1.0;
+            w19 = (w18-w12);
+            w15 = (w15*w13);
+            w15 = (w3*w15);
+            w19 = (w19-w15);
+            w14 = (w14*w13);
+            w14 = (w3*w14);
+            w19 = (w19-w14);
+            w17 = (w17*w19);
+            w12 = (w12+w17);
+            w2 = (w2*w12);
+            w0 = (2.*w0);
+            w17 = (w8<=w1);
+            w1 = (w1<=w8);
+            w8 = (w1+w17);
+            w17 = (w17/w8);
+            w10 = (w10/w4);
+            w10 = (w10*w19);
+            w17 = (w17*w10);
+            w15 = (w15+w17);
+            w0 = (w0*w15);
+            w2 = (w2+w0);
+            w7 = (2.*w7);
+            w1 = (w1/w8);
+            w1 = (w1*w10);
+            w14 = (w14+w1);
+            w7 = (w7*w14);
+            w2 = (w2+w7);
+            w1 = -1.0;
+            w16 = log(w16);
+            w16 = (w16/w3);
+            w11 = (w11-w16);
+            w16 = x9[i];
+            w16 = (w11-w16);
+            w3 = x0[i];
+            w16 = (w16/w3);
+            w18 = (w16+w18);
+            w10 = (w16*w18);
+            w1 = (w1/w10);
+            w18 = (w18/w16);
+            w18 = (-w18);
+            w18 = log(w18);
+            w1 = (w1*w18);
+            w1 = (w1/w3);
+            w2 = (w2*w1);
+            w2 = (-w2);
+            y0[i] = w2;
+            w6 = (2.*w6);
+            w6 = (w6*w12);
+            w5 = (2.*w5);
+            w5 = (w5*w15);
+            w6 = (w6+w5);
+            w9 = (2.*w9);
+            w9 = (w9*w14);
+            w6 = (w6+w9);
+            w6 = (w6*w1);
+            w6 = (-w6);
+            y1[i] = w6;
+            w7 = (w7*w1);
+            y2[i] = w7;
+            w9 = (w9*w1);
+            y3[i] = w9;
+            y4[i] = w16;
+            y5[i] = w11;
+        }
+    }
+}
+
+/* zaccherini2025_lane15_task_rows: the batch form of zaccherini2025_lane15_task (stlgen.codegen.row_kernels): slot j's input element e at
+ * row in_rows[j * 11 + e] of the frame, its output element e at row out_rows[j * 4 + e] of the
+ * output's buffer */
+#if defined(STLGEN_SIMD) && defined(__x86_64__)
+__attribute__((target("prefer-vector-width=512")))
+#endif
+void zaccherini2025_lane15_task_rows(long runs, long slots, const double *in, const int *in_rows, double *const *out, const int *out_rows)
+{
+    long j, i;
+    (void)in;
+    (void)in_rows;
+    (void)out;
+    (void)out_rows;
+    for (j = 0; j < slots; ++j) {
+        const int *ri = in_rows + j * 11L;
+        const int *ro = out_rows + j * 4L;
+        const double *restrict x0 = in + (long)ri[0] * runs;
+        const double *restrict x1 = in + (long)ri[1] * runs;
+        const double *restrict x2 = in + (long)ri[2] * runs;
+        const double *restrict x3 = in + (long)ri[3] * runs;
+        const double *restrict x5 = in + (long)ri[5] * runs;
+        const double *restrict x6 = in + (long)ri[6] * runs;
+        const double *restrict x7 = in + (long)ri[7] * runs;
+        double *restrict y0 = out[0] + (long)ro[0] * runs;
+        double *restrict y1 = out[0] + (long)ro[1] * runs;
+        double *restrict y2 = out[1] + (long)ro[2] * runs;
+        double *restrict y3 = out[2] + (long)ro[3] * runs;
+#if defined(STLGEN_SIMD) || defined(STLGEN_OWN_LIBM)
+#pragma omp simd
+#endif
+        for (i = 0; i < runs; ++i) {
+            double w0, w1, w2, w3, w4, w5, w6, w7;
+            w0 = x1[i];
+            w1 = x5[i];
+            w0 = (w0-w1);
+            w1 = (2.*w0);
+            w2 = -1.0;
+            w3 = x7[i];
+            w0 = (w0*w0);
+            w4 = x2[i];
+            w5 = x6[i];
+            w4 = (w4-w5);
+            w5 = (w4*w4);
+            w0 = (w0+w5);
+            w3 = (w3-w0);
+            w0 = x3[i];
+            w0 = (w3-w0);
+            w5 = x0[i];
+            w0 = (w0/w5);
+            w6 = 1.0;
+            w6 = (w0+w6);
+            w7 = (w0*w6);
+            w2 = (w2/w7);
+            w6 = (w6/w0);
+            w6 = (-w6);
+            w6 = log(w6);
+            w2 = (w2*w6);
+            w2 = (w2/w5);
+            w1 = (w1*w2);
+            w1 = (-w1);
+            y0[i] = w1;
+            w4 = (2.*w4);
+            w4 = (w4*w2);
+            w4 = (-w4);
+            y1[i] = w4;
+            y2[i] = w0;
+            y3[i] = w3;
+        }
+    }
+}
+
+/* zaccherini2025_lane19_task_rows: the batch form of zaccherini2025_lane19_task (stlgen.codegen.row_kernels): slot j's input element e at
+ * row in_rows[j * 13 + e] of the frame, its output element e at row out_rows[j * 6 + e] of the
+ * output's buffer */
+#if defined(STLGEN_SIMD) && defined(__x86_64__)
+__attribute__((target("prefer-vector-width=512")))
+#endif
+void zaccherini2025_lane19_task_rows(long runs, long slots, const double *in, const int *in_rows, double *const *out, const int *out_rows)
+{
+    long j, i;
+    (void)in;
+    (void)in_rows;
+    (void)out;
+    (void)out_rows;
+    for (j = 0; j < slots; ++j) {
+        const int *ri = in_rows + j * 13L;
+        const int *ro = out_rows + j * 6L;
+        const double *restrict x0 = in + (long)ri[0] * runs;
+        const double *restrict x1 = in + (long)ri[1] * runs;
+        const double *restrict x2 = in + (long)ri[2] * runs;
+        const double *restrict x3 = in + (long)ri[3] * runs;
+        const double *restrict x4 = in + (long)ri[4] * runs;
+        const double *restrict x5 = in + (long)ri[5] * runs;
+        const double *restrict x7 = in + (long)ri[7] * runs;
+        const double *restrict x8 = in + (long)ri[8] * runs;
+        const double *restrict x9 = in + (long)ri[9] * runs;
+        double *restrict y0 = out[0] + (long)ro[0] * runs;
+        double *restrict y1 = out[0] + (long)ro[1] * runs;
+        double *restrict y2 = out[0] + (long)ro[2] * runs;
+        double *restrict y3 = out[0] + (long)ro[3] * runs;
+        double *restrict y4 = out[1] + (long)ro[4] * runs;
+        double *restrict y5 = out[2] + (long)ro[5] * runs;
+#if defined(STLGEN_SIMD) || defined(STLGEN_OWN_LIBM)
+#pragma omp simd
+#endif
+        for (i = 0; i < runs; ++i) {
+            double w0, w1, w2, w3, w4, w5, w6, w7;
+            w0 = x1[i];
+            w1 = x3[i];
+            w0 = (w0-w1);
+            w1 = x7[i];
+            w0 = (w0-w1);
+            w1 = (2.*w0);
+            w2 = -1.0;
+            w3 = x9[i];
+            w0 = (w0*w0);
+            w4 = x2[i];
+            w5 = x4[i];
+            w4 = (w4-w5);
+            w5 = x8[i];
+            w4 = (w4-w5);
+            w5 = (w4*w4);
+            w0 = (w0+w5);
+            w3 = (w3-w0);
+            w0 = x5[i];
+            w0 = (w3-w0);
+            w5 = x0[i];
+            w0 = (w0/w5);
+            w6 = 1.0;
+            w6 = (w0+w6);
+            w7 = (w0*w6);
+            w2 = (w2/w7);
+            w6 = (w6/w0);
+            w6 = (-w6);
+            w6 = log(w6);
+            w2 = (w2*w6);
+            w2 = (w2/w5);
+            w1 = (w1*w2);
+            w5 = (-w1);
+            y0[i] = w5;
+            w4 = (2.*w4);
+            w4 = (w4*w2);
+            w2 = (-w4);
+            y1[i] = w2;
+            y2[i] = w1;
+            y3[i] = w4;
+            y4[i] = w0;
+            y5[i] = w3;
+        }
+    }
+}
+
+/* zaccherini2025_lane20_actuation_rows: the batch form of zaccherini2025_lane20_actuation (stlgen.codegen.row_kernels): slot j's input element e at
+ * row in_rows[j * 10 + e] of the frame, its output element e at row out_rows[j * 4 + e] of the
+ * output's buffer */
+#if defined(STLGEN_SIMD) && defined(__x86_64__)
+__attribute__((target("prefer-vector-width=512")))
+#endif
+void zaccherini2025_lane20_actuation_rows(long runs, long slots, const double *in, const int *in_rows, double *const *out, const int *out_rows)
+{
+    long j, i;
+    (void)in;
+    (void)in_rows;
+    (void)out;
+    (void)out_rows;
+    for (j = 0; j < slots; ++j) {
+        const int *ri = in_rows + j * 10L;
+        const int *ro = out_rows + j * 4L;
+        const double *restrict x0 = in + (long)ri[0] * runs;
+        const double *restrict x1 = in + (long)ri[1] * runs;
+        const double *restrict x2 = in + (long)ri[2] * runs;
+        const double *restrict x3 = in + (long)ri[3] * runs;
+        const double *restrict x4 = in + (long)ri[4] * runs;
+        const double *restrict x5 = in + (long)ri[5] * runs;
+        const double *restrict x6 = in + (long)ri[6] * runs;
+        const double *restrict x7 = in + (long)ri[7] * runs;
+        const double *restrict x8 = in + (long)ri[8] * runs;
+        const double *restrict x9 = in + (long)ri[9] * runs;
+        double *restrict y0 = out[0] + (long)ro[0] * runs;
+        double *restrict y1 = out[0] + (long)ro[1] * runs;
+        double *restrict y2 = out[1] + (long)ro[2] * runs;
+        double *restrict y3 = out[1] + (long)ro[3] * runs;
+#if defined(STLGEN_SIMD) || defined(STLGEN_OWN_LIBM)
+#pragma omp simd
+#endif
+        for (i = 0; i < runs; ++i) {
+            double w0, w1, w2, w3, w4, w5, w6, w7, w8, w9, w10;
+            w0 = 0.5;
+            w1 = x1[i];
+            w2 = (w0*w1);
+            w3 = cos(w2);
+            w4 = x2[i];
+            w5 = x4[i];
+            w4 = (w4+w5);
+            w5 = x6[i];
+            w4 = (w4+w5);
+            w5 = (w3*w4);
+            w6 = sin(w2);
+            w7 = x3[i];
+            w8 = x5[i];
+            w7 = (w7+w8);
+            w8 = x7[i];
+            w7 = (w7+w8);
+            w8 = (w6*w7);
+            w5 = (w5+w8);
+            w8 = (-w5);
+            y0[i] = w8;
+            w7 = (w3*w7);
+            w4 = (w6*w4);
+            w7 = (w7-w4);
+            w4 = (-w7);
+            y1[i] = w4;
+            w4 = x0[i];
+            w8 = (2.*w1);
+            w8 = (w4+w8);
+            w9 = 0.6;
+            w10 = atan(w4);
+            w9 = (w9*w10);
+            w8 = (w8+w9);
+            w9 = 0.3;
+            w10 = 0.8;
+            w10 = (w10*w1);
+            w10 = tanh(w10);
+            w9 = (w9*w10);
+            w8 = (w8+w9);
+            w9 = (w6*w7);
+            w10 = (w3*w5);
+            w9 = (w9-w10);
+            w8 = (w8+w9);
+            w9 = x8[i];
+            w8 = (w8+w9);
+            y2[i] = w8;
+            w8 = 3.0;
+            w8 = (w8*w4);
+            w9 = 4.0;
+            w9 = (w9*w1);
+            w8 = (w8+w9);
+            w9 = 0.7;
+            w9 = (w9*w4);
+            w4 = 0.2;
+            w4 = (w4*w1);
+            w9 = (w9+w4);
+            w9 = sin(w9);
+            w0 = (w0*w9);
+            w8 = (w8+w0);
+            w0 = 0.4;
+            w2 = atan(w2);
+            w0 = (w0*w2);
+            w8 = (w8+w0);
+            w6 = (w6*w5);
+            w3 = (w3*w7);
+            w6 = (w6+w3);
+            w8 = (w8-w6);
+            w6 = x9[i];
+            w8 = (w8+w6);
+            y3[i] = w8;
+        }
+    }
+}
+
 /* zaccherini2025_time_single: a single run's time functions of groups 0, 1, 3, 4, 5, 6 in one function (stlgen.codegen.single_stage):
  * the same operations as their lane kernels, interleaved lane by lane; the simulation calls it when runs == 1 */
 void zaccherini2025_time_single(double *frame, double t)

@@ -24,6 +24,12 @@ void zaccherini2025_lane17_task_exponentials(long lanes, const double *const *ar
 void zaccherini2025_lane18_task_factors(long lanes, const double *const *arg, double *const *res);
 void zaccherini2025_lane19_task(long lanes, const double *const *arg, double *const *res);
 void zaccherini2025_lane20_actuation(long lanes, const double *const *arg, double *const *res);
+void zaccherini2025_lane6_observer_rows(long runs, long slots, const double *in, const int *in_rows, double *const *out, const int *out_rows);
+void zaccherini2025_lane7_task_rows(long runs, long slots, const double *in, const int *in_rows, double *const *out, const int *out_rows);
+void zaccherini2025_lane11_task_rows(long runs, long slots, const double *in, const int *in_rows, double *const *out, const int *out_rows);
+void zaccherini2025_lane15_task_rows(long runs, long slots, const double *in, const int *in_rows, double *const *out, const int *out_rows);
+void zaccherini2025_lane19_task_rows(long runs, long slots, const double *in, const int *in_rows, double *const *out, const int *out_rows);
+void zaccherini2025_lane20_actuation_rows(long runs, long slots, const double *in, const int *in_rows, double *const *out, const int *out_rows);
 void zaccherini2025_time_single(double *frame, double t);
 void zaccherini2025_tasks_single(double *frame, double *diag);
 

@@ -78,6 +78,20 @@ static const int G2_RHO_FROM[11] = {
     62, 62, 64, 64, 63, 63,
     65, 65, 86, 86, 0
 };
+/* group 2: frame row of each input element, slot after slot (the batches' row kernel) */
+static const int G2_IN_ROWS[21] = {
+    91, 62, 92, 62, 93, 64,
+    94, 64, 95, 63, 96, 63,
+    97, 65, 98, 65, 99, 86,
+    100, 86, 0
+};
+/* group 2: row of each output element, slot after slot (the batches' row kernel) */
+static const int G2_OUT_ROWS[21] = {
+    10, 0, 11, 1, 12, 2,
+    13, 3, 14, 4, 15, 5,
+    16, 6, 17, 7, 18, 8,
+    19, 9, 0
+};
 /* group 3: destination row of each terms row */
 static const int G3_TERMS_TO[7] = {
     30, 31, 32, 33, 36, 37,
@@ -86,6 +100,19 @@ static const int G3_TERMS_TO[7] = {
 /* group 3: destination row of each funnel row */
 static const int G3_FUNNEL_TO[2] = {
     2, 0
+};
+/* group 3: frame row of each input element, slot after slot (the batches' row kernel) */
+static const int G3_IN_ROWS[28] = {
+    152, 0, 1, 2, 3, 4,
+    5, 132, 133, 134, 135, 136,
+    137, 138, 139, 140, 141, 142,
+    143, 144, 145, 146, 147, 148,
+    149, 150, 151, 0
+};
+/* group 3: row of each output element, slot after slot (the batches' row kernel) */
+static const int G3_OUT_ROWS[9] = {
+    30, 31, 32, 33, 36, 37,
+    0, 1, 0
 };
 /* group 3: parameter-table index of each slot's first parameter */
 static const int G3_P[2] = {
@@ -98,6 +125,22 @@ static const int G4_TERMS_TO[5] = {
 /* group 4: destination row of each funnel row */
 static const int G4_FUNNEL_TO[2] = {
     5, 0
+};
+/* group 4: frame row of each input element, slot after slot (the batches' row kernel) */
+static const int G4_IN_ROWS[44] = {
+    214, 2, 3, 4, 5, 14,
+    15, 16, 17, 180, 181, 182,
+    183, 184, 185, 186, 187, 188,
+    189, 190, 191, 192, 193, 194,
+    195, 196, 197, 198, 199, 200,
+    201, 202, 203, 204, 205, 206,
+    207, 208, 209, 210, 211, 212,
+    213, 0
+};
+/* group 4: row of each output element, slot after slot (the batches' row kernel) */
+static const int G4_OUT_ROWS[7] = {
+    34, 35, 38, 39, 3, 4,
+    0
 };
 /* group 4: parameter-table index of each slot's first parameter */
 static const int G4_P[2] = {
@@ -123,6 +166,18 @@ static const int G5_ROBUSTNESS_TO[3] = {
 static const int G5_FUNNEL_TO[3] = {
     8, 14, 0
 };
+/* group 5: frame row of each input element, slot after slot (the batches' row kernel) */
+static const int G5_IN_ROWS[23] = {
+    267, 4, 5, 251, 253, 255,
+    257, 259, 261, 263, 265, 268,
+    8, 9, 252, 254, 256, 258,
+    260, 262, 264, 266, 0
+};
+/* group 5: row of each output element, slot after slot (the batches' row kernel) */
+static const int G5_OUT_ROWS[9] = {
+    40, 41, 6, 7, 46, 47,
+    12, 13, 0
+};
 /* group 5: parameter-table index of each slot's first parameter */
 static const int G5_P[3] = {
     54, 70, 0
@@ -130,6 +185,17 @@ static const int G5_P[3] = {
 /* group 6: destination row of each funnel row */
 static const int G6_FUNNEL_TO[2] = {
     11, 0
+};
+/* group 6: frame row of each input element, slot after slot (the batches' row kernel) */
+static const int G6_IN_ROWS[14] = {
+    298, 6, 7, 8, 9, 290,
+    291, 292, 293, 294, 295, 296,
+    297, 0
+};
+/* group 6: row of each output element, slot after slot (the batches' row kernel) */
+static const int G6_OUT_ROWS[7] = {
+    42, 43, 44, 45, 9, 10,
+    0
 };
 /* group 6: parameter-table index of each slot's first parameter */
 static const int G6_P[2] = {
@@ -163,6 +229,25 @@ static const int G7_U_TO[11] = {
 static const int G7_XDOT_TO[11] = {
     0, 2, 4, 6, 8, 1,
     3, 5, 7, 9, 0
+};
+/* group 7: frame row of each input element, slot after slot (the batches' row kernel) */
+static const int G7_IN_ROWS[51] = {
+    0, 1, 30, 31, 313, 313,
+    313, 313, 20, 21, 2, 3,
+    32, 33, 34, 35, 313, 313,
+    22, 23, 4, 5, 36, 37,
+    38, 39, 40, 41, 24, 25,
+    6, 7, 42, 43, 313, 313,
+    313, 313, 26, 27, 8, 9,
+    44, 45, 46, 47, 313, 313,
+    28, 29, 0
+};
+/* group 7: row of each output element, slot after slot (the batches' row kernel) */
+static const int G7_OUT_ROWS[21] = {
+    0, 1, 0, 1, 2, 3,
+    2, 3, 4, 5, 4, 5,
+    6, 7, 6, 7, 8, 9,
+    8, 9, 0
 };
 /* per estimate component: first entry in XI_FROM */
 static const int XI_START[12] = {
@@ -637,75 +722,100 @@ static void stage(double *frame, long runs, double *dz, double *u, double *diag,
         obs[8] = frame[428];
         obs[9] = frame[429];
     } else {
-        gather(frame, runs, 101L, G2_RHO_FROM, 10);
-        arg[0] = frame + 91L * runs;
-        arg[1] = frame + 101L * runs;
-        res[0] = dz + 10L * runs;
-        res[1] = obs + 0L * runs;
-        zaccherini2025_lane6_observer(10L * runs, arg, res);
+        if (runs >= 8L) { /* the kernel reads and writes the rows themselves: no copies */
+            double *const outs[2] = { dz, obs };
+            zaccherini2025_lane6_observer_rows(runs, 10L, frame, G2_IN_ROWS, outs, G2_OUT_ROWS);
+        } else {
+            gather(frame, runs, 101L, G2_RHO_FROM, 10);
+            arg[0] = frame + 91L * runs;
+            arg[1] = frame + 101L * runs;
+            res[0] = dz + 10L * runs;
+            res[1] = obs + 0L * runs;
+            zaccherini2025_lane6_observer(10L * runs, arg, res);
+        }
     }
 
     if (runs == 1) zaccherini2025_tasks_single(frame, diag); /* groups 3, 4, 5, 6 */
 
     /* group 3: task of 1 task(s) (1) (batches; a single run: zaccherini2025_tasks_single) */
     if (runs != 1) {
-        arg[0] = frame + 152L * runs;
-        arg[1] = frame + 0L * runs;
-        arg[2] = frame + 2L * runs;
-        arg[3] = frame + 159L * runs;
-        arg[4] = frame + 132L * runs;
-        res[0] = frame + 159L * runs;
-        res[1] = diag + 0L * runs;
-        res[2] = diag + 1L * runs;
-        zaccherini2025_lane7_task(1L * runs, arg, res);
-        scatter(frame, runs, 159L, frame, G3_TERMS_TO, 6);
+        if (runs >= 8L) { /* the kernel reads and writes the rows themselves: no copies */
+            double *const outs[3] = { frame, diag, diag };
+            zaccherini2025_lane7_task_rows(runs, 1L, frame, G3_IN_ROWS, outs, G3_OUT_ROWS);
+        } else {
+            arg[0] = frame + 152L * runs;
+            arg[1] = frame + 0L * runs;
+            arg[2] = frame + 2L * runs;
+            arg[3] = frame + 159L * runs;
+            arg[4] = frame + 132L * runs;
+            res[0] = frame + 159L * runs;
+            res[1] = diag + 0L * runs;
+            res[2] = diag + 1L * runs;
+            zaccherini2025_lane7_task(1L * runs, arg, res);
+            scatter(frame, runs, 159L, frame, G3_TERMS_TO, 6);
+        }
         scatter(frame, runs, 152L, diag, G3_FUNNEL_TO, 1);
     }
 
     /* group 4: task of 1 task(s) (2) (batches; a single run: zaccherini2025_tasks_single) */
     if (runs != 1) {
-        arg[0] = frame + 214L * runs;
-        arg[1] = frame + 2L * runs;
-        arg[2] = frame + 4L * runs;
-        arg[3] = frame + 14L * runs;
-        arg[4] = frame + 180L * runs;
-        res[0] = frame + 223L * runs;
-        res[1] = diag + 3L * runs;
-        res[2] = diag + 4L * runs;
-        zaccherini2025_lane11_task(1L * runs, arg, res);
-        scatter(frame, runs, 223L, frame, G4_TERMS_TO, 4);
+        if (runs >= 8L) { /* the kernel reads and writes the rows themselves: no copies */
+            double *const outs[3] = { frame, diag, diag };
+            zaccherini2025_lane11_task_rows(runs, 1L, frame, G4_IN_ROWS, outs, G4_OUT_ROWS);
+        } else {
+            arg[0] = frame + 214L * runs;
+            arg[1] = frame + 2L * runs;
+            arg[2] = frame + 4L * runs;
+            arg[3] = frame + 14L * runs;
+            arg[4] = frame + 180L * runs;
+            res[0] = frame + 223L * runs;
+            res[1] = diag + 3L * runs;
+            res[2] = diag + 4L * runs;
+            zaccherini2025_lane11_task(1L * runs, arg, res);
+            scatter(frame, runs, 223L, frame, G4_TERMS_TO, 4);
+        }
         scatter(frame, runs, 214L, diag, G4_FUNNEL_TO, 1);
     }
 
     /* group 5: task of 2 task(s) (3, 5) (batches; a single run: zaccherini2025_tasks_single) */
     if (runs != 1) {
-        gather(frame, runs, 269L, G5_X_OWN_FROM, 4);
-        arg[0] = frame + 267L * runs;
-        arg[1] = frame + 269L * runs;
-        arg[2] = frame + 273L * runs;
-        arg[3] = frame + 273L * runs;
-        arg[4] = frame + 251L * runs;
-        res[0] = frame + 273L * runs;
-        res[1] = frame + 277L * runs;
-        res[2] = frame + 279L * runs;
-        zaccherini2025_lane15_task(2L * runs, arg, res);
-        scatter(frame, runs, 273L, frame, G5_TERMS_TO, 4);
-        scatter(frame, runs, 277L, diag, G5_FUNNEL_ERROR_TO, 2);
-        scatter(frame, runs, 279L, diag, G5_ROBUSTNESS_TO, 2);
+        if (runs >= 8L) { /* the kernel reads and writes the rows themselves: no copies */
+            double *const outs[3] = { frame, diag, diag };
+            zaccherini2025_lane15_task_rows(runs, 2L, frame, G5_IN_ROWS, outs, G5_OUT_ROWS);
+        } else {
+            gather(frame, runs, 269L, G5_X_OWN_FROM, 4);
+            arg[0] = frame + 267L * runs;
+            arg[1] = frame + 269L * runs;
+            arg[2] = frame + 273L * runs;
+            arg[3] = frame + 273L * runs;
+            arg[4] = frame + 251L * runs;
+            res[0] = frame + 273L * runs;
+            res[1] = frame + 277L * runs;
+            res[2] = frame + 279L * runs;
+            zaccherini2025_lane15_task(2L * runs, arg, res);
+            scatter(frame, runs, 273L, frame, G5_TERMS_TO, 4);
+            scatter(frame, runs, 277L, diag, G5_FUNNEL_ERROR_TO, 2);
+            scatter(frame, runs, 279L, diag, G5_ROBUSTNESS_TO, 2);
+        }
         scatter(frame, runs, 267L, diag, G5_FUNNEL_TO, 2);
     }
 
     /* group 6: task of 1 task(s) (4) (batches; a single run: zaccherini2025_tasks_single) */
     if (runs != 1) {
-        arg[0] = frame + 298L * runs;
-        arg[1] = frame + 6L * runs;
-        arg[2] = frame + 8L * runs;
-        arg[3] = frame + 303L * runs;
-        arg[4] = frame + 290L * runs;
-        res[0] = frame + 42L * runs;
-        res[1] = diag + 9L * runs;
-        res[2] = diag + 10L * runs;
-        zaccherini2025_lane19_task(1L * runs, arg, res);
+        if (runs >= 8L) { /* the kernel reads and writes the rows themselves: no copies */
+            double *const outs[3] = { frame, diag, diag };
+            zaccherini2025_lane19_task_rows(runs, 1L, frame, G6_IN_ROWS, outs, G6_OUT_ROWS);
+        } else {
+            arg[0] = frame + 298L * runs;
+            arg[1] = frame + 6L * runs;
+            arg[2] = frame + 8L * runs;
+            arg[3] = frame + 303L * runs;
+            arg[4] = frame + 290L * runs;
+            res[0] = frame + 42L * runs;
+            res[1] = diag + 9L * runs;
+            res[2] = diag + 10L * runs;
+            zaccherini2025_lane19_task(1L * runs, arg, res);
+        }
         scatter(frame, runs, 298L, diag, G6_FUNNEL_TO, 1);
     }
 
@@ -818,17 +928,22 @@ static void stage(double *frame, long runs, double *dz, double *u, double *diag,
         dz[7] = frame[1011];
         dz[9] = frame[1012];
     } else {
-        gather(frame, runs, 314L, G7_X_OWN_FROM, 10);
-        gather(frame, runs, 324L, G7_TERMS_IN_FROM, 30);
-        gather(frame, runs, 354L, G7_W_FROM, 10);
-        arg[0] = frame + 314L * runs;
-        arg[1] = frame + 324L * runs;
-        arg[2] = frame + 354L * runs;
-        res[0] = frame + 364L * runs;
-        res[1] = frame + 374L * runs;
-        zaccherini2025_lane20_actuation(5L * runs, arg, res);
-        scatter(frame, runs, 364L, u, G7_U_TO, 10);
-        scatter(frame, runs, 374L, dz, G7_XDOT_TO, 10);
+        if (runs >= 8L) { /* the kernel reads and writes the rows themselves: no copies */
+            double *const outs[2] = { u, dz };
+            zaccherini2025_lane20_actuation_rows(runs, 5L, frame, G7_IN_ROWS, outs, G7_OUT_ROWS);
+        } else {
+            gather(frame, runs, 314L, G7_X_OWN_FROM, 10);
+            gather(frame, runs, 324L, G7_TERMS_IN_FROM, 30);
+            gather(frame, runs, 354L, G7_W_FROM, 10);
+            arg[0] = frame + 314L * runs;
+            arg[1] = frame + 324L * runs;
+            arg[2] = frame + 354L * runs;
+            res[0] = frame + 364L * runs;
+            res[1] = frame + 374L * runs;
+            zaccherini2025_lane20_actuation(5L * runs, arg, res);
+            scatter(frame, runs, 364L, u, G7_U_TO, 10);
+            scatter(frame, runs, 374L, dz, G7_XDOT_TO, 10);
+        }
     }
 }
 

@@ -149,6 +149,13 @@ def _lane_body(f: ca.Function, symbol: str, gathered: frozenset[int], scattered:
     return body
 
 
+def lane_statements(f: ca.Function, symbol: str, load: Callable[[int, int], str],
+                    store: Callable[[int, int], str]) -> _LaneBody:
+    """The lane loop's statements of ``f`` with its inputs read by ``load(k, c)`` and its outputs written by
+    ``store(k, c)`` (another kernel form: :mod:`stlgen.codegen.row_kernels`)."""
+    return _lane_body(f, symbol, frozenset(), frozenset(), load, store)
+
+
 def _lane_head(f: ca.Function, body: _LaneBody, indexed: bool) -> list[str]:
     """The declarations before the lane loop: the input, output and index table pointers, and (void) for the unused."""
     head: list[str] = []
@@ -173,7 +180,7 @@ def _lane_head(f: ca.Function, body: _LaneBody, indexed: bool) -> list[str]:
     return head
 
 
-def _lane_loop(body: _LaneBody, bound: str = "lanes") -> list[str]:
+def lane_loop(body: _LaneBody, bound: str = "lanes") -> list[str]:
     """The loop over the lanes: the work variables' declarations (16 a line), then the statements."""
     loop = [f"    for (i = 0; i < {bound}; ++i) {{"]
     if body.temps:
@@ -210,7 +217,7 @@ def _chunked(f: ca.Function, symbol: str, body: _LaneBody, head: list[str], para
     lines += [f"        for (c = 0; c < {f.nnz_in(k)}; ++c) for (i = 0; i < n; ++i) "
               f"b{k}[c * {CHUNK} + i] = a{k}[g{k}[c * lanes + i0 + i]];" for k in ins]
     lines += ["#if defined(STLGEN_SIMD) || defined(STLGEN_OWN_LIBM)", "#pragma omp simd", "#endif"]
-    lines += ["    " + x for x in _lane_loop(inner, "n")]
+    lines += ["    " + x for x in lane_loop(inner, "n")]
     lines += [f"        for (c = 0; c < {f.nnz_out(k)}; ++c) for (i = 0; i < n; ++i) "
               f"r{k}[s{k}[c * lanes + i0 + i]] = q{k}[c * {CHUNK} + i];" for k in outs]
     if not ins and not outs:
@@ -239,7 +246,7 @@ def lane_kernel(
     params = ("long lanes, const double *const *arg, const int *const *from, double *const *res, const int *const *to"
               if indexed else "long lanes, const double *const *arg, double *const *res")
     head = _lane_head(f, body, indexed)
-    loop = _lane_loop(body)
+    loop = lane_loop(body)
     chunked = _chunked(f, symbol, body, head, params) if indexed else []
     call = "lanes, arg, from, res, to" if indexed else "lanes, arg, res"
     dispatch = [_CHUNKED_IF, f"    {symbol}_chunked({call});", "    return;", "#endif"] if indexed else []

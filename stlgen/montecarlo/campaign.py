@@ -18,7 +18,7 @@ from collections import Counter, deque
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from typing import Callable, Protocol, Sequence
 
-from stlgen.montecarlo.worker import run_chunk
+from stlgen.montecarlo.worker import BATCH, run_chunk
 
 __all__ = ["Executor", "Progress", "chunk_size", "execute", "local_executor"]
 
@@ -26,7 +26,9 @@ TASK_SECONDS = 2.0   # work per chunk: long against the per-task cost of a sched
 MIN_TASK_SECONDS = 0.5  # the smallest chunk, in work, once the run time is known
 MAX_CHUNK = 10_000
 FIRST_CHUNK = 2      # runs per chunk of the first wave (when there are enough runs)
-FIRST_CHUNK_ONE_SLOT = 32  # ... with one slot: nothing to spread, and a batch of 2 costs a run more than one of 32
+#: ... with one slot: nothing to spread, so a whole batch (worker.BATCH runs share one C call; a first chunk of 32
+#: cost the case study's campaign of 128 runs 0.15 ms per run against one call of 128, docs/performance.md)
+FIRST_CHUNK_ONE_SLOT = BATCH
 
 Chunk = tuple[list[int], list[int]]  # run numbers, their seeds
 

@@ -21,7 +21,7 @@ from stlgen.limits import check_run_memory
 from stlgen.problem.settings import INTEGRATORS
 from stlgen.sim.result import STATUS, SimulationResult, describe_violation, wrap_result
 from stlgen.sim.settings import run_settings
-from stlgen.stl.semantics import signal
+from stlgen.stl.semantics import conjunct_values
 
 
 def run_compiled(design: Design, built: BuiltModule, *, dt: float | None = None, t_end: float | None = None,
@@ -118,7 +118,7 @@ def run_compiled_batch(design: Design, built: BuiltModule, seeds, *, initial_sta
                                         ptr(t), ptr(z), ptr(u), ptr(w), ptr(diag), ptr(obs), obs_p, task_p, ptr(work),
                                         outs)
     wall = (time.perf_counter() - start) / runs
-    true_rho = _batch_true_robustness(design.problem, lay, z)
+    conjuncts = _batch_conjuncts(design.problem, lay, z)
     same_bounds = parameters is None
     delta_of = {r: design.error_bounds[r].value(t) for r in {r for (_i, r) in lay.estimates}} if same_bounds else None
     results = []
@@ -133,7 +133,8 @@ def run_compiled_batch(design: Design, built: BuiltModule, seeds, *, initial_sta
             ob = np.zeros((saved, 0))
         results.append(wrap_result(designs[b], "c", dt, t_end, steps, int(out.step), method, seeds[b], wall, t[:saved],
                                    zb, u[b, :saved], w[b, :saved], db, ob, STATUS.get(status, "error"), violation,
-                                   {a: v[b, :saved] for a, v in true_rho.items()} if saved else {}, delta_of))
+                                   {a: v[1][b, :saved] for a, v in conjuncts.items()} if saved else {}, delta_of,
+                                   {a: v[0][:, b, :saved] for a, v in conjuncts.items()} if saved else {}))
     return results
 
 
@@ -176,10 +177,28 @@ def _batch_arrays(lay, runs: int, n_s: int) -> tuple[np.ndarray, ...]:
             np.zeros((runs, n_s, max(lay.n_obs, 1))))
 
 
-def _batch_true_robustness(problem, lay, z: np.ndarray) -> dict[str, np.ndarray]:
-    """Exact robustness with true states (Section 2.1) of every run at once (runs x samples per task): the
-    predicates act sample by sample."""
+#: samples per evaluation of the batch's predicates: a few hundred kB per temporary array, which stay in the cache
+#: (numpy makes several per predicate; the whole batch at once is 1.7x slower for the case study's 128 runs)
+CONJUNCT_SAMPLES = 1 << 15
+
+
+def _batch_conjuncts(problem, lay, z: np.ndarray) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    """Per task, the exact robustness with true states (Section 2.1) of every conjunct of psi (p x runs x samples)
+    and of psi, their minimum (runs x samples), of every run: the predicates act sample by sample, so they take the
+    runs' samples stacked, CONJUNCT_SAMPLES at a time."""
     runs, n_s = z.shape[0], z.shape[1]
     n_of = {a.id: a.n for a in problem.agents}
-    stacked = {a: z[:, :, lay.x_offset[a]:lay.x_offset[a] + n_of[a]].reshape(runs * n_s, n_of[a]) for a in lay.agents}
-    return {task.agent: signal(task.formula.body, stacked).reshape(runs, n_s) for task in problem.tasks}
+    step = max(1, CONJUNCT_SAMPLES // max(n_s, 1))
+    out: dict[str, tuple[np.ndarray, np.ndarray]] = {}
+    for b in range(0, runs, step):
+        part = z[b:b + step]
+        k = part.shape[0]
+        stacked = {a: part[:, :, lay.x_offset[a]:lay.x_offset[a] + n_of[a]].reshape(k * n_s, n_of[a])
+                   for a in lay.agents}
+        for task in problem.tasks:
+            values = conjunct_values(task.formula.body, stacked).reshape(-1, k, n_s)
+            if task.agent not in out:
+                out[task.agent] = (np.empty((values.shape[0], runs, n_s)), np.empty((runs, n_s)))
+            out[task.agent][0][:, b:b + k] = values
+            np.min(values, axis=0, out=out[task.agent][1][b:b + k])
+    return out

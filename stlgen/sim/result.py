@@ -40,6 +40,9 @@ class SimulationResult:
     violation: dict | None = None
     extra: Mapping = field(default_factory=dict)
     robustness_true: Mapping[str, np.ndarray] = field(default_factory=dict)  # exact rho^psi with true states
+    #: exact rho of each conjunct of psi with true states (p x T per task), when the run's caller computed them
+    #: (a batch, for all its runs at once); verification computes them itself otherwise
+    conjuncts_true: Mapping[str, np.ndarray] = field(default_factory=dict)
     deployment: Mapping | None = None   # sampled-data settings of a run of the deployment harness
 
     @property
@@ -73,7 +76,7 @@ class SimulationResult:
 
 
 def wrap_result(design: Design, backend, dt, t_end, steps, steps_done, method, seed, wall, t, z, u, w, diag, obs,
-                status, violation, robustness_true=None, delta_of=None) -> SimulationResult:
+                status, violation, robustness_true=None, delta_of=None, conjuncts_true=None) -> SimulationResult:
     problem = design.problem
     lay = make_layout(design)
     n_of = {a.id: a.n for a in problem.agents}
@@ -94,7 +97,8 @@ def wrap_result(design: Design, backend, dt, t_end, steps, steps_done, method, s
         wall_time_s=wall, t=t, x=x, u=uu, w=ww, xhat=xhat, delta=delta, observer_error=oerr, e=e,
         robustness_estimated=rho, tightened_funnel=gam, status=status, violation=violation,
         robustness_true=(robustness_true if robustness_true is not None else
-                         {t.agent: signal(t.formula.body, x) for t in problem.tasks} if t.size else {}))
+                         {t.agent: signal(t.formula.body, x) for t in problem.tasks} if t.size else {}),
+        conjuncts_true=conjuncts_true or {})
 
 
 def describe_violation(design: Design, status: int, t: float, agent_index: int, index: int, value: float):

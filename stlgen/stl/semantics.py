@@ -37,6 +37,7 @@ from stlgen.stl.temporal import check_times, empty_window, temporal_robustness, 
 __all__ = [
     "ConjunctEvaluation",
     "TaskEvaluation",
+    "conjunct_values",
     "evaluate",
     "literal_values",
     "predicate_values",
@@ -120,8 +121,9 @@ def literal_values(literal: Literal, states: Mapping[str, np.ndarray]) -> np.nda
     raise TypeError(f"{literal!r} is not a predicate or a negated predicate")
 
 
-def _conjunct_values(body: Conjunction, states: Mapping[str, np.ndarray]) -> np.ndarray:
-    """p x T array: one row per conjunct of psi (psi = true: one row of +inf, the robustness of true)."""
+def conjunct_values(body: Conjunction, states: Mapping[str, np.ndarray]) -> np.ndarray:
+    """p x T array: one row per conjunct of psi (psi = true: one row of +inf, the robustness of true). The predicates
+    act sample by sample, so the states of many runs stacked along the samples give every run's rows at once."""
     if body.trivial:
         samples = next(iter(states.values()), np.zeros((0, 0)))
         return np.full((1, np.asarray(samples).shape[0]), np.inf)
@@ -130,12 +132,12 @@ def _conjunct_values(body: Conjunction, states: Mapping[str, np.ndarray]) -> np.
 
 def signal(body: Conjunction, states: Mapping[str, np.ndarray]) -> np.ndarray:
     """Exact rho^psi at every sample: the minimum over the conjuncts (Section 2.1)."""
-    return np.min(_conjunct_values(body, states), axis=0)
+    return np.min(conjunct_values(body, states), axis=0)
 
 
 def smooth_signal(body: Conjunction, states: Mapping[str, np.ndarray], eta: float) -> np.ndarray:
     """Smooth rho-bar^psi at every sample: :func:`smooth_min` of the conjuncts (Section 2.1), ``<= signal``."""
-    return smooth_min(_conjunct_values(body, states), eta, axis=0)
+    return smooth_min(conjunct_values(body, states), eta, axis=0)
 
 
 # ----------------------------------------------------------------------------------------------------------
@@ -180,12 +182,14 @@ class TaskEvaluation:
     note: str | None = None
 
 
-def evaluate(formula: Formula, times: np.ndarray, states: Mapping[str, np.ndarray]) -> TaskEvaluation:
+def evaluate(formula: Formula, times: np.ndarray, states: Mapping[str, np.ndarray],
+             values: np.ndarray | None = None) -> TaskEvaluation:
     """:func:`robustness` with the decisive time and the per-conjunct minima over T_wdw (Assumption 7). A trajectory
     that ends inside the horizon of an F or F G task is decided by a covered witness when one has positive
     robustness (:func:`~stlgen.stl.temporal.witness`; the robustness is then the witness's, a lower bound, and
-    ``note`` says so)."""
-    values = _conjunct_values(formula.body, states)
+    ``note`` says so). ``values``: :func:`conjunct_values` of the same states when the caller has them already (a
+    batch's runs, computed at once); None computes them here."""
+    values = conjunct_values(formula.body, states) if values is None else np.asarray(values, dtype=float)
     t, tol = check_times(times, values.shape[1])
     try:
         rho, t_star = temporal_robustness(formula, t, np.min(values, axis=0), tol)

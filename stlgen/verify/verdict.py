@@ -95,7 +95,7 @@ def verify(design: Design, result: SimulationResult) -> Verification:
         text = td.formula_text if td else task.formula.text
         estimated = {c.text: c.estimated for c in td.conjuncts} if td else {}
         try:
-            ev = semantics.evaluate(task.formula, result.t, result.x)
+            ev = semantics.evaluate(task.formula, result.t, result.x, result.conjuncts_true.get(task.agent))
         except ValueError as exc:
             window = semantics.stl.window(task.formula)
             stopped = _stopped_before(window, result)

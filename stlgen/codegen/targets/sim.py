@@ -15,6 +15,7 @@ from stlgen.codegen.c_text import (
 from stlgen.codegen.kernels import KernelCode, _render_kernel
 from stlgen.codegen.lanes import lane_declaration, lane_kernel
 from stlgen.codegen.libm import LIBM_HEADER
+from stlgen.codegen.row_kernels import ROWS_RUNS, row_declaration, row_kernel, row_tables
 from stlgen.codegen.sim_plan import INDEXED_LANES, Group, Plan, indexed_context, make_plan
 from stlgen.codegen.single_stage import single_run_tasks, single_run_time
 from stlgen.codegen.time_recurrence import ANCHOR_EVERY
@@ -99,7 +100,8 @@ def _routing_tables(laws: SystemLaws, layout: Layout, cname: str) -> _Routing:
     tables = _fixed_tables(laws, layout, observer_p, task_p)
     lanes: dict[str, tuple[str, str]] = {}   # serialized function -> (symbol, C source)
     spare = [plan.frame_rows]                 # the next frame row after the plan's: the padded buffers' rows
-    groups = tuple(_lane_group(g, layout, cname, lanes, tables, spare) for g in plan.groups)
+    row_lanes: dict[str, tuple[str, str]] = {}  # stage kernel's symbol -> (its row form's symbol, C source)
+    groups = tuple(_lane_group(g, layout, cname, lanes, tables, spare, row_lanes) for g in plan.groups)
     plan = dataclasses.replace(plan, frame_rows=spare[0])
     xi_start, xi_from = [0], []
     for sources in plan.consensus:
@@ -109,7 +111,8 @@ def _routing_tables(laws: SystemLaws, layout: Layout, cname: str) -> _Routing:
                    "doc": "per estimate component: first entry in XI_FROM"})
     tables.append({"name": "XI_FROM", "ctype": "int", "data": xi_from + [0],
                    "doc": "z row of each peer estimate and relayed state an estimate component is compared with"})
-    return _Routing(plan=plan, tables=tuple(tables), groups=groups, lanes=tuple(lanes.values()), n_terms=n_terms,
+    return _Routing(plan=plan, tables=tuple(tables), groups=groups,
+                    lanes=tuple(lanes.values()) + tuple(row_lanes.values()), n_terms=n_terms,
                     n_observer_p=len(observer_p), n_task_p=len(task_p))
 
 
@@ -137,9 +140,9 @@ def _lane_symbol(fn: ca.Function, what: str, cname: str, lanes: dict[str, tuple[
 
 
 def _lane_group(g: Group, layout: Layout, cname: str, lanes: dict[str, tuple[str, str]], tables: list[dict],
-                spare: list[int]) -> dict:
-    """The template context of one lane group; appends its gather, scatter and parameter tables to ``tables`` and
-    takes the rows of its padded buffers (if any) from ``spare[0]`` on."""
+                spare: list[int], row_lanes: dict[str, tuple[str, str]]) -> dict:
+    """The template context of one lane group; appends its gather, scatter, row and parameter tables to ``tables``
+    and its row kernel to ``row_lanes``, and takes the rows of its padded buffers (if any) from ``spare[0]`` on."""
     names = ([] if g.kind == "observer" else [layout.tasks[k] for k in g.slots] if g.kind == "task"
              else [layout.agents[k] for k in g.slots])
     args = {a: f"frame + {g.rows[a]}L * runs" for a in _LANE_ARGS[g.kind]}
@@ -177,11 +180,29 @@ def _lane_group(g: Group, layout: Layout, cname: str, lanes: dict[str, tuple[str
 
     indexed_context(gx, g, args, results, indexed_symbol, _OUT_BUFFER)
     gx["padded"] = _padded(g, spare) if gx["indexed"] is None else None
+    gx["rows_form"] = _rows_form(g, gx["stage_symbol"], row_lanes, tables)
     if g.params:
         gx["p_table"] = f"G{g.index}_P"
         tables.append({"name": gx["p_table"], "ctype": "int", "data": list(g.params) + [0],
                        "doc": f"group {g.index}: parameter-table index of each slot's first parameter"})
     return dict(gx, args=list(args.values()), results=list(results.values()))
+
+
+def _rows_form(g: Group, symbol: str | None, lanes: dict[str, tuple[str, str]], tables: list[dict]) -> dict | None:
+    """A batch's call of lane group ``g`` without copies (:mod:`stlgen.codegen.row_kernels`): its row kernel
+    (written on first use), its two row tables (appended to ``tables``) and its outputs' buffers; None when the
+    group has no stage kernel or its rows break the row form's restrictions."""
+    form = row_tables(g, _LANE_ARGS[g.kind], _LANE_RESULTS[g.kind], _OUT_BUFFER) if g.stage is not None else None
+    if form is None or symbol is None or g.stage is None:
+        return None
+    in_rows, buffers, out_rows = form
+    lanes.setdefault(symbol, (symbol + "_rows", row_kernel(g.stage, symbol)))
+    names = (f"G{g.index}_IN_ROWS", f"G{g.index}_OUT_ROWS")
+    for name, data, what in zip(names, (in_rows, out_rows), ("frame row of each input", "row of each output"),
+                                strict=True):
+        tables.append({"name": name, "ctype": "int", "data": data + [0],
+                       "doc": f"group {g.index}: {what} element, slot after slot (the batches' row kernel)"})
+    return {"symbol": symbol + "_rows", "in_table": names[0], "out_table": names[1], "outs": buffers}
 
 
 #: a single run's lane group whose lanes are not a multiple of this runs its kernel on padded copies of its
@@ -293,11 +314,12 @@ def _render_sim(env, pre, problem, cname: str, sizes, routing: _Routing, dctx, d
         preamble=pre, header=sim_h, lanes_header=lanes_h, kernel_headers=kernel_headers, prefix=cname, macro=macro,
         sizes=sizes, tables=list(routing.tables), disturbance=dctx, disturbance_doc=ddoc, plan=routing.plan,
         groups=list(routing.groups), single=single, single_time=single_time, anchor_every=ANCHOR_EVERY,
-        copies=copies <= MAX_COPIES, consensus_single=consensus)
+        copies=copies <= MAX_COPIES, consensus_single=consensus, rows_runs=ROWS_RUNS)
     files[lanes_h] = (f"{pre}\n/* Lane kernels of the simulation (stlgen.lanes): one per agent structure and phase. */"
                       "\n"
                       f"#ifndef {macro}_LANES_H\n#define {macro}_LANES_H\n\n"
-                      + "".join(lane_declaration(symbol, symbol.endswith("_indexed")) + "\n"
+                      + "".join((row_declaration(symbol.removesuffix("_rows")) if symbol.endswith("_rows")
+                                 else lane_declaration(symbol, symbol.endswith("_indexed"))) + "\n"
                                 for symbol, _ in routing.lanes)
                       + "".join(f"void {cname}_{what}({params});\n" for what, params, block in blocks if block)
                       + f"\n#endif /* {macro}_LANES_H */\n")
