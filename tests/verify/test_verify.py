@@ -80,3 +80,22 @@ def test_a_task_never_reached_points_to_the_violation(run):
     assert short.ok
     for tv in verify(comp.design, short).tasks:
         assert tv.reached and "runs past the end of the trajectory" in tv.reason
+
+
+def test_a_batch_verifies_its_runs_from_its_own_conjunct_values_as_a_single_run_does(run):
+    """run_compiled_batch computes every run's conjunct values at once (SimulationResult.conjuncts_true); the
+    verdict from them is the verdict from the trajectory alone, and so is the true robustness it stores."""
+    import dataclasses
+
+    from stlgen.sim.compiled import run_compiled_batch
+
+    comp, _, _ = run
+    seeds = [5, 6, 7]
+    for r in run_compiled_batch(comp.design, comp.built, seeds, save_every=10):
+        assert set(r.conjuncts_true) == {t.agent for t in comp.problem.tasks}
+        alone = dataclasses.replace(r, conjuncts_true={})
+        assert verify(comp.design, r) == verify(comp.design, alone)
+        assert all(tv.min_robustness is not None for tv in verify(comp.design, r).tasks)   # every window decided
+        plain = run_compiled(comp.design, comp.built, save_every=10, seed=r.seed)
+        for a, rho in r.robustness_true.items():
+            np.testing.assert_array_equal(rho, plain.robustness_true[a])
