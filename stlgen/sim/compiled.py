@@ -133,8 +133,8 @@ def run_compiled_batch(design: Design, built: BuiltModule, seeds, *, initial_sta
             ob = np.zeros((saved, 0))
         results.append(wrap_result(designs[b], "c", dt, t_end, steps, int(out.step), method, seeds[b], wall, t[:saved],
                                    zb, u[b, :saved], w[b, :saved], db, ob, STATUS.get(status, "error"), violation,
-                                   {a: v[1][b, :saved] for a, v in conjuncts.items()} if saved else {}, delta_of,
-                                   {a: v[0][:, b, :saved] for a, v in conjuncts.items()} if saved else {}))
+                                   {a: v[1][:saved] for a, v in conjuncts[b].items()} if saved else {}, delta_of,
+                                   {a: v[0][:, :saved] for a, v in conjuncts[b].items()} if saved else {}))
     return results
 
 
@@ -182,23 +182,22 @@ def _batch_arrays(lay, runs: int, n_s: int) -> tuple[np.ndarray, ...]:
 CONJUNCT_SAMPLES = 1 << 15
 
 
-def _batch_conjuncts(problem, lay, z: np.ndarray) -> dict[str, tuple[np.ndarray, np.ndarray]]:
-    """Per task, the exact robustness with true states (Section 2.1) of every conjunct of psi (p x runs x samples)
-    and of psi, their minimum (runs x samples), of every run: the predicates act sample by sample, so they take the
-    runs' samples stacked, CONJUNCT_SAMPLES at a time."""
+def _batch_conjuncts(problem, lay, z: np.ndarray) -> list[dict[str, tuple[np.ndarray, np.ndarray]]]:
+    """Per run, per task: the exact robustness with true states (Section 2.1) of every conjunct of psi (p x
+    samples) and of psi, their minimum: the predicates act sample by sample, so they take the runs' samples
+    stacked, CONJUNCT_SAMPLES at a time (each run's arrays are views of its part's)."""
     runs, n_s = z.shape[0], z.shape[1]
     n_of = {a.id: a.n for a in problem.agents}
     step = max(1, CONJUNCT_SAMPLES // max(n_s, 1))
-    out: dict[str, tuple[np.ndarray, np.ndarray]] = {}
+    out: list[dict[str, tuple[np.ndarray, np.ndarray]]] = [{} for _ in range(runs)]
     for b in range(0, runs, step):
         part = z[b:b + step]
         k = part.shape[0]
-        stacked = {a: part[:, :, lay.x_offset[a]:lay.x_offset[a] + n_of[a]].reshape(k * n_s, n_of[a])
-                   for a in lay.agents}
+        stacked = {a: np.ascontiguousarray(part[:, :, lay.x_offset[a]:lay.x_offset[a] + n_of[a]]).reshape(k * n_s, -1)
+                   for a in lay.agents}   # contiguous: each predicate reads them again
         for task in problem.tasks:
             values = conjunct_values(task.formula.body, stacked).reshape(-1, k, n_s)
-            if task.agent not in out:
-                out[task.agent] = (np.empty((values.shape[0], runs, n_s)), np.empty((runs, n_s)))
-            out[task.agent][0][:, b:b + k] = values
-            np.min(values, axis=0, out=out[task.agent][1][b:b + k])
+            rho = np.min(values, axis=0)
+            for q in range(k):
+                out[b + q][task.agent] = (values[:, q], rho[q])
     return out

@@ -10,6 +10,7 @@ import numpy as np
 
 from stlgen.design.assembly import Design
 from stlgen.laws.layout import make_layout
+from stlgen.stl.norms import squared_norms
 from stlgen.stl.semantics import signal
 
 STATUS = {0: "ok", 1: "funnel_violation", 2: "funnel_violation", 3: "not_finite", 4: "kernel_failed",
@@ -51,7 +52,11 @@ class SimulationResult:
 
     def estimation_error_ratio(self) -> dict[tuple[str, str], np.ndarray]:
         """||x_tilde_r^i(t)|| / delta_r^i(t) for every estimator (must stay < 1)."""
-        return {k: np.linalg.norm(v - self.x[k[1]], axis=1) / self.delta[k] for k, v in self.xhat.items()}
+        out = {}
+        for k, v in self.xhat.items():
+            d = v - self.x[k[1]]
+            out[k] = np.sqrt(squared_norms(d)) / self.delta[k]   # the 2-norm of every sample
+        return out
 
     def max_error_ratio(self) -> float:
         ratios = [float(np.max(r)) for r in self.estimation_error_ratio().values() if r.size]

@@ -17,8 +17,19 @@ def guarded_norm(v: ca.SX) -> ca.SX:
     return ca.sqrt(ca.dot(v, v) + NORM_GUARD**2)
 
 
+def squared_norms(v: np.ndarray) -> np.ndarray:
+    """v_i . v_i of every row i of a T x n array, the n products summed left to right (a loop over the few columns:
+    einsum over an axis of 2 costs 5x more, per row, than two column products and a sum)."""
+    if v.shape[1] == 0:
+        return np.zeros(v.shape[0])
+    sq = v[:, 0] * v[:, 0]
+    for j in range(1, v.shape[1]):
+        sq += v[:, j] * v[:, j]
+    return sq
+
+
 def norm_term(v: np.ndarray, squared: bool) -> np.ndarray:
-    sq = np.einsum("ij,ij->i", v, v)
+    sq = squared_norms(v)
     return sq if squared else np.sqrt(sq)
 
 
