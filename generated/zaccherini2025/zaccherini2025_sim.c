@@ -1182,14 +1182,17 @@ int zaccherini2025_simulate_batch(long runs, double dt, long steps, long save_ev
                         outcomes);
         if (step % save_every == 0 && live > 0) {
             t_out[saved] = t;
-            for (b = 0; b < runs; ++b) {
-                long s = b * n_samples + saved;
+            for (b = 0; b < runs; ++b) { /* signal-major: run b's signal k is a row of n_samples values */
                 if (alive[b] == 0.0) continue;
-                for (k = 0; k < N_Z; ++k) z_out[s * N_Z + k] = z[k * runs + b];
-                for (k = 0; k < N_U; ++k) u_out[s * N_U + k] = u[k * runs + b];
-                for (k = 0; k < N_W; ++k) w_out[s * N_W + k] = frame[(W_ROW + k) * runs + b];
-                for (k = 0; k < N_DIAG; ++k) diag_out[s * N_DIAG + k] = diag[k * runs + b];
-                for (k = 0; k < N_OBS; ++k) obs_out[s * N_OBS + k] = obs[k * runs + b];
+                for (k = 0; k < N_Z; ++k) z_out[(b * N_Z + k) * n_samples + saved] = z[k * runs + b];
+                if (u_out) for (k = 0; k < N_U; ++k) u_out[(b * N_U + k) * n_samples + saved] = u[k * runs + b];
+                if (w_out) {
+                    for (k = 0; k < N_W; ++k) w_out[(b * N_W + k) * n_samples + saved] = frame[(W_ROW + k) * runs + b];
+                }
+                if (diag_out) {
+                    for (k = 0; k < N_DIAG; ++k) diag_out[(b * N_DIAG + k) * n_samples + saved] = diag[k * runs + b];
+                }
+                if (obs_out) for (k = 0; k < N_OBS; ++k) obs_out[(b * N_OBS + k) * n_samples + saved] = obs[k * runs + b];
                 outcomes[b].saved = saved + 1;
             }
             ++saved;
@@ -1220,11 +1223,16 @@ int zaccherini2025_simulate_batch(long runs, double dt, long steps, long save_ev
                             alive, bad, live, outcomes);
             for (k = 0; k < n_z; ++k) z[k] += dt / 6.0 * (k1[k] + 2.0 * k2[k] + 2.0 * k3[k] + k4[k]);
         }
+        for (b = 0; b < runs; ++b) bad[b] = 0; /* the new states' finiteness, all runs at once; details below */
+        for (k = 0; k < N_Z; ++k) {
+            for (b = 0; b < runs; ++b) bad[b] |= (unsigned char)!finite_value(z[k * runs + b]);
+        }
         for (b = 0; b < runs; ++b) {
             if (alive[b] == 0.0) {
                 for (k = 0; k < N_Z; ++k) z[k * runs + b] = z0[b * N_Z + k]; /* a stopped run idles on finite values */
                 continue;
             }
+            if (!bad[b]) continue;
             for (k = 0; k < N_Z; ++k) {
                 double v = z[k * runs + b];
                 if (!finite_value(v)) {

@@ -48,10 +48,11 @@ typedef struct {
 
 /*
  * Integrate from z0 at t = 0 with fixed step dt for `steps` steps. Disturbance: uniform in [-6, 6] per component (SplitMix64 of seed, hold index, component), held over each step.
- * Samples at steps 0, save_every, 2 save_every, ... (at most steps / save_every + 1 of them):
- *   t_out[s], z_out[s * N_Z + k], u_out[s * N_U + k], w_out[s * N_W + k],
- *   diag_out[s * N_DIAGNOSTICS + 3 j + {0, 1, 2}] = {e^psi, rho_hat^psi, Gamma_psi} of the j-th task,
- *   obs_out[s * N_OBSERVER_ERRORS + k] = observer normalized errors e_r^i.
+ * Samples at steps 0, save_every, 2 save_every, ... (n_s = steps / save_every + 1 of them at most), signal-major
+ * (each signal a row of n_s values: numpy reads a signal's samples contiguously):
+ *   t_out[s], z_out[k * n_s + s], u_out[k * n_s + s], w_out[k * n_s + s],
+ *   diag_out[(3 j + {0, 1, 2}) * n_s + s] = {e^psi, rho_hat^psi, Gamma_psi} of the j-th task,
+ *   obs_out[k * n_s + s] = observer normalized errors e_r^i.
  * observer_p, task_p: the parameter tables (NULL: the designed ones compiled in; another design of the same
  * structure, e.g. for other initial states, can be passed here without recompiling).
  * work: ZACCHERINI2025_WORK_SIZE doubles. Returns outcome->status.
@@ -65,9 +66,9 @@ int zaccherini2025_simulate(double dt, long steps, long save_every, int method, 
  * `runs` runs of this structure in one call, the runs being the lanes of every kernel (Monte Carlo). Run b has
  * disturbance seed seeds[b] (its stream is exactly the single-run stream of that seed), initial state
  * z0[b * N_Z ..], and, unless NULL, its own parameter tables observer_p[b * N_OBSERVER_P ..] and
- * task_p[b * N_TASK_P ..]. With n_s = steps / save_every + 1, run b's samples are z_out[(b * n_s + s) * N_Z + k]
- * (likewise u_out, w_out, diag_out, obs_out); t_out[s] is shared. Run b stops alone at its first violation
- * (outcomes[b]); the others go on. work: zaccherini2025_batch_work_size(runs) doubles. Returns the first
+ * task_p[b * N_TASK_P ..]. With n_s = steps / save_every + 1, run b's samples are z_out[(b * N_Z + k) * n_s + s]
+ * (likewise u_out, w_out, diag_out, obs_out, each of which may be NULL: not saved); t_out[s] is shared. Run b
+ * stops alone at its first violation (outcomes[b]); the others go on. work: zaccherini2025_batch_work_size(runs) doubles. Returns the first
  * non-OK status over the runs (OK if every run completed).
  */
 int zaccherini2025_simulate_batch(long runs, double dt, long steps, long save_every, int method,

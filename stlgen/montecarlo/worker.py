@@ -25,7 +25,7 @@ from stlgen.names import key_part
 from stlgen.sim.compiled import run_compiled, run_compiled_batch
 from stlgen.sim.deployment import run_deployment
 from stlgen.spec.reader import load_spec_text
-from stlgen.verify.verdict import verify
+from stlgen.verify.verdict import verify, verify_runs
 
 if TYPE_CHECKING:
     from stlgen.analysis.graphs import Analysis
@@ -167,8 +167,11 @@ def _batched(job: Job, base: _Base, pairs: Sequence[tuple[int, int]]) -> list[di
 
     start = time.perf_counter()
     try:
-        results = run_compiled_batch(base.design, base.built, [s for _k, s in pairs], dt=job.dt, t_end=job.t_end)
-        rows = [{"run": k, "seed": s, **_verdict(base.design, r)} for (k, s), r in zip(pairs, results, strict=True)]
+        results = run_compiled_batch(base.design, base.built, [s for _k, s in pairs], dt=job.dt, t_end=job.t_end,
+                                     signals="states")   # what the verdict reads
+        verdicts = verify_runs(base.design, results)
+        rows = [{"run": k, "seed": s, **_verdict(base.design, r, v)}
+                for (k, s), r, v in zip(pairs, results, verdicts, strict=True)]
     except Exception:  # each run then records its own error, as a single run does
         return [_run(job, base, k, s) for k, s in pairs]
     per_run = (time.perf_counter() - start) / len(pairs)
@@ -221,11 +224,12 @@ def _simulate(job: Job, base: _Base, seed: int) -> dict:
     return out
 
 
-def _verdict(design, result) -> dict:
-    """The CSV row fields of one simulated run: its status and the verification of its trajectory."""
+def _verdict(design, result, ver=None) -> dict:
+    """The CSV row fields of one simulated run: its status and the verification of its trajectory (``ver``, when
+    the caller verified it already)."""
 
     out: dict = {}
-    ver = verify(design, result)
+    ver = ver if ver is not None else verify(design, result)
     out.update(status=result.status, satisfied=bool(ver.satisfied), observer_max_ratio=ver.observer_max_ratio,
                sim_time_s=result.wall_time_s, steps_done=result.steps_done)
     reasons = []

@@ -39,7 +39,7 @@ def run_compiled(design: Design, built: BuiltModule, *, dt: float | None = None,
     ffi, lib = built.ffi, built.lib
     p = built.code.cname
     z0 = np.ascontiguousarray(initial_state(design), dtype=float)
-    t, z, u, w, diag, obs = _saved_arrays(lay, steps // save_every + 1)
+    t, z, u, w, diag, obs = _saved_arrays(lay, steps // save_every + 1, signal_major=True)
     work = np.zeros(lay.work)
     out = ffi.new(f"{p}_outcome *")
     keep = _parameter_rows(parameters)  # kept alive over the call
@@ -55,16 +55,17 @@ def run_compiled(design: Design, built: BuiltModule, *, dt: float | None = None,
     saved = int(out.saved)
     status = int(out.status)
     violation = describe_violation(design, status, out.t, out.agent, out.index, out.value)
-    return wrap_result(design, "c", dt, t_end, steps, int(out.step), method, seed, wall, t[:saved], z[:saved],
-                       u[:saved], w[:saved], diag[:saved, :3 * len(lay.tasks)], obs[:saved, :lay.n_obs],
+    return wrap_result(design, "c", dt, t_end, steps, int(out.step), method, seed, wall, t[:saved], z.T[:saved],
+                       u.T[:saved], w.T[:saved], diag.T[:saved, :3 * len(lay.tasks)], obs.T[:saved, :lay.n_obs],
                        STATUS.get(status, "error"), violation)
 
 
-def _saved_arrays(lay, n_saved: int) -> tuple[np.ndarray, ...]:
-    """The arrays a compiled run writes its saved samples into: t, z, u, w, task diagnostics, observer errors."""
-    return (np.zeros(n_saved), np.zeros((n_saved, lay.n_z)), np.zeros((n_saved, lay.n_u)),
-            np.zeros((n_saved, lay.n_w)), np.zeros((n_saved, max(3 * len(lay.tasks), 1))),
-            np.zeros((n_saved, max(lay.n_obs, 1))))
+def _saved_arrays(lay, n_saved: int, signal_major: bool = False) -> tuple[np.ndarray, ...]:
+    """The arrays a compiled run writes its saved samples into: t, z, u, w, task diagnostics, observer errors, each
+    samples x signals, or ``signal_major`` (a row per signal, as the simulation's C writes them; the results see
+    them transposed). The deployment harness writes samples x signals."""
+    sizes = (lay.n_z, lay.n_u, lay.n_w, max(3 * len(lay.tasks), 1), max(lay.n_obs, 1))
+    return (np.zeros(n_saved), *(np.zeros((n, n_saved) if signal_major else (n_saved, n)) for n in sizes))
 
 
 def _parameter_rows(parameters: "SystemLaws | None") -> tuple[np.ndarray | None, np.ndarray | None]:
@@ -80,14 +81,19 @@ def _parameter_rows(parameters: "SystemLaws | None") -> tuple[np.ndarray | None,
 def run_compiled_batch(design: Design, built: BuiltModule, seeds, *, initial_states=None,
                        parameters: "Sequence[SystemLaws] | None" = None, dt: float | None = None,
                        t_end: float | None = None, save_every: int | None = None,
-                       method: str | None = None) -> list[SimulationResult]:
+                       method: str | None = None, signals: str = "all") -> list[SimulationResult]:
     """Run ``len(seeds)`` runs of one structure in ONE C call, the runs being the SIMD lanes of every kernel
     (``<name>_simulate_batch``). Run b uses disturbance seed ``seeds[b]``, so its disturbance stream is exactly
     the single run's (``stlgen simulate --seed``; in the strict profile the whole run is bit-for-bit the single
     run). ``parameters``: per run, the laws of a design of the same structure (other initial states or funnels):
     its numbers go to the C code as that run's tables and its design is that run's (initial state, bounds).
     ``initial_states``: per run z(0) (runs x n_z), overriding the designs'. Each result's ``wall_time_s`` is the
-    call's wall time divided by the number of runs. Every run stops alone at its first violation."""
+    call's wall time divided by the number of runs. Every run stops alone at its first violation.
+    ``signals``: "all" saves every signal; "states" saves z alone (true states and estimates: what verification reads),
+    and the results' u, w, observer errors and task diagnostics are empty (a Monte Carlo's batches: the other
+    signals were 60 % of the memory the case study's batch of 128 touched for the first time, docs/performance.md)."""
+    if signals not in ("all", "states"):
+        raise SimulationError(f"signals must be 'all' or 'states', not {signals!r}")
 
     seeds = [int(s) for s in seeds]
     runs = len(seeds)
@@ -102,23 +108,23 @@ def run_compiled_batch(design: Design, built: BuiltModule, seeds, *, initial_sta
     z0 = _batch_initial_states(designs, initial_states, runs, lay.n_z)
     steps = int(round(t_end / dt))
     n_diag = 3 * len(lay.tasks)
-    check_run_memory(steps, save_every, runs * (1 + lay.n_z + lay.n_u + lay.n_w + n_diag + lay.n_obs),
-                     f"the batch of {runs} runs")
+    others = lay.n_u + lay.n_w + n_diag + lay.n_obs if signals == "all" else 0
+    check_run_memory(steps, save_every, runs * (1 + lay.n_z + others), f"the batch of {runs} runs")
     n_s = steps // save_every + 1
-    t, z, u, w, diag, obs = _batch_arrays(lay, runs, n_s)
+    t, z, u, w, diag, obs = _batch_arrays(lay, runs, n_s, signals == "all")
     work = np.zeros(int(getattr(lib, f"{p}_batch_work_size")(runs)))
     seed_arr = ffi.new("unsigned long long[]", [s % (1 << 64) for s in seeds])
     outs = ffi.new(f"{p}_outcome[]", runs)
 
     def ptr(a):
-        return ffi.cast("double *", ffi.from_buffer(a))
+        return ffi.cast("double *", ffi.from_buffer(a)) if a is not None else ffi.NULL
 
     start = time.perf_counter()
     getattr(lib, f"{p}_simulate_batch")(runs, dt, steps, save_every, INTEGRATORS[method].code, seed_arr, ptr(z0),
                                         ptr(t), ptr(z), ptr(u), ptr(w), ptr(diag), ptr(obs), obs_p, task_p, ptr(work),
                                         outs)
     wall = (time.perf_counter() - start) / runs
-    conjuncts = _batch_conjuncts(design.problem, lay, z)
+    n_of = {a.id: a.n for a in design.problem.agents}
     same_bounds = parameters is None
     delta_of = {r: design.error_bounds[r].value(t) for r in {r for (_i, r) in lay.estimates}} if same_bounds else None
     results = []
@@ -126,15 +132,17 @@ def run_compiled_batch(design: Design, built: BuiltModule, seeds, *, initial_sta
         out = outs[b]
         saved, status = int(out.saved), int(out.status)
         violation = describe_violation(designs[b], status, out.t, out.agent, out.index, out.value)
-        zb, db, ob = z[b, :saved], diag[b, :saved, :n_diag], obs[b, :saved, :lay.n_obs]
-        if n_diag == 0:
-            db = np.zeros((saved, 0))
-        if lay.n_obs == 0:
-            ob = np.zeros((saved, 0))
+        zb = z[b].T[:saved]   # samples x signals, views of the signal-major rows
+        db = ob = ub = wb = None
+        if u is not None and w is not None and diag is not None and obs is not None:   # signals == "all"
+            db = diag[b].T[:saved, :n_diag] if n_diag else np.zeros((saved, 0))
+            ob = obs[b].T[:saved, :lay.n_obs] if lay.n_obs else np.zeros((saved, 0))
+            ub, wb = u[b].T[:saved], w[b].T[:saved]
+        x = {a: zb[:, lay.x_offset[a]:lay.x_offset[a] + n_of[a]] for a in lay.agents}
+        values = {task.agent: conjunct_values(task.formula.body, x) for task in design.problem.tasks} if saved else {}
         results.append(wrap_result(designs[b], "c", dt, t_end, steps, int(out.step), method, seeds[b], wall, t[:saved],
-                                   zb, u[b, :saved], w[b, :saved], db, ob, STATUS.get(status, "error"), violation,
-                                   {a: v[1][:saved] for a, v in conjuncts[b].items()} if saved else {}, delta_of,
-                                   {a: v[0][:, :saved] for a, v in conjuncts[b].items()} if saved else {}))
+                                   zb, ub, wb, db, ob, STATUS.get(status, "error"), violation,
+                                   {a: np.min(v, axis=0) for a, v in values.items()}, delta_of, values))
     return results
 
 
@@ -168,36 +176,16 @@ def _batch_initial_states(designs: list[Design], initial_states, runs: int, n_z:
     return np.ascontiguousarray(z0)
 
 
-def _batch_arrays(lay, runs: int, n_s: int) -> tuple[np.ndarray, ...]:
-    """The arrays a batch writes its saved samples into: t (shared), and per run z, u, w, task diagnostics, observer
-    errors."""
+_Maybe = np.ndarray | None
+
+
+def _batch_arrays(lay, runs: int, n_s: int, every: bool) -> tuple[np.ndarray, np.ndarray, _Maybe, _Maybe, _Maybe,
+                                                                  _Maybe]:
+    """The arrays a batch writes its saved samples into, signal-major per run (runs x signals x samples): t
+    (shared), and z, u, w, task diagnostics, observer errors (those after z None unless ``every``)."""
     n_diag = 3 * len(lay.tasks)
-    return (np.zeros(n_s), np.zeros((runs, n_s, lay.n_z)), np.zeros((runs, n_s, lay.n_u)),
-            np.zeros((runs, n_s, lay.n_w)), np.zeros((runs, n_s, max(n_diag, 1))),
-            np.zeros((runs, n_s, max(lay.n_obs, 1))))
-
-
-#: samples per evaluation of the batch's predicates: a few hundred kB per temporary array, which stay in the cache
-#: (numpy makes several per predicate; the whole batch at once is 1.7x slower for the case study's 128 runs)
-CONJUNCT_SAMPLES = 1 << 15
-
-
-def _batch_conjuncts(problem, lay, z: np.ndarray) -> list[dict[str, tuple[np.ndarray, np.ndarray]]]:
-    """Per run, per task: the exact robustness with true states (Section 2.1) of every conjunct of psi (p x
-    samples) and of psi, their minimum: the predicates act sample by sample, so they take the runs' samples
-    stacked, CONJUNCT_SAMPLES at a time (each run's arrays are views of its part's)."""
-    runs, n_s = z.shape[0], z.shape[1]
-    n_of = {a.id: a.n for a in problem.agents}
-    step = max(1, CONJUNCT_SAMPLES // max(n_s, 1))
-    out: list[dict[str, tuple[np.ndarray, np.ndarray]]] = [{} for _ in range(runs)]
-    for b in range(0, runs, step):
-        part = z[b:b + step]
-        k = part.shape[0]
-        stacked = {a: np.ascontiguousarray(part[:, :, lay.x_offset[a]:lay.x_offset[a] + n_of[a]]).reshape(k * n_s, -1)
-                   for a in lay.agents}   # contiguous: each predicate reads them again
-        for task in problem.tasks:
-            values = conjunct_values(task.formula.body, stacked).reshape(-1, k, n_s)
-            rho = np.min(values, axis=0)
-            for q in range(k):
-                out[b + q][task.agent] = (values[:, q], rho[q])
-    return out
+    if not every:
+        return np.zeros(n_s), np.zeros((runs, lay.n_z, n_s)), None, None, None, None
+    return (np.zeros(n_s), np.zeros((runs, lay.n_z, n_s)), np.zeros((runs, lay.n_u, n_s)),
+            np.zeros((runs, lay.n_w, n_s)), np.zeros((runs, max(n_diag, 1), n_s)),
+            np.zeros((runs, max(lay.n_obs, 1), n_s)))

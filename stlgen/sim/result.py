@@ -82,20 +82,23 @@ class SimulationResult:
 
 def wrap_result(design: Design, backend, dt, t_end, steps, steps_done, method, seed, wall, t, z, u, w, diag, obs,
                 status, violation, robustness_true=None, delta_of=None, conjuncts_true=None) -> SimulationResult:
+    """The result of a run from its saved arrays. ``u``, ``w``, ``diag`` and ``obs`` may be None (a batch that kept
+    the states alone, ``run_compiled_batch(signals="states")``): their signals are then empty mappings."""
     problem = design.problem
     lay = make_layout(design)
     n_of = {a.id: a.n for a in problem.agents}
     m_of = {a.id: a.m for a in problem.agents}
     x = {a: z[:, lay.x_offset[a]:lay.x_offset[a] + n_of[a]] for a in lay.agents}
-    uu = {a: u[:, lay.u_offset[a]:lay.u_offset[a] + m_of[a]] for a in lay.agents}
-    ww = {a: w[:, lay.x_offset[a]:lay.x_offset[a] + n_of[a]] for a in lay.agents}
+    uu = {a: u[:, lay.u_offset[a]:lay.u_offset[a] + m_of[a]] for a in lay.agents} if u is not None else {}
+    ww = {a: w[:, lay.x_offset[a]:lay.x_offset[a] + n_of[a]] for a in lay.agents} if w is not None else {}
     xhat, delta, oerr = {}, {}, {}
     for (i, r), off in lay.estimates.items():
         xhat[(i, r)] = z[:, off:off + n_of[r]]
         delta[(i, r)] = design.error_bounds[r].value(t) if delta_of is None else delta_of[r][:t.size]
-        oerr[(i, r)] = obs[:, off - lay.n_x:off - lay.n_x + n_of[r]]
+        if obs is not None:
+            oerr[(i, r)] = obs[:, off - lay.n_x:off - lay.n_x + n_of[r]]
     e, rho, gam = {}, {}, {}
-    for j, a in enumerate(lay.tasks):
+    for j, a in enumerate(lay.tasks if diag is not None else ()):
         e[a], rho[a], gam[a] = diag[:, 3 * j], diag[:, 3 * j + 1], diag[:, 3 * j + 2]
     return SimulationResult(
         backend=backend, dt=dt, t_end=t_end, steps=steps, steps_done=steps_done, method=method, seed=seed,

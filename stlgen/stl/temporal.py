@@ -38,7 +38,7 @@ def window_indices(times: np.ndarray, lo: float | np.ndarray, hi: float | np.nda
     return i0, i1
 
 
-def _require_covered(formula: Formula, times: np.ndarray, tol: float) -> None:
+def require_covered(formula: Formula, times: np.ndarray, tol: float) -> None:
     lo, hi = stl.window(formula)
     if times[0] > lo + tol:
         raise ValueError(
@@ -92,7 +92,7 @@ def _best_inner(times: np.ndarray, rho: np.ndarray, i0: np.ndarray, i1: np.ndarr
 
 def temporal_robustness(formula: Formula, times: np.ndarray, rho: np.ndarray, tol: float) -> tuple[float, float]:
     """(rho^phi(x, 0), time of the decisive sample) from rho^psi on the samples."""
-    _require_covered(formula, times, tol)
+    require_covered(formula, times, tol)
     if isinstance(formula, (Always, Eventually)):
         i0, i1 = window_indices(times, formula.a, formula.b, tol)
         if i1 <= i0:

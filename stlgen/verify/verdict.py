@@ -3,12 +3,14 @@ task and conjunct with the TRUE states, and the observer guarantee ||x_tilde_r^i
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Mapping, Sequence
 
 import numpy as np
 
 from stlgen.design.assembly import Design
 from stlgen.sim.result import SimulationResult
 from stlgen.stl import semantics
+from stlgen.stl.many_runs import evaluate_runs
 
 
 @dataclass(frozen=True)
@@ -86,16 +88,35 @@ class Verification:
         }
 
 
-def verify(design: Design, result: SimulationResult) -> Verification:
-    """Check every task with the exact semantics on the true trajectory, and the observer bounds."""
+def verify_runs(design: Design, results: Sequence[SimulationResult]) -> list[Verification]:
+    """:func:`verify` of every result. The runs that completed on the same sample times with their conjunct values
+    (a batch's, ``SimulationResult.conjuncts_true``) have their G and F tasks decided all at once
+    (:func:`stlgen.stl.many_runs.evaluate_runs`: the same values as run by run); the others run by run."""
+    group = [r for r in results if r.ok and r.conjuncts_true and r.t.size]
+    group = [r for r in group if r.t.shape == group[0].t.shape and np.array_equal(r.t, group[0].t)]
+    decided: dict[int, dict[str, semantics.TaskEvaluation]] = {id(r): {} for r in group}
+    if len(group) > 1:
+        for task in design.problem.tasks:
+            evs = evaluate_runs(task.formula, group[0].t, [r.conjuncts_true[task.agent] for r in group])
+            for r, ev in zip(group, evs or (), strict=False):
+                decided[id(r)][task.agent] = ev
+    return [verify(design, r, decided.get(id(r))) for r in results]
+
+
+def verify(design: Design, result: SimulationResult,
+           evaluations: Mapping[str, semantics.TaskEvaluation] | None = None) -> Verification:
+    """Check every task with the exact semantics on the true trajectory, and the observer bounds. ``evaluations``:
+    tasks (by agent) already decided on this trajectory (:func:`verify_runs`)."""
     problem = design.problem
+    evaluations = evaluations or {}
     verdicts = []
     for task in problem.tasks:
         td = design.tasks.get(task.agent)
         text = td.formula_text if td else task.formula.text
         estimated = {c.text: c.estimated for c in td.conjuncts} if td else {}
         try:
-            ev = semantics.evaluate(task.formula, result.t, result.x, result.conjuncts_true.get(task.agent))
+            ev = evaluations.get(task.agent) or semantics.evaluate(task.formula, result.t, result.x,
+                                                                   result.conjuncts_true.get(task.agent))
         except ValueError as exc:
             window = semantics.stl.window(task.formula)
             stopped = _stopped_before(window, result)

@@ -99,7 +99,7 @@ def test_glibc_cpu_dispatch_masked_gives_the_same_bits(case, tmp_path):
 
 
 DRIVER = r"""
-/* Runs the generated simulation once; writes the saved t, z, u, w (sample-major) after a line with status, step,
+/* Runs the generated simulation once; writes the saved t, z, u, w sample by sample after a line with status, step,
  * saved. */
 #include <stdio.h>
 #include <stdlib.h>
@@ -132,11 +132,12 @@ int main(int argc, char **argv)
     o = fopen(argv[6], "wb");
     if (!o) return 5;
     fprintf(o, "%d %ld %ld\n", status, out.step, out.saved);
-    for (s = 0; s < out.saved; ++s) {
+    for (s = 0; s < out.saved; ++s) { /* the simulation writes signal-major (a row of n_s per signal) */
+        long k;
         fwrite(t + s, sizeof *t, 1, o);
-        fwrite(z + s * @M@_N_Z, sizeof *z, @M@_N_Z, o);
-        fwrite(u + s * @M@_N_U, sizeof *u, @M@_N_U, o);
-        fwrite(w + s * @M@_N_W, sizeof *w, @M@_N_W, o);
+        for (k = 0; k < @M@_N_Z; ++k) fwrite(z + k * n_s + s, sizeof *z, 1, o);
+        for (k = 0; k < @M@_N_U; ++k) fwrite(u + k * n_s + s, sizeof *u, 1, o);
+        for (k = 0; k < @M@_N_W; ++k) fwrite(w + k * n_s + s, sizeof *w, 1, o);
     }
     return fclose(o) != 0;
 }

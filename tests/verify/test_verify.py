@@ -88,10 +88,13 @@ def test_a_batch_verifies_its_runs_from_its_own_conjunct_values_as_a_single_run_
     import dataclasses
 
     from stlgen.sim.compiled import run_compiled_batch
+    from stlgen.verify.verdict import verify_runs
 
     comp, _, _ = run
     seeds = [5, 6, 7]
-    for r in run_compiled_batch(comp.design, comp.built, seeds, save_every=10):
+    batch = run_compiled_batch(comp.design, comp.built, seeds, save_every=10)
+    assert verify_runs(comp.design, batch) == [verify(comp.design, r) for r in batch]   # all runs at once
+    for r in batch:
         assert set(r.conjuncts_true) == {t.agent for t in comp.problem.tasks}
         alone = dataclasses.replace(r, conjuncts_true={})
         assert verify(comp.design, r) == verify(comp.design, alone)
