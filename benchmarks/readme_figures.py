@@ -8,8 +8,8 @@ README is a figure of a results file: ``tests/benchmarks/test_readme_figures.py`
 
 The results files are written by: demo.json ``benchmarks/demo_figures.py``, case_study.json
 ``benchmarks/case_study.py``, parity_case_study.json ``benchmarks/parity_case_study.py``, montecarlo.json
-``benchmarks/montecarlo_throughput.py``, montecarlo_jax.json ``benchmarks/montecarlo_jax.py``, scale.json
-``benchmarks/scale.py`` (each takes the results folder as its argument).
+``benchmarks/montecarlo_throughput.py``, montecarlo_cli.json ``benchmarks/montecarlo_cli.py``, montecarlo_jax.json
+``benchmarks/montecarlo_jax.py``, scale.json ``benchmarks/scale.py`` (each takes the results folder as its argument).
 """
 from __future__ import annotations
 
@@ -98,6 +98,20 @@ def montecarlo_block() -> str:
         "(strict) CPU:", "", *rows])
 
 
+def montecarlo_cli_block() -> str:
+    d = _load("montecarlo_cli.json")
+    runs, loop = d["runs"], d["single_loop_cpu_s"]
+    campaigns = sorted(r[0] for r in d["repeats"])
+    median = campaigns[len(campaigns) // 2]
+    return (f"{_measured(d['machine'], 'python3 benchmarks/montecarlo_cli.py OUT_DIR')}: `stlgen montecarlo "
+            f"examples/zaccherini2025.yaml --runs {runs} --jobs 1`, {len(campaigns)} times; one run's loop "
+            f"{loop * 1e3:.1f} ms CPU; the campaign (its own line: the runs, their verification, the rows) "
+            f"{campaigns[0]:.2f} s at best, {median:.2f} s median, {campaigns[-1]:.2f} s at worst: "
+            f"**{d['campaign_per_run_over_single_loop']:.3f}x** of the loop per run at best, "
+            f"{median / runs / loop:.3f}x median, {campaigns[-1] / runs / loop:.3f}x at worst; the whole command "
+            f"(start-up, design, build-cache lookup, histogram) {d['command_per_run_over_single_loop']:.2f}x.")
+
+
 def jax_block() -> str:
     d = _load("montecarlo_jax.json")
     rows = ["| observer scope | B | JAX jit | JAX jit + vmap | stlgen strict | stlgen fast | "
@@ -136,7 +150,7 @@ def scale_block() -> str:
 
 BLOCKS: dict[str, Callable[[], str]] = {
     "demo": demo_block, "case-study": case_study_block, "parity": parity_block, "montecarlo": montecarlo_block,
-    "jax": jax_block, "scale": scale_block,
+    "montecarlo-cli": montecarlo_cli_block, "jax": jax_block, "scale": scale_block,
 }
 
 
