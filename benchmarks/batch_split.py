@@ -10,9 +10,14 @@ its result) and the verification of every run (``verify_runs``), each per run. T
 * ``rows, all``: every signal saved;
 * ``copies, all``: the gathers and scatters of the lane kernels' copying form (``ROWS_RUNS`` raised, another build).
 
-    python benchmarks/batch_split.py OUT_DIR [--runs 128] [--repeat 5]
+And one run's loop (``run_compiled``, CPU time, best of ``--repeat``), the denominator of issue 25's Monte Carlo
+target: each variant's batch (C call, the rest, verification) per run over it.
 
-Writes ``batch_split.json`` (machine, date, versions) into OUT_DIR.
+    python benchmarks/batch_split.py OUT_DIR [--runs 128] [--repeat 5] [--march x86-64-v3]
+
+``--march x86-64-v3`` builds the strict profile for AVX2 with FMA instead of ``-march=native`` (what a machine
+without AVX-512 runs). Writes ``batch_split.json`` (``batch_split_<march>.json`` with ``--march``; machine, date,
+versions) into OUT_DIR.
 """
 from __future__ import annotations
 
@@ -28,9 +33,10 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from case_study import machine  # noqa: E402
 
+from stlgen.build import compile as build_compile  # noqa: E402
 from stlgen.codegen.targets import sim as sim_target  # noqa: E402
 from stlgen.pipeline import compile_problem  # noqa: E402
-from stlgen.sim.compiled import run_compiled_batch  # noqa: E402
+from stlgen.sim.compiled import run_compiled, run_compiled_batch  # noqa: E402
 from stlgen.spec.reader import load_spec  # noqa: E402
 from stlgen.verify.verdict import verify_runs  # noqa: E402
 
@@ -63,21 +69,34 @@ def main() -> None:
     ap.add_argument("out", type=Path)
     ap.add_argument("--runs", type=int, default=128)
     ap.add_argument("--repeat", type=int, default=5)
+    ap.add_argument("--march", default="native", help="gcc -march of the strict profile (x86-64-v3: AVX2 + FMA)")
     args = ap.parse_args()
+    build_compile.PROFILES["strict"] = tuple(f"-march={args.march}" if f == "-march=native" else f
+                                             for f in build_compile.PROFILES["strict"])
     builds = _builds()
     best: dict[str, list[float]] = {name: [float("inf")] * 3 for name in builds}
+    loop = float("inf")
     for _ in range(args.repeat):
         for name, (comp, signals) in builds.items():
             best[name] = [min(a, b) for a, b in zip(best[name], _once(comp, signals, args.runs), strict=True)]
-    rows = {name: {"c_call_ms_per_run": 1e3 * c, "python_batch_ms_per_run": 1e3 * p, "verify_ms_per_run": 1e3 * v}
+        comp = builds["rows, states"][0]
+        c0 = time.process_time()
+        run_compiled(comp.design, comp.built)
+        loop = min(loop, time.process_time() - c0)
+    rows = {name: {"c_call_ms_per_run": 1e3 * c, "python_batch_ms_per_run": 1e3 * p, "verify_ms_per_run": 1e3 * v,
+                   "batch_per_run_over_single_loop": (c + p + v) / loop}
             for name, (c, p, v) in best.items()}
+    print(f"one run's loop {1e3 * loop:.2f} ms CPU")
     for name, r in rows.items():
         print(f"{name:13s}: C call {r['c_call_ms_per_run']:.2f} ms per run, the rest of run_compiled_batch "
-              f"{r['python_batch_ms_per_run']:.2f}, verify_runs {r['verify_ms_per_run']:.2f}")
-    out = {"machine": machine(), "runs": args.runs, "repeat": args.repeat, "variants": rows}
+              f"{r['python_batch_ms_per_run']:.2f}, verify_runs {r['verify_ms_per_run']:.2f}: "
+              f"{r['batch_per_run_over_single_loop']:.3f}x the loop")
+    out = {"machine": machine(), "march": args.march, "runs": args.runs, "repeat": args.repeat,
+           "single_loop_ms": 1e3 * loop, "variants": rows}
+    name = "batch_split.json" if args.march == "native" else f"batch_split_{args.march}.json"
     args.out.mkdir(parents=True, exist_ok=True)
-    (args.out / "batch_split.json").write_text(json.dumps(out, indent=1) + "\n")
-    print(f"wrote {args.out / 'batch_split.json'}")
+    (args.out / name).write_text(json.dumps(out, indent=1) + "\n")
+    print(f"wrote {args.out / name}")
 
 
 if __name__ == "__main__":
