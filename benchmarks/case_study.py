@@ -12,6 +12,10 @@ process (less disturbed by other load than wall time), and min and median are re
 minima. Writes ``case_study.json`` into OUT_DIR.
 
     python benchmarks/case_study.py OUT_DIR [--repeat 7] [--scopes all task] [--gains printed derivative]
+                                    [--march x86-64-v3]
+
+``--march x86-64-v3`` builds stlgen's two profiles and the peer's fast flags for AVX2 with FMA instead of
+``-march=native`` (the peer's -O3 has no -march) and writes ``case_study_<march>.json``.
 """
 from __future__ import annotations
 
@@ -71,6 +75,10 @@ def machine() -> dict:
             "simd": simd, "fma": "fma" in flags, "cores": os.cpu_count(), "gcc": gcc[0] if gcc else "",
             "python": platform.python_version(), "casadi": ca.__version__, "numpy": np.__version__,
             "stlgen": __version__, "load_average": os.getloadavg()}
+
+
+def _with_march(flags, march: str) -> tuple[str, ...]:
+    return tuple(f"-march={march}" if f == "-march=native" else f for f in flags)
 
 
 def variant(problem, scope: str, gain: str):
@@ -158,7 +166,14 @@ def main() -> None:
     ap.add_argument("--reference-steps", type=int, default=1000, help="RK4 steps of the reference (0: skip)")
     ap.add_argument("--scopes", nargs="+", default=["all", "task"], choices=["all", "task"])
     ap.add_argument("--gains", nargs="+", default=["printed", "derivative"], choices=["printed", "derivative"])
+    ap.add_argument("--march", default="native", help="gcc -march instead of native (x86-64-v3: AVX2 + FMA)")
     args = ap.parse_args()
+    if args.march != "native":
+        from stlgen.build import compile as build_compile
+
+        for name, flags in list(build_compile.PROFILES.items()):
+            build_compile.PROFILES[name] = _with_march(flags, args.march)
+        PEER_FLAGS["fast"] = list(_with_march(PEER_FLAGS["fast"], args.march))
     problem = load_spec(ROOT / "examples" / "zaccherini2025.yaml")
     results = []
     load_before = os.getloadavg()
@@ -176,9 +191,9 @@ def main() -> None:
                 print("  final x, max |diff| vs stlgen strict: "
                       + ", ".join(f"{k} {v:.2g}" for k, v in res["final_x_max_abs_diff_vs_strict"].items()))
     args.out_dir.mkdir(parents=True, exist_ok=True)
-    out = args.out_dir / "case_study.json"
-    out.write_text(json.dumps({"machine": machine(), "load_average_before": load_before, "results": results},
-                              indent=2) + "\n")
+    out = args.out_dir / ("case_study.json" if args.march == "native" else f"case_study_{args.march}.json")
+    out.write_text(json.dumps({"machine": machine(), "march": args.march, "load_average_before": load_before,
+                               "results": results}, indent=2) + "\n")
     print(f"\nwrote {out}")
 
 
