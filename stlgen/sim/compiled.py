@@ -91,7 +91,8 @@ def run_compiled_batch(design: Design, built: BuiltModule, seeds, *, initial_sta
     call's wall time divided by the number of runs. Every run stops alone at its first violation.
     ``signals``: "all" saves every signal; "states" saves z alone (true states and estimates: what verification reads),
     and the results' u, w, observer errors and task diagnostics are empty (a Monte Carlo's batches: the other
-    signals were 60 % of the memory the case study's batch of 128 touched for the first time, docs/performance.md)."""
+    signals are 60 % of the case study's saved values, and saving them cost 6 % of its batch of 128,
+    ``benchmarks/batch_split.py``)."""
     if signals not in ("all", "states"):
         raise SimulationError(f"signals must be 'all' or 'states', not {signals!r}")
 
