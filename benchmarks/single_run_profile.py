@@ -4,6 +4,7 @@ simulation's samples (the Python around the loop left out), next to the loop's C
 
     python benchmarks/single_run_profile.py OUT_DIR [--steps 400000] [--profile strict]
     python benchmarks/single_run_profile.py OUT_DIR --batch 128 --scope task [--steps 25000]
+    python benchmarks/single_run_profile.py OUT_DIR --march x86-64-v3     # built for AVX2 + FMA: ..._x86-64-v3.json
 
 ``--batch B`` profiles one C call of B runs (different seeds) instead, per run-step, and writes
 ``batch_profile.json``; ``--scope`` picks the observer scope (default ``all``).
@@ -28,6 +29,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from case_study import machine, variant  # noqa: E402
 
+from stlgen.build import compile as build_compile  # noqa: E402
 from stlgen.pipeline import compile_problem  # noqa: E402
 from stlgen.sim.compiled import run_compiled, run_compiled_batch  # noqa: E402
 from stlgen.spec.reader import load_spec  # noqa: E402
@@ -35,6 +37,8 @@ from stlgen.spec.reader import load_spec  # noqa: E402
 CHILD = """
 import sys, time
 sys.path[:0] = [{root!r}, {bench!r}]
+from stlgen.build import compile as build_compile
+build_compile.PROFILES[{profile!r}] = {flags!r}
 from case_study import variant
 from stlgen.pipeline import compile_problem
 from stlgen.sim.compiled import run_compiled, run_compiled_batch
@@ -69,7 +73,7 @@ def _shares(profile: str, steps: int, scope: str, batch: int) -> dict[str, float
         data = Path(tmp) / "perf.data"
         code = CHILD.format(root=str(ROOT), bench=str(ROOT / "benchmarks"),
                             spec=str(ROOT / "examples" / "zaccherini2025.yaml"), profile=profile, steps=steps,
-                            scope=scope, batch=batch)
+                            scope=scope, batch=batch, flags=build_compile.PROFILES[profile])
         rec = subprocess.run(["perf", "record", "-q", "-F", "10000", "-o", str(data), sys.executable, "-c", code],
                              capture_output=True, text=True)
         if rec.returncode != 0 or not data.exists():
@@ -95,7 +99,10 @@ def main() -> None:
     ap.add_argument("--profile", default="strict", choices=["strict", "fast"])
     ap.add_argument("--scope", default="all", choices=["all", "task"])
     ap.add_argument("--batch", type=int, default=1, help="runs per C call (1: a single run)")
+    ap.add_argument("--march", default="native", help="gcc -march instead of native (x86-64-v3: AVX2 + FMA)")
     args = ap.parse_args()
+    build_compile.PROFILES[args.profile] = tuple(f"-march={args.march}" if f == "-march=native" else f
+                                                 for f in build_compile.PROFILES[args.profile])
     timed = 25_000 if args.batch == 1 else 5_000
     us = _timing(args.profile, timed, args.scope, args.batch)
     shares = _shares(args.profile, args.steps, args.scope, args.batch)
@@ -108,8 +115,10 @@ def main() -> None:
             print(f"  {share:5.1f} %  {name}")
     args.out.mkdir(parents=True, exist_ok=True)
     out = {"machine": machine(), "profile": args.profile, "scope": args.scope, "batch": args.batch,
-           "us_per_step": us, "profiled_steps": args.steps, "shares_percent_of_simulation_samples": shares}
-    name = "single_run_profile.json" if args.batch == 1 else "batch_profile.json"
+           "march": args.march, "us_per_step": us, "profiled_steps": args.steps,
+           "shares_percent_of_simulation_samples": shares}
+    name = "single_run_profile" if args.batch == 1 else "batch_profile"
+    name += (f"_{args.march}" if args.march != "native" else "") + ".json"
     (args.out / name).write_text(json.dumps(out, indent=1) + "\n")
     print(f"wrote {args.out / name}")
 
