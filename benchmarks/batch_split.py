@@ -31,7 +31,7 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from case_study import machine  # noqa: E402
+from case_study import machine, with_march  # noqa: E402
 
 from stlgen.build import compile as build_compile  # noqa: E402
 from stlgen.codegen.targets import sim as sim_target  # noqa: E402
@@ -71,8 +71,7 @@ def main() -> None:
     ap.add_argument("--repeat", type=int, default=5)
     ap.add_argument("--march", default="native", help="gcc -march of the strict profile (x86-64-v3: AVX2 + FMA)")
     args = ap.parse_args()
-    build_compile.PROFILES["strict"] = tuple(f"-march={args.march}" if f == "-march=native" else f
-                                             for f in build_compile.PROFILES["strict"])
+    build_compile.PROFILES["strict"] = with_march(build_compile.PROFILES["strict"], args.march)
     builds = _builds()
     best: dict[str, list[float]] = {name: [float("inf")] * 3 for name in builds}
     loop = float("inf")

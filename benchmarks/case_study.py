@@ -77,7 +77,9 @@ def machine() -> dict:
             "stlgen": __version__, "load_average": os.getloadavg()}
 
 
-def _with_march(flags, march: str) -> tuple[str, ...]:
+def with_march(flags, march: str) -> tuple[str, ...]:
+    """Compiler flags with ``-march=native`` replaced by ``-march=<march>`` (x86-64-v3: AVX2 + FMA): the benchmarks'
+    ``--march`` option."""
     return tuple(f"-march={march}" if f == "-march=native" else f for f in flags)
 
 
@@ -172,8 +174,8 @@ def main() -> None:
         from stlgen.build import compile as build_compile
 
         for name, flags in list(build_compile.PROFILES.items()):
-            build_compile.PROFILES[name] = _with_march(flags, args.march)
-        PEER_FLAGS["fast"] = list(_with_march(PEER_FLAGS["fast"], args.march))
+            build_compile.PROFILES[name] = with_march(flags, args.march)
+        PEER_FLAGS["fast"] = list(with_march(PEER_FLAGS["fast"], args.march))
     problem = load_spec(ROOT / "examples" / "zaccherini2025.yaml")
     results = []
     load_before = os.getloadavg()

@@ -27,7 +27,7 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from case_study import machine, variant  # noqa: E402
+from case_study import machine, variant, with_march  # noqa: E402
 
 from stlgen.build import compile as build_compile  # noqa: E402
 from stlgen.pipeline import compile_problem  # noqa: E402
@@ -101,8 +101,7 @@ def main() -> None:
     ap.add_argument("--batch", type=int, default=1, help="runs per C call (1: a single run)")
     ap.add_argument("--march", default="native", help="gcc -march instead of native (x86-64-v3: AVX2 + FMA)")
     args = ap.parse_args()
-    build_compile.PROFILES[args.profile] = tuple(f"-march={args.march}" if f == "-march=native" else f
-                                                 for f in build_compile.PROFILES[args.profile])
+    build_compile.PROFILES[args.profile] = with_march(build_compile.PROFILES[args.profile], args.march)
     timed = 25_000 if args.batch == 1 else 5_000
     us = _timing(args.profile, timed, args.scope, args.batch)
     shares = _shares(args.profile, args.steps, args.scope, args.batch)
