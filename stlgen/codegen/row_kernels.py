@@ -10,7 +10,7 @@ order) and at row ``out_rows[j * n_out + e]`` of output k's own buffer for outpu
 over the runs. The statements are the lane kernel's own (:func:`stlgen.codegen.lanes.lane_statements`), so every
 lane gets the same operations on the same values: the bits of the copying form.
 
-Restrictions the generator checks (:func:`stlgen.codegen.targets.sim` falls back to the copies otherwise): no
+Restrictions the generator checks (:mod:`stlgen.codegen.targets.sim` falls back to the copies otherwise): no
 output row is an input row of the group, and no two output elements share a row (the copying form reads all
 inputs before any output is written; ``restrict`` promises the compiler the same).
 """
