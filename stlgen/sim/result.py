@@ -52,11 +52,7 @@ class SimulationResult:
 
     def estimation_error_ratio(self) -> dict[tuple[str, str], np.ndarray]:
         """||x_tilde_r^i(t)|| / delta_r^i(t) for every estimator (must stay < 1)."""
-        out = {}
-        for k, v in self.xhat.items():
-            d = v - self.x[k[1]]
-            out[k] = np.sqrt(squared_norms(d)) / self.delta[k]   # the 2-norm of every sample
-        return out
+        return {k: np.sqrt(squared_norms(v - self.x[k[1]])) / self.delta[k] for k, v in self.xhat.items()}
 
     def max_error_ratio(self) -> float:
         ratios = [float(np.max(r)) for r in self.estimation_error_ratio().values() if r.size]

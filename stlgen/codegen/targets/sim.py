@@ -192,8 +192,10 @@ def _rows_form(g: Group, symbol: str | None, lanes: dict[str, tuple[str, str]], 
     """A batch's call of lane group ``g`` without copies (:mod:`stlgen.codegen.row_kernels`): its row kernel
     (written on first use), its two row tables (appended to ``tables``) and its outputs' buffers; None when the
     group has no stage kernel or its rows break the row form's restrictions."""
-    form = row_tables(g, _LANE_ARGS[g.kind], _LANE_RESULTS[g.kind], _OUT_BUFFER) if g.stage is not None else None
-    if form is None or symbol is None or g.stage is None:
+    if g.stage is None or symbol is None:
+        return None
+    form = row_tables(g, _LANE_ARGS[g.kind], _LANE_RESULTS[g.kind], _OUT_BUFFER)
+    if form is None:
         return None
     in_rows, buffers, out_rows = form
     lanes.setdefault(symbol, (symbol + "_rows", row_kernel(g.stage, symbol)))
