@@ -12,7 +12,7 @@
  * Algorithms and polynomial coefficients: fdlibm 5.3 (Sun Microsystems; exp, log, log1p, the sin/cos kernels and
  * the pi/2 reduction of e_rem_pio2.c, atan), with their data-dependent branches replaced by selects; tanh: an
  * odd polynomial on |x| < 0.9 (a Chebyshev fit made for stlgen) and 1 - 2/(exp(2|x|) + 1) above.
- * Error bounds: docs/numerics.md, tested against mpmath by tests/test_libm.py.
+ * Error bounds: docs/numerics.md, tested against mpmath by tests/codegen/test_libm.py.
  */
 #ifndef STLGEN_LIBM_H
 #define STLGEN_LIBM_H
@@ -49,22 +49,30 @@ STLGEN_INLINE double stlgen_copysign(double x, double sign)
     return stlgen_double((stlgen_bits(x) & 0x7fffffffffffffffULL) | (stlgen_bits(sign) & 0x8000000000000000ULL));
 }
 
-STLGEN_INLINE double stlgen_exp(double x)
+/* exp's kernel (fdlibm's e_exp.c): y and the integer-valued n with exp(a) = y 2^n, for a finite |a| <= 746 */
+STLGEN_INLINE double stlgen_exp_kernel(double a, double *n_out)
 {
     const double ln2hi = 6.93147180369123816490e-01, ln2lo = 1.90821492927058770002e-10,
                  invln2 = 1.44269504088896338700e+00, P1 = 1.66666666666666019037e-01,
                  P2 = -2.77777777770155933842e-03, P3 = 6.61375632143793436117e-05,
                  P4 = -1.65339022054652515390e-06, P5 = 4.13813679705723846039e-08;
-    double a = x < -746.0 ? -746.0 : x;           /* below: exp rounds to 0; above 710: to inf */
-    a = a > 710.0 ? 710.0 : a;
-    a = x != x ? 0.0 : a;
-    double n = (a * invln2 + STLGEN_ROUNDER) - STLGEN_ROUNDER;   /* x = n ln2 + r, |r| <= ln2 / 2 (+ rounding) */
+    double n = (a * invln2 + STLGEN_ROUNDER) - STLGEN_ROUNDER;   /* a = n ln2 + r, |r| <= ln2 / 2 (+ rounding) */
     double hi = a - n * ln2hi;                    /* exact: n ln2hi has <= 42 bits, and Sterbenz */
     double lo = n * ln2lo;
     double r = hi - lo;
     double z = r * r;
     double c = r - z * (P1 + z * (P2 + z * (P3 + z * (P4 + z * P5))));
-    double y = 1.0 - ((lo - (r * c) / (2.0 - c)) - hi);
+    *n_out = n;
+    return 1.0 - ((lo - (r * c) / (2.0 - c)) - hi);
+}
+
+STLGEN_INLINE double stlgen_exp(double x)
+{
+    double a = x < -746.0 ? -746.0 : x;           /* below: exp rounds to 0; above 710: to inf */
+    a = a > 710.0 ? 710.0 : a;
+    a = x != x ? 0.0 : a;
+    double n;
+    double y = stlgen_exp_kernel(a, &n);
     double n1 = (n * 0.5 + STLGEN_ROUNDER) - STLGEN_ROUNDER;     /* 2^n = 2^n1 2^n2, both normal */
     double result = (y * stlgen_pow2(n1)) * stlgen_pow2(n - n1);  /* one rounding (subnormal results) */
     return x != x ? x + x : result;
@@ -99,12 +107,14 @@ STLGEN_INLINE double stlgen_log_split(double x, double *f)
 
 STLGEN_INLINE double stlgen_log(double x)
 {
-    int sub = x < 2.2250738585072014e-308;          /* subnormal (zero and negative too): scale by 2^54 */
-    double a = sub ? x * 18014398509481984.0 : x;
+    /* subnormal (zero and negative too): scaled by 2^54. A product and a difference with exact factors (1.0, 0.0)
+     * rather than selects between two values: given those, gcc evaluates the whole kernel for both and selects */
+    int sub = x < 2.2250738585072014e-308;
+    double a = x * (sub ? 18014398509481984.0 : 1.0);
     a = a > 0.0 && a < STLGEN_INF ? a : 1.0;        /* keep the bit work on a finite positive double */
     double f;
     double k = stlgen_log_split(a, &f);
-    k = sub ? k - 54.0 : k;
+    k = k - (sub ? 54.0 : 0.0);
     double result = stlgen_log_kernel(k, f, 0.0);
     result = x == 0.0 ? -STLGEN_INF : result;
     result = x < 0.0 ? STLGEN_NAN : result;
@@ -188,7 +198,7 @@ STLGEN_INLINE double stlgen_sin(double x)
     uint64_t q = stlgen_reduce_pio2(a, &y0, &y1);
     double s = stlgen_kernel_sin(y0, y1), c = stlgen_kernel_cos(y0, y1);
     double v = (q & 1) ? c : s;
-    v = stlgen_double(stlgen_bits(v) ^ ((q & 2) << 62));
+    v = (q & 2) ? -v : v;                         /* a select, not a bit flip: gcc then shares the work with cos */
     return fabs(x) <= STLGEN_TRIG_MAX ? v : (x != x ? x + x : STLGEN_NAN);
 }
 
@@ -199,7 +209,7 @@ STLGEN_INLINE double stlgen_cos(double x)
     uint64_t q = stlgen_reduce_pio2(a, &y0, &y1);
     double s = stlgen_kernel_sin(y0, y1), c = stlgen_kernel_cos(y0, y1);
     double v = (q & 1) ? s : c;
-    v = stlgen_double(stlgen_bits(v) ^ (((q + 1) & 2) << 62));
+    v = ((q + 1) & 2) ? -v : v;
     return fabs(x) <= STLGEN_TRIG_MAX ? v : (x != x ? x + x : STLGEN_NAN);
 }
 
@@ -214,18 +224,19 @@ STLGEN_INLINE double stlgen_atan(double x)
     double ax = fabs(x);
     ax = ax < 7.3786976294838206e19 ? ax : 7.3786976294838206e19;   /* 2^66: atan rounds to pi/2 above */
     ax = x != x ? 0.0 : ax;
-    /* fdlibm's intervals: the reduced argument (p ax + q) / (s ax + d) and atan's value at its centre */
-    double p = 1.0, q = 0.0, s = 0.0, d = 1.0, hi = 0.0, lo = 0.0;     /* |x| < 0.4375: t = |x| */
+    /* fdlibm's intervals: the reduced argument (p ax + q) / (s ax + d) and atan's value hi + lo at its centre;
+     * in every interval s = -q and d = p (exact), so two of the four are selected */
+    double p = 1.0, q = 0.0, hi = 0.0, lo = 0.0;                      /* |x| < 0.4375: t = |x| */
     int in0 = ax >= 0.4375, in1 = ax >= 0.6875, in2 = ax >= 1.1875, in3 = ax >= 2.4375;
-    p = in0 ? 2.0 : p;  q = in0 ? -1.0 : q;  s = in0 ? 1.0 : s;  d = in0 ? 2.0 : d;   /* (2|x| - 1) / (|x| + 2) */
+    p = in0 ? 2.0 : p;  q = in0 ? -1.0 : q;                          /* (2|x| - 1) / (|x| + 2) */
     hi = in0 ? 4.63647609000806093515e-01 : hi;  lo = in0 ? 2.26987774529616870924e-17 : lo;
-    p = in1 ? 1.0 : p;  d = in1 ? 1.0 : d;                                             /* (|x| - 1) / (|x| + 1) */
+    p = in1 ? 1.0 : p;                                               /* (|x| - 1) / (|x| + 1) */
     hi = in1 ? 7.85398163397448278999e-01 : hi;  lo = in1 ? 3.06161699786838301793e-17 : lo;
-    q = in2 ? -1.5 : q;  s = in2 ? 1.5 : s;                                           /* (|x| - 1.5) / (1.5|x| + 1) */
+    q = in2 ? -1.5 : q;                                              /* (|x| - 1.5) / (1.5|x| + 1) */
     hi = in2 ? 9.82793723247329054082e-01 : hi;  lo = in2 ? 1.39033110312309984516e-17 : lo;
-    p = in3 ? 0.0 : p;  q = in3 ? -1.0 : q;  s = in3 ? 1.0 : s;  d = in3 ? 0.0 : d;   /* -1 / |x| */
+    p = in3 ? 0.0 : p;  q = in3 ? -1.0 : q;                          /* -1 / |x| */
     hi = in3 ? 1.57079632679489655800e+00 : hi;  lo = in3 ? 6.12323399573676603587e-17 : lo;
-    double t = (p * ax + q) / (s * ax + d);
+    double t = (p * ax + q) / (p - q * ax);
     double z = t * t;
     double w = z * z;
     double s1 = z * (aT0 + w * (aT2 + w * (aT4 + w * (aT6 + w * (aT8 + w * aT10)))));
@@ -235,7 +246,7 @@ STLGEN_INLINE double stlgen_atan(double x)
 }
 
 /* tanh: on |x| < 0.9 |x| + |x| z P(z), z = x^2, P (degree 15) the Chebyshev fit of (tanh(sqrt z) - sqrt z) / z^(3/2)
- * on [0, 0.81] (tests/test_libm.py fits it again with mpmath); above, 1 - 2 / (exp(2|x|) + 1) */
+ * on [0, 0.81] (tests/codegen/test_libm.py fits it again with mpmath); above, 1 - 2 / (exp(2|x|) + 1) */
 STLGEN_INLINE double stlgen_tanh(double x)
 {
     const double T0 = -0.3333333333333333, T1 = 0.13333333333333316, T2 = -0.053968253968236325,
@@ -251,7 +262,11 @@ STLGEN_INLINE double stlgen_tanh(double x)
     double hi = T8 + z * (T9 + z * (T10 + z * (T11 + z * (T12 + z * (T13 + z * (T14 + z * T15))))));
     double P = T0 + z * (T1 + z * (T2 + z * (T3 + z * (T4 + z * (T5 + z * (T6 + z * (T7 + z * hi)))))));
     double small = a + a * (z * P);
-    double big = 1.0 - 2.0 / (stlgen_exp(2.0 * a) + 1.0);
+    /* exp(2|x|) for 2|x| in [0, 44]: n in [0, 64], so y 2^n is exact, which is stlgen_exp's result without its
+     * clamps, its NaN select and its split of 2^n, none of which can act here (the same bits, less work) */
+    double n;
+    double y = stlgen_exp_kernel(2.0 * a, &n);
+    double big = 1.0 - 2.0 / (y * stlgen_pow2(n) + 1.0);
     double result = a < 0.9 ? small : big;
     return x != x ? x + x : stlgen_copysign(result, x);
 }
