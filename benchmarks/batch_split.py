@@ -8,14 +8,17 @@ its result) and the verification of every run (``verify_runs``), each per run. T
 
 * ``rows, states``: what a campaign runs now: the kernels' row form, only the states saved;
 * ``rows, all``: every signal saved;
-* ``copies, all``: the gathers and scatters of the lane kernels' copying form (``ROWS_RUNS`` raised, another build).
+* ``copies, all``: the gathers and scatters of the lane kernels' copying form (``ROWS_RUNS`` raised, another build);
+* ``fast, rows, states``: the first, built in the fast profile (glibc's vector libm, with its tables and, on
+  x86-64-v3, FMA: what stlgen's own functions may not use in strict, docs/numerics.md).
 
 And one run's loop (``run_compiled``, CPU time, best of ``--repeat``), the denominator of issue 25's Monte Carlo
-target: each variant's batch (C call, the rest, verification) per run over it.
+target: each variant's batch (C call, the rest, verification) per run over it, the fast variant's over the fast
+profile's own loop.
 
     python benchmarks/batch_split.py OUT_DIR [--runs 128] [--repeat 5] [--march x86-64-v3]
 
-``--march x86-64-v3`` builds the strict profile for AVX2 with FMA instead of ``-march=native`` (what a machine
+``--march x86-64-v3`` builds both profiles for AVX2 with FMA instead of ``-march=native`` (what a machine
 without AVX-512 runs). Writes ``batch_split.json`` (``batch_split_<march>.json`` with ``--march``; machine, date,
 versions) into OUT_DIR.
 """
@@ -51,7 +54,9 @@ def _builds():
         copies = compile_problem(load_spec(SPEC))
     finally:
         sim_target.ROWS_RUNS = saved
-    return {"rows, states": (rows, "states"), "rows, all": (rows, "all"), "copies, all": (copies, "all")}
+    fast = compile_problem(load_spec(SPEC), profile="fast")
+    return {"rows, states": (rows, "states"), "rows, all": (rows, "all"), "copies, all": (copies, "all"),
+            "fast, rows, states": (fast, "states")}
 
 
 def _once(comp, signals: str, runs: int) -> tuple[float, float, float]:
@@ -69,29 +74,36 @@ def main() -> None:
     ap.add_argument("out", type=Path)
     ap.add_argument("--runs", type=int, default=128)
     ap.add_argument("--repeat", type=int, default=5)
-    ap.add_argument("--march", default="native", help="gcc -march of the strict profile (x86-64-v3: AVX2 + FMA)")
+    ap.add_argument("--march", default="native", help="gcc -march of both profiles (x86-64-v3: AVX2 + FMA)")
     args = ap.parse_args()
-    build_compile.PROFILES["strict"] = with_march(build_compile.PROFILES["strict"], args.march)
+    for profile in ("strict", "fast"):
+        build_compile.PROFILES[profile] = with_march(build_compile.PROFILES[profile], args.march)
     builds = _builds()
     best: dict[str, list[float]] = {name: [float("inf")] * 3 for name in builds}
-    loop = float("inf")
+    loops = {"strict": float("inf"), "fast": float("inf")}
     for _ in range(args.repeat):
         for name, (comp, signals) in builds.items():
             best[name] = [min(a, b) for a, b in zip(best[name], _once(comp, signals, args.runs), strict=True)]
-        comp = builds["rows, states"][0]
-        c0 = time.process_time()
-        run_compiled(comp.design, comp.built)
-        loop = min(loop, time.process_time() - c0)
+        for profile, variant in (("strict", "rows, states"), ("fast", "fast, rows, states")):
+            comp = builds[variant][0]
+            c0 = time.process_time()
+            run_compiled(comp.design, comp.built)
+            loops[profile] = min(loops[profile], time.process_time() - c0)
+    loop = loops["strict"]
+
+    def over_loop(name: str) -> float:
+        return loops["fast"] if name.startswith("fast") else loop
+
     rows = {name: {"c_call_ms_per_run": 1e3 * c, "python_batch_ms_per_run": 1e3 * p, "verify_ms_per_run": 1e3 * v,
-                   "batch_per_run_over_single_loop": (c + p + v) / loop}
+                   "batch_per_run_over_single_loop": (c + p + v) / over_loop(name)}
             for name, (c, p, v) in best.items()}
-    print(f"one run's loop {1e3 * loop:.2f} ms CPU")
+    print(f"one run's loop {1e3 * loop:.2f} ms CPU (fast profile: {1e3 * loops['fast']:.2f})")
     for name, r in rows.items():
         print(f"{name:13s}: C call {r['c_call_ms_per_run']:.2f} ms per run, the rest of run_compiled_batch "
               f"{r['python_batch_ms_per_run']:.2f}, verify_runs {r['verify_ms_per_run']:.2f}: "
               f"{r['batch_per_run_over_single_loop']:.3f}x the loop")
     out = {"machine": machine(), "march": args.march, "runs": args.runs, "repeat": args.repeat,
-           "single_loop_ms": 1e3 * loop, "variants": rows}
+           "single_loop_ms": 1e3 * loop, "fast_single_loop_ms": 1e3 * loops["fast"], "variants": rows}
     name = "batch_split.json" if args.march == "native" else f"batch_split_{args.march}.json"
     args.out.mkdir(parents=True, exist_ok=True)
     (args.out / name).write_text(json.dumps(out, indent=1) + "\n")

@@ -9,7 +9,8 @@ A C loop over 1,024 doubles, ``#pragma omp simd``, ``y[i] = f(x[i])``, built thr
   the strict profile may not use, docs/numerics.md);
 * ``glibc scalar``: the strict flags without the mapping, with the loop's vectorisation off (glibc's scalar calls).
 
-Each figure is the best of 20 repeats of 200 sweeps (wall clock, ns per lane). ``--march`` builds for one or more
+Each figure is the best of ``--rounds`` runs of every build, taking turns, each the best of 20 repeats of 200
+sweeps (wall clock, ns per lane). ``--march`` builds for one or more
 targets instead of ``-march=native`` (x86-64-v3: AVX2 + FMA, what a machine without AVX-512 runs).
 
     python benchmarks/libm_lanes.py OUT_DIR [--march native x86-64-v3] [--ref cfe1988]
@@ -100,12 +101,16 @@ def _header_at(rev: str) -> str:
     return jinja2.Environment(keep_trailing_newline=True).from_string(template).render(version=__version__)
 
 
-def _run(work: Path, header: str, flags: tuple[str, ...], vectorise: bool) -> dict[str, float]:
+def _build(work: Path, header: str, flags: tuple[str, ...], vectorise: bool) -> Path:
     work.mkdir(parents=True, exist_ok=True)
     (work / LIBM_HEADER).write_text(header)
     (work / "bench.c").write_text(_source(vectorise))
     exe = work / "bench"
     subprocess.run(["gcc", *flags, str(work / "bench.c"), "-o", str(exe), "-lm"], check=True)
+    return exe
+
+
+def _time(exe: Path) -> dict[str, float]:
     out = subprocess.run([str(exe)], capture_output=True, text=True, check=True).stdout
     return {name: float(ns) for name, ns in (line.split("\t") for line in out.splitlines())}
 
@@ -115,6 +120,7 @@ def main() -> None:
     ap.add_argument("out", type=Path)
     ap.add_argument("--march", nargs="+", default=["native", "x86-64-v3"])
     ap.add_argument("--ref", default=None, help="git revision whose libm header to time as well")
+    ap.add_argument("--rounds", type=int, default=3, help="runs of every build, taking turns (the best is kept)")
     args = ap.parse_args()
     strict_flags = STRICT_FLAGS
     plain = tuple(f for f in strict_flags if f != "-DSTLGEN_OWN_LIBM")
@@ -123,22 +129,26 @@ def main() -> None:
         headers[f"stlgen@{args.ref}"] = _header_at(args.ref)
     results: dict[str, dict[str, dict[str, float]]] = {}
     with tempfile.TemporaryDirectory() as tmp:
+        exes = {}
         for march in args.march:
-            row = {}
             for tag, header in headers.items():
-                row[tag] = _run(Path(tmp) / march / tag, header, with_march(strict_flags, march), True)
-            row["libmvec"] = _run(Path(tmp) / march / "fast", headers["stlgen"], with_march(FAST_FLAGS, march),
-                                  True)
-            row["glibc scalar"] = _run(Path(tmp) / march / "scalar", headers["stlgen"], with_march(plain, march),
-                                       False)
-            results[march] = row
+                exes[march, tag] = _build(Path(tmp) / march / tag, header, with_march(strict_flags, march), True)
+            exes[march, "libmvec"] = _build(Path(tmp) / march / "fast", headers["stlgen"],
+                                            with_march(FAST_FLAGS, march), True)
+            exes[march, "glibc scalar"] = _build(Path(tmp) / march / "scalar", headers["stlgen"],
+                                                 with_march(plain, march), False)
+        for _ in range(args.rounds):        # the builds take turns, so that they share the machine's state
+            for (march, tag), exe in exes.items():
+                row = results.setdefault(march, {}).setdefault(tag, {})
+                for name, ns in _time(exe).items():
+                    row[name] = min(row.get(name, float("inf")), ns)
     columns = [*headers, "libmvec", "glibc scalar"]
     for march, row in results.items():
         print(f"-march={march}, ns per lane: " + ", ".join(columns))
         for name, *_ in FUNCTIONS:
             print(f"  {name:10s} " + "  ".join(f"{row[c][name]:7.3f}" for c in columns))
     args.out.mkdir(parents=True, exist_ok=True)
-    out = {"machine": machine(), "ref": args.ref, "ns_per_lane": results}
+    out = {"machine": machine(), "ref": args.ref, "rounds": args.rounds, "ns_per_lane": results}
     (args.out / "libm_lanes.json").write_text(json.dumps(out, indent=1) + "\n")
     print(f"wrote {args.out / 'libm_lanes.json'}")
 
