@@ -12,9 +12,9 @@
 on an AVX-512 machine, the code an AVX2 machine runs (the same core, so an approximation of such a machine, not a
 measurement of one).
 
-Prints a table and writes scale.json into OUT_DIR. The reference and the CasADi peer are measured over fewer
-steps where a full horizon would take too long, and skipped (with the reason) where even their set-up is out of
-reach; the compiled loop runs the whole horizon at dt = 1e-4.
+Prints a table and writes scale.json (scale_<march>.json with ``--march``) into OUT_DIR. The reference and the
+CasADi peer are measured over fewer steps where a full horizon would take too long, and skipped (with the reason)
+where even their set-up is out of reach; the compiled loop runs the whole horizon at dt = 1e-4.
 """
 from __future__ import annotations
 
@@ -252,7 +252,7 @@ def main() -> None:
     from case_study import machine
 
     args.out_dir.mkdir(parents=True, exist_ok=True)
-    out = args.out_dir / "scale.json"
+    out = args.out_dir / ("scale.json" if args.march == "native" else f"scale_{args.march}.json")
     out.write_text(json.dumps({"machine": machine(), "load_average_before": load_before, "kind": args.kind,
                                "march": args.march,
                                "horizon_s": args.horizon, "calibration": calibration, "rows": rows,
