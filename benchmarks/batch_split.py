@@ -25,7 +25,6 @@ versions) into OUT_DIR.
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 import time
 from pathlib import Path
@@ -34,7 +33,7 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from case_study import machine, with_march  # noqa: E402
+from case_study import machine, with_march, write_results  # noqa: E402
 
 from stlgen.build import compile as build_compile  # noqa: E402
 from stlgen.codegen.targets import sim as sim_target  # noqa: E402
@@ -104,10 +103,7 @@ def main() -> None:
               f"{r['batch_per_run_over_single_loop']:.3f}x the loop")
     out = {"machine": machine(), "march": args.march, "runs": args.runs, "repeat": args.repeat,
            "single_loop_ms": 1e3 * loop, "fast_single_loop_ms": 1e3 * loops["fast"], "variants": rows}
-    name = "batch_split.json" if args.march == "native" else f"batch_split_{args.march}.json"
-    args.out.mkdir(parents=True, exist_ok=True)
-    (args.out / name).write_text(json.dumps(out, indent=1) + "\n")
-    print(f"wrote {args.out / name}")
+    write_results(args.out, "batch_split", args.march, out)
 
 
 if __name__ == "__main__":

@@ -77,6 +77,16 @@ def machine() -> dict:
             "stlgen": __version__, "load_average": os.getloadavg()}
 
 
+def write_results(out_dir: Path, stem: str, march: str, data: dict, indent: int = 1) -> Path:
+    """Write ``data`` as ``OUT_DIR/<stem>.json``, or ``<stem>_<march>.json`` for a ``--march`` other than native, and
+    say so; returns the path."""
+    out_dir.mkdir(parents=True, exist_ok=True)
+    path = out_dir / (f"{stem}.json" if march == "native" else f"{stem}_{march}.json")
+    path.write_text(json.dumps(data, indent=indent) + "\n")
+    print(f"wrote {path}")
+    return path
+
+
 def with_march(flags, march: str) -> tuple[str, ...]:
     """Compiler flags with ``-march=native`` replaced by ``-march=<march>`` (x86-64-v3: AVX2 + FMA): the benchmarks'
     ``--march`` option."""
@@ -192,11 +202,10 @@ def main() -> None:
                     print(f"  {k:48s} {v:8.2f} x")
                 print("  final x, max |diff| vs stlgen strict: "
                       + ", ".join(f"{k} {v:.2g}" for k, v in res["final_x_max_abs_diff_vs_strict"].items()))
-    args.out_dir.mkdir(parents=True, exist_ok=True)
-    out = args.out_dir / ("case_study.json" if args.march == "native" else f"case_study_{args.march}.json")
-    out.write_text(json.dumps({"machine": machine(), "march": args.march, "load_average_before": load_before,
-                               "results": results}, indent=2) + "\n")
-    print(f"\nwrote {out}")
+    print()
+    write_results(args.out_dir, "case_study", args.march, {"machine": machine(), "march": args.march,
+                                                           "load_average_before": load_before, "results": results},
+                  indent=2)
 
 
 if __name__ == "__main__":

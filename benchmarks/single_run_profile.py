@@ -15,7 +15,6 @@ timing alone. Writes ``single_run_profile.json`` (machine, date, versions) into 
 from __future__ import annotations
 
 import argparse
-import json
 import shutil
 import subprocess
 import sys
@@ -27,7 +26,7 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from case_study import machine, variant, with_march  # noqa: E402
+from case_study import machine, variant, with_march, write_results  # noqa: E402
 
 from stlgen.build import compile as build_compile  # noqa: E402
 from stlgen.pipeline import compile_problem  # noqa: E402
@@ -112,14 +111,10 @@ def main() -> None:
     else:
         for name, share in shares.items():
             print(f"  {share:5.1f} %  {name}")
-    args.out.mkdir(parents=True, exist_ok=True)
     out = {"machine": machine(), "profile": args.profile, "scope": args.scope, "batch": args.batch,
            "march": args.march, "us_per_step": us, "profiled_steps": args.steps,
            "shares_percent_of_simulation_samples": shares}
-    name = "single_run_profile" if args.batch == 1 else "batch_profile"
-    name += (f"_{args.march}" if args.march != "native" else "") + ".json"
-    (args.out / name).write_text(json.dumps(out, indent=1) + "\n")
-    print(f"wrote {args.out / name}")
+    write_results(args.out, "single_run_profile" if args.batch == 1 else "batch_profile", args.march, out)
 
 
 if __name__ == "__main__":

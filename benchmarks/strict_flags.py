@@ -12,7 +12,6 @@ Writes ``strict_flags.json`` (``strict_flags_<march>.json`` with ``--march``; ma
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 import time
 from pathlib import Path
@@ -22,7 +21,7 @@ sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 import numpy as np  # noqa: E402
-from case_study import machine, with_march  # noqa: E402
+from case_study import machine, with_march, write_results  # noqa: E402
 
 from stlgen.build import compile as build_compile  # noqa: E402
 from stlgen.pipeline import compile_problem  # noqa: E402
@@ -71,10 +70,7 @@ def main() -> None:
           f"{best['A']['single_loop_ms'] / best['B']['single_loop_ms']:.3f}; the same bits: {same}")
     out = {"machine": machine(), "march": args.march, "flags": list(extra), "runs": args.runs, "repeat": args.repeat,
            "without": best["A"], "with": best["B"], "same_bits": same}
-    name = "strict_flags.json" if args.march == "native" else f"strict_flags_{args.march}.json"
-    args.out.mkdir(parents=True, exist_ok=True)
-    (args.out / name).write_text(json.dumps(out, indent=1) + "\n")
-    print(f"wrote {args.out / name}")
+    write_results(args.out, "strict_flags", args.march, out)
 
 
 if __name__ == "__main__":
