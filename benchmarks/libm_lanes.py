@@ -7,7 +7,8 @@ A C loop over 1,024 doubles, ``#pragma omp simd``, ``y[i] = f(x[i])``, built thr
   this tree; with ``--ref REV`` also the header of git revision REV, the same flags, as ``stlgen@REV``);
 * ``libmvec``: the fast profile's flags, so gcc calls glibc's vector functions (tables and, on x86-64-v3, FMA: what
   the strict profile may not use, docs/numerics.md);
-* ``glibc scalar``: the strict flags without the mapping, with the loop's vectorisation off (glibc's scalar calls).
+* ``glibc scalar``: the strict flags without the mapping and without the ``omp simd`` pragma: glibc's scalar calls
+  (a call of a scalar function keeps the loop scalar).
 
 Each figure is the best of ``--rounds`` runs of every build, taking turns, each the best of 20 repeats of 200
 sweeps (wall clock, ns per lane). ``--march`` builds for one or more
@@ -122,8 +123,7 @@ def main() -> None:
     ap.add_argument("--ref", default=None, help="git revision whose libm header to time as well")
     ap.add_argument("--rounds", type=int, default=3, help="runs of every build, taking turns (the best is kept)")
     args = ap.parse_args()
-    strict_flags = STRICT_FLAGS
-    plain = tuple(f for f in strict_flags if f != "-DSTLGEN_OWN_LIBM")
+    plain = tuple(f for f in STRICT_FLAGS if f != "-DSTLGEN_OWN_LIBM")
     headers = {"stlgen": libm_header_text()}
     if args.ref:
         headers[f"stlgen@{args.ref}"] = _header_at(args.ref)
@@ -132,7 +132,7 @@ def main() -> None:
         exes = {}
         for march in args.march:
             for tag, header in headers.items():
-                exes[march, tag] = _build(Path(tmp) / march / tag, header, with_march(strict_flags, march), True)
+                exes[march, tag] = _build(Path(tmp) / march / tag, header, with_march(STRICT_FLAGS, march), True)
             exes[march, "libmvec"] = _build(Path(tmp) / march / "fast", headers["stlgen"],
                                             with_march(FAST_FLAGS, march), True)
             exes[march, "glibc scalar"] = _build(Path(tmp) / march / "scalar", headers["stlgen"],

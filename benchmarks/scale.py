@@ -249,15 +249,12 @@ def main() -> None:
                                                               / by_n[50]["strict_ns_per_agent_step"])
     for k, v in summary.items():
         print(f"{k}: {v:.3g}")
-    from case_study import machine
+    from case_study import machine, write_results
 
-    args.out_dir.mkdir(parents=True, exist_ok=True)
-    out = args.out_dir / ("scale.json" if args.march == "native" else f"scale_{args.march}.json")
-    out.write_text(json.dumps({"machine": machine(), "load_average_before": load_before, "kind": args.kind,
-                               "march": args.march,
-                               "horizon_s": args.horizon, "calibration": calibration, "rows": rows,
-                               "summary": summary}, indent=2) + "\n")
-    print(f"wrote {out}")
+    write_results(args.out_dir, "scale", args.march,
+                  {"machine": machine(), "load_average_before": load_before, "kind": args.kind, "march": args.march,
+                   "horizon_s": args.horizon, "calibration": calibration, "rows": rows, "summary": summary},
+                  indent=2)
 
 
 if __name__ == "__main__":
