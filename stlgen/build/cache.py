@@ -75,22 +75,22 @@ def seal(root: Path, folder: Path, module_name: str) -> None:
     (folder / MARKER).write_text(text + "\n", encoding="utf-8")
 
 
-def verify_entry(root: Path, entry: Path, module_name: str) -> tuple[Path | None, str | None]:
-    """``(extension module path, None)`` if ``entry`` is complete and every file matches its sealed digest, else
-    ``(None, reason)``; ``(None, None)`` when there is no entry at all."""
+def verify_record(root: Path, entry: Path, name: str) -> tuple[dict[str, str] | None, str | None]:
+    """``(the sealed digests of the entry's files, None)`` if ``entry`` is complete, sealed under ``name`` by this
+    cache's key and every file matches its digest, else ``(None, reason)``; ``(None, None)`` when there is no entry."""
     marker = entry / MARKER
     if not entry.exists():
         return None, None
     try:
         record = json.loads(marker.read_text(encoding="utf-8"))
         files, mac = dict(record["files"]), str(record["mac"])
-        if record["module"] != module_name:
-            return None, f"it holds module {record['module']!r}, not {module_name!r}"
+        if record["module"] != name:
+            return None, f"it holds module {record['module']!r}, not {name!r}"
     except FileNotFoundError:
         return None, "it has no COMPLETE marker (an interrupted build)"
     except (OSError, ValueError, KeyError, TypeError, AttributeError) as exc:
         return None, f"its COMPLETE marker is not a digest record ({type(exc).__name__})"
-    if not hmac.compare_digest(mac, _mac(root, module_name, files)):
+    if not hmac.compare_digest(mac, _mac(root, name, files)):
         return None, "its digest record is not sealed by this cache's key (copied or planted)"
     present = {p.relative_to(entry).as_posix() for p in entry.rglob("*") if p.is_file()} - {MARKER}
     if present != set(files):
@@ -102,6 +102,15 @@ def verify_entry(root: Path, entry: Path, module_name: str) -> tuple[Path | None
             return None, f"{rel} cannot be read as a file ({exc})"
         if not same:
             return None, f"{rel} does not match its recorded SHA-256 digest (truncated or modified)"
+    return files, None
+
+
+def verify_entry(root: Path, entry: Path, module_name: str) -> tuple[Path | None, str | None]:
+    """``(extension module path, None)`` if ``entry`` verifies (:func:`verify_record`) and holds the module, else
+    ``(None, reason)``; ``(None, None)`` when there is no entry at all."""
+    files, reason = verify_record(root, entry, module_name)
+    if files is None:
+        return None, reason
     modules = [rel for rel in files if rel.startswith(module_name) and rel.endswith((".so", ".pyd"))]
     if len(modules) != 1:
         return None, "it has no extension module"
@@ -120,7 +129,7 @@ def publish(root: Path, tmp: Path, entry: Path, module_name: str) -> None:
             os.rename(tmp, entry)
             return
         except OSError:
-            if verify_entry(root, entry, module_name)[0] is not None:
+            if verify_record(root, entry, module_name)[0] is not None:
                 shutil.rmtree(tmp, ignore_errors=True)
                 return
             discard(root, entry)

@@ -28,7 +28,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from types import ModuleType
 
-from stlgen.build import cache
+from stlgen.build import cache, objects
 from stlgen.build.cache import cache_root
 from stlgen.codegen.c_text import REAL_TYPES
 from stlgen.codegen.flags import FAST_FLAGS, STRICT_FLAGS
@@ -182,9 +182,9 @@ def build(code: GeneratedCode, *, target: str = "sim", profile: str = "strict",
     sources, include, cdef = _target(code, target)
     flags = PROFILES[profile] + (KEEP_NAN_CHECKS if profile == "fast" and target != "sim" else ())
     cc = _compiler()
+    native = native_target(cc) if "-march=native" in flags else ""
     key = hashlib.sha256("\0".join([
-        code.content_hash, target, " ".join(flags), compiler_version(cc), sys.implementation.cache_tag,
-        native_target(cc) if "-march=native" in flags else "",
+        code.content_hash, target, " ".join(flags), compiler_version(cc), sys.implementation.cache_tag, native,
         sysconfig.get_config_var("EXT_SUFFIX") or "", "cffi-" + _cffi_version(), "wrapper " + " ".join(WRAPPER_FLAGS),
     ]).encode()).hexdigest()[:20]
     module_name = f"_stlgen_{code.cname[:40]}_{key}"
@@ -195,7 +195,8 @@ def build(code: GeneratedCode, *, target: str = "sim", profile: str = "strict",
         key_lock = _KEY_LOCKS.setdefault(module_name, threading.Lock())
     with key_lock:
         try:
-            so, cached = _verified_entry(root, entry, code, sources, include, cdef, module_name, flags, cc, target)
+            so, cached = _verified_entry(root, entry, code, sources, include, cdef, module_name, flags, cc, target,
+                                         compiler_version(cc) + "\0" + native)
         except OSError as exc:  # a read-only or full disk, a vanished folder
             raise BuildError(f"cannot use the build cache {root}: {exc.strerror or exc}",
                              path=getattr(exc, "filename", None)) from None
@@ -204,7 +205,8 @@ def build(code: GeneratedCode, *, target: str = "sim", profile: str = "strict",
                        compile_seconds=time.perf_counter() - start, cached=cached)
 
 
-def _verified_entry(root, entry, code, sources, include, cdef, module_name, flags, cc, target) -> tuple[Path, bool]:
+def _verified_entry(root, entry, code, sources, include, cdef, module_name, flags, cc, target,
+                    compiler) -> tuple[Path, bool]:
     """The module file of a verified cache entry (built first if missing or untrusted), and whether it was cached."""
     cache.open_cache(root)
     so, reason = cache.verify_entry(root, entry, module_name)
@@ -213,7 +215,7 @@ def _verified_entry(root, entry, code, sources, include, cdef, module_name, flag
     if reason is not None:
         cache.rebuild_warning(entry, reason)
         cache.discard(root, entry)
-    _build_entry(root, entry, code, sources, include, cdef, module_name, flags, cc, target)
+    _build_entry(root, entry, code, sources, include, cdef, module_name, flags, cc, target, compiler)
     so, reason = cache.verify_entry(root, entry, module_name)
     if so is None:
         raise BuildError(f"the cache entry just built does not verify: {reason}", path=str(entry))
@@ -226,10 +228,10 @@ def _cffi_version() -> str:
     return cffi.__version__
 
 
-def _build_entry(root, entry, code, sources, include, cdef, module_name, flags, cc, target) -> None:
+def _build_entry(root, entry, code, sources, include, cdef, module_name, flags, cc, target, compiler) -> None:
     tmp = cache.new_folder(root, entry.name)
     try:
-        _build_into(tmp, code, sources, include, cdef, module_name, flags, cc, target)
+        _build_into(root, tmp, code, sources, include, cdef, module_name, flags, cc, target, compiler)
         cache.seal(root, tmp, module_name)
         cache.publish(root, tmp, entry, module_name)
     finally:
@@ -256,8 +258,10 @@ def _python_includes() -> list[str]:
     return dirs
 
 
-def _build_into(tmp: Path, code: GeneratedCode, sources, include, cdef, module_name, flags, cc, target) -> None:
-    """Compile the sources and the cffi wrapper in ``tmp`` and link ``<module_name><EXT_SUFFIX>``."""
+def _build_into(root: Path, tmp: Path, code: GeneratedCode, sources, include, cdef, module_name, flags, cc, target,
+                compiler: str) -> None:
+    """Compile the sources (or take their verified objects from the cache, :mod:`stlgen.build.objects`) and the cffi
+    wrapper in ``tmp``, and link ``<module_name><EXT_SUFFIX>``."""
     import cffi
     from cffi.recompiler import recompile
 
@@ -268,7 +272,12 @@ def _build_into(tmp: Path, code: GeneratedCode, sources, include, cdef, module_n
 
     def compile_one(rel: str) -> str:
         obj = f"{Path(rel).stem}.o"
+        key = objects.object_key(code.files, rel, (*flags, "-fPIC"), compiler)
+        if key is not None and objects.fetch(root, key, tmp / obj):
+            return obj
         _run([cc, *flags, "-fPIC", "-c", f"src/{rel}", "-o", obj], tmp, rel, src / rel)
+        if key is not None:
+            objects.store(root, key, tmp / obj)
         return obj
 
     with ThreadPoolExecutor(max_workers=max(1, min(len(sources), os.cpu_count() or 1))) as pool:

@@ -19,7 +19,7 @@ import numpy as np
 import pytest
 
 from stlgen.analysis.graphs import analyse
-from stlgen.build import cache
+from stlgen.build import cache, objects
 from stlgen.build.cache import CacheWarning, clean_stale, verify_entry
 from stlgen.build.compile import build
 from stlgen.codegen.generate import generate
@@ -105,7 +105,7 @@ def test_a_truncated_module_does_not_crash_a_later_run(code, tmp_path):
     first = subprocess.run([*cmd, str(tmp_path / "a")], env=env, capture_output=True, text=True)
     # the runs complete (the 0.5 s horizon ends before the tasks' window, so simulate exits 1)
     assert first.returncode == 1 and "c: ok," in first.stdout, first.stderr
-    so = so_of(next(p for p in (tmp_path / "cache").iterdir() if p.is_dir()))
+    so = so_of(next(p for p in (tmp_path / "cache").iterdir() if p.is_dir() and p.name != objects.OBJECTS))
     so.write_bytes(so.read_bytes()[:4096])
     second = subprocess.run([*cmd, str(tmp_path / "b")], env=env, capture_output=True, text=True)
     assert second.returncode == 1 and "c: ok," in second.stdout, second.stderr
@@ -161,8 +161,8 @@ def test_a_killed_build_leaves_no_entry_and_its_folder_is_cleaned(tmp_path):
         os.kill(proc.pid, signal.SIGKILL)
     finally:
         proc.wait()
-    left = [p for p in root.iterdir() if p.is_dir()]
+    left = [p for p in root.iterdir() if p.is_dir() and p.name != objects.OBJECTS]
     assert [p.name.startswith("tmp-") for p in left] == [True]          # only the killed build's folder
     problem = load_spec(EXAMPLE)
     built = build(generate(build_laws(design(problem, analyse(problem)))), cache_dir=root)
-    assert sorted(p.name for p in root.iterdir() if p.is_dir()) == [built.key]
+    assert sorted(p.name for p in root.iterdir() if p.is_dir() and p.name != objects.OBJECTS) == [built.key]

@@ -18,6 +18,8 @@ import pytest
 
 distributed = pytest.importorskip("distributed")
 
+from stlgen.build import objects  # noqa: E402
+from stlgen.build.cache import verify_record  # noqa: E402
 from stlgen.montecarlo.driver import run_montecarlo  # noqa: E402  (after the importorskip above)
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -220,5 +222,10 @@ def test_design_build_and_simulate_from_four_threads_equal_serial(tmp_path):
     serial, threaded = out["serial"], out["threaded"]
     assert serial[0]["key"] != serial[1]["key"]
     assert threaded == [serial[0], serial[1], serial[0], serial[1]]
-    assert sorted(p.name for p in (tmp_path / "threads").iterdir() if p.is_dir()) == sorted(s["key"] for s in serial)
+    # one module entry per problem, and the objects the four builds shared (stlgen.build.objects) all verify
+    root = tmp_path / "threads"
+    modules = sorted(p.name for p in root.iterdir() if p.is_dir() and p.name != objects.OBJECTS)
+    assert modules == sorted(s["key"] for s in serial)
+    shared = sorted((root / objects.OBJECTS).iterdir())
+    assert shared and all(verify_record(root, e, f"object {e.name}")[0] is not None for e in shared)
 
