@@ -84,8 +84,8 @@ def run_mutant(m: Mutant, out: Path, budget: float, files: list[str], cache: Pat
         env = {**os.environ, "PYTHONPATH": str(copy), "STLGEN_CACHE": str(cache), "PYTHONDONTWRITEBYTECODE": "1"}
         # --runxfail: an xfail test is run as a plain test, so a stale strict xfail that now passes (XPASS) is not
         # counted as a kill of every mutant that reaches it
-        cmd = [sys.executable, "-m", "pytest", "-x", "-q", "--runxfail", "-p", "no:cacheprovider",
-               f"--junitxml={junit}", *m.tests]
+        cmd = [sys.executable, "-m", "pytest", "-x", "-q", "--runxfail", "-p", "no:cacheprovider", "-n", "0",
+               f"--junitxml={junit}", *m.tests]   # -n 0: one process (pyproject's addopts start a worker per core)
         start = time.perf_counter()
         try:
             proc = subprocess.run(cmd, cwd=copy, env=env, capture_output=True, text=True, timeout=budget)

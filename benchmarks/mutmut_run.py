@@ -48,7 +48,7 @@ def run_mutmut(root: Path, out: Path, modules: list[str], files: list[str], budg
             "[mutmut]\nsource_paths=stlgen/\nonly_mutate=\n" + "".join(f"    {m}\n" for m in modules)
             + "pytest_add_cli_args_test_selection=\n" + "".join(f"    {t}\n" for t in tests)
             + "also_copy=\n    examples/\n    templates/\n    generated/\n    benchmarks/\n"
-            + "pytest_add_cli_args=-p no:cacheprovider\n")
+            + "pytest_add_cli_args=-p no:cacheprovider -n 0\n")   # one process: mutmut runs the tests itself
         env = {**os.environ, "STLGEN_CACHE": str(out / "cache")}
         start = time.perf_counter()
         try:
