@@ -11,8 +11,7 @@ from pathlib import Path
 import pytest
 
 from stlgen.analysis.graphs import analyse
-from stlgen.build import compile as compile_module
-from stlgen.build import objects
+from stlgen.build import gcc, objects
 from stlgen.build.cache import CacheWarning, verify_record
 from stlgen.build.compile import build
 from stlgen.codegen.generate import generate
@@ -42,14 +41,14 @@ def member(code, note: str = ""):
 def compiled(monkeypatch):
     """The names of the sources gcc compiles (the wrapper and the link are not sources)."""
     names: list[str] = []
-    run = compile_module._run
+    run = gcc.run
 
     def recording(cmd, cwd, what, path):
         if "-c" in cmd and what.endswith(".c") and not what.startswith("the cffi wrapper"):
             names.append(what)
         run(cmd, cwd, what, path)
 
-    monkeypatch.setattr(compile_module, "_run", recording)
+    monkeypatch.setattr(gcc, "run", recording)
     return names
 
 
