@@ -51,8 +51,8 @@ def wrap_numbers(values, per_line: int = 6, indent: str = "    ") -> str:
 @functools.lru_cache(maxsize=None)
 def _environment() -> jinja2.Environment:
     """The one template environment of the process: it compiles each template once (a new environment per
-    generated folder compiled every template again, 0.35 s of a 0.42 s generate of the case study). Rendering is
-    thread-safe; nothing changes the environment after it is made."""
+    generated folder compiled every template again, most of a generate's time: benchmarks/build_reuse.py).
+    Rendering is thread-safe; nothing changes the environment after it is made."""
     env = jinja2.Environment(
         loader=jinja2.FunctionLoader(_load_template),
         undefined=jinja2.StrictUndefined,

@@ -47,7 +47,7 @@ def test_the_mcu_table_is_the_rendering_of_mcu_json():
                                   "batch_profile.json", "batch_split.json", "batch_split_x86-64-v3.json",
                                   "case_study_x86-64-v3.json", "single_run_profile_x86-64-v3.json",
                                   "libm_lanes.json", "batch_profile_x86-64-v3.json",
-                                  "strict_flags.json", "strict_flags_x86-64-v3.json"])
+                                  "strict_flags.json", "strict_flags_x86-64-v3.json", "build_reuse.json"])
 def test_every_results_file_names_its_date_machine_and_versions(name):
     m = json.loads((readme_figures.RESULTS / name).read_text())["machine"]
     for key in ("date", "cpu", "simd", "cores", "gcc", "python", "casadi", "numpy", "stlgen", "load_average"):
