@@ -85,7 +85,7 @@ def test_an_object_key_covers_every_header_the_source_includes(code):
     assert objects.object_key(alien, "agent_1.c", ("-O3",), "gcc 12") is None
 
 
-@pytest.mark.parametrize("fault", ["truncated", "planted", "forged-marker", "extra-file"])
+@pytest.mark.parametrize("fault", ["truncated", "planted", "forged-marker", "extra-file", "no-marker"])
 def test_a_damaged_or_planted_object_is_refused_and_compiled_again(code, tmp_path, compiled, fault):
     root = tmp_path / "cache"
     build(member(code), cache_dir=root)
@@ -103,8 +103,10 @@ def test_a_damaged_or_planted_object_is_refused_and_compiled_again(code, tmp_pat
         record = json.loads((victim / "COMPLETE").read_text())
         record["mac"] = "0" * 64
         (victim / "COMPLETE").write_text(json.dumps(record))
-    else:
+    elif fault == "extra-file":
         (victim / "payload.o").write_bytes(b"\x7fELF")
+    else:   # what an interrupted publish would look like if it were not a rename of a whole folder
+        (victim / "COMPLETE").unlink()
     compiled.clear()
     with pytest.warns(CacheWarning, match="not trusted"):
         build(member(code), cache_dir=root)
