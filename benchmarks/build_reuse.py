@@ -2,7 +2,7 @@
 (stlgen.build.objects) and without them, and what one template environment per process saves in ``generate``.
 
 - build: the simulation of ``--members`` constant-disturbance members (stlgen.montecarlo.adversarial), each built
-  into a cache that already holds the nominal problem's objects (only the simulation file is compiled), and each
+  into a cache that already holds the nominal problem's objects (only the disturbance's file is compiled), and each
   into an empty cache (every file compiled); wall time and the compiler subprocesses' CPU time, median and min;
 - generate: the case study's ``generate`` with the process's one template environment, and with a new environment
   for each call (``_environment.cache_clear()`` first: every template compiled again, as before the change);
@@ -72,7 +72,6 @@ def main() -> None:
     problem = load_spec(SPEC)
     members = constant_family(problem)[: args.members]
     codes = [generate(laws_of(dataclasses.replace(problem, disturbance=m.disturbance))) for m in members]
-    sim_file = f"{codes[0].cname}_sim.c"
     differing = sorted({f for c in codes[1:] for f in c.files if c.files[f] != codes[0].files.get(f)})
     shared, alone = [], []
     with tempfile.TemporaryDirectory() as tmp:
@@ -91,7 +90,6 @@ def main() -> None:
         "machine": machine(),
         "members": [m.name for m in members],
         "files_that_differ_between_members": differing,
-        "simulation_file": sim_file,
         "build_nominal_from_nothing_s": nominal,
         "build_member_shared_objects": summary([w for w, _c in shared]),
         "build_member_empty_cache": summary([w for w, _c in alone]),

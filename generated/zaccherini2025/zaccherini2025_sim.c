@@ -1026,34 +1026,8 @@ int zaccherini2025_rhs(double t, const double *z, const double *w, double *dz, d
     return check(1, 0, t, dz, diag, obs, outcome);
 }
 
-/* ------------------------------------------------------------------------------------------------------------
- * Disturbance w(t) (one run; the batch applies it run by run, so each run's stream is its single-run stream)
- * ------------------------------------------------------------------------------------------------------------ */
-/* SplitMix64 (Steele, Lea & Flood 2014): the counter-based generator shared with the Python reference. */
-static unsigned long long splitmix64(unsigned long long x)
-{
-    x += 0x9E3779B97F4A7C15ULL;
-    x = (x ^ (x >> 30)) * 0xBF58476D1CE4E5B9ULL;
-    x = (x ^ (x >> 27)) * 0x94D049BB133111EBULL;
-    return x ^ (x >> 31);
-}
-
-/* The disturbance during plant step `step` at time t: uniform in [-6, 6] per component (SplitMix64 of seed, hold index, component), held over each step. */
-void zaccherini2025_disturbance(double t, long step, double dt, unsigned long long seed, double *w)
-{
-    int k;
-    long hold_index = step;
-    unsigned long long base = splitmix64(splitmix64(seed) ^ (unsigned long long)hold_index);
-    (void)t;
-    (void)dt;
-    for (k = 0; k < N_W; ++k) {
-        unsigned long long r = splitmix64(base ^ (unsigned long long)k);
-        double unit = (double)(r >> 11) * 0x1.0p-53; /* in [0, 1) */
-        w[k] = 6.0 * (2.0 * unit - 1.0);
-    }
-    (void)splitmix64;
-}
-/* ------------------------------------------------------------------------------------------------------------ */
+/* The disturbance w(t) of one run, zaccherini2025_disturbance, is in zaccherini2025_disturbance.c; the batch applies it run by
+ * run, so each run's stream is its single-run stream. */
 
 /* w of every live run at stage time t of step `step`, into the frame's w rows (this disturbance depends on the step alone: once per step) */
 static void disturb(double *frame, long runs, double t, long step, double dt, const unsigned long long *seeds,

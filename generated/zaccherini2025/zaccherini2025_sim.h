@@ -47,7 +47,8 @@ typedef struct {
 } zaccherini2025_outcome;
 
 /*
- * Integrate from z0 at t = 0 with fixed step dt for `steps` steps. Disturbance: uniform in [-6, 6] per component (SplitMix64 of seed, hold index, component), held over each step.
+ * Integrate from z0 at t = 0 with fixed step dt for `steps` steps. Disturbance: zaccherini2025_disturbance
+ * (zaccherini2025_disturbance.c describes it).
  * Samples at steps 0, save_every, 2 save_every, ... (n_s = steps / save_every + 1 of them at most), signal-major
  * (each signal a row of n_s values: numpy reads a signal's samples contiguously):
  *   t_out[s], z_out[k * n_s + s], u_out[k * n_s + s], w_out[k * n_s + s],

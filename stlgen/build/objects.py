@@ -1,8 +1,8 @@
 """Compiled objects shared between builds: a module whose sources are mostly unchanged compiles only the changed ones.
 
 A worst-case campaign (:mod:`stlgen.montecarlo.worst_case`) builds one simulation per disturbance, and its members
-differ only in the simulation file, which the disturbance is compiled into; the lane kernels, the largest file, and
-every kernel file are the same. Each object file is an entry ``<root>/objects/<key>/`` of the build cache
+differ only in the disturbance's file (``<name>_disturbance.c``); the simulation loop, the lane kernels (the largest
+file) and every kernel file are the same. Each object file is an entry ``<root>/objects/<key>/`` of the build cache
 (:mod:`stlgen.build.cache`): built in a temporary folder, sealed with the digest of its file under the cache's key,
 and renamed into place whole. Its key is the SHA-256 of the source's name and text, the name and text of every
 generated file it includes (directly or not, by ``#include "..."``), the compile flags and the compiler's identity.

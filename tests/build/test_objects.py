@@ -17,6 +17,7 @@ from stlgen.build.compile import build
 from stlgen.codegen.generate import generate
 from stlgen.design.assembly import design
 from stlgen.laws.kernels import build_laws
+from stlgen.montecarlo.adversarial import constant_family
 from stlgen.spec.reader import load_spec
 
 EXAMPLE = Path(__file__).resolve().parents[2] / "examples" / "zaccherini2025.yaml"
@@ -29,8 +30,7 @@ def code():
 
 
 def member(code, note: str = ""):
-    """The same code under a content hash of its own; with ``note``, its simulation file differs by a comment (what
-    distinguishes two worst-case members, whose disturbance is compiled into that file)."""
+    """The same code under a content hash of its own; with ``note``, its simulation file differs by a comment."""
     files = dict(code.files)
     if note:
         files[f"{code.cname}_sim.c"] += f"\n/* {note} */\n"
@@ -67,6 +67,18 @@ def test_a_member_that_differs_in_the_simulation_file_compiles_only_that_file(co
     # the module it linked is the one a build from nothing links, byte for byte
     alone = build(second_code, cache_dir=tmp_path / "empty")
     assert so_bytes(second) == so_bytes(alone)
+
+
+def test_worst_case_members_compile_only_their_disturbance(tmp_path, compiled):
+    """Two members of the constant family (stlgen.montecarlo.adversarial): the disturbance is alone in its file, so
+    the second member compiles that file only."""
+    problem = load_spec(EXAMPLE)
+    first, second = (generate(build_laws(design(p, analyse(p)))) for p in (
+        dataclasses.replace(problem, disturbance=m.disturbance) for m in constant_family(problem)[:2]))
+    build(first, cache_dir=tmp_path)
+    compiled.clear()
+    build(second, cache_dir=tmp_path)
+    assert compiled == [f"{first.cname}_disturbance.c"]
 
 
 def test_an_object_key_covers_every_header_the_source_includes(code):

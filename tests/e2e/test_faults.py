@@ -445,7 +445,8 @@ def test_case_only_and_path_like_and_long_ids_generate_distinct_files(tmp_path, 
     out = tmp_path / "long"
     assert cli("simulate", spec(tmp_path, text), "--out", out).exit_code == 0
     assert cli("generate", spec(tmp_path, text), "--out", tmp_path / "gen").exit_code == 0
-    assert max(len(p.name) for p in (tmp_path / "gen").iterdir()) <= MAX_C_NAME + 12
+    # the longest name: the C name (at most MAX_C_NAME) and the suffix of the disturbance's file
+    assert max(len(p.name) for p in (tmp_path / "gen").iterdir()) <= MAX_C_NAME + len("_disturbance.c")
     assert sorted(p.name for p in out.iterdir()) == ["report.json", "trajectory.npz"]
     assert not (tmp_path.parent / "b").exists()
 

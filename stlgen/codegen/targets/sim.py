@@ -298,12 +298,18 @@ def _disturbance(problem, cname: str, env: jinja2.Environment, pre: str, files: 
 
 def _render_sim(env, pre, problem, cname: str, sizes, routing: _Routing, dctx, ddoc, kernel_headers,
                 files: dict[str, str]) -> tuple[str, ...]:
-    """<name>_sim.h/.c (the whole fixed-step loop with message routing, one run or a batch) and <name>_lanes.c/.h
-    (its lane kernels); returns the simulation's source files."""
+    """<name>_sim.h/.c (the whole fixed-step loop with message routing, one run or a batch), <name>_lanes.c/.h (its
+    lane kernels) and <name>_disturbance.c (the disturbance w(t)); returns the simulation's source files."""
     macro = cname.upper()
     sim_h, lanes_h = f"{cname}_sim.h", f"{cname}_lanes.h"
+    disturbance_c = f"{cname}_disturbance.c"
+    # the disturbance alone in its own file, and nothing of it but `per_step` in the others: problems that differ
+    # only in their disturbance share the other files' compiled objects (stlgen.build.objects)
     files[sim_h] = env.get_template("sim.h.j2").render(
         preamble=pre, problem_display=c_comment(problem.name), macro=macro, prefix=cname, sizes=sizes,
+        disturbance_file=disturbance_c)
+    files[disturbance_c] = env.get_template("sim_disturbance.c.j2").render(
+        preamble=pre, header=sim_h, kernel_headers=kernel_headers, prefix=cname, macro=macro, disturbance=dctx,
         disturbance_doc=ddoc)
     single = single_run_tasks(routing.plan, _LANE_ARGS, _LANE_RESULTS, _OUT_BUFFER, _contiguous)
     single_time = single_run_time(routing.plan)
@@ -313,8 +319,8 @@ def _render_sim(env, pre, problem, cname: str, sizes, routing: _Routing, dctx, d
     copies = len(consensus) + sum(len(x["single"]) for g in routing.groups for x in (*g["gathers"], *g["scatters"]))
     copies += sum(len(g["padded"]["before"]) + len(g["padded"]["after"]) for g in routing.groups if g["padded"])
     files[f"{cname}_sim.c"] = env.get_template("sim.c.j2").render(
-        preamble=pre, header=sim_h, lanes_header=lanes_h, kernel_headers=kernel_headers, prefix=cname, macro=macro,
-        sizes=sizes, tables=list(routing.tables), disturbance=dctx, disturbance_doc=ddoc, plan=routing.plan,
+        preamble=pre, header=sim_h, lanes_header=lanes_h, prefix=cname, macro=macro, disturbance_file=disturbance_c,
+        sizes=sizes, tables=list(routing.tables), disturbance={"per_step": dctx["per_step"]}, plan=routing.plan,
         groups=list(routing.groups), single=single, single_time=single_time, anchor_every=ANCHOR_EVERY,
         copies=copies <= MAX_COPIES, consensus_single=consensus, rows_runs=ROWS_RUNS)
     files[lanes_h] = (f"{pre}\n/* Lane kernels of the simulation (stlgen.lanes): one per agent structure and phase. */"
@@ -329,7 +335,7 @@ def _render_sim(env, pre, problem, cname: str, sizes, routing: _Routing, dctx, d
                                  + "\n".join(body for _, body in routing.lanes)
                                  + "".join(_single_run_c(cname, what, params, block) for what, params, block in blocks
                                            if block))
-    return (f"{cname}_sim.c", f"{cname}_lanes.c") + (("kernel_disturbance.c",) if kernel_headers else ())
+    return (f"{cname}_sim.c", f"{cname}_lanes.c", disturbance_c) + (("kernel_disturbance.c",) if kernel_headers else ())
 
 
 #: a single run's copies (the consensus errors, the gathers and scatters of the stage) as straight-line statements
