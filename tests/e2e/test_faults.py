@@ -137,7 +137,7 @@ def test_generate_through_a_symlink_writes_the_folder_it_points_to(tmp_path):
     link.symlink_to(real)
     assert cli("generate", spec(tmp_path, SMALL.replace("bound: 0.5", "bound: 0.3")), "--out", link).exit_code == 0
     assert link.is_symlink() and folder_is_consistent(real)
-    assert "0.3" in (real / "small_sim.c").read_text()
+    assert "0.3" in (real / "small_disturbance.c").read_text()   # the new disturbance bound
     assert sorted(p.name for p in tmp_path.iterdir()) == ["link", "real", "spec.yaml"]
 
 
