@@ -86,25 +86,24 @@ def main() -> None:
         one_env.append(timed(generate, laws))
         c_text._environment.cache_clear()
         new_env.append(timed(generate, laws))
+    builds = {"shared_objects": summary([w for w, _c in shared]), "empty_cache": summary([w for w, _c in alone]),
+              "shared_objects_compiler_cpu": summary([c for _w, c in shared]),
+              "empty_cache_compiler_cpu": summary([c for _w, c in alone])}
     data = {
         "machine": machine(),
         "members": [m.name for m in members],
         "files_that_differ_between_members": differing,
         "build_nominal_from_nothing_s": nominal,
-        "build_member_shared_objects": summary([w for w, _c in shared]),
-        "build_member_empty_cache": summary([w for w, _c in alone]),
-        "build_member_shared_objects_compiler_cpu": summary([c for _w, c in shared]),
-        "build_member_empty_cache_compiler_cpu": summary([c for _w, c in alone]),
+        **{f"build_member_{k}": v for k, v in builds.items()},
         "generate_one_environment": summary(one_env),
         "generate_new_environment_each_call": summary(new_env),
     }
-    med = {k: statistics.median(v) for k, v in (("shared", [w for w, _c in shared]), ("alone", [w for w, _c in alone]),
-                                                 ("shared cpu", [c for _w, c in shared]),
-                                                 ("alone cpu", [c for _w, c in alone]))}
-    print(f"members differ in {differing}; a member's build (median of {len(codes)}): {med['shared']:.3f} s wall, "
-          f"{med['shared cpu']:.3f} s compiler CPU with the shared objects; {med['alone']:.3f} s wall, "
-          f"{med['alone cpu']:.3f} s compiler CPU from nothing; generate: "
-          f"{statistics.median(one_env):.3f} s with one environment, {statistics.median(new_env):.3f} s with a new one")
+    med = {k: v["median_s"] for k, v in builds.items()}
+    print(f"members differ in {differing}; a member's build (median of {len(codes)}): {med['shared_objects']:.3f} s "
+          f"wall, {med['shared_objects_compiler_cpu']:.3f} s compiler CPU with the shared objects; "
+          f"{med['empty_cache']:.3f} s wall, {med['empty_cache_compiler_cpu']:.3f} s compiler CPU from nothing; "
+          f"generate: {data['generate_one_environment']['median_s']:.3f} s with one environment, "
+          f"{data['generate_new_environment_each_call']['median_s']:.3f} s with a new one")
     write_results(args.out, "build_reuse", "native", data)
 
 

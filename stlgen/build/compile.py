@@ -103,9 +103,9 @@ def build(code: GeneratedCode, *, target: str = "sim", profile: str = "strict",
     sources, include, cdef = target_parts(code, target)
     flags = PROFILES[profile] + (KEEP_NAN_CHECKS if profile == "fast" and target != "sim" else ())
     cc = _compiler()
-    native = native_target(cc) if "-march=native" in flags else ""
+    version, native = compiler_version(cc), (native_target(cc) if "-march=native" in flags else "")
     key = hashlib.sha256("\0".join([
-        code.content_hash, target, " ".join(flags), compiler_version(cc), sys.implementation.cache_tag, native,
+        code.content_hash, target, " ".join(flags), version, sys.implementation.cache_tag, native,
         sysconfig.get_config_var("EXT_SUFFIX") or "", "cffi-" + _cffi_version(), "wrapper " + " ".join(WRAPPER_FLAGS),
     ]).encode()).hexdigest()[:20]
     module_name = f"_stlgen_{code.cname[:40]}_{key}"
@@ -117,7 +117,7 @@ def build(code: GeneratedCode, *, target: str = "sim", profile: str = "strict",
     with key_lock:
         try:
             job = BuildJob(root, code, target, tuple(sources), include, cdef, module_name, tuple(flags), cc,
-                           compiler_version(cc) + "\0" + native)
+                           version + "\0" + native)
             so, cached = _verified_entry(job, entry)
         except OSError as exc:  # a read-only or full disk, a vanished folder
             raise BuildError(f"cannot use the build cache {root}: {exc.strerror or exc}",

@@ -76,12 +76,14 @@ def compile_and_link(job: BuildJob, tmp: Path) -> None:
     for rel, text in code.files.items():
         (src / rel).write_text(text, encoding="utf-8")
 
+    object_flags = (*flags, "-fPIC")    # the compile command's flags are the object key's: one tuple for both
+
     def compile_one(rel: str) -> str:
         obj = f"{Path(rel).stem}.o"
-        key = objects.object_key(code.files, rel, (*flags, "-fPIC"), job.compiler)
+        key = objects.object_key(code.files, rel, object_flags, job.compiler)
         if key is not None and objects.fetch(job.root, key, tmp / obj):
             return obj
-        run([cc, *flags, "-fPIC", "-c", f"src/{rel}", "-o", obj], tmp, rel, src / rel)
+        run([cc, *object_flags, "-c", f"src/{rel}", "-o", obj], tmp, rel, src / rel)
         if key is not None:
             objects.store(job.root, key, tmp / obj)
         return obj
